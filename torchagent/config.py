@@ -1,0 +1,483 @@
+"""Scenes and agent files: frozen dataclasses read from YAML and validated in this one place.
+
+Every problem with a file is raised as :class:`ConfigError`, whose message names the file and
+the key (``scenes/x.yaml: water.density: must be > 0, got -1``); the CLI prints that one line
+and exits with status 2. Defaults are the paper's numbers (MODEL.md sections 5 and 7).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+
+class ConfigError(ValueError):
+    """A bad scene, agent, strokes or run file. ``str(err)`` is one line: file, key, problem."""
+
+    def __init__(self, source: str, key: str, problem: str):
+        self.source, self.key, self.problem = str(source), key, problem
+        where = f"{self.source}: {key}: " if key else f"{self.source}: "
+        super().__init__(where + problem)
+
+
+# --------------------------------------------------------------------------- dataclasses
+
+
+@dataclass(frozen=True)
+class GroupConfig:
+    """One actuated group: control points that swing together about ``axis`` through the CoM."""
+
+    name: str
+    axis: tuple[float, float, float]
+    points: tuple[tuple[int, int, int], ...]  # (patch, i, j)
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """An agent file (MODEL.md section 1)."""
+
+    source: str
+    name: str
+    mass: float
+    axis: tuple[float, float, float]
+    patches: np.ndarray  # [F, 4, 4, 3]
+    groups: tuple[GroupConfig, ...]
+    drag: np.ndarray  # [R, 2] (degrees in [0, 90], c_d), extended as an even function
+    lift: np.ndarray  # [R, 2] (degrees in [0, 90], c_l), extended as an odd function
+
+
+@dataclass(frozen=True)
+class CurrentConfig:
+    """Water velocity: a schedule of ``(time, velocity)`` points, linearly interpolated,
+    held constant before the first and after the last point. A constant current is one point."""
+
+    times: tuple[float, ...]
+    velocities: tuple[tuple[float, float, float], ...]
+
+    def at(self, t: np.ndarray) -> np.ndarray:
+        """``t: [T]`` -> ``[T, 3]``."""
+        tt = np.asarray(self.times, dtype=np.float64)
+        vv = np.asarray(self.velocities, dtype=np.float64)
+        t = np.asarray(t, dtype=np.float64)
+        return np.stack([np.interp(t, tt, vv[:, c]) for c in range(3)], axis=-1)
+
+
+@dataclass(frozen=True)
+class WaterConfig:
+    density: float = 1020.0
+    current: CurrentConfig = CurrentConfig((0.0,), ((0.0, 0.0, 0.0),))
+    facing_only: bool = False
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    dt: float = 0.0333
+    steps_per_cycle: int = 60
+    resolution: int = 4
+    integrator: str = "heun"
+    dtype: str = "float32"
+    device: str = "cpu"
+
+
+@dataclass(frozen=True)
+class OptimizerConfig:
+    method: str = "mgg"
+    population: int = 50
+    children: int = 40
+    generations: int = 500
+    crossover_rate: float = 0.85
+    mutation_rate: float = 0.05
+    alpha: float = 0.1
+    families: int = 1
+    bounds_a: tuple[float, float] = (-math.pi / 6, math.pi / 6)
+    bounds_b: tuple[float, float] = (0.2, 0.8)
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    weights: tuple[float, float, float, float] = (0.3, 0.3, 0.1, 0.3)
+    max_cycles: int = 40
+    end_distance: float = 0.5  # body lengths from the path's end that count as reached
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    source: str
+    text: str  # the scene as YAML, after overrides, stored in run files
+    agent: AgentConfig
+    water: WaterConfig
+    path: np.ndarray  # [4, 3]
+    sim: SimConfig
+    optimizer: OptimizerConfig
+    planner: PlannerConfig
+    seed: int = 0
+
+
+INTEGRATOR_NAMES = ("euler", "heun", "rk4")
+OPTIMIZER_NAMES = ("mgg", "cmaes")
+DTYPES = ("float32", "float64")
+
+
+# --------------------------------------------------------------------------- reading helpers
+
+
+class _Section:
+    """A mapping being read: typed getters that raise ConfigError naming file and key."""
+
+    def __init__(self, data: Any, source: str, prefix: str = ""):
+        self.source, self.prefix = source, prefix
+        if data is None:
+            data = {}
+        if not isinstance(data, dict):
+            raise ConfigError(source, prefix or "(top level)", f"must be a mapping, got {_kind(data)}")
+        self.data = data
+        self.used: set[str] = set()
+
+    def key(self, name: str) -> str:
+        return f"{self.prefix}.{name}" if self.prefix else name
+
+    def fail(self, name: str, problem: str):
+        raise ConfigError(self.source, self.key(name), problem)
+
+    def has(self, name: str) -> bool:
+        return name in self.data
+
+    def raw(self, name: str, default: Any = None) -> Any:
+        self.used.add(name)
+        return self.data.get(name, default)
+
+    def number(self, name: str, default: float | None = None, *, lo: float | None = None,
+               hi: float | None = None, lo_open: bool = False) -> float:
+        value = self.raw(name, default)
+        if value is None:
+            self.fail(name, "is required")
+        return _number(value, self.source, self.key(name), lo=lo, hi=hi, lo_open=lo_open)
+
+    def integer(self, name: str, default: int, *, lo: int | None = None, hi: int | None = None) -> int:
+        value = self.raw(name, default)
+        if isinstance(value, bool) or not isinstance(value, int):
+            self.fail(name, f"must be an integer, got {_kind(value)}")
+        if lo is not None and value < lo:
+            self.fail(name, f"must be >= {lo}, got {value}")
+        if hi is not None and value > hi:
+            self.fail(name, f"must be <= {hi}, got {value}")
+        return int(value)
+
+    def boolean(self, name: str, default: bool) -> bool:
+        value = self.raw(name, default)
+        if not isinstance(value, bool):
+            self.fail(name, f"must be true or false, got {_kind(value)}")
+        return value
+
+    def choice(self, name: str, default: str, choices: tuple[str, ...]) -> str:
+        value = self.raw(name, default)
+        if value not in choices:
+            self.fail(name, f"must be one of {', '.join(choices)}, got {value!r}")
+        return value
+
+    def array(self, name: str, shape: tuple[int | None, ...], default: Any = None) -> np.ndarray:
+        value = self.raw(name, default)
+        if value is None:
+            self.fail(name, "is required")
+        return _array(value, shape, self.source, self.key(name))
+
+    def section(self, name: str) -> "_Section":
+        return _Section(self.raw(name, {}), self.source, self.key(name))
+
+    def finish(self) -> None:
+        unknown = sorted(set(self.data) - self.used)
+        if unknown:
+            self.fail(str(unknown[0]), f"unknown key (known: {', '.join(sorted(self.used))})")
+
+
+def _kind(value: Any) -> str:
+    return f"{type(value).__name__} {value!r}" if not isinstance(value, (dict, list)) else type(value).__name__
+
+
+def _number(value: Any, source: str, key: str, *, lo=None, hi=None, lo_open=False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(source, key, f"must be a number, got {_kind(value)}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ConfigError(source, key, f"must be finite, got {value}")
+    if lo is not None and (value <= lo if lo_open else value < lo):
+        raise ConfigError(source, key, f"must be {'>' if lo_open else '>='} {lo:g}, got {value:g}")
+    if hi is not None and value > hi:
+        raise ConfigError(source, key, f"must be <= {hi:g}, got {value:g}")
+    return value
+
+
+def _array(value: Any, shape: tuple[int | None, ...], source: str, key: str) -> np.ndarray:
+    """A nested list of finite numbers of the given shape (None: any length)."""
+    want = "x".join("N" if s is None else str(s) for s in shape)
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ConfigError(source, key, f"must be a {want} list of numbers") from None
+    if arr.ndim != len(shape) or any(s is not None and a != s for a, s in zip(arr.shape, shape)):
+        raise ConfigError(source, key, f"must be a {want} list of numbers, got shape {list(arr.shape)}")
+    if isinstance(value, bool) or _has_bool(value):
+        raise ConfigError(source, key, "must hold numbers, not true/false")
+    if not np.all(np.isfinite(arr)):
+        raise ConfigError(source, key, "must hold finite numbers (no nan or inf)")
+    return arr
+
+
+def _has_bool(value: Any) -> bool:
+    if isinstance(value, bool):
+        return True
+    if isinstance(value, (list, tuple)):
+        return any(_has_bool(v) for v in value)
+    return False
+
+
+def _read_yaml(path: Path, what: str) -> Any:
+    if not path.is_file():
+        raise ConfigError(path, "", f"{what} file not found")
+    try:
+        return yaml.safe_load(path.read_text())
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        raise ConfigError(path, "", f"not valid YAML{where}: {getattr(err, 'problem', err)}") from None
+
+
+# --------------------------------------------------------------------------- agent files
+
+
+def load_agent(path: str | Path) -> AgentConfig:
+    """Read and validate an agent file."""
+    path = Path(path)
+    return parse_agent(_read_yaml(path, "agent"), str(path))
+
+
+def parse_agent(data: Any, source: str, prefix: str = "") -> AgentConfig:
+    sec = _Section(data, source, prefix)
+    name = str(sec.raw("name", "agent"))
+    mass = sec.number("mass", 100.0, lo=0.0, lo_open=True)
+    axis = _unit(sec.array("axis", (3,), [0.0, 0.0, 1.0]), sec, "axis")
+    patches = sec.array("patches", (None, 4, 4, 3))
+    if len(patches) == 0:
+        sec.fail("patches", "needs at least one patch")
+    groups = []
+    raw_groups = sec.raw("groups", [])
+    if not isinstance(raw_groups, list) or not raw_groups:
+        sec.fail("groups", "must be a non-empty list of actuated groups")
+    for g, item in enumerate(raw_groups):
+        gs = _Section(item, source, sec.key(f"groups[{g}]"))
+        gaxis = _unit(gs.array("axis", (3,)), gs, "axis")
+        pts = gs.raw("points")
+        if not isinstance(pts, list) or not pts:
+            gs.fail("points", "must be a non-empty list of [patch, i, j]")
+        triples = []
+        for p in pts:
+            if (not isinstance(p, list) or len(p) != 3
+                    or not all(isinstance(v, int) and not isinstance(v, bool) for v in p)):
+                gs.fail("points", f"each point must be [patch, i, j] of integers, got {p!r}")
+            f, i, j = p
+            if not (0 <= f < len(patches) and 0 <= i < 4 and 0 <= j < 4):
+                gs.fail("points", f"[{f}, {i}, {j}] is out of range ({len(patches)} patches, i and j in 0..3)")
+            triples.append((f, i, j))
+        groups.append(GroupConfig(str(gs.raw("name", f"group{g}")), tuple(float(v) for v in gaxis), tuple(triples)))
+        gs.finish()
+    drag = _table(sec, "drag", DEFAULT_DRAG, even=True)
+    lift = _table(sec, "lift", DEFAULT_LIFT, even=False)
+    sec.finish()
+    return AgentConfig(source, name, mass, tuple(float(v) for v in axis), patches, tuple(groups), drag, lift)
+
+
+def _unit(vec: np.ndarray, sec: _Section, name: str) -> np.ndarray:
+    n = float(np.linalg.norm(vec))
+    if n < 1e-12:
+        sec.fail(name, "must be a non-zero vector")
+    return vec / n
+
+
+def _table(sec: _Section, name: str, default: list, *, even: bool) -> np.ndarray:
+    """A coefficient table: rows ``[theta_degrees, value]`` from 0 to 90 degrees (MODEL.md section 4)."""
+    tab = sec.array(name, (None, 2), default)
+    deg = tab[:, 0]
+    if len(tab) < 2 or deg[0] != 0.0 or deg[-1] != 90.0 or np.any(np.diff(deg) <= 0):
+        sec.fail(name, "angles must increase from 0 to 90 degrees")
+    if not even and (tab[0, 1] != 0.0 or tab[-1, 1] != 0.0):
+        sec.fail(name, "c_l must be 0 at 0 degrees (it is odd) and at 90 degrees (no lift face-on)")
+    if even and np.any(tab[:, 1] < 0):
+        sec.fail(name, "c_d must be >= 0")
+    return tab
+
+
+# c_d = 0.05 + 2 sin^2(theta), tabulated every 5 degrees; c_l peaks at 1.8 at 15 degrees.
+DEFAULT_DRAG = [[float(d), round(0.05 + 2.0 * math.sin(math.radians(d)) ** 2, 6)] for d in range(0, 91, 5)]
+DEFAULT_LIFT = [[0.0, 0.0], [15.0, 1.8], [90.0, 0.0]]
+
+
+# --------------------------------------------------------------------------- scenes
+
+
+def load_scene(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> SceneConfig:
+    """Read a scene file, apply ``key=value`` overrides (values in YAML syntax), validate."""
+    path = Path(path)
+    data = _read_yaml(path, "scene")
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(path, "", "a scene must be a mapping")
+    for item in overrides:
+        apply_override(data, item, str(path))
+    return parse_scene(data, str(path), base_dir=path.parent)
+
+
+def apply_override(data: dict, item: str, source: str) -> None:
+    """Set ``a.b.c=value`` in a nested mapping, the value parsed as YAML."""
+    if "=" not in item:
+        raise ConfigError(source, item, "an override must look like key=value (e.g. water.density=1000)")
+    key, text = item.split("=", 1)
+    key = key.strip()
+    try:
+        value = yaml.safe_load(text)
+    except yaml.YAMLError:
+        raise ConfigError(source, key, f"override value {text!r} is not valid YAML") from None
+    node = data
+    parts = key.split(".")
+    for i, part in enumerate(parts[:-1]):
+        nxt = node.get(part)
+        if nxt is None:
+            nxt = node[part] = {}
+        if not isinstance(nxt, dict):
+            raise ConfigError(source, ".".join(parts[: i + 1]), "is not a section, cannot set a key inside it")
+        node = nxt
+    node[parts[-1]] = value
+
+
+def parse_scene(data: dict, source: str, base_dir: Path | str = ".") -> SceneConfig:
+    base_dir = Path(base_dir)
+    top = _Section(data, source)
+    text = yaml.safe_dump(data, sort_keys=False)
+
+    agent_raw = top.raw("agent", "agents/jellyfish.yaml")
+    if isinstance(agent_raw, str):
+        agent_path = Path(agent_raw) if Path(agent_raw).is_absolute() else base_dir / agent_raw
+        if not agent_path.is_file():
+            raise ConfigError(source, "agent", f"agent file {agent_path} not found")
+        agent = load_agent(agent_path)
+    elif isinstance(agent_raw, dict):
+        agent = parse_agent(agent_raw, source, "agent")
+    else:
+        raise ConfigError(source, "agent", "must be a path to an agent file or an inline mapping")
+
+    ws = top.section("water")
+    water = WaterConfig(
+        density=ws.number("density", 1020.0, lo=0.0, lo_open=True),
+        current=_current(ws),
+        facing_only=ws.boolean("facing_only", False),
+    )
+    ws.finish()
+
+    ps = top.section("path")
+    path = ps.array("control_points", (4, 3))
+    if np.linalg.norm(path[3] - path[0]) + np.linalg.norm(path[1] - path[0]) < 1e-9:
+        ps.fail("control_points", "the path has no length")
+    ps.finish()
+
+    ss = top.section("sim")
+    sim = SimConfig(
+        dt=ss.number("dt", 0.0333, lo=0.0, lo_open=True, hi=1.0),
+        steps_per_cycle=ss.integer("steps_per_cycle", 60, lo=2, hi=100000),
+        resolution=ss.integer("resolution", 4, lo=1, hi=64),
+        integrator=ss.choice("integrator", "heun", INTEGRATOR_NAMES),
+        dtype=ss.choice("dtype", "float32", DTYPES),
+        device=str(ss.raw("device", "cpu")),
+    )
+    ss.finish()
+
+    optimizer = _optimizer(top.section("optimizer"))
+
+    pl = top.section("planner")
+    weights = pl.array("weights", (4,), [0.3, 0.3, 0.1, 0.3])
+    if np.any(weights < 0) or weights.sum() <= 0:
+        pl.fail("weights", "must be >= 0 and not all zero")
+    planner = PlannerConfig(
+        weights=tuple(float(w) for w in weights),
+        max_cycles=pl.integer("max_cycles", 40, lo=1, hi=100000),
+        end_distance=pl.number("end_distance", 0.5, lo=0.0, lo_open=True),
+    )
+    pl.finish()
+
+    seed = top.integer("seed", 0, lo=0, hi=2**63 - 1)
+    top.finish()
+    return SceneConfig(source, text, agent, water, path, sim, optimizer, planner, seed)
+
+
+def _current(ws: _Section) -> CurrentConfig:
+    raw = ws.raw("current", [0.0, 0.0, 0.0])
+    key = ws.key("current")
+    if isinstance(raw, list) and raw and isinstance(raw[0], dict):
+        times, vels = [], []
+        for n, item in enumerate(raw):
+            s = _Section(item, ws.source, f"{key}[{n}]")
+            times.append(s.number("t", lo=0.0))
+            vels.append(tuple(s.array("velocity", (3,))))
+            s.finish()
+        if any(b <= a for a, b in zip(times, times[1:])):
+            raise ConfigError(ws.source, key, "schedule times must increase")
+        return CurrentConfig(tuple(times), tuple(vels))
+    vel = _array(raw, (3,), ws.source, key)
+    return CurrentConfig((0.0,), (tuple(vel),))
+
+
+def _optimizer(os_: _Section) -> OptimizerConfig:
+    d = OptimizerConfig()
+    bounds = os_.section("bounds")
+    ba = bounds.array("a", (2,), list(d.bounds_a))
+    bb = bounds.array("b", (2,), list(d.bounds_b))
+    if not ba[0] < ba[1]:
+        bounds.fail("a", f"needs low < high, got {ba.tolist()}")
+    if not (0.0 < bb[0] < bb[1] < 1.0):
+        bounds.fail("b", f"needs 0 < low < high < 1 (eq. 2 needs 0 < b < 1), got {bb.tolist()}")
+    bounds.finish()
+    population = os_.integer("population", d.population, lo=2)
+    families = os_.integer("families", d.families, lo=1)
+    if 2 * families > population:
+        os_.fail("families", f"each family takes two parents: needs 2 * families <= population ({population}), got {families}")
+    cfg = OptimizerConfig(
+        method=os_.choice("method", d.method, OPTIMIZER_NAMES),
+        population=population,
+        children=os_.integer("children", d.children, lo=1),
+        generations=os_.integer("generations", d.generations, lo=1),
+        crossover_rate=os_.number("crossover_rate", d.crossover_rate, lo=0.0, hi=1.0),
+        mutation_rate=os_.number("mutation_rate", d.mutation_rate, lo=0.0, hi=1.0),
+        alpha=os_.number("alpha", d.alpha, lo=0.0, hi=10.0),
+        families=families,
+        bounds_a=(float(ba[0]), float(ba[1])),
+        bounds_b=(float(bb[0]), float(bb[1])),
+    )
+    os_.finish()
+    return cfg
+
+
+def with_overrides(scene: SceneConfig, **changes) -> SceneConfig:
+    """A copy of a scene with top-level fields replaced (for the Python API)."""
+    return replace(scene, **changes)
+
+
+# --------------------------------------------------------------------------- strokes files
+
+
+def load_strokes(path: str | Path, groups: int) -> np.ndarray:
+    """A strokes file ``strokes: [[[a1, b1], ..., [aK, bK]], ...]`` -> ``[C, K, 2]``."""
+    path = Path(path)
+    data = _read_yaml(path, "strokes")
+    sec = _Section(data, str(path))
+    arr = sec.array("strokes", (None, groups, 2))
+    if len(arr) == 0:
+        sec.fail("strokes", "needs at least one cycle")
+    bad = np.argwhere((arr[..., 1] <= 0) | (arr[..., 1] >= 1))
+    if len(bad):
+        c, k = bad[0]
+        sec.fail("strokes", f"cycle {c}, group {k}: b must lie in (0, 1) (eq. 2), got {arr[c, k, 1]:g}")
+    sec.finish()
+    return arr

@@ -1,0 +1,193 @@
+"""Batched rollout: B agents, each with its own strokes, start state and current.
+
+One step reads as the physics does (MODEL.md sections 2-4): deform (precomputed per cycle), water
+velocity relative to every element, drag and lift, sum to force and torque, integrate eq. (4).
+All work per element is done in the body frame; only per-agent vectors are rotated.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+
+from . import quaternion as quat
+from .agent import AgentModel
+from .deform import Geometry, cycle_coefficients, geometry
+from .integrators import State4, get_integrator
+from .water import Water, element_forces, sum_forces
+
+
+@dataclass(frozen=True)
+class State:
+    """Rigid-body state, eq. (3). ``x: [B, 3]`` centre of mass, ``q: [B, 4]`` unit quaternion
+    (w, x, y, z), body to world; ``P: [B, 3]`` momentum; ``L: [B, 3]`` angular momentum."""
+
+    x: torch.Tensor
+    q: torch.Tensor
+    P: torch.Tensor
+    L: torch.Tensor
+
+    def astuple(self) -> State4:
+        return (self.x, self.q, self.P, self.L)
+
+    def __getitem__(self, idx) -> "State":
+        return State(self.x[idx], self.q[idx], self.P[idx], self.L[idx])
+
+    @staticmethod
+    def cat(states: list["State"]) -> "State":
+        return State(*(torch.cat(parts, 0) for parts in zip(*(s.astuple() for s in states))))
+
+
+def start_state(model: AgentModel, position: torch.Tensor, direction: torch.Tensor) -> State:
+    """At rest at ``position: [B, 3]``, principal axis along ``direction: [B, 3]``."""
+    position = position.to(model.dtype)
+    q = quat.from_two_vectors(model.axis.expand_as(position), direction.to(model.dtype))
+    zero = torch.zeros_like(position)
+    return State(position, q, zero, zero.clone())
+
+
+@dataclass(frozen=True)
+class Current:
+    """Water velocity over time, per agent: piecewise linear through ``times: [S]`` with
+    ``velocities: [B, S, 3]`` (or ``[1, S, 3]`` shared), constant outside."""
+
+    times: torch.Tensor
+    velocities: torch.Tensor
+
+    @staticmethod
+    def constant(v: torch.Tensor) -> "Current":
+        """``v: [B, 3]`` or ``[3]``."""
+        v = v if v.dim() == 2 else v[None]
+        return Current(torch.zeros(1, dtype=v.dtype, device=v.device), v[:, None, :])
+
+    def at(self, t: torch.Tensor) -> torch.Tensor:
+        """``t: [T]`` seconds -> ``[B, T, 3]``."""
+        if self.times.numel() == 1:
+            return self.velocities.expand(-1, t.numel(), -1)
+        tt = self.times.to(t.dtype)
+        i = (torch.searchsorted(tt, t.contiguous(), right=True) - 1).clamp(0, tt.numel() - 2)
+        w = ((t - tt[i]) / (tt[i + 1] - tt[i])).clamp(0.0, 1.0)[None, :, None]
+        v = self.velocities.to(t.dtype)
+        return v[:, i] + w * (v[:, i + 1] - v[:, i])
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """Per-step results. T = cycles * steps_per_cycle + 1 samples, the start included.
+
+    ``time: [T]``; ``x: [B, T, 3]``; ``q: [B, T, 4]``; ``P, L: [B, T, 3]``; ``phi: [B, T, K]``
+    the stroke angles; ``current: [B, T, 3]``; ``forces: [B, T, E, 3]`` per-element drag plus
+    lift in world axes, or None unless asked for.
+    """
+
+    time: torch.Tensor
+    x: torch.Tensor
+    q: torch.Tensor
+    P: torch.Tensor
+    L: torch.Tensor
+    phi: torch.Tensor
+    current: torch.Tensor
+    forces: torch.Tensor | None = None
+
+    def final(self) -> State:
+        return State(self.x[:, -1], self.q[:, -1], self.P[:, -1], self.L[:, -1])
+
+
+@dataclass(frozen=True)
+class SimParams:
+    dt: float = 0.0333
+    steps_per_cycle: int = 60
+    integrator: str = "heun"
+
+
+def derivative(model: AgentModel, water: Water, geom: Geometry, y: State4, v0: torch.Tensor,
+               want_forces: bool = False):
+    """``dY/dt`` of eq. (4) with eq. (5) and the water forces. ``v0: [B, 3]`` world frame."""
+    x, q, P, L = y
+    R = quat.to_matrix(quat.normalize(q))  # [B, 3, 3]
+    Rt = R.transpose(1, 2)
+    v = P / model.mass  # eq. (5)
+    omega_b = (Rt @ L[..., None])[..., 0] @ model.inertia_inv  # I0^-1 R^T L (I0 symmetric)
+    flow_b = (Rt @ (v0 - v)[..., None])[..., 0]
+    f = element_forces(water, flow_b, omega_b, geom.centres, geom.areas, geom.area, geom.velocities)
+    F_b, tau_b = sum_forces(f, geom.centres)  # eq. (11)-(12)
+    F = (R @ F_b[..., None])[..., 0]
+    tau = (R @ tau_b[..., None])[..., 0]
+    omega = (R @ omega_b[..., None])[..., 0]
+    dy = (v, 0.5 * quat.omega_times(omega, q), F, tau)  # eq. (4)
+    if want_forces:
+        return dy, R @ f  # [B, 3, E], world axes
+    return dy
+
+
+def make_step(model: AgentModel, water: Water, integrator: str, dt: float, compile: bool = False):
+    """One integrator step as a pure function of tensors.
+
+    ``step(g0, z, zdot, v0, y) -> (y_next, g_last)``: ``g0`` the geometry at the step's start,
+    ``z, zdot: [B, M, 2K]`` the stroke coefficients at the integrator's other nodes (M of them),
+    ``v0: [B, M+1, 3]`` the current at every node. The geometry at the step's end is returned
+    so the next step starts from it. With ``compile`` the function goes through torch.compile.
+    """
+    integ = get_integrator(integrator)
+    n_nodes = len(integ.nodes)
+
+    def step(g0: Geometry, z: torch.Tensor, zdot: torch.Tensor, v0: torch.Tensor, y: State4):
+        geoms = [g0] + [geometry(model, z[:, m], zdot[:, m]) for m in range(n_nodes - 1)]
+
+        def f(node: int, yy: State4) -> State4:
+            return derivative(model, water, geoms[node], yy, v0[:, node])
+
+        x, q, P, L = integ.step(f, y, dt)
+        return (x, quat.normalize(q), P, L), geoms[-1]
+
+    if compile:
+        return torch.compile(step, dynamic=False)
+    return step
+
+
+def rollout(model: AgentModel, water: Water, strokes: torch.Tensor, start: State, current: Current,
+            *, sim: SimParams = SimParams(), record_forces: bool = False, t0: float = 0.0,
+            step_fn=None) -> Trajectory:
+    """Simulate ``strokes: [B, C, K, 2]`` (a, b per actuated group per cycle) from ``start``.
+
+    ``current`` gives every agent's water velocity over time (world frame); ``t0`` is the time
+    of the first step, so a planner can continue a schedule. One fixed step ``sim.dt`` for the
+    whole batch. ``step_fn`` (from :func:`make_step`) lets callers reuse a compiled step.
+    """
+    B, C, K, _ = strokes.shape
+    if K != model.n_groups:
+        raise ValueError(f"strokes have {K} groups, the agent has {model.n_groups}")
+    strokes = strokes.to(model.dtype)
+    integ = get_integrator(sim.integrator)
+    step = step_fn or make_step(model, water, sim.integrator, sim.dt)
+    N, dt = sim.steps_per_cycle, sim.dt
+    D = 2 if any(0 < f < 1 for f in integ.nodes) else 1
+    later = [round(f * D) for f in integ.nodes[1:]]  # node offsets after the first, in 1/D steps
+    opts = dict(dtype=model.dtype, device=model.device)
+    node_times = torch.arange(N * D + 1, **opts) / (N * D)  # cycle times of every node
+    T = C * N + 1
+    sample_t = t0 + torch.arange(C * N * D + 1, **opts) * (dt / D)
+    v0_all = current.at(sample_t).to(**opts).expand(B, -1, -1).contiguous()  # [B, C*N*D+1, 3]
+
+    y: State4 = tuple(s.to(**opts) for s in start.astuple())  # type: ignore[assignment]
+    xs, qs, Ps, Ls = [y[0]], [y[1]], [y[2]], [y[3]]
+    phis, forces = [], []
+    for c in range(C):
+        ang, z, zdot = cycle_coefficients(strokes[:, c], node_times, N * dt)  # deformation of the cycle
+        phis.append(ang[:, ::D][:, : N if c < C - 1 else N + 1])
+        g = geometry(model, z[:, 0], zdot[:, 0])
+        for n in range(N):
+            i = n * D
+            nodes = [i + o for o in later]
+            v0 = v0_all[:, [c * N * D + i] + [c * N * D + j for j in nodes]]
+            if record_forces:
+                forces.append(derivative(model, water, g, y, v0[:, 0], True)[1])
+            y, g = step(g, z[:, nodes], zdot[:, nodes], v0, y)
+            xs.append(y[0]), qs.append(y[1]), Ps.append(y[2]), Ls.append(y[3])
+    if record_forces:
+        forces.append(derivative(model, water, g, y, v0_all[:, -1], True)[1])
+    time = t0 + torch.arange(T, **opts) * dt
+    return Trajectory(
+        time=time, x=torch.stack(xs, 1), q=torch.stack(qs, 1), P=torch.stack(Ps, 1), L=torch.stack(Ls, 1),
+        phi=torch.cat(phis, 1), current=v0_all[:, ::D],
+        forces=torch.stack(forces, 1).transpose(2, 3) if record_forces else None)

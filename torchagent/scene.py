@@ -1,0 +1,102 @@
+"""From a validated scene to the objects a simulation needs (model, water, current, start)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from .agent import AgentModel
+from .config import SceneConfig
+from .rollout import Current, SimParams, State, start_state
+from .water import Coefficients, Water
+
+DTYPES = {"float32": torch.float32, "float64": torch.float64}
+
+
+@dataclass(frozen=True)
+class World:
+    """A scene made ready to simulate, on one device and dtype."""
+
+    scene: SceneConfig
+    model: AgentModel
+    water: Water
+    current: Current  # shared by the batch: velocities [1, S, 3]
+    sim: SimParams
+
+    @property
+    def dtype(self):
+        return self.model.dtype
+
+    @property
+    def device(self):
+        return self.model.device
+
+    def path_tensor(self) -> torch.Tensor:
+        return torch.tensor(self.scene.path, dtype=self.dtype, device=self.device)
+
+    def start(self, batch: int = 1) -> State:
+        """At rest at the path's start, principal axis along the start tangent (MODEL.md section 7)."""
+        p = self.scene.path
+        tangent = p[1] - p[0] if np.linalg.norm(p[1] - p[0]) > 1e-12 else p[3] - p[0]
+        pos = torch.tensor(p[0], dtype=self.dtype, device=self.device).expand(batch, 3)
+        d = torch.tensor(tangent, dtype=self.dtype, device=self.device).expand(batch, 3)
+        return start_state(self.model, pos, d)
+
+
+def make_water(model: AgentModel, density: float, facing_only: bool = False) -> Water:
+    return Water(density, Coefficients.from_tables(model.drag_table, model.lift_table), facing_only)
+
+
+def make_current(times, velocities, *, dtype=torch.float64, device="cpu") -> Current:
+    return Current(torch.tensor(np.asarray(times), dtype=dtype, device=device),
+                   torch.tensor(np.asarray(velocities), dtype=dtype, device=device)[None])
+
+
+def build_world(scene: SceneConfig, *, dtype: str | None = None, device: str | None = None) -> World:
+    dt = DTYPES[dtype or scene.sim.dtype]
+    dev = device or scene.sim.device
+    model = AgentModel(scene.agent, resolution=scene.sim.resolution, dtype=dt, device=dev)
+    water = make_water(model, scene.water.density, scene.water.facing_only)
+    cur = make_current(scene.water.current.times, scene.water.current.velocities, dtype=dt, device=dev)
+    sim = SimParams(scene.sim.dt, scene.sim.steps_per_cycle, scene.sim.integrator)
+    return World(scene, model, water, cur, sim)
+
+
+def trajectory_fields(world: World, traj, row: int = 0) -> dict:
+    """The per-step part of a run file for batch row ``row`` of a Trajectory (numpy)."""
+    from .runfile import agent_to_yaml
+
+    def np_(t):
+        return t[row].detach().cpu().double().numpy()
+
+    fields = {
+        "time": traj.time.detach().cpu().double().numpy(),
+        "position": np_(traj.x),
+        "orientation": np_(traj.q),
+        "momentum": np_(traj.P),
+        "angular_momentum": np_(traj.L),
+        "phi": np_(traj.phi),
+        "current": np_(traj.current),
+        "scene": world.scene.text,
+        "agent": agent_to_yaml(world.scene.agent),
+        "body_length": world.model.body_length,
+        "dt": world.sim.dt,
+        "steps_per_cycle": world.sim.steps_per_cycle,
+        "resolution": world.model.resolution,
+    }
+    if traj.forces is not None:
+        fields["forces"] = np_(traj.forces)
+    return fields
+
+
+def simulate(world: World, strokes: np.ndarray, *, record_forces: bool = False) -> dict:
+    """Simulate one agent from the path's start with ``strokes: [C, K, 2]``; run-file fields."""
+    from .rollout import rollout
+
+    s = torch.as_tensor(np.asarray(strokes), dtype=world.dtype, device=world.device)[None]
+    traj = rollout(world.model, world.water, s, world.start(1), world.current, sim=world.sim,
+                   record_forces=record_forces)
+    fields = trajectory_fields(world, traj)
+    fields["strokes"] = np.asarray(strokes, dtype=np.float64)
+    return fields
