@@ -123,16 +123,16 @@ def derivative(model: AgentModel, water: Water, geom: Geometry, y: State4, v0: t
 def make_step(model: AgentModel, water: Water, integrator: str, dt: float, compile: bool = False):
     """One integrator step as a pure function of tensors.
 
-    ``step(g0, z, zdot, v0, y) -> (y_next, g_last)``: ``g0`` the geometry at the step's start,
-    ``z, zdot: [B, M, 2K]`` the stroke coefficients at the integrator's other nodes (M of them),
-    ``v0: [B, M+1, 3]`` the current at every node. The geometry at the step's end is returned
-    so the next step starts from it. With ``compile`` the function goes through torch.compile.
+    ``step(g0, z, zdot, v0, y) -> (y_next, g_end)``: ``g0`` the geometry at the step's start,
+    ``z, zdot: [B, M, 2K]`` the stroke coefficients at the integrator's later nodes and, last,
+    at the step's end (see :func:`step_nodes`), ``v0: [B, M+1, 3]`` the current at the start
+    and those nodes. The geometry at the step's end is returned so the next step starts from
+    it. With ``compile`` the function goes through torch.compile.
     """
     integ = get_integrator(integrator)
-    n_nodes = len(integ.nodes)
 
     def step(g0: Geometry, z: torch.Tensor, zdot: torch.Tensor, v0: torch.Tensor, y: State4):
-        geoms = [g0] + [geometry(model, z[:, m], zdot[:, m]) for m in range(n_nodes - 1)]
+        geoms = [g0] + [geometry(model, z[:, m], zdot[:, m]) for m in range(z.shape[1])]
 
         def f(node: int, yy: State4) -> State4:
             return derivative(model, water, geoms[node], yy, v0[:, node])
@@ -143,6 +143,17 @@ def make_step(model: AgentModel, water: Water, integrator: str, dt: float, compi
     if compile:
         return torch.compile(step, dynamic=False)
     return step
+
+
+def step_nodes(integrator: str) -> tuple[int, list[int]]:
+    """``(D, offsets)``: node times are multiples of ``dt / D``; ``offsets`` (in those units) of
+    the integrator's nodes after the first, then the step's end if it is not a node already."""
+    nodes = get_integrator(integrator).nodes
+    D = 2 if any(0 < f < 1 for f in nodes) else 1
+    later = [round(f * D) for f in nodes[1:]]
+    if not later or later[-1] != D:
+        later.append(D)
+    return D, later
 
 
 def rollout(model: AgentModel, water: Water, strokes: torch.Tensor, start: State, current: Current,
@@ -158,11 +169,9 @@ def rollout(model: AgentModel, water: Water, strokes: torch.Tensor, start: State
     if K != model.n_groups:
         raise ValueError(f"strokes have {K} groups, the agent has {model.n_groups}")
     strokes = strokes.to(model.dtype)
-    integ = get_integrator(sim.integrator)
     step = step_fn or make_step(model, water, sim.integrator, sim.dt)
     N, dt = sim.steps_per_cycle, sim.dt
-    D = 2 if any(0 < f < 1 for f in integ.nodes) else 1
-    later = [round(f * D) for f in integ.nodes[1:]]  # node offsets after the first, in 1/D steps
+    D, later = step_nodes(sim.integrator)
     opts = dict(dtype=model.dtype, device=model.device)
     node_times = torch.arange(N * D + 1, **opts) / (N * D)  # cycle times of every node
     T = C * N + 1

@@ -1,0 +1,36 @@
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from torchagent.config import load_scene
+from torchagent.scene import build_world
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENES = ROOT / "scenes"
+
+
+@pytest.fixture(scope="session")
+def straight_scene():
+    return load_scene(SCENES / "straight.yaml")
+
+
+@pytest.fixture(scope="session")
+def world64(straight_scene):
+    return build_world(straight_scene, dtype="float64")
+
+
+def strokes_const(batch: int, cycles: int, K: int, a: float, b: float, dtype=torch.float64) -> torch.Tensor:
+    s = torch.empty(batch, cycles, K, 2, dtype=dtype)
+    s[..., 0] = a
+    s[..., 1] = b
+    return s
+
+
+def random_strokes(gen: torch.Generator, batch: int, cycles: int, K: int, dtype=torch.float64) -> torch.Tensor:
+    a = (torch.rand(batch, cycles, K, generator=gen, dtype=dtype) * 2 - 1) * (np.pi / 6)
+    b = 0.2 + 0.6 * torch.rand(batch, cycles, K, generator=gen, dtype=dtype)
+    return torch.stack([a, b], -1)

@@ -1,0 +1,155 @@
+"""The simulate command, scene validation and run files, through the CLI as a user runs them."""
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from torchagent.cli import main
+from torchagent.config import ConfigError, load_scene
+from torchagent.runfile import load_run, save_run
+
+from .conftest import ROOT, SCENES
+
+STROKES = SCENES / "strokes" / "symmetric.yaml"
+
+
+def _run(args, capsys):
+    code = main([str(a) for a in args])
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_simulate_writes_a_documented_run_file(tmp_path, capsys):
+    out = tmp_path / "run.npz"
+    code, stdout, _ = _run(["simulate", SCENES / "straight.yaml", "--strokes", STROKES, "-o", out, "--forces"], capsys)
+    assert code == 0 and "body lengths" in stdout
+    with np.load(out, allow_pickle=False) as data:
+        T = 3 * 60 + 1
+        assert data["time"].shape == (T,)
+        assert data["position"].shape == (T, 3)
+        assert data["orientation"].shape == (T, 4)
+        assert data["strokes"].shape == (3, 8, 2)
+        assert data["current"].shape == (T, 3)
+        assert data["forces"].shape == (T, 128, 3)
+        assert yaml.safe_load(str(data["scene"]))["path"]["control_points"][3] == [3, 0, 0]
+        np.testing.assert_allclose(np.linalg.norm(data["orientation"], axis=1), 1.0, atol=1e-6)
+        assert data["position"][-1, 0] > 0.3  # the symmetric stroke swims forward along +x
+    run = load_run(out)
+    assert run.agent_config().patches.shape == (8, 4, 4, 3)
+
+
+def test_set_overrides_a_scene_value(tmp_path, capsys):
+    out = tmp_path / "run.npz"
+    code, _, _ = _run(["simulate", SCENES / "straight.yaml", "--strokes", STROKES, "-o", out,
+                       "--set", "water.current=[0, 0.2, 0]"], capsys)
+    assert code == 0
+    run = load_run(out)
+    np.testing.assert_allclose(run["current"][-1], [0, 0.2, 0])
+    assert run["position"][-1, 1] > 0.1
+
+
+def _scene_with(tmp_path, **changes):
+    data = yaml.safe_load((SCENES / "straight.yaml").read_text())
+    data["agent"] = str(SCENES / "agents" / "jellyfish.yaml")
+    for dotted, value in changes.items():
+        node = data
+        parts = dotted.split("__")
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+        node[parts[-1]] = value
+    path = tmp_path / "scene.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+@pytest.mark.parametrize("changes,message", [
+    ({"water__density": -5}, "water.density: must be > 0"),
+    ({"water__densty": 5}, "water.densty: unknown key"),
+    ({"sim__dt": "fast"}, "sim.dt: must be a number"),
+    ({"sim__dt": float("nan")}, "sim.dt: must be finite"),
+    ({"sim__steps_per_cycle": 1.5}, "sim.steps_per_cycle: must be an integer"),
+    ({"sim__integrator": "leapfrog"}, "sim.integrator: must be one of euler, heun, rk4"),
+    ({"path__control_points": [[0, 0, 0], [1, 0, 0]]}, "path.control_points: must be a 4x3 list"),
+    ({"water__current": [0, float("inf"), 0]}, "water.current: must hold finite numbers"),
+    ({"agent": "missing.yaml"}, "agent: agent file"),
+    ({"water__current": [{"t": 0, "velocity": [0, 0, 0]}, {"t": 0, "velocity": [1, 0, 0]}]}, "schedule times must increase"),
+])
+def test_bad_scenes_fail_with_one_clear_line(tmp_path, capsys, changes, message):
+    scene = _scene_with(tmp_path, **changes)
+    code, _, err = _run(["simulate", scene, "--strokes", STROKES, "-o", tmp_path / "r.npz"], capsys)
+    assert code == 2
+    assert message in err and str(scene) in err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert not (tmp_path / "r.npz").exists()
+
+
+def test_bad_agent_file_names_file_and_key(tmp_path, capsys):
+    agent = yaml.safe_load((SCENES / "agents" / "jellyfish.yaml").read_text())
+    agent["groups"][2]["points"][0] = [9, 0, 0]
+    apath = tmp_path / "agent.yaml"
+    apath.write_text(yaml.safe_dump(agent))
+    scene = _scene_with(tmp_path, agent=str(apath))
+    code, _, err = _run(["simulate", scene, "--strokes", STROKES, "-o", tmp_path / "r.npz"], capsys)
+    assert code == 2 and f"{apath}: groups[2].points: [9, 0, 0] is out of range" in err
+
+
+def test_bad_strokes_and_yaml(tmp_path, capsys):
+    bad = tmp_path / "s.yaml"
+    bad.write_text("strokes: [[[0.1, 1.5]]]\n")
+    code, _, err = _run(["simulate", SCENES / "straight.yaml", "--strokes", bad, "-o", tmp_path / "r.npz"], capsys)
+    assert code == 2 and "strokes: must be a Nx8x2 list" in err
+    bad.write_text("strokes: [" + ",".join(["[" + ",".join(["[0.1, 1.5]"] * 8) + "]"]) + "]\n")
+    code, _, err = _run(["simulate", SCENES / "straight.yaml", "--strokes", bad, "-o", tmp_path / "r.npz"], capsys)
+    assert code == 2 and "b must lie in (0, 1)" in err
+    bad.write_text("strokes: [[[0.1, 0.5]]\n  - oops: {\n")
+    code, _, err = _run(["simulate", SCENES / "straight.yaml", "--strokes", bad, "-o", tmp_path / "r.npz"], capsys)
+    assert code == 2 and "not valid YAML" in err
+
+
+def test_bad_override(tmp_path, capsys):
+    code, _, err = _run(["simulate", SCENES / "straight.yaml", "--strokes", STROKES, "-o", tmp_path / "r.npz",
+                         "--set", "sim.dt"], capsys)
+    assert code == 2 and "key=value" in err
+    code, _, err = _run(["simulate", SCENES / "straight.yaml", "--strokes", STROKES, "-o", tmp_path / "r.npz",
+                         "--set", "seed.x=1"], capsys)
+    assert code == 2 and "seed: is not a section" in err
+
+
+def test_unavailable_device_is_a_clear_error(tmp_path, capsys):
+    import torch
+    if torch.cuda.is_available():
+        pytest.skip("CUDA is available here")
+    code, _, err = _run(["simulate", SCENES / "straight.yaml", "--strokes", STROKES, "-o", tmp_path / "r.npz",
+                         "--device", "cuda"], capsys)
+    assert code == 2 and "CUDA is not available" in err
+
+
+def test_corrupt_run_files_are_rejected(tmp_path):
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a zip")
+    with pytest.raises(ConfigError, match="not a readable .npz"):
+        load_run(bad)
+    save_run(tmp_path / "short.npz", {"time": np.zeros(3)})
+    with pytest.raises(ConfigError, match="position: missing"):
+        load_run(tmp_path / "short.npz")
+
+
+def test_every_command_has_help():
+    from torchagent.cli import build_parser
+    ap = build_parser()
+    sub = next(a for a in ap._actions if a.__class__.__name__ == "_SubParsersAction")
+    assert "simulate" in sub.choices
+    for name in sub.choices:
+        r = subprocess.run([sys.executable, "-m", "torchagent.cli", name, "--help"], capture_output=True, text=True,
+                           cwd=ROOT)
+        assert r.returncode == 0 and "usage: torchagent" in r.stdout, name
+
+
+def test_shipped_scenes_load():
+    for path in SCENES.glob("*.yaml"):
+        load_scene(path)

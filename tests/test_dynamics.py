@@ -1,0 +1,293 @@
+"""Physics that must hold: rest, currents, invariances, symmetry, convergence, dissipation."""
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from torchagent import quaternion as quat
+from torchagent.agent import AgentModel
+from torchagent.rollout import Current, SimParams, State, rollout, start_state
+from torchagent.scene import make_water
+from torchagent.water import element_forces
+
+from .conftest import random_strokes, strokes_const
+
+F64 = torch.float64
+
+
+def _start(model, batch=1, direction=(1.0, 0.0, 0.0)):
+    pos = torch.zeros(batch, 3, dtype=F64)
+    d = torch.tensor(direction, dtype=F64).expand(batch, 3)
+    return start_state(model, pos, d)
+
+
+def _still(batch=1):
+    return Current.constant(torch.zeros(batch, 3, dtype=F64))
+
+
+def _sim(**kw):
+    return replace(SimParams(), **kw)
+
+
+def test_rest_stays_exactly_at_rest(world64):
+    m, w = world64.model, world64.water
+    tr = rollout(m, w, strokes_const(1, 2, 8, 0.0, 0.5), _start(m), _still())
+    assert torch.count_nonzero(tr.x) == 0 and torch.count_nonzero(tr.P) == 0 and torch.count_nonzero(tr.L) == 0
+    assert (tr.q - tr.q[:, :1]).abs().max() < 1e-15  # only renormalisation rounding
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_rigid_agent_is_carried_by_a_current_without_overshoot(world64, sign):
+    """Current along the symmetry axis (apex first or rim first): no torque, no lift sideways."""
+    m, w = world64.model, world64.water
+    u = 0.3 * sign * torch.tensor([1.0, 0.0, 0.0], dtype=F64)
+    tr = rollout(m, w, strokes_const(1, 4, 8, 0.0, 0.5), _start(m), Current.constant(u))
+    v = tr.P[0] / m.mass
+    along = v @ u / u.norm()
+    assert along[-1] > 0.5 * u.norm()  # it really is carried
+    assert torch.all(along <= u.norm() + 1e-12)  # never faster than the water
+    assert torch.all(along[1:] >= along[:-1] - 1e-12)  # accelerates monotonically
+    np.testing.assert_allclose(v[:, 1:].numpy(), 0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("direction", [(0.0, 0.0, 1.0), (0.6, 0.0, 0.8), (0.3, -0.5, 0.2)])
+def test_rigid_agent_loses_energy_relative_to_the_water(world64, direction):
+    """In any current, a rigid body's kinetic energy relative to the water only falls: drag
+    dissipates, lift is perpendicular to the flow at every element and does no work."""
+    m, w = world64.model, world64.water
+    u = 0.3 * torch.tensor(direction, dtype=F64) / torch.tensor(direction).norm()
+    tr = rollout(m, w, strokes_const(1, 3, 8, 0.0, 0.5), _start(m), Current.constant(u))
+    R = quat.to_matrix(tr.q[0])
+    Lb = (R.transpose(1, 2) @ tr.L[0][..., None])[..., 0]
+    rel = tr.P[0] / m.mass - u
+    ke = 0.5 * m.mass * (rel ** 2).sum(-1) + 0.5 * (Lb * (Lb @ m.inertia_inv)).sum(-1)
+    assert torch.all(ke[1:] <= ke[:-1] + 1e-12)
+    assert ke[-1] < 0.2 * ke[0]
+
+
+def test_galilean_invariance(world64):
+    m, w = world64.model, world64.water
+    gen = torch.Generator().manual_seed(1)
+    s = random_strokes(gen, 1, 2, 8)
+    u = torch.tensor([[0.2, -0.1, 0.15]], dtype=F64)
+    rest = rollout(m, w, s, _start(m), _still())
+    st = _start(m)
+    moving = rollout(m, w, s, State(st.x, st.q, m.mass * u, st.L), Current.constant(u))
+    shifted = moving.x - moving.time[None, :, None] * u[:, None]
+    np.testing.assert_allclose(shifted.numpy(), rest.x.numpy(), atol=1e-10)
+    np.testing.assert_allclose(moving.q.numpy(), rest.q.numpy(), atol=1e-10)
+
+
+def test_rotating_the_scene_rotates_the_result(world64):
+    m, w = world64.model, world64.water
+    gen = torch.Generator().manual_seed(2)
+    s = random_strokes(gen, 1, 2, 8)
+    cur = torch.tensor([[0.05, 0.1, -0.02]], dtype=F64)
+    base = rollout(m, w, s, _start(m), Current.constant(cur))
+    rq = quat.normalize(torch.tensor([[0.3, -0.5, 0.7, 0.2]], dtype=F64))
+    st = _start(m)
+    rot = rollout(m, w, s, State(st.x, quat.multiply(rq, st.q), st.P, st.L),
+                  Current.constant(quat.rotate(rq, cur)))
+    R = quat.to_matrix(rq)[0]
+    np.testing.assert_allclose(rot.x[0].numpy(), (base.x[0] @ R.T).numpy(), atol=1e-10)
+    expect_q = quat.multiply(rq.expand(base.q.shape[1], 4), base.q[0])
+    assert torch.allclose(rot.q[0], expect_q, atol=1e-10) or torch.allclose(rot.q[0], -expect_q, atol=1e-10)
+
+
+def _mirror_permutation(model, M):
+    """Group index of each group's mirror image under the reflection M (axes as pseudovectors)."""
+    ctrl = model.ctrl_rest.numpy()
+    axes = model.group_axes.numpy()
+    g = model.group_of_point.numpy()
+    perm = []
+    for k in range(model.n_groups):
+        img = ctrl[g == k] @ M.T
+        for j in range(model.n_groups):
+            pts = ctrl[g == j]
+            if len(pts) == len(img) and all(np.min(np.abs(pts - p).sum(1)) < 1e-9 for p in img):
+                assert np.allclose(-(M @ axes[k]), axes[j]), "a mirrored group must swing the mirrored way"
+                perm.append(j)
+                break
+        else:
+            raise AssertionError(f"group {k} has no mirror image")
+    return perm
+
+
+def test_mirrored_strokes_mirror_the_result(world64):
+    m, w = world64.model, world64.water
+    M = np.diag([1.0, -1.0, 1.0])  # the agent's xz plane is a symmetry plane
+    perm = _mirror_permutation(m, M)
+    assert perm != list(range(8))
+    gen = torch.Generator().manual_seed(4)
+    s = random_strokes(gen, 1, 2, 8)
+    s_m = torch.empty_like(s)
+    s_m[:, :, perm] = s
+    ident = torch.tensor([[1.0, 0, 0, 0]], dtype=F64)
+    zero = torch.zeros(1, 3, dtype=F64)
+    st = State(zero, ident, zero, zero)
+    a = rollout(m, w, s, st, _still())
+    b = rollout(m, w, s_m, st, _still())
+    Mt = torch.tensor(M)
+    np.testing.assert_allclose(b.x[0].numpy(), (a.x[0] @ Mt).numpy(), atol=1e-10)
+    Ra, Rb = quat.to_matrix(a.q[0]), quat.to_matrix(b.q[0])
+    np.testing.assert_allclose(Rb.numpy(), (Mt @ Ra @ Mt).numpy(), atol=1e-10)
+    assert a.x[0, -1, 1].abs() > 1e-3  # the asymmetric stroke really moves sideways
+
+
+def test_symmetric_stroke_moves_along_the_axis_without_turning(world64):
+    m, w = world64.model, world64.water
+    d = torch.tensor([0.0, 0.6, 0.8], dtype=F64)
+    tr = rollout(m, w, strokes_const(1, 2, 8, math.pi / 6, 0.28), _start(m, direction=d.tolist()), _still())
+    axis = quat.rotate(tr.q[0], m.axis.expand(tr.q.shape[1], 3))
+    np.testing.assert_allclose(axis.numpy(), d.expand_as(axis).numpy(), atol=1e-10)
+    disp = tr.x[0, -1]
+    assert disp @ d > 0.1  # apex first
+    assert torch.linalg.cross(disp, d).norm() < 1e-10
+
+
+def test_fast_contraction_slow_recovery_moves_apex_first(world64):
+    m, w = world64.model, world64.water
+    B = 3
+    s = torch.stack([strokes_const(1, 2, 8, math.pi / 6, b)[0] for b in (0.2, 0.5, 0.8)])
+    tr = rollout(m, w, s, _start(m, B), _still(B))
+    fwd = tr.x[:, -1, 0]
+    assert fwd[0] > 0.05
+    assert fwd[0] > fwd[1] > fwd[2]  # the impulse scales like amplitude^2 / duration
+
+
+@pytest.mark.parametrize("name,order,smooth", [("euler", 1, False), ("heun", 2, False), ("heun", 2, True),
+                                               ("rk4", 4, True)])
+def test_integrator_order(world64, name, order, smooth):
+    """Halving dt divides the error by 2^order. The default coefficient tables are piecewise
+    linear in theta, so the force has kinks and caps the observed order at 2: rk4 is checked
+    with smooth curves (constant c_d, no lift)."""
+    m, w = world64.model, world64.water
+    if smooth:
+        cfg = replace(m.config, drag=np.array([[0.0, 1.0], [90.0, 1.0]]), lift=np.array([[0.0, 0.0], [90.0, 0.0]]))
+        m = AgentModel(cfg, dtype=F64)
+        w = make_water(m, 1020.0)
+    gen = torch.Generator().manual_seed(5)
+    s = random_strokes(gen, 1, 1, 8)
+    s[..., 1] = 0.5  # b = 1/2 makes eq. (2) smooth; other b put a kink in phi'' at t = b
+    st = _start(m)
+    st = State(st.x, st.q, torch.tensor([[20.0, 5.0, -3.0]], dtype=F64), torch.tensor([[2.0, -1.0, 3.0]], dtype=F64))
+    duration = 2.0
+
+    def final(n, integ):
+        tr = rollout(m, w, s, st, Current.constant(torch.tensor([0.1, 0.0, 0.05], dtype=F64)),
+                     sim=_sim(dt=duration / n, steps_per_cycle=n, integrator=integ))
+        return torch.cat([tr.x[0, -1], tr.q[0, -1]])
+
+    ref = final(960, "rk4")
+    errs = [float((final(n, name) - ref).norm()) for n in (60, 120, 240)]
+    rates = [math.log2(errs[i] / errs[i + 1]) for i in range(2)]
+    assert min(rates) > order - 0.35, (errs, rates)
+
+
+def test_mesh_refinement_converges(straight_scene):
+    out = []
+    for res in (4, 8, 16, 32):
+        m = AgentModel(straight_scene.agent, resolution=res, dtype=F64)
+        w = make_water(m, 1020.0)
+        tr = rollout(m, w, strokes_const(1, 1, 8, math.pi / 6, 0.3), _start(m), _still())
+        out.append(float(tr.x[0, -1, 0]))
+    d = [abs(out[i + 1] - out[i]) for i in range(3)]
+    assert d[0] > d[1] > d[2] and d[2] < 0.05 * abs(out[-1])
+
+
+def test_coasting_rigid_agent_loses_energy_every_step(world64):
+    m, w = world64.model, world64.water
+    st = _start(m)
+    st = State(st.x, st.q, torch.tensor([[30.0, -10.0, 5.0]], dtype=F64), torch.tensor([[3.0, 1.0, -2.0]], dtype=F64))
+    tr = rollout(m, w, strokes_const(1, 2, 8, 0.0, 0.5), st, _still())
+    R = quat.to_matrix(tr.q[0])
+    Lb = (R.transpose(1, 2) @ tr.L[0][..., None])[..., 0]
+    ke = (tr.P[0] ** 2).sum(-1) / (2 * m.mass) + 0.5 * (Lb * (Lb @ m.inertia_inv)).sum(-1)
+    assert torch.all(ke[1:] < ke[:-1])
+    assert ke[-1] < 0.5 * ke[0]
+
+
+def test_quaternions_stay_unit(world64):
+    m, w = world64.model, world64.water
+    gen = torch.Generator().manual_seed(6)
+    tr = rollout(m, w, random_strokes(gen, 3, 2, 8), _start(m, 3), _still(3))
+    np.testing.assert_allclose(tr.q.norm(dim=-1).numpy(), 1.0, atol=1e-12)
+
+
+def test_batch_equals_one_by_one(world64):
+    m, w = world64.model, world64.water
+    gen = torch.Generator().manual_seed(7)
+    B = 4
+    s = random_strokes(gen, B, 2, 8)
+    st = _start(m, B)
+    st = State(torch.randn(B, 3, generator=gen, dtype=F64), quat.normalize(torch.randn(B, 4, generator=gen, dtype=F64)),
+               5 * torch.randn(B, 3, generator=gen, dtype=F64), torch.randn(B, 3, generator=gen, dtype=F64))
+    cur = Current(torch.tensor([0.0, 2.0, 3.0], dtype=F64), 0.2 * torch.randn(B, 3, 3, generator=gen, dtype=F64))
+    batch = rollout(m, w, s, st, cur)
+    for i in range(B):
+        one = rollout(m, w, s[i:i + 1], st[i:i + 1], Current(cur.times, cur.velocities[i:i + 1]))
+        np.testing.assert_allclose(batch.x[i].numpy(), one.x[0].numpy(), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(batch.q[i].numpy(), one.q[0].numpy(), rtol=1e-12, atol=1e-12)
+
+
+def test_float32_follows_float64(straight_scene):
+    m64 = AgentModel(straight_scene.agent, dtype=F64)
+    m32 = m64.to(dtype=torch.float32)
+    gen = torch.Generator().manual_seed(8)
+    s = random_strokes(gen, 2, 1, 8)
+    a = rollout(m64, make_water(m64, 1020.0), s, _start(m64, 2), _still(2))
+    st = _start(m32, 2)
+    b = rollout(m32, make_water(m32, 1020.0), s.float(), st, Current.constant(torch.zeros(2, 3)))
+    np.testing.assert_allclose(b.x.double().numpy(), a.x.numpy(), atol=1e-4)
+
+
+def test_time_varying_current_is_interpolated():
+    cur = Current(torch.tensor([0.0, 2.0], dtype=F64), torch.tensor([[[0.0, 0, 0], [1.0, 0, 0]]], dtype=F64))
+    v = cur.at(torch.tensor([-1.0, 0.0, 0.5, 2.0, 5.0], dtype=F64))[0, :, 0]
+    np.testing.assert_allclose(v.numpy(), [0.0, 0.0, 0.25, 1.0, 1.0])
+
+
+# ---------------------------------------------------------------- the force law itself
+
+
+def _one_plate(u, n=(0.0, 0.0, 1.0), s=1.0):
+    """A single element at the centre of mass with normal n and area s, in a flow u (body frame)."""
+    from torchagent.water import Coefficients, Water
+    from torchagent.config import DEFAULT_DRAG, DEFAULT_LIFT
+    rad = lambda t: torch.tensor([[math.radians(a), c] for a, c in t], dtype=F64)
+    water = Water(1000.0, Coefficients.from_tables(rad(DEFAULT_DRAG), rad(DEFAULT_LIFT)))
+    z = torch.zeros(1, 3, 1, dtype=F64)
+    areas = (s * torch.tensor(n, dtype=F64))[None, :, None]
+    area = torch.tensor([[s]], dtype=F64)
+    f = element_forces(water, torch.tensor([u], dtype=F64), torch.zeros(1, 3, dtype=F64), z, areas, area, z)
+    return f[0, :, 0]
+
+
+def test_face_on_drag_is_the_table_value():
+    f = _one_plate([0.0, 0.0, -2.0])  # water hits the outer face head on
+    np.testing.assert_allclose(f.numpy(), [0.0, 0.0, -0.5 * 2.05 * 1000 * 1.0 * 4.0], rtol=1e-12)
+
+
+def test_lift_has_the_right_sign_from_either_side():
+    ang = math.radians(10)
+    for side in (+1.0, -1.0):  # flow along x tilted toward or away from the normal
+        u = [math.cos(ang), 0.0, side * math.sin(ang)]
+        f = _one_plate(u)
+        # the water pushes the plate the way it is deflected: along the flow's normal part
+        assert f[2] * side > 0
+        assert f @ torch.tensor(u, dtype=F64) > 0  # drag along the flow
+    up, down = _one_plate([math.cos(ang), 0, math.sin(ang)]), _one_plate([math.cos(ang), 0, -math.sin(ang)])
+    np.testing.assert_allclose(up.numpy(), down.numpy() * np.array([1, 1, -1]), atol=1e-12)
+
+
+def test_degenerate_elements_give_zero_force_not_nan():
+    assert torch.count_nonzero(_one_plate([0.0, 0.0, 0.0])) == 0  # no flow
+    assert torch.count_nonzero(_one_plate([1.0, 2.0, 3.0], s=0.0)) == 0  # zero area
+    f = _one_plate([0.0, 0.0, 1e-20])  # face-on, tiny
+    assert torch.isfinite(f).all()
+    edge_on = _one_plate([1.0, 0.0, 0.0])  # edge-on: drag only, c_d(0) = 0.05
+    np.testing.assert_allclose(edge_on.numpy(), [0.5 * 0.05 * 1000, 0.0, 0.0], atol=1e-12)
