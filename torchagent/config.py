@@ -24,6 +24,10 @@ class ConfigError(ValueError):
         super().__init__(where + problem)
 
 
+class MissingExtra(RuntimeError):
+    """An optional part is missing: the ``viz`` extra is not installed, or no off-screen GL works."""
+
+
 # --------------------------------------------------------------------------- dataclasses
 
 
@@ -102,6 +106,7 @@ class PlannerConfig:
     weights: tuple[float, float, float, float] = (0.3, 0.3, 0.1, 0.3)
     max_cycles: int = 40
     end_distance: float = 0.5  # body lengths from the path's end that count as reached
+    return_band: float = 0.1  # body lengths: inside it the return-to-path direction fades to 0
 
 
 @dataclass(frozen=True)
@@ -404,6 +409,7 @@ def parse_scene(data: dict, source: str, base_dir: Path | str = ".") -> SceneCon
         weights=tuple(float(w) for w in weights),
         max_cycles=pl.integer("max_cycles", 40, lo=1, hi=100000),
         end_distance=pl.number("end_distance", 0.5, lo=0.0, lo_open=True),
+        return_band=pl.number("return_band", 0.1, lo=0.0),
     )
     pl.finish()
 

@@ -141,8 +141,32 @@ def make_step(model: AgentModel, water: Water, integrator: str, dt: float, compi
         return (x, quat.normalize(q), P, L), geoms[-1]
 
     if compile:
-        return torch.compile(step, dynamic=False)
+        return _compiled_or_eager(step)
     return step
+
+
+def _compiled_or_eager(step):
+    """torch.compile'd ``step``; if compiling fails (no C compiler, an unsupported device), warn
+    once and go on with the eager function: same physics, slower."""
+    import warnings
+
+    # one specialised graph per (batch, dtype, device, integrator): allow many of them
+    torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 64)
+    torch._dynamo.config.cache_size_limit = max(torch._dynamo.config.cache_size_limit, 64)
+    compiled = torch.compile(step, dynamic=False)
+    failed = []
+
+    def run(*args):
+        if not failed:
+            try:
+                return compiled(*args)
+            except Exception as err:  # noqa: BLE001 - any compiler failure falls back to eager
+                failed.append(err)
+                warnings.warn(f"torch.compile failed ({type(err).__name__}: {str(err)[:200]}); "
+                              "continuing with the eager step", RuntimeWarning)
+        return step(*args)
+
+    return run
 
 
 def step_nodes(integrator: str) -> tuple[int, list[int]]:
@@ -156,15 +180,37 @@ def step_nodes(integrator: str) -> tuple[int, list[int]]:
     return D, later
 
 
+CHUNK = 2048  # agents stepped together; larger batches run chunk by chunk (cache locality)
+
+
 def rollout(model: AgentModel, water: Water, strokes: torch.Tensor, start: State, current: Current,
             *, sim: SimParams = SimParams(), record_forces: bool = False, t0: float = 0.0,
-            step_fn=None) -> Trajectory:
+            step_fn=None, chunk: int = CHUNK, record: bool = True) -> Trajectory:
     """Simulate ``strokes: [B, C, K, 2]`` (a, b per actuated group per cycle) from ``start``.
 
     ``current`` gives every agent's water velocity over time (world frame); ``t0`` is the time
     of the first step, so a planner can continue a schedule. One fixed step ``sim.dt`` for the
     whole batch. ``step_fn`` (from :func:`make_step`) lets callers reuse a compiled step.
+    Batches larger than ``chunk`` on the CPU are simulated ``chunk`` agents at a time.
+    With ``record=False`` only the start and the final sample are kept (T = 2), as an
+    optimiser needs.
     """
+    B = strokes.shape[0]
+    if B > chunk and model.device.type == "cpu":
+        parts = []
+        for i in range(0, B, chunk):
+            sl = slice(i, i + chunk)
+            cur = current if current.velocities.shape[0] == 1 else Current(current.times, current.velocities[sl])
+            parts.append(rollout(model, water, strokes[sl], start[sl], cur, sim=sim, record_forces=record_forces,
+                                 t0=t0, step_fn=step_fn, chunk=chunk, record=record))
+        return Trajectory(parts[0].time, *(torch.cat([getattr(p, k) for p in parts], 0)
+                                           for k in ("x", "q", "P", "L", "phi", "current")),
+                          forces=torch.cat([p.forces for p in parts], 0) if record_forces else None)
+    return _rollout(model, water, strokes, start, current, sim=sim, record_forces=record_forces, t0=t0,
+                    step_fn=step_fn, record=record)
+
+
+def _rollout(model, water, strokes, start, current, *, sim, record_forces, t0, step_fn, record) -> Trajectory:
     B, C, K, _ = strokes.shape
     if K != model.n_groups:
         raise ValueError(f"strokes have {K} groups, the agent has {model.n_groups}")
@@ -192,11 +238,15 @@ def rollout(model: AgentModel, water: Water, strokes: torch.Tensor, start: State
             if record_forces:
                 forces.append(derivative(model, water, g, y, v0[:, 0], True)[1])
             y, g = step(g, z[:, nodes], zdot[:, nodes], v0, y)
-            xs.append(y[0]), qs.append(y[1]), Ps.append(y[2]), Ls.append(y[3])
+            if record or (c == C - 1 and n == N - 1):
+                xs.append(y[0]), qs.append(y[1]), Ps.append(y[2]), Ls.append(y[3])
     if record_forces:
         forces.append(derivative(model, water, g, y, v0_all[:, -1], True)[1])
     time = t0 + torch.arange(T, **opts) * dt
+    phi_all, cur_all = torch.cat(phis, 1), v0_all[:, ::D]
+    if not record:
+        time, phi_all, cur_all = time[[0, -1]], phi_all[:, [0, -1]], cur_all[:, [0, -1]]
     return Trajectory(
         time=time, x=torch.stack(xs, 1), q=torch.stack(qs, 1), P=torch.stack(Ps, 1), L=torch.stack(Ls, 1),
-        phi=torch.cat(phis, 1), current=v0_all[:, ::D],
+        phi=phi_all, current=cur_all,
         forces=torch.stack(forces, 1).transpose(2, 3) if record_forces else None)

@@ -1,0 +1,203 @@
+"""GA operators, MGG, CMA-ES, the penalty and the path's closest point."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from controllers.base import minimize
+from controllers.cmaes import CMAES
+from controllers.ga import MGG, blx_alpha, uniform_mutation
+from controllers.penalty import cycle_penalty
+from torchagent.path import CubicPath
+
+F64 = torch.float64
+
+
+def test_blx_children_lie_in_the_widened_box_and_fill_it():
+    g = torch.Generator().manual_seed(0)
+    pa = torch.tensor([0.0, 1.0, -2.0], dtype=F64)
+    pb = torch.tensor([1.0, 1.0, 2.0], dtype=F64)
+    alpha = 0.1
+    kids = blx_alpha(pa, pb, alpha, torch.rand(20000, 3, generator=g, dtype=F64))
+    lo = torch.minimum(pa, pb) - alpha * (pa - pb).abs()
+    hi = torch.maximum(pa, pb) + alpha * (pa - pb).abs()
+    assert torch.all(kids >= lo - 1e-12) and torch.all(kids <= hi + 1e-12)
+    width = hi - lo
+    wide = width > 0
+    # fills it: reaches within 1% of both ends, and is uniform (mean at the centre)
+    assert torch.all((kids.min(0).values - lo)[wide] < 0.01 * width[wide])
+    assert torch.all((hi - kids.max(0).values)[wide] < 0.01 * width[wide])
+    np.testing.assert_allclose(kids.mean(0)[wide].numpy(), ((lo + hi) / 2)[wide].numpy(), atol=0.02 * width.max().item())
+    assert torch.all(kids[:, 1] == 1.0)  # equal parents: no spread on that gene
+
+
+def test_uniform_mutation_keeps_genes_in_range_at_the_rate():
+    g = torch.Generator().manual_seed(1)
+    low = torch.tensor([-0.5, 0.2], dtype=F64)
+    high = torch.tensor([0.5, 0.8], dtype=F64)
+    x = torch.full((50000, 2), 0.3, dtype=F64)
+    y = uniform_mutation(x, 0.05, low, high, g)
+    assert torch.all(y >= low) and torch.all(y <= high)
+    changed = (y != x).double().mean().item()
+    assert changed == pytest.approx(0.05, abs=0.005)
+
+
+def _sphere(x, centre):
+    return ((x - centre) ** 2).sum(-1)
+
+
+def _bounds(G):
+    return -torch.ones(G, dtype=F64), torch.ones(G, dtype=F64)
+
+
+def test_mgg_keeps_size_and_never_loses_the_best():
+    low, high = _bounds(6)
+    g = torch.Generator().manual_seed(2)
+    opt = MGG(low, high, 3, generator=g, population=20, children=10, generations=60, families=4)
+    centre = torch.tensor([0.3, -0.2, 0.5, 0.1, -0.6, 0.0], dtype=F64)
+    best_seen = []
+    while not opt.done:
+        x = opt.ask()
+        opt.tell(x, _sphere(x, centre))
+        pop, pen = opt.population
+        assert pop.shape == (3, 20, 6) and pen.shape == (3, 20)
+        assert torch.all(pop >= low) and torch.all(pop <= high)
+        torch.testing.assert_close(pen.min(1).values, opt.best_penalty)  # the best is always in the population
+        torch.testing.assert_close(_sphere(pop, centre), pen)  # penalties belong to their genes
+        best_seen.append(opt.best_penalty.clone())
+    hist = torch.stack(best_seen)
+    assert torch.all(hist[1:] <= hist[:-1])
+
+
+def test_mgg_step_changes_exactly_two_individuals_per_family():
+    low, high = _bounds(4)
+    g = torch.Generator().manual_seed(3)
+    opt = MGG(low, high, 1, generator=g, population=10, children=6, generations=5, families=1)
+    x = opt.ask()
+    opt.tell(x, _sphere(x, 0.0))
+    before = opt.population[0].clone()
+    x = opt.ask()
+    opt.tell(x, _sphere(x, 0.0))
+    changed = (opt.population[0] != before).any(-1).sum()
+    assert changed <= 2
+
+
+@pytest.mark.parametrize("cls", [MGG, CMAES])
+def test_optimisers_find_the_minimum_of_a_sphere(cls):
+    low, high = _bounds(6)
+    g = torch.Generator().manual_seed(4)
+    centre = torch.tensor([0.3, -0.2, 0.5, 0.1, -0.6, 0.0], dtype=F64)
+    opt = cls(low, high, 2, generator=g, population=50, children=40, generations=500, families=5)
+    minimize(opt, lambda x: _sphere(x, centre))
+    assert torch.all(opt.best_penalty < 1e-3), opt.best_penalty
+    assert torch.allclose(opt.best_x, centre.expand(2, 6), atol=0.05)
+
+
+@pytest.mark.parametrize("cls", [MGG, CMAES])
+def test_non_finite_penalties_never_enter_the_population(cls):
+    low, high = _bounds(3)
+    g = torch.Generator().manual_seed(5)
+    opt = cls(low, high, 1, generator=g, population=12, children=8, generations=40, families=2)
+
+    def evaluate(x):
+        e = _sphere(x, 0.2)
+        return torch.where(x[..., 0] > 0.3, torch.full_like(e, float("nan")), e)  # "diverged" there
+
+    minimize(opt, evaluate)
+    assert torch.isfinite(opt.best_penalty).all() and opt.best_x[0, 0] <= 0.3
+    if cls is MGG:
+        pop, pen = opt.population
+        assert torch.isfinite(pen).all() and torch.all(pop[..., 0] <= 0.3)
+
+
+def test_a_seed_repeats_a_search_bit_for_bit():
+    low, high = _bounds(5)
+
+    def run(seed):
+        opt = MGG(low, high, 2, generator=torch.Generator().manual_seed(seed), population=16, children=8,
+                  generations=30, families=3)
+        minimize(opt, lambda x: torch.sin(3 * x).sum(-1) + (x ** 2).sum(-1))
+        return opt.population
+
+    a, b, c = run(7), run(7), run(8)
+    assert torch.equal(a[0], b[0]) and torch.equal(a[1], b[1])
+    assert not torch.equal(a[0], c[0])
+
+
+# ---------------------------------------------------------------- penalty
+
+
+def _t(*v):
+    return torch.tensor([v], dtype=F64)
+
+
+def test_penalty_terms_on_a_straight_path():
+    x0, p0, tan = _t(0, 0, 0), _t(0, 0, 0), _t(1, 0, 0)
+    fwd, terms = cycle_penalty(x0, _t(0.5, 0, 0), _t(1, 0, 0), p0, tan, _t(0.5, 0, 0), tan)
+    np.testing.assert_allclose(terms[0].numpy(), [0, 0, 0, math.exp(-0.5)], atol=1e-12)  # on the path: no NaN
+    back, tb = cycle_penalty(x0, _t(-0.5, 0, 0), _t(-1, 0, 0), p0, tan, _t(0, 0, 0), tan)
+    assert tb[0, 1] == pytest.approx(4.0) and tb[0, 2] == pytest.approx(4.0)  # wrong way: worst E2, E3
+    assert back > fwd
+    # farther along the path is better (E4), off the path is worse (E1)
+    far, _ = cycle_penalty(x0, _t(1.0, 0, 0), _t(1, 0, 0), p0, tan, _t(1.0, 0, 0), tan)
+    off, _ = cycle_penalty(x0, _t(0.5, 0.3, 0), _t(1, 0, 0), p0, tan, _t(0.5, 0, 0), tan)
+    assert far < fwd < off
+
+
+def test_penalty_steers_back_toward_the_path():
+    """Off the path, heading back toward it (eq. 15) beats heading parallel to it."""
+    x0, p0, tan = _t(0, 0.4, 0), _t(0, 0, 0), _t(1, 0, 0)
+    s = 0.3 / math.sqrt(2)
+    back, _ = cycle_penalty(x0, _t(s, 0.4 - s, 0), _t(1, -1, 0), p0, tan, _t(s, 0, 0), tan)
+    parallel, _ = cycle_penalty(x0, _t(0.3, 0.4, 0), _t(1, 0, 0), p0, tan, _t(0.3, 0, 0), tan)
+    assert back < parallel
+
+
+def test_penalty_band_fades_the_return_direction():
+    x0, tan = _t(0, 1e-8, 0), _t(1, 0, 0)
+    p0 = _t(0, 0, 0)
+    _, raw = cycle_penalty(x0, _t(0.2, 1e-8, 0), _t(1, 0, 0), p0, tan, _t(0.2, 0, 0), tan, band=0.0)
+    _, banded = cycle_penalty(x0, _t(0.2, 1e-8, 0), _t(1, 0, 0), p0, tan, _t(0.2, 0, 0), tan, band=0.08)
+    assert raw[0, 1] > 0.5  # rounding-sized offsets flip the literal formula
+    assert banded[0, 1] < 1e-12
+
+
+def test_penalty_of_a_diverged_rollout_is_inf():
+    e, _ = cycle_penalty(_t(0, 0, 0), _t(float("nan"), 0, 0), _t(1, 0, 0), _t(0, 0, 0), _t(1, 0, 0),
+                         _t(0, 0, 0), _t(1, 0, 0))
+    assert torch.isinf(e).all()
+
+
+# ---------------------------------------------------------------- path
+
+
+def test_closest_point_is_accurate():
+    path = CubicPath(torch.tensor([[0, 0, 0], [1, 2, 0], [2, -1, 1], [3, 0, 0]], dtype=F64))
+    g = torch.Generator().manual_seed(6)
+    x = torch.rand(200, 3, generator=g, dtype=F64) * torch.tensor([3.0, 2.0, 1.0]) - torch.tensor([0, 0.5, 0])
+    cp = path.closest(x)
+    dense = torch.linspace(0, 1, 200001, dtype=F64)[None]
+    pts = path.point(dense)[0]
+    d = torch.cdist(x, pts)
+    u_ref = dense[0, d.argmin(1)]
+    assert torch.allclose(cp.distance, d.min(1).values, atol=1e-9)
+    ok = (cp.u - u_ref).abs() < 1e-5  # the dense grid's own resolution is 5e-6
+    assert ok.float().mean() > 0.97  # (ties between two branches may pick either)
+    # stationarity: the offset is perpendicular to the tangent, to 1e-6 in u
+    inner = cp.u[(cp.u > 1e-9) & (cp.u < 1 - 1e-9)]
+    assert inner.numel() > 100
+    g_ = ((cp.point - x) * cp.tangent).sum(-1)[(cp.u > 1e-9) & (cp.u < 1 - 1e-9)]
+    assert g_.abs().max() < 1e-9
+
+
+def test_windowed_progress_does_not_jump_across_a_near_loop():
+    # a hairpin: the path comes back near its start
+    path = CubicPath(torch.tensor([[0, 0, 0], [4, 0, 0], [4, 1, 0], [0.1, 0.3, 0]], dtype=F64))
+    x = torch.tensor([[0.3, 0.2, 0.0]], dtype=F64)  # between the start and the end branch
+    anywhere = path.closest(x)
+    assert anywhere.u > 0.8  # the end branch is nearer
+    early = path.closest(x, 0.0, 0.3)
+    assert early.u < 0.3

@@ -1,0 +1,129 @@
+"""Rollout speed: agent-steps per second, batched against one agent at a time, in one run.
+
+    python tools/bench_rollout.py [--device cpu] [--batches 1 40 1000 10000] [--no-compile]
+
+For each dtype and batch size it times one cycle (60 steps) of random strokes with the eager
+step and with the torch.compile'd step (compile time reported apart), and a plain loop that
+simulates the same agents one at a time with the same physics. Peak memory is the process's
+peak resident set growth during the run (CPU) or torch's peak allocation (CUDA).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from torchagent.config import load_scene  # noqa: E402
+from torchagent.rollout import make_step, rollout  # noqa: E402
+from torchagent.scene import build_world  # noqa: E402
+
+SCENE = Path(__file__).resolve().parents[1] / "scenes" / "straight.yaml"
+
+
+def _rss_peak_reset():
+    try:
+        Path("/proc/self/clear_refs").write_text("5")
+    except OSError:
+        pass
+
+
+def _rss_peak_mb() -> float:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def _rss_now_mb() -> float:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def _strokes(B, dtype, device, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    a = (torch.rand(B, 1, 8, generator=g) * 2 - 1) * 0.5236
+    b = 0.2 + 0.6 * torch.rand(B, 1, 8, generator=g)
+    return torch.stack([a, b], -1).to(dtype=dtype, device=device)
+
+
+def _time(fn, device, repeat=1):
+    best = float("inf")
+    for _ in range(repeat):
+        if device.startswith("cuda"):
+            torch.cuda.synchronize()
+        t = time.perf_counter()
+        fn()
+        if device.startswith("cuda"):
+            torch.cuda.synchronize()
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--batches", type=int, nargs="+", default=[1, 40, 1000, 10000])
+    ap.add_argument("--dtypes", nargs="+", default=["float32", "float64"])
+    ap.add_argument("--loop-agents", type=int, default=20, help="agents timed in the one-by-one loop")
+    ap.add_argument("--no-compile", action="store_true", help="skip the torch.compile'd step")
+    args = ap.parse_args()
+    scene = load_scene(SCENE)
+    print(f"torch {torch.__version__}, device {args.device}, threads {torch.get_num_threads()}, "
+          f"resolution {scene.sim.resolution}, integrator {scene.sim.integrator}, {scene.sim.steps_per_cycle} steps")
+    header = f"{'dtype':8} {'batch':>6} {'mode':9} {'agent-steps/s':>14} {'x loop':>8} {'peak MB':>8} {'compile s':>9}"
+    print(header)
+    print("-" * len(header))
+    for dname in args.dtypes:
+        world = build_world(scene, dtype=dname, device=args.device)
+        m, w, sim = world.model, world.water, world.sim
+        N = sim.steps_per_cycle
+        # the straightforward baseline: one agent at a time, same physics, eager
+        n_loop = args.loop_agents
+        s_loop = _strokes(n_loop, m.dtype, args.device)
+        one = world.start(1)
+        step_eager = make_step(m, w, sim.integrator, sim.dt)
+
+        def loop():
+            for i in range(n_loop):
+                rollout(m, w, s_loop[i:i + 1], one, world.current, sim=sim, step_fn=step_eager)
+
+        rollout(m, w, s_loop[:1], one, world.current, sim=sim)  # warm up
+        loop_rate = n_loop * N / _time(loop, args.device)
+        print(f"{dname:8} {1:>6} {'loop':9} {loop_rate:>14,.0f} {1.0:>8.1f} {'':>8} {'':>9}")
+        for B in args.batches:
+            s = _strokes(B, m.dtype, args.device)
+            st = world.start(B)
+            modes = [("eager", False)] + ([] if args.no_compile else [("compiled", True)])
+            for mode, comp in modes:
+                compile_s = ""
+                step = make_step(m, w, sim.integrator, sim.dt, compile=comp)
+                if comp:
+                    t = time.perf_counter()
+                    rollout(m, w, s, st, world.current, sim=sim, step_fn=step)
+                    compile_s = f"{time.perf_counter() - t:.1f}"
+                else:
+                    rollout(m, w, s[:, :, :, :], st, world.current, sim=sim, step_fn=step) if B <= 1000 else None
+                if args.device.startswith("cuda"):
+                    torch.cuda.reset_peak_memory_stats()
+                    base = torch.cuda.memory_allocated()
+                _rss_peak_reset()
+                base_rss = _rss_now_mb()
+                el = _time(lambda: rollout(m, w, s, st, world.current, sim=sim, step_fn=step), args.device,
+                           repeat=2 if B <= 1000 else 1)
+                if args.device.startswith("cuda"):
+                    peak = (torch.cuda.max_memory_allocated() - base) / 2**20
+                else:
+                    peak = _rss_peak_mb() - base_rss
+                rate = B * N / el
+                print(f"{dname:8} {B:>6} {mode:9} {rate:>14,.0f} {rate / loop_rate:>8.1f} {peak:>8.0f} {compile_s:>9}")
+                sys.stdout.flush()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,69 @@
+"""ParaView export: a run as VTK time series.
+
+``DIR/agent.pvd`` over ``DIR/agent/agent_NNNNN.vtp`` (the simulation's surface elements as
+quads, with cell data ``force`` (N), ``area`` (m^2) and point data ``group``-free geometry),
+``DIR/control_points.pvd`` over per-frame ``.vtp`` (point data ``group``), ``DIR/trail.pvd``
+(the centre's track so far) and a static ``DIR/path.vtp``. Open ``agent.pvd`` in ParaView and
+press play; every ``.pvd`` carries the run's times.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
+
+from ..runfile import Run
+from .backend import require_pyvista
+from .frames import Playback
+
+
+def _pvd(path: Path, entries: list[tuple[float, str]]) -> None:
+    rows = "\n".join(f'    <DataSet timestep="{t:.6g}" group="" part="0" file={quoteattr(f)}/>' for t, f in entries)
+    path.write_text('<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">\n'
+                    f"  <Collection>\n{rows}\n  </Collection>\n</VTKFile>\n")
+
+
+def export(run: Run, out_dir: str | Path, *, every: int = 1, progress=None) -> list[Path]:
+    """Write the time series; returns the ``.pvd`` / ``.vtp`` files at the top of ``out_dir``."""
+    pv = require_pyvista()
+    out = Path(out_dir)
+    for sub in ("agent", "control_points", "trail"):
+        (out / sub).mkdir(parents=True, exist_ok=True)
+    pb = Playback(run, resolution=int(run["resolution"]) if "resolution" in run else 4)
+    sim = pb.sim_model
+    corners = sim.tess.corners
+    faces = np.hstack([np.full((len(corners), 1), 4), corners]).ravel()
+    frames = list(range(0, pb.n_frames, every))
+    if frames[-1] != pb.n_frames - 1:
+        frames.append(pb.n_frames - 1)
+    lists = {"agent": [], "control_points": [], "trail": []}
+    for i, f in enumerate(frames):
+        nodes = pb.to_world(f, sim.surface(pb.phi[f]).numpy())
+        mesh = pv.PolyData(nodes, faces)
+        if pb.forces is not None:
+            mesh.cell_data["force"] = pb.forces[f]
+        a = nodes[corners]
+        mesh.cell_data["area"] = 0.5 * np.linalg.norm(np.cross(a[:, 2] - a[:, 0], a[:, 3] - a[:, 1]), axis=1)
+        name = f"agent/agent_{f:05d}.vtp"
+        mesh.save(str(out / name))
+        lists["agent"].append((float(pb.time[f]), name))
+        cp = pv.PolyData(pb.control_points(f))
+        cp.point_data["group"] = pb.group_of_point
+        name = f"control_points/control_points_{f:05d}.vtp"
+        cp.save(str(out / name))
+        lists["control_points"].append((float(pb.time[f]), name))
+        pts = pb.position[: f + 1] if f > 0 else np.repeat(pb.position[:1], 2, axis=0)
+        name = f"trail/trail_{f:05d}.vtp"
+        pv.lines_from_points(pts).save(str(out / name))
+        lists["trail"].append((float(pb.time[f]), name))
+        if progress:
+            progress(i + 1, len(frames))
+    written = []
+    for key, entries in lists.items():
+        _pvd(out / f"{key}.pvd", entries)
+        written.append(out / f"{key}.pvd")
+    if pb.path_points is not None:
+        pv.lines_from_points(pb.path_points).save(str(out / "path.vtp"))
+        written.append(out / "path.vtp")
+    return written

@@ -1,0 +1,119 @@
+"""What a frame of a run shows, as plain arrays (no PyVista here).
+
+From a run file: the deformed surface and control points in world coordinates, the trail of
+the centre, the path, the current, per-element forces and the overlay text. The surface is
+rebuilt from the stored stroke angles ``phi`` with the run's own agent, at a display
+resolution of its own (finer than the simulation's by default).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ..agent import AgentModel
+from ..runfile import Run
+
+
+def quat_matrix(q: np.ndarray) -> np.ndarray:
+    """``q: [..., 4]`` (w, x, y, z) -> ``[..., 3, 3]``."""
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    return np.stack([
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+    ], -1).reshape(q.shape[:-1] + (3, 3))
+
+
+def bezier_points(ctrl: np.ndarray, n: int = 200) -> np.ndarray:
+    """Samples of the cubic Bezier with ``ctrl: [4, 3]``. -> ``[n, 3]``."""
+    u = np.linspace(0, 1, n)[:, None]
+    return ((1 - u) ** 3 * ctrl[0] + 3 * u * (1 - u) ** 2 * ctrl[1] + 3 * u ** 2 * (1 - u) * ctrl[2]
+            + u ** 3 * ctrl[3])
+
+
+@dataclass
+class FrameInfo:
+    time: float
+    cycle: int
+    penalty: float | None
+    distance: float | None
+
+    def text(self, speed: float | None = None) -> str:
+        parts = [f"t = {self.time:6.2f} s", f"cycle {self.cycle}"]
+        if self.penalty is not None:
+            parts.append(f"penalty {self.penalty:.4f}")
+        if self.distance is not None:
+            parts.append(f"distance to path {self.distance:.3f} m")
+        if speed is not None:
+            parts.append(f"speed x{speed:g}")
+        return "\n".join(parts)
+
+
+class Playback:
+    """Per-frame geometry of a run. Frames are the run's samples, ``0 .. n_frames - 1``."""
+
+    def __init__(self, run: Run, *, resolution: int = 10):
+        self.run = run
+        self.model = AgentModel(run.agent_config(), resolution=resolution, dtype=torch.float64)
+        self.n_frames = run.n_frames
+        self.position = run["position"]
+        self.rotation = quat_matrix(run["orientation"])  # [T, 3, 3]
+        self.phi = torch.as_tensor(run["phi"], dtype=torch.float64)
+        self.time = run["time"]
+        self.current = run["current"]
+        self.steps_per_cycle = int(run["steps_per_cycle"]) if "steps_per_cycle" in run else 60
+        self.path = run["path"] if "path" in run else _scene_path(run)
+        self.path_points = bezier_points(self.path) if self.path is not None else None
+        self.forces = run["forces"] if "forces" in run else None
+        self.body_length = float(run["body_length"]) if "body_length" in run else self.model.body_length
+        tess = self.model.tess
+        n = tess.resolution
+        # quad faces of the display surface, in VTK's padded format [4, a, b, c, d, 4, ...]
+        self.faces = np.hstack([np.full((len(tess.corners), 1), 4), tess.corners]).ravel()
+        self.group_of_point = self.model.group_of_point.numpy()
+        self.sim_model = AgentModel(run.agent_config(), resolution=int(run["resolution"]) if "resolution" in run else 4,
+                                    dtype=torch.float64)
+        self._n = n
+
+    def to_world(self, frame: int, pts_body: np.ndarray) -> np.ndarray:
+        return pts_body @ self.rotation[frame].T + self.position[frame]
+
+    def surface(self, frame: int) -> np.ndarray:
+        """Display surface nodes, world frame. -> ``[G, 3]``."""
+        return self.to_world(frame, self.model.surface(self.phi[frame]).numpy())
+
+    def control_points(self, frame: int) -> np.ndarray:
+        """``[P, 3]`` world frame."""
+        return self.to_world(frame, self.model.control_points(self.phi[frame]).numpy())
+
+    def element_centres(self, frame: int) -> np.ndarray:
+        """Centres of the simulation's elements, world frame (where forces act). -> ``[E, 3]``."""
+        m = self.sim_model
+        return self.to_world(frame, m.tess.centre @ m.control_points(self.phi[frame]).numpy())
+
+    def axis(self, frame: int) -> np.ndarray:
+        return self.rotation[frame] @ self.model.axis.numpy()
+
+    def info(self, frame: int) -> FrameInfo:
+        cycle = min(frame // self.steps_per_cycle, max(len(self.run["strokes"]) - 1, 0))
+        pen = float(self.run["penalty"][cycle]) if "penalty" in self.run and len(self.run["penalty"]) else None
+        dist = float(self.run["distance"][frame]) if "distance" in self.run else None
+        return FrameInfo(float(self.time[frame]), cycle + 1, pen, dist)
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        pts = [self.position]
+        if self.path_points is not None:
+            pts.append(self.path_points)
+        allp = np.concatenate(pts)
+        pad = self.body_length
+        return allp.min(0) - pad, allp.max(0) + pad
+
+
+def _scene_path(run: Run):
+    scene = run.scene_dict()
+    try:
+        return np.asarray(scene["path"]["control_points"], dtype=np.float64)
+    except (KeyError, TypeError, ValueError):
+        return None

@@ -1,0 +1,139 @@
+"""Interactive playback of a run in a PyVista window.
+
+Keys: ``space`` play / pause, ``Right`` / ``Left`` one frame forward / back, ``Up`` / ``Down``
+faster / slower, ``Home`` / ``End`` first / last frame, ``f`` camera follows the agent,
+``c`` control points, ``g`` force glyphs, ``t`` trail. A slider scrubs time, another sets the
+playback speed; check boxes toggle control points, forces, trail and the follow camera.
+Every control is a method of :class:`Player`, so the tests drive them on an off-screen plotter.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..runfile import Run
+from .backend import require_pyvista
+from .frames import Playback
+from .stage import Stage
+
+KEYS = {
+    "space": "play / pause",
+    "Right": "next frame",
+    "Left": "previous frame",
+    "Up": "faster",
+    "Down": "slower",
+    "Home": "first frame",
+    "End": "last frame",
+    "f": "camera follows the agent (toggle)",
+    "c": "control points (toggle)",
+    "g": "force glyphs (toggle)",
+    "t": "trail (toggle)",
+}
+SPEEDS = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
+TICK_MS = 33
+
+
+class Player:
+    def __init__(self, run: Run, *, off_screen: bool = False, size=(1024, 768), resolution: int = 10):
+        pv = require_pyvista()
+        self.pv = pv
+        self.pl = pv.Plotter(off_screen=off_screen, window_size=list(size), title="torchagent play")
+        self.pl.set_background("white")
+        self.pb = Playback(run, resolution=resolution)
+        self.stage = Stage(pv, self.pl, self.pb, show_forces=False)
+        self.stage.fit_camera()
+        self.playing = False
+        self.speed = 1.0
+        self.following = False
+        self._accum = 0.0
+        self.sim_dt = float(self.pb.time[1] - self.pb.time[0]) if self.pb.n_frames > 1 else TICK_MS / 1000
+        self._build_controls()
+
+    # ------------------------------------------------------------------ state changes
+    @property
+    def frame(self) -> int:
+        return self.stage.frame
+
+    def seek(self, frame: int) -> None:
+        self.stage.speed = self.speed
+        self.stage.update(int(np.clip(int(round(frame)), 0, self.pb.n_frames - 1)))
+        if self.following:
+            self.stage.follow(self.frame)
+        if self.time_slider is not None:
+            self.time_slider.GetRepresentation().SetValue(self.frame)
+
+    def toggle_play(self) -> None:
+        self.playing = not self.playing
+        if self.playing and self.frame >= self.pb.n_frames - 1:
+            self.seek(0)
+
+    def step(self, delta: int) -> None:
+        self.playing = False
+        self.seek(self.frame + delta)
+
+    def set_speed(self, speed: float) -> None:
+        self.speed = float(np.clip(speed, SPEEDS[0], SPEEDS[-1]))
+        if self.speed_slider is not None:
+            self.speed_slider.GetRepresentation().SetValue(self.speed)
+        self.seek(self.frame)
+
+    def faster(self) -> None:
+        self.set_speed(next((s for s in SPEEDS if s > self.speed), SPEEDS[-1]))
+
+    def slower(self) -> None:
+        self.set_speed(next((s for s in reversed(SPEEDS) if s < self.speed), SPEEDS[0]))
+
+    def toggle(self, what: str, on: bool | None = None) -> None:
+        if what == "follow":
+            self.following = (not self.following) if on is None else bool(on)
+            self.seek(self.frame)
+            return
+        self.stage.set_visible(what, (not self.stage.show[what]) if on is None else on)
+
+    def tick(self, elapsed_s: float = TICK_MS / 1000) -> None:
+        """Advance playback by ``elapsed_s`` of wall time (called by the window's timer)."""
+        if not self.playing:
+            return
+        self._accum += elapsed_s * self.speed / self.sim_dt
+        whole = int(self._accum)
+        if whole:
+            self._accum -= whole
+            nxt = self.frame + whole
+            if nxt >= self.pb.n_frames - 1:
+                nxt, self.playing = self.pb.n_frames - 1, False
+            self.seek(nxt)
+
+    # ------------------------------------------------------------------ widgets
+    def _build_controls(self) -> None:
+        pl = self.pl
+        self.time_slider = None
+        self.speed_slider = None
+        self.time_slider = pl.add_slider_widget(lambda v: self.seek(int(round(v))), [0, self.pb.n_frames - 1],
+                                                value=0, title="frame", pointa=(0.35, 0.08), pointb=(0.95, 0.08),
+                                                fmt="%.0f", style="modern")
+        self.speed_slider = pl.add_slider_widget(lambda v: self.set_speed(v), [SPEEDS[0], SPEEDS[-1]], value=1.0,
+                                                 title="speed", pointa=(0.35, 0.2), pointb=(0.6, 0.2), fmt="%.2f",
+                                                 style="modern")
+        self.checkboxes = {}
+        for i, (what, label, on) in enumerate([("control_points", "control points", True), ("forces", "forces", False),
+                                               ("trail", "trail", True), ("follow", "follow", False)]):
+            if what == "forces" and self.pb.forces is None:
+                continue
+            y = 10 + i * 45
+            self.checkboxes[what] = pl.add_checkbox_button_widget(
+                lambda state, w=what: self.toggle(w, bool(state)), value=on, position=(10, y), size=35)
+            pl.add_text(label, position=(52, y + 8), font_size=9, color="black", name=f"label_{what}")
+        keymap = {"space": self.toggle_play, "Right": lambda: self.step(1), "Left": lambda: self.step(-1),
+                  "Up": self.faster, "Down": self.slower, "Home": lambda: self.seek(0),
+                  "End": lambda: self.seek(self.pb.n_frames - 1), "f": lambda: self.toggle("follow"),
+                  "c": lambda: self.toggle("control_points"), "g": lambda: self.toggle("forces"),
+                  "t": lambda: self.toggle("trail")}
+        for key, fn in keymap.items():
+            pl.add_key_event(key, fn)
+
+    def show(self) -> None:
+        self.pl.add_timer_event(max_steps=10**9, duration=TICK_MS, callback=lambda _step: (self.tick(), self.pl.render()))
+        self.pl.show()
+
+
+def keys_help() -> str:
+    return "keys: " + "; ".join(f"{k}: {v}" for k, v in KEYS.items())

@@ -1,0 +1,129 @@
+"""The PyVista actors of a run, built once and updated in place per frame.
+
+Named actors: ``agent`` (the deforming surface), ``control_points`` (actuated groups in their
+own colours, as in the paper's Fig. 1), ``path`` (a tube), ``trail`` (the centre's track so
+far), ``current`` (an arrow that follows a changing current), ``forces`` (per-element drag plus
+lift glyphs), ``overlay`` (time, cycle, penalty, distance).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .frames import Playback
+
+AGENT_COLOR = (0.23, 0.55, 0.85)
+PATH_COLOR = (1.0, 0.5, 0.05)
+TRAIL_COLOR = (0.1, 0.1, 0.1)
+CURRENT_COLOR = (0.1, 0.6, 0.3)
+FORCE_COLOR = (0.85, 0.1, 0.1)
+GROUP_COLORS = [(0.84, 0.15, 0.16), (0.17, 0.63, 0.17), (0.58, 0.4, 0.74), (0.55, 0.34, 0.29),
+                (0.89, 0.47, 0.76), (0.74, 0.74, 0.13), (0.09, 0.75, 0.81), (0.12, 0.47, 0.71)]
+REST_COLOR = (0.6, 0.6, 0.6)
+
+
+class Stage:
+    def __init__(self, pv, plotter, playback: Playback, *, show_control_points=True, show_forces=False,
+                 show_trail=True, show_text=True):
+        self.pv, self.pl, self.pb = pv, plotter, playback
+        self.show = {"control_points": show_control_points, "forces": show_forces, "trail": show_trail}
+        self.show_text = show_text
+        self.frame = 0
+        pb = playback
+        self.surface = pv.PolyData(pb.surface(0), pb.faces)
+        self.pl.add_mesh(self.surface, color=AGENT_COLOR, smooth_shading=True, name="agent", ambient=0.35,
+                         specular=0.2)
+        ctrl = pv.PolyData(pb.control_points(0))
+        colors = np.array([GROUP_COLORS[g % len(GROUP_COLORS)] if g >= 0 else REST_COLOR for g in pb.group_of_point])
+        ctrl.point_data["rgb"] = (colors * 255).astype(np.uint8)
+        self.ctrl = ctrl
+        radius = 0.025 * pb.body_length
+        self.ctrl_actor = self.pl.add_mesh(ctrl, scalars="rgb", rgb=True, render_points_as_spheres=True,
+                                           point_size=max(4.0, 10.0), name="control_points", lighting=False)
+        if pb.path_points is not None:
+            tube = pv.lines_from_points(pb.path_points).tube(radius=radius * 0.6, n_sides=12)
+            self.pl.add_mesh(tube, color=PATH_COLOR, name="path", ambient=0.5, lighting=True)
+        self.trail = pv.lines_from_points(np.repeat(pb.position[:1], 2, axis=0))
+        self.trail_actor = self.pl.add_mesh(self.trail, color=TRAIL_COLOR, line_width=3, name="trail")
+        lo, hi = pb.bounds()
+        self.arrow_base = np.array([lo[0], hi[1], hi[2]])
+        self.arrow_scale = 0.6 * pb.body_length
+        self.arrow_actor = None
+        self._current_shown = None
+        if pb.forces is not None:
+            self.glyph_src = pv.PolyData(pb.element_centres(0))
+            self.glyph_src.point_data["force"] = pb.forces[0]
+            self.force_scale = 0.5 * pb.body_length / max(float(np.linalg.norm(pb.forces, axis=-1).max()), 1e-12)
+            self.force_actor = None
+        self.text_actor = None
+        self.update(0)
+
+    # ------------------------------------------------------------------ per frame
+    def update(self, frame: int) -> None:
+        pb = self.pb
+        frame = int(np.clip(frame, 0, pb.n_frames - 1))
+        self.frame = frame
+        self.surface.points[:] = pb.surface(frame)
+        self.surface.Modified()
+        self.ctrl.points[:] = pb.control_points(frame)
+        self.ctrl.Modified()
+        self.ctrl_actor.SetVisibility(self.show["control_points"])
+        pts = pb.position[: frame + 1]
+        if len(pts) < 2:
+            pts = np.repeat(pts[:1], 2, axis=0)
+        trail = self.pv.lines_from_points(pts)
+        self.trail.copy_from(trail)
+        self.trail_actor.SetVisibility(self.show["trail"])
+        self._update_current(frame)
+        self._update_forces(frame)
+        if self.show_text:
+            self.text_actor = self.pl.add_text(pb.info(frame).text(getattr(self, "speed", None)), position="upper_left",
+                                               font_size=10, name="overlay", color="black")
+
+    def _update_current(self, frame: int) -> None:
+        v = self.pb.current[frame]
+        key = tuple(np.round(v, 9))
+        if key == self._current_shown:
+            return
+        self._current_shown = key
+        speed = float(np.linalg.norm(v))
+        if speed < 1e-12:
+            if self.arrow_actor is not None:
+                self.pl.remove_actor("current")
+                self.arrow_actor = None
+            return
+        arrow = self.pv.Arrow(start=self.arrow_base, direction=v / speed, scale=self.arrow_scale)
+        self.arrow_actor = self.pl.add_mesh(arrow, color=CURRENT_COLOR, name="current")
+
+    def _update_forces(self, frame: int) -> None:
+        if self.pb.forces is None:
+            return
+        if not self.show["forces"]:
+            if self.force_actor is not None:
+                self.pl.remove_actor("forces")
+                self.force_actor = None
+            return
+        src = self.pv.PolyData(self.pb.element_centres(frame))
+        src.point_data["force"] = self.pb.forces[frame]
+        glyphs = src.glyph(orient="force", scale="force", factor=self.force_scale, geom=self.pv.Arrow())
+        self.force_actor = self.pl.add_mesh(glyphs, color=FORCE_COLOR, name="forces")
+
+    def set_visible(self, what: str, on: bool) -> None:
+        self.show[what] = bool(on)
+        self.update(self.frame)
+
+    def fit_camera(self) -> None:
+        lo, hi = self.pb.bounds()
+        centre = (lo + hi) / 2
+        span = float(np.linalg.norm(hi - lo))
+        self.pl.camera.focal_point = centre
+        self.pl.camera.position = centre + np.array([0.0, -0.8, 1.0]) * span * 1.1
+        self.pl.camera.up = (0.0, 0.0, 1.0)
+        self.pl.reset_camera_clipping_range()
+
+    def follow(self, frame: int) -> None:
+        cam = self.pl.camera
+        offset = np.asarray(cam.position) - np.asarray(cam.focal_point)
+        target = self.pb.position[frame]
+        cam.focal_point = target
+        cam.position = target + offset
+        self.pl.reset_camera_clipping_range()
