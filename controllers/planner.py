@@ -89,6 +89,28 @@ def penalty_of(problem: CycleProblem, final: State, axis: torch.Tensor, weights,
     return e
 
 
+def cycle_evaluator(model, water, sim, problem: CycleProblem, start: State, current: Current, *, t0: float = 0.0,
+                    step_fn=None, weights=(0.3, 0.3, 0.1, 0.3), band: float = 0.0, eager_batch: int | None = None,
+                    eager_step=None):
+    """``evaluate(genes [S, n, 2K]) -> penalty [S, n]``: every candidate's cycle as one batched
+    rollout from its scene's ``start`` (rows of ``start``, ``current`` and ``problem`` are scenes).
+    Batches of ``eager_batch`` candidates per scene (the GA's one-off initial population) use
+    ``eager_step`` so that a compiled ``step_fn`` is specialised to one batch size only."""
+    K = model.n_groups
+
+    def evaluate(genes: torch.Tensor) -> torch.Tensor:
+        A, n, _ = genes.shape
+        strokes = genes.reshape(A * n, 1, K, 2)
+        st = State(*(t.repeat_interleave(n, 0) for t in start.astuple()))
+        cur = Current(current.times, current.velocities.repeat_interleave(n, 0)) \
+            if current.velocities.shape[0] > 1 else current
+        fn = eager_step if (eager_batch is not None and n == eager_batch and eager_step is not None) else step_fn
+        traj = rollout(model, water, strokes, st, cur, sim=sim, t0=t0, step_fn=fn, record=False)
+        return penalty_of(problem, traj.final(), model.axis, weights, n, band).view(A, n)
+
+    return evaluate
+
+
 def merged_current(worlds: list[World]) -> Current:
     """One Current for several scenes: their schedules evaluated on the union of their times."""
     times = sorted({float(t) for w in worlds for t in w.current.times.tolist()})
@@ -125,7 +147,8 @@ def plan(worlds: list[World] | World, *, seed: int | None = None, compile: bool 
     worlds = [worlds] if isinstance(worlds, World) else list(worlds)
     w0 = worlds[0]
     for w in worlds[1:]:
-        if (w.scene.agent.source != w0.scene.agent.source or w.sim != w0.sim or w.water != w0.water
+        if (w.scene.agent.source != w0.scene.agent.source or w.sim != w0.sim
+                or (w.water.density, w.water.facing_only) != (w0.water.density, w0.water.facing_only)
                 or w.model.resolution != w0.model.resolution or w.scene.optimizer != w0.scene.optimizer
                 or w.scene.planner != w0.scene.planner):
             raise ValueError("scenes planned together must share the agent, water, sim, optimizer and planner "
@@ -165,14 +188,9 @@ def plan(worlds: list[World] | World, *, seed: int | None = None, compile: bool 
         if progress:
             progress("cycle_start", {"cycle": cycle, "active": len(active), "budget": opt.budget})
 
-        def evaluate(genes: torch.Tensor) -> torch.Tensor:
-            A, n, _ = genes.shape
-            strokes = genes.reshape(A * n, 1, K, 2)
-            start = State(*(t.repeat_interleave(n, 0) for t in st.astuple()))
-            cur = Current(sub_current.times, sub_current.velocities.repeat_interleave(n, 0))
-            fn = step_fn if n != ocfg.population or ocfg.method != "mgg" else real_step  # init batch: eager
-            traj = rollout(model, water, strokes, start, cur, sim=sim, t0=t0, step_fn=fn, record=False)
-            return penalty_of(problem, traj.final(), model.axis, pcfg.weights, n, band).view(A, n)
+        evaluate = cycle_evaluator(model, water, sim, problem, st, sub_current, t0=t0, step_fn=step_fn,
+                                   weights=pcfg.weights, band=band,
+                                   eager_batch=ocfg.population if ocfg.method == "mgg" else None, eager_step=real_step)
 
         while not opt.done:
             genes = opt.ask()

@@ -35,7 +35,10 @@ def test_simulate_writes_a_documented_run_file(tmp_path, capsys):
         assert data["orientation"].shape == (T, 4)
         assert data["strokes"].shape == (3, 8, 2)
         assert data["current"].shape == (T, 3)
-        assert data["forces"].shape == (T, 128, 3)
+        assert data["forces"].shape == (T, 128, 3) and data["elements"].shape == (T, 128, 3)
+        # the element centres surround the centre of mass, within a body length
+        off = np.linalg.norm(data["elements"] - data["position"][:, None], axis=-1)
+        assert off.max() < 0.84 and off.min() > 0.01
         assert yaml.safe_load(str(data["scene"]))["path"]["control_points"][3] == [2.4, 0, 0]
         np.testing.assert_allclose(np.linalg.norm(data["orientation"], axis=1), 1.0, atol=1e-6)
         assert data["position"][-1, 0] > 0.3  # the symmetric stroke swims forward along +x

@@ -88,6 +88,7 @@ class Trajectory:
     phi: torch.Tensor
     current: torch.Tensor
     forces: torch.Tensor | None = None
+    elements: torch.Tensor | None = None
 
     def final(self) -> State:
         return State(self.x[:, -1], self.q[:, -1], self.P[:, -1], self.L[:, -1])
@@ -115,8 +116,8 @@ def derivative(model: AgentModel, water: Water, geom: Geometry, y: State4, v0: t
     tau = (R @ tau_b[..., None])[..., 0]
     omega = (R @ omega_b[..., None])[..., 0]
     dy = (v, 0.5 * quat.omega_times(omega, q), F, tau)  # eq. (4)
-    if want_forces:
-        return dy, R @ f  # [B, 3, E], world axes
+    if want_forces:  # per-element forces and element centres, [B, 3, E], world
+        return dy, R @ f, R @ geom.centres + x[..., None]
     return dy
 
 
@@ -205,7 +206,8 @@ def rollout(model: AgentModel, water: Water, strokes: torch.Tensor, start: State
                                  t0=t0, step_fn=step_fn, chunk=chunk, record=record))
         return Trajectory(parts[0].time, *(torch.cat([getattr(p, k) for p in parts], 0)
                                            for k in ("x", "q", "P", "L", "phi", "current")),
-                          forces=torch.cat([p.forces for p in parts], 0) if record_forces else None)
+                          forces=torch.cat([p.forces for p in parts], 0) if record_forces else None,
+                          elements=torch.cat([p.elements for p in parts], 0) if record_forces else None)
     return _rollout(model, water, strokes, start, current, sim=sim, record_forces=record_forces, t0=t0,
                     step_fn=step_fn, record=record)
 
@@ -236,12 +238,12 @@ def _rollout(model, water, strokes, start, current, *, sim, record_forces, t0, s
             nodes = [i + o for o in later]
             v0 = v0_all[:, [c * N * D + i] + [c * N * D + j for j in nodes]]
             if record_forces:
-                forces.append(derivative(model, water, g, y, v0[:, 0], True)[1])
+                forces.append(derivative(model, water, g, y, v0[:, 0], True)[1:])
             y, g = step(g, z[:, nodes], zdot[:, nodes], v0, y)
             if record or (c == C - 1 and n == N - 1):
                 xs.append(y[0]), qs.append(y[1]), Ps.append(y[2]), Ls.append(y[3])
     if record_forces:
-        forces.append(derivative(model, water, g, y, v0_all[:, -1], True)[1])
+        forces.append(derivative(model, water, g, y, v0_all[:, -1], True)[1:])
     time = t0 + torch.arange(T, **opts) * dt
     phi_all, cur_all = torch.cat(phis, 1), v0_all[:, ::D]
     if not record:
@@ -249,4 +251,5 @@ def _rollout(model, water, strokes, start, current, *, sim, record_forces, t0, s
     return Trajectory(
         time=time, x=torch.stack(xs, 1), q=torch.stack(qs, 1), P=torch.stack(Ps, 1), L=torch.stack(Ls, 1),
         phi=phi_all, current=cur_all,
-        forces=torch.stack(forces, 1).transpose(2, 3) if record_forces else None)
+        forces=torch.stack([f for f, _ in forces], 1).transpose(2, 3) if record_forces else None,
+        elements=torch.stack([e for _, e in forces], 1).transpose(2, 3) if record_forces else None)

@@ -87,6 +87,7 @@ def trajectory_fields(world: World, traj, row: int = 0) -> dict:
     }
     if traj.forces is not None:
         fields["forces"] = np_(traj.forces)
+        fields["elements"] = np_(traj.elements)
     return fields
 
 

@@ -1,0 +1,73 @@
+"""One paper-sized cycle search (500 MGG steps x 40 children x 60 steps), timed.
+
+    python tools/bench_search.py [--families 1 25] [--no-compile]
+
+Searches the first cycle of scenes/paper_sharp.yaml with the planner's own evaluation and
+prints wall time, rollouts (one agent, one cycle) per second and agent-steps per second, for
+each families setting, eager and torch.compile'd (compile time apart, from a warm-up search).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from controllers.base import minimize  # noqa: E402
+from controllers.planner import Windows, cycle_evaluator, cycle_problem, make_optimizer  # noqa: E402
+from torchagent.config import load_scene  # noqa: E402
+from torchagent.path import CubicPath  # noqa: E402
+from torchagent.rollout import make_step  # noqa: E402
+from torchagent.scene import build_world  # noqa: E402
+
+
+def search(world, families: int, compile: bool, seed: int = 0, step_fn=None):
+    scene = world.scene
+    from dataclasses import replace
+    ocfg = replace(scene.optimizer, families=families)
+    m, sim = world.model, world.sim
+    path = CubicPath(world.path_tensor()[None])
+    st = world.start(1)
+    prob = cycle_problem(path, st, torch.zeros(1, dtype=m.dtype), Windows.for_paths(path, m.body_length))
+    opt = make_optimizer(ocfg, m.n_groups, 1, torch.Generator().manual_seed(seed), dtype=m.dtype, device=m.device)
+    step = step_fn or make_step(m, world.water, sim.integrator, sim.dt, compile=compile)
+    evaluate = cycle_evaluator(m, world.water, sim, prob, st, world.current, step_fn=step,
+                               weights=scene.planner.weights, band=scene.planner.return_band * m.body_length)
+    minimize(opt, evaluate)
+    rollouts = opt.evaluations
+    return opt, rollouts, step
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--families", type=int, nargs="+", default=[1, 25])
+    ap.add_argument("--no-compile", action="store_true")
+    ap.add_argument("--device", default="cpu")
+    args = ap.parse_args()
+    world = build_world(load_scene(ROOT / "scenes" / "paper_sharp.yaml"), device=args.device)
+    N = world.sim.steps_per_cycle
+    print(f"one cycle search, paper settings (population 50, children 40, 500 MGG steps), {N} steps per rollout, "
+          f"{world.scene.sim.dtype}, device {args.device}, {torch.get_num_threads()} threads")
+    print(f"{'families':>8} {'mode':9} {'wall s':>8} {'rollouts':>9} {'rollouts/s':>11} {'agent-steps/s':>14} "
+          f"{'best E':>8} {'warm-up s':>9}")
+    for fam in args.families:
+        for mode in (["eager"] + ([] if args.no_compile else ["compiled"])):
+            warm = ""
+            step = None
+            if mode == "compiled":
+                t = time.perf_counter()
+                _, _, step = search(world, fam, True, seed=1)
+                warm = f"{time.perf_counter() - t:.1f}"
+            t = time.perf_counter()
+            opt, n, _ = search(world, fam, mode == "compiled", step_fn=step)
+            wall = time.perf_counter() - t
+            print(f"{fam:>8} {mode:9} {wall:>8.2f} {n:>9} {n / wall:>11,.0f} {n * N / wall:>14,.0f} "
+                  f"{float(opt.best_penalty[0]):>8.4f} {warm:>9}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
