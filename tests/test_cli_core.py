@@ -156,3 +156,12 @@ def test_every_command_has_help():
 def test_shipped_scenes_load():
     for path in SCENES.glob("*.yaml"):
         load_scene(path)
+
+
+def test_a_diverging_simulation_is_an_error_not_nans(tmp_path, capsys):
+    out = tmp_path / "r.npz"
+    code, _, err = _run(["simulate", SCENES / "straight.yaml", "--strokes", STROKES, "-o", out,
+                         "--set", "sim.dt=0.5", "--set", "sim.steps_per_cycle=4", "--set", "water.density=100000"],
+                        capsys)
+    assert code == 2 and "sim.dt: the simulation diverged at step" in err
+    assert not out.exists()

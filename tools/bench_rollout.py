@@ -5,7 +5,8 @@
 For each dtype and batch size it times one cycle (60 steps) of random strokes with the eager
 step and with the torch.compile'd step (compile time reported apart), and a plain loop that
 simulates the same agents one at a time with the same physics. Peak memory is the process's
-peak resident set growth during the run (CPU) or torch's peak allocation (CUDA).
+peak resident set so far (CPU; it only grows, so read it down the column) or torch's peak
+allocation during that run (CUDA). Batches above 1,024 run in chunks of 1,024 on the CPU.
 """
 from __future__ import annotations
 
@@ -24,25 +25,10 @@ from torchagent.scene import build_world  # noqa: E402
 SCENE = Path(__file__).resolve().parents[1] / "scenes" / "straight.yaml"
 
 
-def _rss_peak_reset():
-    try:
-        Path("/proc/self/clear_refs").write_text("5")
-    except OSError:
-        pass
-
-
 def _rss_peak_mb() -> float:
-    for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith("VmHWM"):
-            return int(line.split()[1]) / 1024
-    return float("nan")
-
-
-def _rss_now_mb() -> float:
-    for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith("VmRSS"):
-            return int(line.split()[1]) / 1024
-    return float("nan")
+    """The process's peak resident memory so far (it only grows)."""
+    import resource
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def _strokes(B, dtype, device, seed=0):
@@ -111,18 +97,41 @@ def main() -> None:
                     rollout(m, w, s[:, :, :, :], st, world.current, sim=sim, step_fn=step) if B <= 1000 else None
                 if args.device.startswith("cuda"):
                     torch.cuda.reset_peak_memory_stats()
-                    base = torch.cuda.memory_allocated()
-                _rss_peak_reset()
-                base_rss = _rss_now_mb()
                 el = _time(lambda: rollout(m, w, s, st, world.current, sim=sim, step_fn=step), args.device,
                            repeat=2 if B <= 1000 else 1)
                 if args.device.startswith("cuda"):
-                    peak = (torch.cuda.max_memory_allocated() - base) / 2**20
+                    peak = torch.cuda.max_memory_allocated() / 2**20
                 else:
-                    peak = _rss_peak_mb() - base_rss
+                    peak = _rss_peak_mb()
                 rate = B * N / el
                 print(f"{dname:8} {B:>6} {mode:9} {rate:>14,.0f} {rate / loop_rate:>8.1f} {peak:>8.0f} {compile_s:>9}")
                 sys.stdout.flush()
+    if not args.no_compile:
+        breakdown(scene, args.device)
+
+
+def breakdown(scene, device, B: int = 1000) -> None:
+    """Where a Heun step's time goes, by phase, eager (separately compiled phases could not fuse
+    with each other, so they would not add up to the compiled step), float32."""
+    from torchagent.deform import geometry
+    from torchagent.rollout import derivative
+
+    world = build_world(scene, dtype="float32", device=device)
+    m, w = world.model, world.water
+    g = torch.Generator().manual_seed(0)
+    z = (torch.rand(B, 2 * m.n_groups, generator=g) * 0.2).to(device)
+    zd = torch.rand(B, 2 * m.n_groups, generator=g).to(device)
+    st = world.start(B)
+    y = (st.x, st.q, torch.randn(B, 3, generator=g).to(device), torch.randn(B, 3, generator=g).to(device))
+    v0 = torch.zeros(B, 3, device=device)
+    gm = geometry(m, z, zd)
+    n = 30
+    t_geo = _time(lambda: [geometry(m, z, zd) for _ in range(n)], device) / n
+    t_der = _time(lambda: [derivative(m, w, gm, y, v0) for _ in range(n)], device) / n
+    total = t_geo + 2 * t_der
+    print(f"\nwhere an eager Heun step goes (float32, batch {B}, {m.n_elements} elements): geometry "
+          f"{t_geo * 1e3:.2f} ms ({t_geo / total:.0%}), 2 x forces + rigid-body derivative "
+          f"{2 * t_der * 1e3:.2f} ms ({2 * t_der / total:.0%}); sum {total * 1e3:.2f} ms")
 
 
 if __name__ == "__main__":

@@ -181,7 +181,7 @@ def step_nodes(integrator: str) -> tuple[int, list[int]]:
     return D, later
 
 
-CHUNK = 2048  # agents stepped together; larger batches run chunk by chunk (cache locality)
+CHUNK = 1024  # agents stepped together; larger batches run chunk by chunk (cache locality)
 
 
 def rollout(model: AgentModel, water: Water, strokes: torch.Tensor, start: State, current: Current,

@@ -91,6 +91,17 @@ def trajectory_fields(world: World, traj, row: int = 0) -> dict:
     return fields
 
 
+def check_finite(world: World, traj) -> None:
+    """A diverged simulation is an error naming the step, never NaNs in a run file."""
+    from .config import ConfigError
+
+    ok = torch.isfinite(torch.cat([traj.x, traj.q, traj.P, traj.L], -1)).all(-1).all(0)  # [T]
+    if not bool(ok.all()):
+        n = int((~ok).nonzero()[0])
+        raise ConfigError(world.scene.source, "sim.dt", f"the simulation diverged at step {n} "
+                          f"(t = {float(traj.time[n]):.3f} s): use a smaller time step")
+
+
 def simulate(world: World, strokes: np.ndarray, *, record_forces: bool = False) -> dict:
     """Simulate one agent from the path's start with ``strokes: [C, K, 2]``; run-file fields."""
     from .rollout import rollout
@@ -98,6 +109,7 @@ def simulate(world: World, strokes: np.ndarray, *, record_forces: bool = False) 
     s = torch.as_tensor(np.asarray(strokes), dtype=world.dtype, device=world.device)[None]
     traj = rollout(world.model, world.water, s, world.start(1), world.current, sim=world.sim,
                    record_forces=record_forces)
+    check_finite(world, traj)
     fields = trajectory_fields(world, traj)
     fields["strokes"] = np.asarray(strokes, dtype=np.float64)
     return fields
