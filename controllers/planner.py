@@ -18,7 +18,7 @@ import torch
 from torchagent import quaternion as quat
 from torchagent.config import OptimizerConfig, PlannerConfig
 from torchagent.path import CubicPath
-from torchagent.rollout import Current, State, Trajectory, make_step, rollout
+from torchagent.rollout import Current, State, Trajectory, make_step, pick_unroll, rollout
 from torchagent.scene import World, trajectory_fields
 
 from .base import Optimizer
@@ -164,7 +164,8 @@ def plan(worlds: list[World] | World, *, seed: int | None = None, compile: bool 
     current = merged_current(worlds)
     end = path.point(torch.ones(S, 1, **opts))[:, 0]
     end_tangent = path.tangent(torch.ones(S, 1, **opts))[:, 0]
-    step_fn = make_step(model, water, sim.integrator, sim.dt, compile=compile)
+    step_fn = make_step(model, water, sim.integrator, sim.dt, compile=compile,
+                        unroll=pick_unroll(sim.steps_per_cycle) if compile else 1)
     real_step = make_step(model, water, sim.integrator, sim.dt)
     cycle_time = sim.dt * sim.steps_per_cycle
     band = pcfg.return_band * model.body_length

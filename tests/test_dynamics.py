@@ -291,3 +291,19 @@ def test_degenerate_elements_give_zero_force_not_nan():
     assert torch.isfinite(f).all()
     edge_on = _one_plate([1.0, 0.0, 0.0])  # edge-on: drag only, c_d(0) = 0.05
     np.testing.assert_allclose(edge_on.numpy(), [0.5 * 0.05 * 1000, 0.0, 0.0], atol=1e-12)
+
+
+def test_unrolled_and_compiled_steps_match_the_eager_step(world64):
+    from torchagent.rollout import make_step
+    m, w = world64.model, world64.water
+    gen = torch.Generator().manual_seed(9)
+    s = random_strokes(gen, 3, 2, 8)
+    st = _start(m, 3)
+    cur = Current.constant(torch.tensor([[0.02, 0.01, 0.0]] * 3, dtype=F64))
+    base = rollout(m, w, s, st, cur)
+    unrolled = rollout(m, w, s, st, cur, step_fn=make_step(m, w, "heun", 0.0333, unroll=6))
+    assert torch.equal(unrolled.x, base.x) and torch.equal(unrolled.q, base.q)
+    compiled = rollout(m, w, s, st, cur, step_fn=make_step(m, w, "heun", 0.0333, compile=True, unroll=5), record=False)
+    np.testing.assert_allclose(compiled.x[:, -1].numpy(), base.x[:, -1].numpy(), atol=1e-9)
+    with pytest.raises(ValueError, match="does not divide"):
+        rollout(m, w, s, st, cur, step_fn=make_step(m, w, "heun", 0.0333, unroll=7))

@@ -25,7 +25,7 @@ from controllers.planner import Windows, cycle_evaluator, cycle_problem, make_op
 from torchagent import quaternion as quat  # noqa: E402
 from torchagent.config import load_scene  # noqa: E402
 from torchagent.path import CubicPath  # noqa: E402
-from torchagent.rollout import State, make_step  # noqa: E402
+from torchagent.rollout import State, make_step, pick_unroll  # noqa: E402
 from torchagent.scene import build_world  # noqa: E402
 
 
@@ -68,7 +68,8 @@ def main() -> None:
     budgets = [1000, 2000, 5000, 10000, 20050]
     for name, turn in (("straight", 0.0), ("paper_sharp", 30.0)):
         world, st = problem(name, turn)
-        step = make_step(world.model, world.water, world.sim.integrator, world.sim.dt, compile=True)
+        step = make_step(world.model, world.water, world.sim.integrator, world.sim.dt, compile=True,
+                         unroll=pick_unroll(world.sim.steps_per_cycle))
         print(f"\n{name}{f', turned {turn:g} deg off the tangent' if turn else ''}: best / median / worst of "
               f"{args.seeds} seeds' best penalty")
         print(f"{'rollouts':>9} " + " ".join(f"{m:>26}" for m in ("mgg", "cmaes")))

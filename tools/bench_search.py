@@ -21,7 +21,7 @@ from controllers.base import minimize  # noqa: E402
 from controllers.planner import Windows, cycle_evaluator, cycle_problem, make_optimizer  # noqa: E402
 from torchagent.config import load_scene  # noqa: E402
 from torchagent.path import CubicPath  # noqa: E402
-from torchagent.rollout import make_step  # noqa: E402
+from torchagent.rollout import make_step, pick_unroll  # noqa: E402
 from torchagent.scene import build_world  # noqa: E402
 
 
@@ -34,7 +34,8 @@ def search(world, families: int, compile: bool, seed: int = 0, step_fn=None):
     st = world.start(1)
     prob = cycle_problem(path, st, torch.zeros(1, dtype=m.dtype), Windows.for_paths(path, m.body_length))
     opt = make_optimizer(ocfg, m.n_groups, 1, torch.Generator().manual_seed(seed), dtype=m.dtype, device=m.device)
-    step = step_fn or make_step(m, world.water, sim.integrator, sim.dt, compile=compile)
+    step = step_fn or make_step(m, world.water, sim.integrator, sim.dt, compile=compile,
+                                unroll=pick_unroll(sim.steps_per_cycle) if compile else 1)
     evaluate = cycle_evaluator(m, world.water, sim, prob, st, world.current, step_fn=step,
                                weights=scene.planner.weights, band=scene.planner.return_band * m.body_length)
     minimize(opt, evaluate)

@@ -53,7 +53,7 @@ def geometry(model: AgentModel, z: torch.Tensor, zdot: torch.Tensor) -> Geometry
     """Elements from modal coefficients. ``z, zdot: [B, 2K]``."""
     B = z.shape[0]
     E = model.n_elements
-    g = torch.addmm(model.geom_rest, z, model.geom_basis).view(B, 9, E)
+    g = (z @ model.geom_basis).view(B, 9, E) + model.geom_rest.view(9, E)  # the add fuses downstream
     centres = g[:, 0:3]
     d1x, d1y, d1z = g[:, 3:6].unbind(1)
     d2x, d2y, d2z = g[:, 6:9].unbind(1)

@@ -121,18 +121,22 @@ def derivative(model: AgentModel, water: Water, geom: Geometry, y: State4, v0: t
     return dy
 
 
-def make_step(model: AgentModel, water: Water, integrator: str, dt: float, compile: bool = False):
-    """One integrator step as a pure function of tensors.
+def make_step(model: AgentModel, water: Water, integrator: str, dt: float, compile: bool = False,
+              unroll: int = 1):
+    """``unroll`` integrator steps as one pure function of tensors.
 
-    ``step(g0, z, zdot, v0, y) -> (y_next, g_end)``: ``g0`` the geometry at the step's start,
-    ``z, zdot: [B, M, 2K]`` the stroke coefficients at the integrator's later nodes and, last,
-    at the step's end (see :func:`step_nodes`), ``v0: [B, M+1, 3]`` the current at the start
-    and those nodes. The geometry at the step's end is returned so the next step starts from
-    it. With ``compile`` the function goes through torch.compile.
+    ``step(g0, z, zdot, v0, y) -> (states, g_end)``: ``g0`` the geometry at the first step's
+    start; ``z, zdot: [B, unroll*D, 2K]`` the stroke coefficients at every later node of those
+    steps (node times are multiples of ``dt / D``, see :func:`step_nodes`); ``v0: [B,
+    unroll*D + 1, 3]`` the current at all their nodes; ``states`` the state after each step
+    (``unroll`` of them). The geometry at the last step's end is returned so the next call
+    starts from it. With ``compile`` the function goes through torch.compile; unrolling several
+    steps into one compiled call removes most of the per-step overhead at small batches.
     """
     integ = get_integrator(integrator)
+    D, _ = step_nodes(integrator)
 
-    def step(g0: Geometry, z: torch.Tensor, zdot: torch.Tensor, v0: torch.Tensor, y: State4):
+    def one(g0: Geometry, z: torch.Tensor, zdot: torch.Tensor, v0: torch.Tensor, y: State4):
         geoms = [g0] + [geometry(model, z[:, m], zdot[:, m]) for m in range(z.shape[1])]
 
         def f(node: int, yy: State4) -> State4:
@@ -141,9 +145,21 @@ def make_step(model: AgentModel, water: Water, integrator: str, dt: float, compi
         x, q, P, L = integ.step(f, y, dt)
         return (x, quat.normalize(q), P, L), geoms[-1]
 
-    if compile:
-        return _compiled_or_eager(step)
-    return step
+    def step(g: Geometry, z: torch.Tensor, zdot: torch.Tensor, v0: torch.Tensor, y: State4):
+        states = []
+        for u in range(unroll):
+            y, g = one(g, z[:, u * D:(u + 1) * D], zdot[:, u * D:(u + 1) * D], v0[:, u * D:(u + 1) * D + 1], y)
+            states.append(y)
+        return states, g
+
+    fn = _compiled_or_eager(step) if compile else step
+    fn.unroll = unroll
+    return fn
+
+
+def pick_unroll(steps_per_cycle: int, wanted: int = 10) -> int:
+    """The largest divisor of ``steps_per_cycle`` not above ``wanted``."""
+    return max(u for u in range(1, min(wanted, steps_per_cycle) + 1) if steps_per_cycle % u == 0)
 
 
 def _compiled_or_eager(step):
@@ -218,8 +234,14 @@ def _rollout(model, water, strokes, start, current, *, sim, record_forces, t0, s
         raise ValueError(f"strokes have {K} groups, the agent has {model.n_groups}")
     strokes = strokes.to(model.dtype)
     step = step_fn or make_step(model, water, sim.integrator, sim.dt)
+    if record_forces:  # forces are sampled at every step's start: one step per call
+        step = make_step(model, water, sim.integrator, sim.dt)
     N, dt = sim.steps_per_cycle, sim.dt
+    U = getattr(step, "unroll", 1)
+    if N % U:
+        raise ValueError(f"the step function unrolls {U} steps, which does not divide steps_per_cycle = {N}")
     D, later = step_nodes(sim.integrator)
+    assert later == list(range(1, D + 1)), "a step's nodes must be consecutive multiples of dt / D"
     opts = dict(dtype=model.dtype, device=model.device)
     node_times = torch.arange(N * D + 1, **opts) / (N * D)  # cycle times of every node
     T = C * N + 1
@@ -233,14 +255,17 @@ def _rollout(model, water, strokes, start, current, *, sim, record_forces, t0, s
         ang, z, zdot = cycle_coefficients(strokes[:, c], node_times, N * dt)  # deformation of the cycle
         phis.append(ang[:, ::D][:, : N if c < C - 1 else N + 1])
         g = geometry(model, z[:, 0], zdot[:, 0])
-        for n in range(N):
+        for n in range(0, N, U):
             i = n * D
-            nodes = [i + o for o in later]
-            v0 = v0_all[:, [c * N * D + i] + [c * N * D + j for j in nodes]]
+            v0 = v0_all[:, c * N * D + i: c * N * D + i + U * D + 1]  # the steps' nodes are consecutive
             if record_forces:
                 forces.append(derivative(model, water, g, y, v0[:, 0], True)[1:])
-            y, g = step(g, z[:, nodes], zdot[:, nodes], v0, y)
-            if record or (c == C - 1 and n == N - 1):
+            states, g = step(g, z[:, i + 1: i + U * D + 1], zdot[:, i + 1: i + U * D + 1], v0, y)
+            y = states[-1]
+            if record:
+                for s in states:
+                    xs.append(s[0]), qs.append(s[1]), Ps.append(s[2]), Ls.append(s[3])
+            elif c == C - 1 and n == N - U:
                 xs.append(y[0]), qs.append(y[1]), Ps.append(y[2]), Ls.append(y[3])
     if record_forces:
         forces.append(derivative(model, water, g, y, v0_all[:, -1], True)[1:])
