@@ -164,8 +164,9 @@ def plan(worlds: list[World] | World, *, seed: int | None = None, compile: bool 
     current = merged_current(worlds)
     end = path.point(torch.ones(S, 1, **opts))[:, 0]
     end_tangent = path.tangent(torch.ones(S, 1, **opts))[:, 0]
+    search_batch = S * (ocfg.families * ocfg.children if ocfg.method == "mgg" else ocfg.children)
     step_fn = make_step(model, water, sim.integrator, sim.dt, compile=compile,
-                        unroll=pick_unroll(sim.steps_per_cycle) if compile else 1)
+                        unroll=pick_unroll(sim.steps_per_cycle, search_batch) if compile else 1)
     real_step = make_step(model, water, sim.integrator, sim.dt)
     cycle_time = sim.dt * sim.steps_per_cycle
     band = pcfg.return_band * model.body_length

@@ -69,7 +69,7 @@ def main() -> None:
     for name, turn in (("straight", 0.0), ("paper_sharp", 30.0)):
         world, st = problem(name, turn)
         step = make_step(world.model, world.water, world.sim.integrator, world.sim.dt, compile=True,
-                         unroll=pick_unroll(world.sim.steps_per_cycle))
+                         unroll=pick_unroll(world.sim.steps_per_cycle, args.seeds * args.families * 40))
         print(f"\n{name}{f', turned {turn:g} deg off the tangent' if turn else ''}: best / median / worst of "
               f"{args.seeds} seeds' best penalty")
         print(f"{'rollouts':>9} " + " ".join(f"{m:>26}" for m in ("mgg", "cmaes")))

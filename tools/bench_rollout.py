@@ -3,8 +3,8 @@
     python tools/bench_rollout.py [--device cpu] [--batches 1 40 1000 10000] [--no-compile]
 
 For each dtype and batch size it times one cycle (60 steps) of random strokes with the eager
-step and with the torch.compile'd step (10 steps unrolled per call; compile time reported
-apart), and a plain loop that
+step and with the torch.compile'd step (10 steps unrolled per call below batch 256; compile
+time reported apart), and a plain loop that
 simulates the same agents one at a time with the same physics. Peak memory is the process's
 peak resident set so far (CPU; it only grows, so read it down the column) or torch's peak
 allocation during that run (CUDA). Batches above 1,024 run in chunks of 1,024 on the CPU.
@@ -89,7 +89,7 @@ def main() -> None:
             modes = [("eager", False)] + ([] if args.no_compile else [("compiled", True)])
             for mode, comp in modes:
                 compile_s = ""
-                step = make_step(m, w, sim.integrator, sim.dt, compile=comp, unroll=pick_unroll(N) if comp else 1)
+                step = make_step(m, w, sim.integrator, sim.dt, compile=comp, unroll=pick_unroll(N, B) if comp else 1)
                 if comp:
                     t = time.perf_counter()
                     rollout(m, w, s, st, world.current, sim=sim, step_fn=step)

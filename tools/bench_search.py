@@ -35,7 +35,7 @@ def search(world, families: int, compile: bool, seed: int = 0, step_fn=None):
     prob = cycle_problem(path, st, torch.zeros(1, dtype=m.dtype), Windows.for_paths(path, m.body_length))
     opt = make_optimizer(ocfg, m.n_groups, 1, torch.Generator().manual_seed(seed), dtype=m.dtype, device=m.device)
     step = step_fn or make_step(m, world.water, sim.integrator, sim.dt, compile=compile,
-                                unroll=pick_unroll(sim.steps_per_cycle) if compile else 1)
+                                unroll=pick_unroll(sim.steps_per_cycle, families * ocfg.children) if compile else 1)
     evaluate = cycle_evaluator(m, world.water, sim, prob, st, world.current, step_fn=step,
                                weights=scene.planner.weights, band=scene.planner.return_band * m.body_length)
     minimize(opt, evaluate)

@@ -157,8 +157,12 @@ def make_step(model: AgentModel, water: Water, integrator: str, dt: float, compi
     return fn
 
 
-def pick_unroll(steps_per_cycle: int, wanted: int = 10) -> int:
-    """The largest divisor of ``steps_per_cycle`` not above ``wanted``."""
+def pick_unroll(steps_per_cycle: int, batch: int, wanted: int = 10) -> int:
+    """Steps per compiled call: at small batches the per-call overhead dominates, so up to
+    ``wanted`` steps (a divisor of ``steps_per_cycle``) are unrolled into one call; from batch
+    256 on the compute dominates and one step per call compiles about 10 x faster."""
+    if batch >= 256:
+        return 1
     return max(u for u in range(1, min(wanted, steps_per_cycle) + 1) if steps_per_cycle % u == 0)
 
 
