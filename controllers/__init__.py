@@ -4,9 +4,7 @@ from .base import Optimizer, minimize
 from .cmaes import CMAES
 from .ga import MGG, blx_alpha, uniform_mutation
 from .penalty import cycle_penalty
-from .planner import PlanResult, plan
-
-OPTIMIZERS = {"mgg": MGG, "cmaes": CMAES}
+from .planner import OPTIMIZERS, PlanResult, plan
 
 __all__ = ["CMAES", "MGG", "OPTIMIZERS", "Optimizer", "PlanResult", "blx_alpha", "cycle_penalty", "minimize",
            "plan", "uniform_mutation"]

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from torchagent import quaternion as quat
-from torchagent.config import OptimizerConfig, PlannerConfig
+from torchagent.config import OptimizerConfig
 from torchagent.path import CubicPath
 from torchagent.rollout import Current, State, Trajectory, make_step, pick_unroll, rollout
 from torchagent.scene import World, trajectory_fields

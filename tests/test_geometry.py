@@ -1,7 +1,6 @@
 """The agent as data: seams stay C0 and G1 while it deforms; mass properties; poles."""
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import pytest

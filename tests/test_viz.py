@@ -21,7 +21,6 @@ pv = pytest.importorskip("pyvista", reason="the viz extra is not installed")
 from torchagent.viz.backend import check_offscreen  # noqa: E402
 from torchagent.viz.player import Player  # noqa: E402
 from torchagent.viz.render import make_stage, render, round_size, world_to_pixel  # noqa: E402
-from torchagent.viz.stage import AGENT_COLOR  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,7 @@ and exits with status 2. Defaults are the paper's numbers (MODEL.md sections 5 a
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -463,11 +463,6 @@ def _optimizer(os_: _Section) -> OptimizerConfig:
     )
     os_.finish()
     return cfg
-
-
-def with_overrides(scene: SceneConfig, **changes) -> SceneConfig:
-    """A copy of a scene with top-level fields replaced (for the Python API)."""
-    return replace(scene, **changes)
 
 
 # --------------------------------------------------------------------------- strokes files

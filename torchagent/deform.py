@@ -62,8 +62,3 @@ def geometry(model: AgentModel, z: torch.Tensor, zdot: torch.Tensor) -> Geometry
     velocities = (zdot @ model.centre_basis).view(B, 3, E)
     return Geometry(centres, areas, area, velocities)
 
-
-def rest_geometry(model: AgentModel, batch: int = 1) -> Geometry:
-    K = model.n_groups
-    zero = torch.zeros(batch, 2 * K, dtype=model.dtype, device=model.device)
-    return geometry(model, zero, zero)

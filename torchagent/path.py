@@ -43,11 +43,6 @@ class CubicPath:
         """``dp/du``. ``u: [B, S]`` -> ``[B, S, 3]``."""
         return self._eval(u, 1)
 
-    def length(self, samples: int = 1024) -> float:
-        u = torch.linspace(0, 1, samples, dtype=self.ctrl.dtype)[None]
-        pts = self.point(u)[0]
-        return float((pts[1:] - pts[:-1]).norm(dim=-1).sum())
-
     def closest(self, x: torch.Tensor, lo: torch.Tensor | float = 0.0, hi: torch.Tensor | float = 1.0,
                 *, samples: int = 64, newton: int = 8) -> ClosestPoint:
         """Closest path point to ``x: [B, 3]`` with ``u`` in ``[lo, hi]`` (``[B]`` or scalars)."""
@@ -70,7 +65,3 @@ class CubicPath:
         p, dp = self._eval(u, 0)[:, 0], self._eval(u, 1)[:, 0]
         return ClosestPoint(u[:, 0], p, dp, (p - x.to(dt)).norm(dim=-1))
 
-
-def distance_to_path(path: CubicPath, x: torch.Tensor, samples: int = 256) -> torch.Tensor:
-    """Distance from each ``x: [B, 3]`` to the whole path (no window). -> ``[B]``."""
-    return path.closest(x, samples=samples).distance

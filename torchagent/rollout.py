@@ -6,7 +6,7 @@ All work per element is done in the body frame; only per-agent vectors are rotat
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import torch
 

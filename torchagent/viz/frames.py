@@ -69,13 +69,11 @@ class Playback:
         self.forces = run["forces"] if "forces" in run else None
         self.body_length = float(run["body_length"]) if "body_length" in run else self.model.body_length
         tess = self.model.tess
-        n = tess.resolution
         # quad faces of the display surface, in VTK's padded format [4, a, b, c, d, 4, ...]
         self.faces = np.hstack([np.full((len(tess.corners), 1), 4), tess.corners]).ravel()
         self.group_of_point = self.model.group_of_point.numpy()
         self.sim_model = AgentModel(run.agent_config(), resolution=int(run["resolution"]) if "resolution" in run else 4,
                                     dtype=torch.float64)
-        self._n = n
 
     def to_world(self, frame: int, pts_body: np.ndarray) -> np.ndarray:
         return pts_body @ self.rotation[frame].T + self.position[frame]
@@ -92,9 +90,6 @@ class Playback:
         """Centres of the simulation's elements, world frame (where forces act). -> ``[E, 3]``."""
         m = self.sim_model
         return self.to_world(frame, m.tess.centre @ m.control_points(self.phi[frame]).numpy())
-
-    def axis(self, frame: int) -> np.ndarray:
-        return self.rotation[frame] @ self.model.axis.numpy()
 
     def info(self, frame: int) -> FrameInfo:
         cycle = min(frame // self.steps_per_cycle, max(len(self.run["strokes"]) - 1, 0))

@@ -28,6 +28,7 @@ class Stage:
         self.show = {"control_points": show_control_points, "forces": show_forces, "trail": show_trail}
         self.show_text = show_text
         self.frame = 0
+        self.speed: float | None = None  # shown in the overlay by the player
         pb = playback
         self.surface = pv.PolyData(pb.surface(0), pb.faces)
         self.pl.add_mesh(self.surface, color=AGENT_COLOR, smooth_shading=True, name="agent", ambient=0.35,
@@ -76,7 +77,7 @@ class Stage:
         self._update_current(frame)
         self._update_forces(frame)
         if self.show_text:
-            self.text_actor = self.pl.add_text(pb.info(frame).text(getattr(self, "speed", None)), position="upper_left",
+            self.text_actor = self.pl.add_text(pb.info(frame).text(self.speed), position="upper_left",
                                                font_size=10, name="overlay", color="black")
 
     def _update_current(self, frame: int) -> None:
