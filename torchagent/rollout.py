@@ -171,10 +171,12 @@ def _compiled_or_eager(step):
     once and go on with the eager function: same physics, slower."""
     import warnings
 
-    # one specialised graph per (batch, dtype, device, integrator): allow many of them
+    # torch's automatic dynamic shapes: the first batch size gets a specialised graph, a second
+    # one a graph for any batch size (as a planner's batch shrinks when scenes finish), so one
+    # process compiles at most twice per dtype, device and integrator
     torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 64)
     torch._dynamo.config.cache_size_limit = max(torch._dynamo.config.cache_size_limit, 64)
-    compiled = torch.compile(step, dynamic=False)
+    compiled = torch.compile(step)
     failed = []
 
     def run(*args):
