@@ -206,18 +206,13 @@ def plan(worlds: list[World] | World, *, seed: int | None = None, compile: bool 
         e_real = penalty_of(problem, final, model.axis, pcfg.weights, 1, band)
         hist = torch.stack(opt.history, 1)  # [A, asks]
         cp = sub_path.closest(final.x, problem.u0 - sub_windows.back, problem.u0 + sub_windows.ahead)
-        new_state = state.astuple()
         for j, s in enumerate(active):
             logs[s].strokes.append(best[j, 0].detach().cpu().double().numpy())
             logs[s].penalty.append(float(e_real[j]))
             logs[s].history.append(hist[j].detach().cpu().double().numpy())
             logs[s].trajs.append(_slice_traj(traj, j))
-        new_state = [t.clone() for t in new_state]
-        for k, t in enumerate(final.astuple()):
-            new_state[k][idx] = t
-        state = State(*new_state)
-        u_prog = u_prog.clone()
-        u_prog[idx] = torch.maximum(u_prog[idx], cp.u)
+        state = State(*(t.index_put((idx,), f) for t, f in zip(state.astuple(), final.astuple())))
+        u_prog = u_prog.index_put((idx,), torch.maximum(u_prog[idx], cp.u))
         to_end = (final.x - end[idx])
         near = to_end.norm(dim=-1) < pcfg.end_distance * model.body_length
         past = (u_prog[idx] > 1 - 1e-6) & ((to_end * end_tangent[idx]).sum(-1) > 0)

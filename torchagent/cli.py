@@ -108,6 +108,10 @@ def run_summary(run) -> dict:
         "body_length_m": bl,
         "moved_m": float(np.linalg.norm(run["position"][-1] - run["position"][0])),
     }
+    n = int(run["steps_per_cycle"]) if "steps_per_cycle" in run else 60
+    starts = run["position"][::n]
+    if len(starts) > 1:
+        out["advance_per_cycle_bl"] = float(np.linalg.norm(np.diff(starts, axis=0), axis=1).mean() / bl)
     if "distance" in run:
         out.update({
             "reached": bool(run["reached"]),
@@ -127,7 +131,8 @@ def cmd_report(args) -> int:
         print(json.dumps(s, indent=2))
         return 0
     print(f"{s['file']}: {s['cycles']} cycles, {s['steps']} steps, {s['duration_s']:.1f} s simulated, "
-          f"moved {s['moved_m']:.3f} m ({s['moved_m'] / s['body_length_m']:.2f} body lengths)")
+          f"moved {s['moved_m']:.3f} m ({s['moved_m'] / s['body_length_m']:.2f} body lengths)"
+          + (f", {s['advance_per_cycle_bl']:.3f} body lengths per cycle" if "advance_per_cycle_bl" in s else ""))
     if "reached" in s:
         print(f"  reached the end: {'yes' if s['reached'] else 'NO'}" + ("  (interrupted)" if s["interrupted"] else ""))
         print(f"  distance to the path: mean {s['mean_distance_bl']:.3f}, max {s['max_distance_bl']:.3f} body lengths")

@@ -20,6 +20,13 @@ def _pyplot():
     return plt
 
 
+def _save(plt, fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 def plot(run: Run, out_dir: str | Path) -> list[Path]:
     plt = _pyplot()
     out = Path(out_dir)
@@ -41,11 +48,7 @@ def plot(run: Run, out_dir: str | Path) -> list[Path]:
             sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(1, len(hist)))
             fig.colorbar(sm, ax=ax, label="cycle")
         ax.grid(alpha=0.3)
-        fig.tight_layout()
-        path = out / "penalty.png"
-        fig.savefig(path)
-        plt.close(fig)
-        written.append(path)
+        written.append(_save(plt, fig, out / "penalty.png"))
     if "distance" in run:
         bl = float(run["body_length"]) if "body_length" in run else 1.0
         fig, ax = plt.subplots(figsize=(7, 3.5), dpi=100)
@@ -57,11 +60,7 @@ def plot(run: Run, out_dir: str | Path) -> list[Path]:
         ax.set_ylabel("distance to path (body lengths)")
         ax.set_title("Distance to the path (cycle starts in grey)")
         ax.grid(alpha=0.3)
-        fig.tight_layout()
-        path = out / "distance.png"
-        fig.savefig(path)
-        plt.close(fig)
-        written.append(path)
+        written.append(_save(plt, fig, out / "distance.png"))
     if not written:
         from ..config import ConfigError
         raise ConfigError(run.source, "", "nothing to plot: the run has no penalty history and no distance "
