@@ -16,13 +16,14 @@ from .base import Optimizer
 
 
 class CMAES(Optimizer):
-    def __init__(self, low, high, problems, *, generator, population=50, children=40, generations=500,
-                 sigma0: float = 0.3, **_ignored):
-        """Spends the GA's budget: ``population + generations * children`` evaluations, in
-        generations of ``children`` (lambda) candidates."""
-        super().__init__(low, high, problems, generator=generator)
+    def __init__(self, low, high, problems, *, generator, population: int = 40, generations: int = 25,
+                 sigma0: float = 0.3, init: torch.Tensor | None = None, keep: int = 4):
+        """``generations`` of ``population`` (lambda) candidates. ``init: [S, n, G]`` warm start: the
+        search mean starts at ``init[:, 0]`` (else the box's centre), with step ``sigma0`` in the
+        unit box."""
+        super().__init__(low, high, problems, generator=generator, keep=keep)
         n = self.G
-        lam = max(4, int(children))
+        lam = max(4, int(population))
         self.lam, self.mu = lam, lam // 2
         w = math.log(self.mu + 0.5) - torch.log(torch.arange(1, self.mu + 1, dtype=torch.float64))
         w = w / w.sum()
@@ -37,20 +38,30 @@ class CMAES(Optimizer):
         self.chi = math.sqrt(n) * (1 - 1 / (4 * n) + 1 / (21 * n * n))
         opts = dict(dtype=low.dtype, device=low.device)
         self.mean = torch.full((problems, n), 0.5, **opts)
+        if init is not None:
+            if not (init.dim() == 3 and init.shape[0] == problems and init.shape[2] == n):
+                raise ValueError(f"init must be [{problems}, n, {n}], got {list(init.shape)}")
+            self.mean = ((init[:, 0].to(**opts) - low) / (high - low)).clamp(0.0, 1.0)
         self.sigma = torch.full((problems,), sigma0, **opts)
         self.C = torch.eye(n, **opts).expand(problems, n, n).clone()
         self.ps = torch.zeros(problems, n, **opts)
         self.pc = torch.zeros(problems, n, **opts)
-        self.budget = math.ceil((population + generations * children) / lam)
+        self.budget = int(generations)
         self.generation = 0
         self._y: torch.Tensor | None = None
+
+    @classmethod
+    def from_config(cls, low, high, problems, *, generator, cfg, init=None, keep: int = 4) -> "CMAES":
+        """From a :class:`~torchagent.config.CMAESConfig`."""
+        return cls(low, high, problems, generator=generator, population=cfg.population,
+                   generations=cfg.generations, sigma0=cfg.sigma0, init=init, keep=keep)
 
     def _ask(self) -> torch.Tensor:
         S, n = self.S, self.G
         evals, evecs = torch.linalg.eigh(self.C)
         self._D = evals.clamp_min(1e-20).sqrt()
         self._B = evecs
-        z = torch.randn(S, self.lam, n, generator=self.gen, dtype=self.low.dtype).to(self.low.device)
+        z = self.streams.randn(S, self.lam, n, dtype=self.low.dtype).to(self.low.device)
         y = (self._B[:, None] @ (self._D[:, None, :, None] * z[..., None]))[..., 0]  # B D z
         self._y = y
         u = self.mean[:, None] + self.sigma[:, None, None] * y

@@ -17,7 +17,7 @@ import math
 
 import torch
 
-from .base import Optimizer
+from .base import Optimizer, Streams, as_streams
 
 
 def blx_alpha(pa: torch.Tensor, pb: torch.Tensor, alpha: float, u: torch.Tensor) -> torch.Tensor:
@@ -29,10 +29,12 @@ def blx_alpha(pa: torch.Tensor, pb: torch.Tensor, alpha: float, u: torch.Tensor)
 
 
 def uniform_mutation(x: torch.Tensor, rate: float, low: torch.Tensor, high: torch.Tensor,
-                     generator: torch.Generator) -> torch.Tensor:
-    """Per gene, with probability ``rate``, a fresh uniform value in ``[low, high]``. ``x: [..., G]``."""
-    r = torch.rand(x.shape, generator=generator, dtype=x.dtype).to(x.device)
-    fresh = low + (high - low) * torch.rand(x.shape, generator=generator, dtype=x.dtype).to(x.device)
+                     generator: torch.Generator | Streams) -> torch.Tensor:
+    """Per gene, with probability ``rate``, a fresh uniform value in ``[low, high]``. ``x: [S, ..., G]``
+    (with per-problem streams, row ``s`` draws from problem ``s``'s generator)."""
+    streams = as_streams(generator, x.shape[0])
+    r = streams.rand(*x.shape, dtype=x.dtype).to(x.device)
+    fresh = low + (high - low) * streams.rand(*x.shape, dtype=x.dtype).to(x.device)
     return torch.where(r < rate, fresh, x)
 
 
@@ -40,8 +42,11 @@ class MGG(Optimizer):
     """MGG real-coded GA over S problems. Settings are the paper's by default (Table 1, section 5)."""
 
     def __init__(self, low, high, problems, *, generator, population=50, children=40, generations=500,
-                 crossover_rate=0.85, mutation_rate=0.05, alpha=0.1, families=1, init_retries=10):
-        super().__init__(low, high, problems, generator=generator)
+                 crossover_rate=0.85, mutation_rate=0.05, alpha=0.1, families=1, init_retries=10,
+                 init: torch.Tensor | None = None, keep: int = 4):
+        """``init: [S, n, G]`` (n <= population) warm start: the first n individuals of the initial
+        population (clipped to the bounds); the rest are drawn uniformly as usual."""
+        super().__init__(low, high, problems, generator=generator, keep=keep)
         if 2 * families > population:
             raise ValueError("each family takes two parents: 2 * families must be <= population")
         self.P, self.C, self.F = population, children, families
@@ -54,12 +59,32 @@ class MGG(Optimizer):
         self._parents: torch.Tensor | None = None  # [S, F, 2]
         self._retries = 0
         self._mode = "init"
+        if init is not None and not (init.dim() == 3 and init.shape[0] == problems and init.shape[1] <= population
+                                     and init.shape[2] == self.G):
+            raise ValueError(f"init must be [{problems}, n <= {population}, {self.G}], got {list(init.shape)}")
+        self.init = init
+
+    @classmethod
+    def from_config(cls, low, high, problems, *, generator, cfg, init=None, keep: int = 4) -> "MGG":
+        """From an :class:`~torchagent.config.MGGConfig`."""
+        return cls(low, high, problems, generator=generator, population=cfg.population, children=cfg.children,
+                   generations=cfg.generations, crossover_rate=cfg.crossover_rate,
+                   mutation_rate=cfg.mutation_rate, alpha=cfg.alpha, families=cfg.families, init=init, keep=keep)
+
+    @property
+    def one_off(self) -> bool:
+        return self._mode == "init"  # the pending ask (re)draws the initial population
 
     # -------------------------------------------------------------------- ask
     def _ask(self) -> torch.Tensor:
         if self.pop is None:
             self._mode = "init"
-            return self.uniform(self.S, self.P)
+            pop = self.uniform(self.S, self.P)
+            if self.init is not None:
+                n = self.init.shape[1]
+                warm = torch.minimum(torch.maximum(self.init.to(pop), self.low), self.high)
+                pop = torch.cat([warm, pop[:, n:]], 1)
+            return pop
         if not torch.isfinite(self.pen).all():  # re-draw the individuals whose rollout diverged
             self._mode = "init"
             self.budget += 1
@@ -67,17 +92,17 @@ class MGG(Optimizer):
             return torch.where(bad[..., None], self.uniform(self.S, self.P), self.pop)
         self._mode = "mgg"
         S, F, C, G = self.S, self.F, self.C, self.G
-        order = torch.rand(S, self.P, generator=self.gen).argsort(1)[:, : 2 * F].view(S, F, 2).to(self.low.device)
+        order = self.streams.rand(S, self.P).argsort(1)[:, : 2 * F].view(S, F, 2).to(self.low.device)
         self._parents = order
         ar = torch.arange(S, device=order.device)[:, None]
         pa, pb = self.pop[ar, order[..., 0]], self.pop[ar, order[..., 1]]  # [S, F, G]
-        u = torch.rand(S, F, C, G, generator=self.gen, dtype=self.low.dtype).to(self.low.device)
+        u = self.streams.rand(S, F, C, G, dtype=self.low.dtype).to(self.low.device)
         crossed = blx_alpha(pa, pb, self.alpha, u)
-        pick_a = (torch.rand(S, F, C, 1, generator=self.gen) < 0.5).to(self.low.device)
+        pick_a = (self.streams.rand(S, F, C, 1) < 0.5).to(self.low.device)
         copies = torch.where(pick_a, pa[:, :, None], pb[:, :, None])
-        do_cross = (torch.rand(S, F, C, 1, generator=self.gen) < self.pc).to(self.low.device)
+        do_cross = (self.streams.rand(S, F, C, 1) < self.pc).to(self.low.device)
         kids = torch.where(do_cross, crossed, copies)
-        kids = uniform_mutation(kids, self.pm, self.low, self.high, self.gen)
+        kids = uniform_mutation(kids, self.pm, self.low, self.high, self.streams)
         kids = torch.minimum(torch.maximum(kids, self.low), self.high)
         return kids.reshape(S, F * C, G)
 
@@ -99,7 +124,7 @@ class MGG(Optimizer):
         n = rest.shape[-1]
         rank = rest.argsort(-1).argsort(-1)  # 0 = best of the rest
         weight = torch.where(torch.isfinite(rest), (n - rank).to(rest.dtype), torch.zeros_like(rest))
-        pick = torch.multinomial(weight.view(-1, n).cpu().double(), 1, generator=self.gen).view(S, F).to(par.device)
+        pick = self.streams.multinomial(weight.view(S, F, n).cpu().double()).to(par.device)
         take = lambda t, i: t.gather(2, i[..., None, None].expand(S, F, 1, G))[:, :, 0] if t.dim() == 4 else \
             t.gather(2, i[..., None])[..., 0]
         self.pop[ar, par[..., 0]] = take(fam_x, elite)

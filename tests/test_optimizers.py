@@ -90,7 +90,9 @@ def test_optimisers_find_the_minimum_of_a_sphere(cls):
     low, high = _bounds(6)
     g = torch.Generator().manual_seed(4)
     centre = torch.tensor([0.3, -0.2, 0.5, 0.1, -0.6, 0.0], dtype=F64)
-    opt = cls(low, high, 2, generator=g, population=50, children=40, generations=500, families=5)
+    kw = dict(population=50, children=40, generations=500, families=5) if cls is MGG else \
+        dict(population=40, generations=500)
+    opt = cls(low, high, 2, generator=g, **kw)
     minimize(opt, lambda x: _sphere(x, centre))
     assert torch.all(opt.best_penalty < 1e-3), opt.best_penalty
     assert torch.allclose(opt.best_x, centre.expand(2, 6), atol=0.05)
@@ -100,7 +102,8 @@ def test_optimisers_find_the_minimum_of_a_sphere(cls):
 def test_non_finite_penalties_never_enter_the_population(cls):
     low, high = _bounds(3)
     g = torch.Generator().manual_seed(5)
-    opt = cls(low, high, 1, generator=g, population=12, children=8, generations=40, families=2)
+    kw = dict(population=12, children=8, generations=40, families=2) if cls is MGG else dict(population=8, generations=40)
+    opt = cls(low, high, 1, generator=g, **kw)
 
     def evaluate(x):
         e = _sphere(x, 0.2)

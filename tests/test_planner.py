@@ -20,8 +20,8 @@ from torchagent.scene import build_world
 from .conftest import ROOT, SCENES
 
 SHORT = ["path.control_points=[[0,0,0],[0.15,0,0],[0.3,0,0],[0.45,0,0]]", "planner.end_distance=0.2",
-         "planner.max_cycles=6", "optimizer.generations=200", "optimizer.families=20", "optimizer.population=40",
-         "optimizer.children=16"]
+         "planner.max_cycles=6", "optimizer.mgg.generations=200", "optimizer.mgg.families=20", "optimizer.mgg.population=40",
+         "optimizer.mgg.children=16"]
 
 
 def _world(name="straight", extra=()):
@@ -30,7 +30,7 @@ def _world(name="straight", extra=()):
 
 @pytest.fixture(scope="module")
 def straight_plan():
-    return plan(_world()).runs[0]
+    return plan(_world(), compile=False).runs[0]
 
 
 def test_planner_follows_a_straight_path_in_still_water(straight_plan):
@@ -46,24 +46,24 @@ def test_planner_follows_a_straight_path_in_still_water(straight_plan):
 
 
 def test_a_seed_repeats_a_plan_bit_for_bit(straight_plan):
-    again = plan(_world()).runs[0]
+    again = plan(_world(), compile=False).runs[0]
     assert np.array_equal(again["strokes"], straight_plan["strokes"])
     assert np.array_equal(again["position"], straight_plan["position"])
-    other = plan(_world(extra=["seed=99"])).runs[0]
+    other = plan(_world(extra=["seed=99"]), compile=False).runs[0]
     assert not np.array_equal(other["strokes"][0], straight_plan["strokes"][0])
 
 
 def test_several_scenes_plan_in_one_batch():
     a = _world("straight")
     b = build_world(load_scene(SCENES / "straight.yaml", SHORT + ["water.current=[0, 0.01, 0]"]))
-    runs = plan([a, b]).runs
+    runs = plan([a, b], compile=False).runs
     assert len(runs) == 2 and all(r["reached"] for r in runs)
     assert runs[1]["current"][0, 1] == pytest.approx(0.01)
     assert not np.array_equal(runs[0]["position"], runs[1]["position"])
 
 
 def test_stop_ends_after_the_current_cycle():
-    res = plan(_world(extra=["planner.max_cycles=5"]), stop=lambda: True)
+    res = plan(_world(extra=["planner.max_cycles=5"]), compile=False, stop=lambda: True)
     assert res.interrupted and len(res.runs[0]["strokes"]) == 1 and bool(res.runs[0]["interrupted"])
 
 
@@ -80,10 +80,10 @@ def test_a_cycle_limit_says_the_end_was_not_reached(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("setting,message", [
-    ("optimizer.population=1", "optimizer.population: must be >= 2"),
+    ("optimizer.mgg.population=1", "optimizer.mgg.population: must be >= 2"),
     ("optimizer.method=annealing", "optimizer.method: must be one of mgg, cmaes"),
-    ("optimizer.crossover_rate=1.5", "optimizer.crossover_rate: must be <= 1"),
-    ("optimizer.families=30", "optimizer.families: each family takes two parents"),
+    ("optimizer.mgg.crossover_rate=1.5", "optimizer.mgg.crossover_rate: must be <= 1"),
+    ("optimizer.mgg.families=30", "optimizer.mgg.families: each family takes two parents"),
     ("optimizer.bounds.b=[0.0, 0.8]", "optimizer.bounds.b: needs 0 < low < high < 1"),
     ("optimizer.childs=3", "optimizer.childs: unknown key"),
 ])
@@ -106,7 +106,7 @@ def test_ctrl_c_saves_what_was_planned(tmp_path):
     args = [sys.executable, "-m", "torchagent.cli", "plan", str(SCENES / "straight.yaml"), "-o", str(out),
             "--no-compile"] + sum((["--set", s] for s in SHORT + ["planner.max_cycles=30",
                                                                   "planner.end_distance=0.01",
-                                                                  "optimizer.generations=200"]), [])
+                                                                  "optimizer.mgg.generations=200"]), [])
     proc = subprocess.Popen(args, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
     seen = ""

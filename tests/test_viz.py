@@ -256,7 +256,7 @@ def test_paraview_export(run, tmp_path, capsys):
 
 def test_plots_of_a_planned_run(tmp_path, capsys):
     short = ["path.control_points=[[0,0,0],[0.1,0,0],[0.2,0,0],[0.3,0,0]]", "planner.max_cycles=2",
-             "optimizer.generations=20", "optimizer.families=10", "optimizer.population=20", "optimizer.children=8"]
+             "optimizer.mgg.generations=20", "optimizer.mgg.families=10", "optimizer.mgg.population=20", "optimizer.mgg.children=8"]
     run = tmp_path / "plan.npz"
     assert main(["plan", str(SCENES / "straight.yaml"), "-o", str(run), "--no-compile", "-q"]
                 + sum((["--set", s] for s in short), [])) == 0

@@ -21,7 +21,8 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from controllers.base import minimize  # noqa: E402
-from controllers.planner import Windows, cycle_evaluator, cycle_problem, make_optimizer  # noqa: E402
+from controllers.cycle import Windows, cycle_problem  # noqa: E402
+from controllers.search import cycle_evaluator, make_optimizer  # noqa: E402
 from torchagent import quaternion as quat  # noqa: E402
 from torchagent.config import load_scene  # noqa: E402
 from torchagent.path import CubicPath  # noqa: E402
@@ -40,7 +41,9 @@ def problem(name: str, turn_deg: float):
 
 def run(world, st, method: str, seeds: int, families: int, step):
     m, sim, scene = world.model, world.sim, world.scene
-    ocfg = replace(scene.optimizer, method=method, families=families)
+    o = scene.optimizer  # CMA-ES gets the GA's budget (population + 500 x 40 rollouts) in generations of 40
+    ocfg = replace(o, method=method, mgg=replace(o.mgg, families=families),
+                   cmaes=replace(o.cmaes, population=o.mgg.children, generations=-(-o.mgg.rollouts // o.mgg.children)))
     path = CubicPath(world.path_tensor()[None].expand(seeds, 4, 3))
     S = State(*(t.expand(seeds, -1).contiguous() for t in st.astuple()))
     prob = cycle_problem(path, S, torch.zeros(seeds, dtype=m.dtype), Windows.for_paths(path, m.body_length))

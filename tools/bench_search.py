@@ -18,7 +18,8 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from controllers.base import minimize  # noqa: E402
-from controllers.planner import Windows, cycle_evaluator, cycle_problem, make_optimizer  # noqa: E402
+from controllers.cycle import Windows, cycle_problem  # noqa: E402
+from controllers.search import cycle_evaluator, make_optimizer  # noqa: E402
 from torchagent.config import load_scene  # noqa: E402
 from torchagent.path import CubicPath  # noqa: E402
 from torchagent.rollout import make_step, pick_unroll  # noqa: E402
@@ -28,14 +29,14 @@ from torchagent.scene import build_world  # noqa: E402
 def search(world, families: int, compile: bool, seed: int = 0, step_fn=None):
     scene = world.scene
     from dataclasses import replace
-    ocfg = replace(scene.optimizer, families=families)
+    ocfg = replace(scene.optimizer, mgg=replace(scene.optimizer.mgg, families=families))
     m, sim = world.model, world.sim
     path = CubicPath(world.path_tensor()[None])
     st = world.start(1)
     prob = cycle_problem(path, st, torch.zeros(1, dtype=m.dtype), Windows.for_paths(path, m.body_length))
     opt = make_optimizer(ocfg, m.n_groups, 1, torch.Generator().manual_seed(seed), dtype=m.dtype, device=m.device)
     step = step_fn or make_step(m, world.water, sim.integrator, sim.dt, compile=compile,
-                                unroll=pick_unroll(sim.steps_per_cycle, families * ocfg.children) if compile else 1)
+                                unroll=pick_unroll(sim.steps_per_cycle, families * ocfg.mgg.children) if compile else 1)
     evaluate = cycle_evaluator(m, world.water, sim, prob, st, world.current, step_fn=step,
                                weights=scene.planner.weights, band=scene.planner.return_band * m.body_length)
     minimize(opt, evaluate)

@@ -73,6 +73,18 @@ def groups() -> list[dict]:
     return out
 
 
+def symmetries() -> list:
+    """The bell's dihedral group about its axis, less the identity: quarter turns and the four
+    mirrors (through the seams and through the quadrants' middles), as body-frame matrices."""
+    mats = []
+    for q in (1, 2, 3):
+        c, s = round(math.cos(q * math.pi / 2)), round(math.sin(q * math.pi / 2))
+        mats.append([[float(c), float(-s), 0.0], [float(s), float(c), 0.0], [0.0, 0.0, 1.0]])
+    for m in ([[1, 0], [0, -1]], [[-1, 0], [0, 1]], [[0, 1], [1, 0]], [[0, -1], [-1, 0]]):
+        mats.append([[float(m[0][0]), float(m[0][1]), 0.0], [float(m[1][0]), float(m[1][1]), 0.0], [0.0, 0.0, 1.0]])
+    return mats
+
+
 def volume(ctrl: np.ndarray, resolution: int = 24) -> float:
     pts, index = unique_points(ctrl)
     tess = tessellate(index, len(pts), resolution)
@@ -94,6 +106,7 @@ def main() -> None:
         "groups": groups(),
         "drag": DEFAULT_DRAG,
         "lift": DEFAULT_LIFT,
+        "symmetries": symmetries(),
     }
     header = (f"# Default agent: a closed jellyfish bell of 8 bicubic Bezier patches, K = 8 actuated groups.\n"
               f"# Written by tools/make_jellyfish.py; rim radius {scale:.4f} m, volume {volume(ctrl):.5f} m^3\n"

@@ -1,6 +1,6 @@
 """Path-following quality on every shipped scene: the README's table.
 
-    python tools/quality_table.py [--set optimizer.families=25] [--out runs/quality]
+    python tools/quality_table.py [--set optimizer.mgg.families=25] [--out runs/quality]
 
 Plans each scene on its own (so every wall time is that scene's), with the scene's own
 optimizer settings (the paper's GA settings) unless --set overrides them, and prints a
@@ -57,8 +57,8 @@ def main() -> None:
         rows.append((name, "yes" if run["reached"] else "NO", len(run["penalty"]), run["distance"].mean() / bl,
                      run["distance"].max() / bl, wall))
         print(f"{name}: done in {wall:.0f} s", file=sys.stderr, flush=True)
-    o = scene.optimizer
-    print(f"\nsettings: method {o.method}, population {o.population}, children {o.children}, "
+    o = scene.optimizer.mgg
+    print(f"\nsettings: method {scene.optimizer.method}, population {o.population}, children {o.children}, "
           f"MGG steps {o.generations}, families {o.families}; overrides: {' '.join(args.overrides) or 'none'}\n")
     print("| scene | reached | cycles | mean distance (BL) | max distance (BL) | wall time (s) |")
     print("|---|---|---|---|---|---|")

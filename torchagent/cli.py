@@ -35,11 +35,109 @@ def cmd_simulate(args) -> int:
     return 0
 
 
-def cmd_plan(args) -> int:
-    import signal
+def writable_file(path: str | Path, what: str = "-o") -> Path:
+    """Check, before any work, that ``path`` can be written: not a folder, its folder made and
+    writable. Raises ConfigError naming the path."""
+    import os
+    import tempfile
 
+    from .config import ConfigError
+
+    path = Path(path)
+    if path.is_dir():
+        raise ConfigError(path, "", f"is a folder; {what} wants a file name here")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".probe")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as err:
+        raise ConfigError(path, "", f"cannot be written ({err.strerror or err})") from None
+    return path
+
+
+def plan_outputs(output: str, scenes) -> list[Path]:
+    """Where ``plan`` writes each scene's run: ``-o RUN.npz`` for one scene, else (several
+    scenes, an existing folder, or a name without ``.npz``) ``DIR/<scene name>.npz``. Checked
+    before any work: clashing names and unwritable places are errors."""
+    from .config import ConfigError
+
+    out = Path(output)
+    if len(scenes) == 1 and out.suffix == ".npz" and not out.is_dir():
+        return [writable_file(out)]
+    if len(scenes) > 1 and out.suffix == ".npz" and not out.is_dir():
+        raise ConfigError(output, "", "several scenes are planned into a folder: give -o DIR, not a .npz file")
+    paths = [out / (Path(sc.source).stem + ".npz") for sc in scenes]
+    seen: dict[Path, str] = {}
+    for sc, p in zip(scenes, paths):
+        if p in seen:
+            raise ConfigError(sc.source, "", f"would write {p}, as {seen[p]} does: give the scenes different names")
+        seen[p] = sc.source
+    return [writable_file(p) for p in paths]
+
+
+def search_bars(quiet: bool, total_cycles: int | None, desc: str = "cycles"):
+    """tqdm bars for a swim with the search controller: cycles, and each cycle's search.
+    Returns ``(progress(event, info), close())``."""
     from tqdm import tqdm
 
+    bars = {"cycles": tqdm(total=total_cycles, desc=desc, unit="cycle", position=0, disable=quiet)}
+
+    def progress(event, info):
+        if event == "search_start":
+            if "search" in bars:
+                bars["search"].close()
+            bars["search"] = tqdm(total=info["budget"], desc=f"cycle {info['cycle'] + 1} search", unit="step",
+                                  position=1, leave=False, disable=quiet)
+        elif event == "search":
+            bar = bars["search"]
+            bar.total = max(bar.total, info["budget"])
+            bar.update(1)
+            bar.set_postfix(best=f"{float(info['best'].min()):.4f}")
+        elif event == "cycle_end":
+            if "search" in bars:
+                bars.pop("search").close()
+            bars["cycles"].update(1)
+            bars["cycles"].set_postfix(active=info["active"])
+
+    def close():
+        for bar in bars.values():
+            bar.close()
+
+    return progress, close, bars
+
+
+class StopOnSigint:
+    """Ctrl-C once: ask the work to stop at the next safe point; twice: abort."""
+
+    def __init__(self, message: str):
+        self.message, self.now = message, False
+
+    def __enter__(self):
+        import signal
+
+        self._old = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        from tqdm import tqdm
+
+        if self.now:
+            raise KeyboardInterrupt
+        self.now = True
+        tqdm.write(self.message)
+
+    def __exit__(self, *exc):
+        import signal
+
+        signal.signal(signal.SIGINT, self._old)
+        return False
+
+    def __call__(self) -> bool:
+        return self.now
+
+
+def cmd_plan(args) -> int:
     from controllers.planner import plan
     from .config import load_scene
     from .runfile import save_run
@@ -47,51 +145,129 @@ def cmd_plan(args) -> int:
 
     overrides = list(args.overrides) + ([f"seed={args.seed}"] if args.seed is not None else [])
     scenes = [load_scene(s, overrides) for s in args.scene]
+    outputs = plan_outputs(args.output, scenes)
     worlds = [build_world(sc, dtype=args.dtype, device=_device(args.device, sc)) for sc in scenes]
-    out = Path(args.output)
-    if len(worlds) > 1 and out.suffix == ".npz":
-        from .config import ConfigError
-        raise ConfigError("-o", "", "several scenes are planned into a folder: give -o DIR, not a .npz file")
-    pcfg = scenes[0].planner
-    bars = {"cycles": tqdm(total=pcfg.max_cycles, desc="cycles", unit="cycle", position=0, disable=args.quiet)}
-    stop = {"now": False}
-
-    def on_sigint(signum, frame):
-        if stop["now"]:
-            raise KeyboardInterrupt
-        stop["now"] = True
-        tqdm.write("Ctrl-C: stopping after this cycle and saving what was planned (press again to abort)")
-
-    def progress(event, info):
-        if event == "cycle_start":
-            bars["search"] = tqdm(total=info["budget"], desc=f"cycle {info['cycle'] + 1} search", unit="step",
-                                  position=1, leave=False, disable=args.quiet)
-        elif event == "search":
-            bar = bars["search"]
-            bar.total = max(bar.total, info["budget"])
-            bar.update(1)
-            bar.set_postfix(best=f"{float(info['best'].min()):.4f}")
-        elif event == "cycle_end":
-            bars["search"].close()
-            bars["cycles"].update(1)
-            bars["cycles"].set_postfix(active=info["active"])
-
-    old = signal.signal(signal.SIGINT, on_sigint)
-    try:
-        result = plan(worlds, compile=not args.no_compile, progress=progress, stop=lambda: stop["now"])
-    finally:
-        signal.signal(signal.SIGINT, old)
-        for bar in bars.values():
-            bar.close()
-    for world, run in zip(worlds, result.runs):
-        path = out if len(worlds) == 1 else out / (Path(world.scene.source).stem + ".npz")
+    progress, close, _ = search_bars(args.quiet, scenes[0].planner.max_cycles)
+    with StopOnSigint("Ctrl-C: stopping after this cycle and saving what was planned (press again to abort)") as stop:
+        try:
+            result = plan(worlds, compile=not args.no_compile, progress=progress, stop=stop)
+        finally:
+            close()
+    for world, run, path in zip(worlds, result.runs, outputs):
         save_run(path, run)
-        bl = run["body_length"]
-        state = "reached the end" if run["reached"] else "did NOT reach the end"
-        print(f"{world.scene.source}: {state} in {len(run['penalty'])} cycles; distance to path mean "
-              f"{run['distance'].mean() / bl:.3f}, max {run['distance'].max() / bl:.3f} body lengths; wrote {path}")
+        _print_swim(world, run, path)
     if result.interrupted:
         print("interrupted: the run files hold the cycles planned so far")
+    return 0
+
+
+def _print_swim(world, run, path) -> None:
+    bl = run["body_length"]
+    state = "reached the end" if run["reached"] else "did NOT reach the end"
+    print(f"{world.scene.source}: {state} in {len(run['penalty'])} cycles; distance to path mean "
+          f"{run['distance'].mean() / bl:.3f}, max {run['distance'].max() / bl:.3f} body lengths; wrote {path}")
+
+
+def cmd_replay(args) -> int:
+    from controllers.replay import ReplayController
+    from controllers.swim import swim
+    from .config import ConfigError, load_scene
+    from .runfile import load_run, save_run
+    from .scene import build_world
+
+    scene = load_scene(args.scene, args.overrides)
+    out = writable_file(args.output)
+    world = build_world(scene, dtype=args.dtype, device=_device(args.device, scene))
+    run = load_run(args.run)
+    strokes = run["strokes"]
+    if strokes.shape[1] != world.model.n_groups:
+        raise ConfigError(args.run, "strokes", f"has {strokes.shape[1]} groups, {scene.agent.source} has "
+                          f"{world.model.n_groups}")
+    with StopOnSigint("Ctrl-C: stopping after this cycle and saving what was swum") as stop:
+        result = swim(world, ReplayController(strokes, dtype=world.dtype, device=world.device),
+                      max_cycles=len(strokes), stop=stop)
+    fields = result.runs[0]
+    save_run(out, fields)
+    _print_swim(world, fields, out)
+    return 0
+
+
+def cmd_library_build(args) -> int:
+    from tqdm import tqdm
+
+    from controllers.build import build_library
+    from controllers.sweep import load_spec
+
+    spec = load_spec(args.spec, args.overrides)
+    out = writable_file(args.output)
+    bars: dict = {}
+
+    def progress(event, info):
+        if event == "build_start":
+            bars["cells"] = tqdm(total=info["cells"], desc="cells", unit="cell", disable=args.quiet)
+            bars["entries"] = 0
+            if info["done"]:
+                tqdm.write(f"resuming: {info['done']} of {info['shards']} shards already built")
+                bars["cells"].update(info["done_cells"])
+        elif event == "shard_done":
+            bars["entries"] += info["entries"]
+            bars["cells"].update(info["cells"])
+            bars["cells"].set_postfix(shard=info["shard"] + 1, entries=bars["entries"])
+        elif event == "cycle_start" and "cycles" not in bars and not args.quiet:
+            bars["cycles"] = tqdm(total=spec_cycles, desc="  shard cycles", unit="cycle", position=1, leave=False)
+        elif event == "cycle_end" and "cycles" in bars:
+            bars["cycles"].update(1)
+            if info["active"] == 0 or bars["cycles"].n >= spec_cycles:
+                bars.pop("cycles").close()
+
+    spec_cycles = _max_cycles(spec)
+    with StopOnSigint("Ctrl-C: stopping after this shard; rerun the same command to continue "
+                      "(press again to abort at once: finished shards are kept)") as stop:
+        try:
+            result = build_library(spec, out, engine=args.engine, address=args.address,
+                                   compile=False if args.no_compile else None, progress=progress, stop=stop)
+        finally:
+            for bar in bars.values():
+                if hasattr(bar, "close"):
+                    bar.close()
+    if result["done"] < result["shards"]:
+        print(f"interrupted: {result['done']} of {result['shards']} shards built and kept in {out}.parts; "
+              "rerun the same command to continue")
+        return 130
+    from controllers.library import load_library, summary
+
+    s = summary(load_library(out))
+    print(f"wrote {out}: {s['entries']} entries from {s['cells']} cells in {result['seconds']:.0f} s "
+          f"({s['build_seconds']:.0f} s of shard work in all)")
+    return 0
+
+
+def _max_cycles(spec) -> int:
+    from .config import parse_scene
+
+    return parse_scene(dict(spec.base) | {"path": {"control_points": [[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]]}},
+                       spec.source).planner.max_cycles
+
+
+def cmd_library_info(args) -> int:
+    from controllers.library import load_library, summary
+
+    s = summary(load_library(args.library))
+    if args.json:
+        print(json.dumps(s, indent=2))
+        return 0
+    print(f"{s['file']}: controller library, format version {s['format_version']}, built {s['built']} "
+          f"in {s['build_seconds']:.0f} s of shard work")
+    print(f"  agent {s['agent']} (checksum {s['agent_checksum']}, {s['symmetries']} symmetries)")
+    print(f"  {s['entries']} entries from {s['cells']} cells ({s['cells_reached_end']} swam to their path's end); "
+          f"context of {s['context_size']}, {s['runners_up']} runners-up per entry; mean penalty {s['mean_penalty']:.4f}")
+    print(f"  currents: speeds {', '.join(f'{v:g}' for v in s['current_speeds_m_s'])} m/s, "
+          f"{s['current_directions']} directions, {s['still_water_cells']} still-water cells")
+    print("  path shapes: " + ", ".join(f"{k}" + (f" (curvature {', '.join(f'{c:g}' for c in v)} /BL)" if any(v) else "")
+                                        for k, v in s["path_shapes"].items()))
+    print("  starts: " + ", ".join(f"{k} {v}" for k, v in s["starts"].items()))
+    print("  settings: " + ", ".join(f"{k} {v}" for k, v in s["settings"].items()))
+    print(f"  optimizer: {s['optimizer']}")
     return 0
 
 
@@ -180,13 +356,49 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scene", nargs="+", help="scene file(s); several are planned together in one batch")
     p.add_argument("-o", "--output", required=True, help="run file (.npz), or a folder for several scenes")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a scene value, YAML syntax (repeatable), e.g. --set optimizer.families=25")
+                   help="override a scene value, YAML syntax (repeatable), e.g. --set optimizer.mgg.families=25")
     p.add_argument("--device", default=None, help="torch device (cpu, cuda); default: the scene's sim.device")
     p.add_argument("--dtype", default=None, choices=["float32", "float64"], help="default: the scene's sim.dtype")
     p.add_argument("--seed", type=int, default=None, help="random seed (default: the scene's seed)")
     p.add_argument("--no-compile", action="store_true", help="do not torch.compile the rollout step")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_plan)
+
+    p = sub.add_parser("replay", help="swim a scene with the strokes of an earlier run, cycle by cycle",
+                       description="Swim the scene (its water, its start) with the strokes of RUN, cycle by cycle, "
+                                   "whatever the water does: the paper's failure case of strokes planned in one "
+                                   "current replayed in another. Writes a run file with the distance to the path.")
+    _scene_args(p)
+    p.add_argument("--run", required=True, help="run file (.npz) whose strokes are replayed")
+    p.add_argument("-o", "--output", required=True, help="run file to write (.npz)")
+    p.set_defaults(func=cmd_replay)
+
+    lib = sub.add_parser("library", help="build and inspect controller libraries",
+                         description="Controller libraries: precomputed optimal cycles for many currents, path "
+                                     "shapes and starts (README, 'Controller library').")
+    lsub = lib.add_subparsers(dest="library_command", metavar="SUBCOMMAND")
+    lsub.required = True
+    p = lsub.add_parser("build", help="build a library from a spec",
+                        description="Swim every cell of the spec's sweep (currents x path shapes x starts) with the "
+                                    "search controller, one batch per shard, and store every cycle as an entry. "
+                                    "Each finished shard is saved at once in OUT.parts/; rerunning the same command "
+                                    "after a kill continues where it stopped. Ctrl-C stops after the current shard.")
+    p.add_argument("spec", help="build spec (YAML), e.g. scenes/library/jellyfish.yaml")
+    p.add_argument("-o", "--output", required=True, help="library file to write (.npz)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a spec value, YAML syntax (repeatable), e.g. --set sweep.shard_size=8")
+    p.add_argument("--engine", default="local", choices=["local", "ray"],
+                   help="local: shards one after another in this process (default); ray: one Ray task per shard")
+    p.add_argument("--address", default=None,
+                   help="Ray cluster address (default: start a local Ray instance on this machine's CPUs)")
+    p.add_argument("--no-compile", action="store_true", help="do not torch.compile the search's rollout step")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=cmd_library_build)
+    p = lsub.add_parser("info", help="what a library holds",
+                        description="Entries, cells, currents and path shapes covered, settings, build time.")
+    p.add_argument("library", help="library file (.npz)")
+    p.add_argument("--json", action="store_true", help="print JSON for scripts")
+    p.set_defaults(func=cmd_library_info)
 
     p = sub.add_parser("report", help="summarise a run file",
                        description="Reached or not, cycles, mean and max distance to the path in body lengths, "
@@ -324,6 +536,8 @@ def main(argv: list[str] | None = None) -> int:
     from .config import ConfigError, MissingExtra
 
     args = build_parser().parse_args(argv)
+    if args.command == "library":
+        args.command = f"library {args.library_command}"
     try:
         return args.func(args)
     except ConfigError as err:

@@ -52,6 +52,20 @@ class AgentConfig:
     groups: tuple[GroupConfig, ...]
     drag: np.ndarray  # [R, 2] (degrees in [0, 90], c_d), extended as an even function
     lift: np.ndarray  # [R, 2] (degrees in [0, 90], c_l), extended as an odd function
+    symmetries: tuple = ()  # torchagent.symmetry.Symmetry: maps of the body onto itself (identity left out)
+
+    def checksum(self) -> str:
+        """SHA-256 (16 hex digits) of what makes the agent swim as it does: mass, axis, control
+        net, groups and the coefficient tables (not where the file lies)."""
+        import hashlib
+
+        h = hashlib.sha256()
+        for arr in (np.float64(self.mass), np.asarray(self.axis, np.float64), self.patches, self.drag, self.lift):
+            h.update(np.round(np.asarray(arr, np.float64), 9).tobytes())
+        for g in self.groups:
+            h.update(np.round(np.asarray(g.axis, np.float64), 9).tobytes())
+            h.update(np.asarray(g.points, np.int64).tobytes())
+        return h.hexdigest()[:16]
 
 
 @dataclass(frozen=True)
@@ -88,8 +102,10 @@ class SimConfig:
 
 
 @dataclass(frozen=True)
-class OptimizerConfig:
-    method: str = "mgg"
+class MGGConfig:
+    """The paper's real-coded GA (MODEL.md section 5, Table 1). ``generations`` counts MGG steps;
+    ``families`` disjoint parent pairs are drawn per round and evaluated in one batch."""
+
     population: int = 50
     children: int = 40
     generations: int = 500
@@ -97,8 +113,54 @@ class OptimizerConfig:
     mutation_rate: float = 0.05
     alpha: float = 0.1
     families: int = 1
+
+    @property
+    def rollouts(self) -> int:
+        return self.population + self.generations * self.children
+
+
+@dataclass(frozen=True)
+class CMAESConfig:
+    """CMA-ES: ``generations`` of ``population`` (lambda) candidates; ``sigma0`` the initial step
+    in the unit box. The default budget (1,000 rollouts) reaches a lower penalty than the paper
+    GA's 20,050 (README, ``tools/bench_optimizers.py``)."""
+
+    population: int = 40
+    generations: int = 25
+    sigma0: float = 0.3
+
+    @property
+    def rollouts(self) -> int:
+        return self.population * self.generations
+
+
+OPTIMIZER_SECTIONS = {"mgg": MGGConfig, "cmaes": CMAESConfig}
+
+
+@dataclass(frozen=True)
+class OptimizerConfig:
+    """``method`` picks the optimiser; each has its own section (``mgg``, ``cmaes``)."""
+
+    method: str = "mgg"
     bounds_a: tuple[float, float] = (-math.pi / 6, math.pi / 6)
     bounds_b: tuple[float, float] = (0.2, 0.8)
+    mgg: MGGConfig = MGGConfig()
+    cmaes: CMAESConfig = CMAESConfig()
+
+    @property
+    def settings(self) -> MGGConfig | CMAESConfig:
+        """The chosen method's section."""
+        return getattr(self, self.method)
+
+
+@dataclass(frozen=True)
+class StartConfig:
+    """Where a swim starts (MODEL.md section 7 by default: at rest at the path's start, principal
+    axis along the start tangent). ``None`` fields take that default."""
+
+    position: tuple[float, float, float] | None = None
+    heading: tuple[float, float, float] | None = None  # principal-axis direction (unit)
+    velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m/s
 
 
 @dataclass(frozen=True)
@@ -120,10 +182,10 @@ class SceneConfig:
     optimizer: OptimizerConfig
     planner: PlannerConfig
     seed: int = 0
+    start: StartConfig = StartConfig()
 
 
 INTEGRATOR_NAMES = ("euler", "heun", "rk4")
-OPTIMIZER_NAMES = ("mgg", "cmaes")
 DTYPES = ("float32", "float64")
 
 
@@ -291,8 +353,29 @@ def parse_agent(data: Any, source: str, prefix: str = "") -> AgentConfig:
         gs.finish()
     drag = _table(sec, "drag", DEFAULT_DRAG, even=True)
     lift = _table(sec, "lift", DEFAULT_LIFT, even=False)
+    symmetries = _symmetries(sec, patches, groups, axis)
     sec.finish()
-    return AgentConfig(source, name, mass, tuple(float(v) for v in axis), patches, tuple(groups), drag, lift)
+    return AgentConfig(source, name, mass, tuple(float(v) for v in axis), patches, tuple(groups), drag, lift,
+                       symmetries)
+
+
+def _symmetries(sec: _Section, patches: np.ndarray, groups: list, axis: np.ndarray) -> tuple:
+    """``symmetries``: a list of 3x3 orthogonal body-frame matrices that map the control net and
+    its groups onto themselves (see :mod:`torchagent.symmetry`)."""
+    from .symmetry import find_symmetry
+
+    raw = sec.raw("symmetries", [])
+    if not isinstance(raw, list):
+        sec.fail("symmetries", "must be a list of 3x3 matrices")
+    out = []
+    for n, item in enumerate(raw):
+        key = f"symmetries[{n}]"
+        T = _array(item, (3, 3), sec.source, sec.key(key))
+        try:
+            out.append(find_symmetry(T, patches, groups, axis))
+        except ValueError as err:
+            sec.fail(key, str(err))
+    return tuple(out)
 
 
 def _unit(vec: np.ndarray, sec: _Section, name: str) -> np.ndarray:
@@ -413,9 +496,18 @@ def parse_scene(data: dict, source: str, base_dir: Path | str = ".") -> SceneCon
     )
     pl.finish()
 
+    start = _start(top.section("start"))
     seed = top.integer("seed", 0, lo=0, hi=2**63 - 1)
     top.finish()
-    return SceneConfig(source, text, agent, water, path, sim, optimizer, planner, seed)
+    return SceneConfig(source, text, agent, water, path, sim, optimizer, planner, seed, start)
+
+
+def _start(st: _Section) -> StartConfig:
+    position = tuple(st.array("position", (3,))) if st.has("position") else None
+    heading = tuple(_unit(st.array("heading", (3,)), st, "heading")) if st.has("heading") else None
+    velocity = tuple(st.array("velocity", (3,), [0.0, 0.0, 0.0]))
+    st.finish()
+    return StartConfig(position, heading, velocity)
 
 
 def _current(ws: _Section) -> CurrentConfig:
@@ -435,8 +527,15 @@ def _current(ws: _Section) -> CurrentConfig:
     return CurrentConfig((0.0,), (tuple(vel),))
 
 
+_MOVED_TO_MGG = ("population", "children", "generations", "crossover_rate", "mutation_rate", "alpha", "families")
+
+
 def _optimizer(os_: _Section) -> OptimizerConfig:
     d = OptimizerConfig()
+    for name in _MOVED_TO_MGG:
+        if os_.has(name):
+            os_.fail(name, f"belongs to a method's own section now: optimizer.mgg.{name} "
+                           f"(or optimizer.cmaes.population / generations)")
     bounds = os_.section("bounds")
     ba = bounds.array("a", (2,), list(d.bounds_a))
     bb = bounds.array("b", (2,), list(d.bounds_b))
@@ -445,23 +544,44 @@ def _optimizer(os_: _Section) -> OptimizerConfig:
     if not (0.0 < bb[0] < bb[1] < 1.0):
         bounds.fail("b", f"needs 0 < low < high < 1 (eq. 2 needs 0 < b < 1), got {bb.tolist()}")
     bounds.finish()
-    population = os_.integer("population", d.population, lo=2)
-    families = os_.integer("families", d.families, lo=1)
-    if 2 * families > population:
-        os_.fail("families", f"each family takes two parents: needs 2 * families <= population ({population}), got {families}")
     cfg = OptimizerConfig(
-        method=os_.choice("method", d.method, OPTIMIZER_NAMES),
-        population=population,
-        children=os_.integer("children", d.children, lo=1),
-        generations=os_.integer("generations", d.generations, lo=1),
-        crossover_rate=os_.number("crossover_rate", d.crossover_rate, lo=0.0, hi=1.0),
-        mutation_rate=os_.number("mutation_rate", d.mutation_rate, lo=0.0, hi=1.0),
-        alpha=os_.number("alpha", d.alpha, lo=0.0, hi=10.0),
-        families=families,
+        method=os_.choice("method", d.method, tuple(OPTIMIZER_SECTIONS)),
         bounds_a=(float(ba[0]), float(ba[1])),
         bounds_b=(float(bb[0]), float(bb[1])),
+        mgg=_mgg(os_.section("mgg")),
+        cmaes=_cmaes(os_.section("cmaes")),
     )
     os_.finish()
+    return cfg
+
+
+def _mgg(ms: _Section) -> MGGConfig:
+    d = MGGConfig()
+    population = ms.integer("population", d.population, lo=2)
+    families = ms.integer("families", d.families, lo=1)
+    if 2 * families > population:
+        ms.fail("families", f"each family takes two parents: needs 2 * families <= population ({population}), got {families}")
+    cfg = MGGConfig(
+        population=population,
+        children=ms.integer("children", d.children, lo=1),
+        generations=ms.integer("generations", d.generations, lo=1),
+        crossover_rate=ms.number("crossover_rate", d.crossover_rate, lo=0.0, hi=1.0),
+        mutation_rate=ms.number("mutation_rate", d.mutation_rate, lo=0.0, hi=1.0),
+        alpha=ms.number("alpha", d.alpha, lo=0.0, hi=10.0),
+        families=families,
+    )
+    ms.finish()
+    return cfg
+
+
+def _cmaes(cs: _Section) -> CMAESConfig:
+    d = CMAESConfig()
+    cfg = CMAESConfig(
+        population=cs.integer("population", d.population, lo=4),
+        generations=cs.integer("generations", d.generations, lo=1),
+        sigma0=cs.number("sigma0", d.sigma0, lo=0.0, lo_open=True, hi=1.0),
+    )
+    cs.finish()
     return cfg
 
 

@@ -41,7 +41,73 @@ def agent_to_yaml(agent: AgentConfig) -> str:
         "drag": agent.drag.tolist(),
         "lift": agent.lift.tolist(),
     }
+    if agent.symmetries:
+        doc["symmetries"] = [s.matrix.tolist() for s in agent.symmetries]
     return yaml.safe_dump(doc, sort_keys=False, default_flow_style=None)
+
+
+def trajectory_fields(world, traj, row: int = 0) -> dict:
+    """The per-step part of a run file for batch row ``row`` of a Trajectory (numpy)."""
+    def np_(t):
+        return t[row].detach().cpu().double().numpy()
+
+    fields = {
+        "time": traj.time.detach().cpu().double().numpy(),
+        "position": np_(traj.x),
+        "orientation": np_(traj.q),
+        "momentum": np_(traj.P),
+        "angular_momentum": np_(traj.L),
+        "phi": np_(traj.phi),
+        "current": np_(traj.current),
+        "scene": world.scene.text,
+        "agent": agent_to_yaml(world.scene.agent),
+        "body_length": world.model.body_length,
+        "dt": world.sim.dt,
+        "steps_per_cycle": world.sim.steps_per_cycle,
+        "resolution": world.model.resolution,
+    }
+    if traj.forces is not None:
+        fields["forces"] = np_(traj.forces)
+        fields["elements"] = np_(traj.elements)
+    return fields
+
+
+def swim_fields(world, trajs: list[dict], strokes: list, penalty: list, record: dict[str, list], *,
+                reached: bool, interrupted: bool) -> dict:
+    """Run-file fields of one swum scene: the per-cycle trajectories (dicts of ``x, q, P, L, phi,
+    current`` ``[N+1, ...]`` and ``time``) joined, plus the per-cycle strokes ``[K, 2]``, real
+    penalties, and the controller's per-cycle records (each stacked to ``[C, ...]``; histories of
+    different lengths are padded with their last value)."""
+    import torch
+
+    from .path import CubicPath
+    from .rollout import Trajectory
+
+    cat = lambda key: torch.cat([trajs[0][key][:1]] + [p[key][1:] for p in trajs], 0)
+    traj = Trajectory(time=cat("time"), x=cat("x")[None], q=cat("q")[None], P=cat("P")[None], L=cat("L")[None],
+                      phi=cat("phi")[None], current=cat("current")[None])
+    fields = trajectory_fields(world, traj)
+    path = CubicPath(world.path_tensor())
+    fields.update({
+        "strokes": np.stack(strokes),
+        "penalty": np.asarray(penalty),
+        "path": world.scene.path,
+        "distance": path.closest(traj.x[0], samples=256).distance.detach().cpu().double().numpy(),
+        "reached": np.array(reached),
+        "interrupted": np.array(interrupted),
+        "cycle_start": np.arange(len(trajs) + 1) * world.sim.steps_per_cycle,
+    })
+    for key, values in record.items():
+        fields[key] = _stack_padded(values)
+    return fields
+
+
+def _stack_padded(values: list[np.ndarray]) -> np.ndarray:
+    """Stack ``[n_c, ...]`` arrays to ``[C, max n, ...]``, each padded with its last entry."""
+    n = max(len(v) for v in values) if values and np.ndim(values[0]) else 0
+    if not n:
+        return np.stack(values)
+    return np.stack([np.concatenate([v, np.repeat(v[-1:], n - len(v), 0)]) if len(v) < n else v for v in values])
 
 
 def save_run(path: str | Path, fields: dict) -> Path:

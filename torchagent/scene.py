@@ -36,12 +36,16 @@ class World:
         return torch.tensor(self.scene.path, dtype=self.dtype, device=self.device)
 
     def start(self, batch: int = 1) -> State:
-        """At rest at the path's start, principal axis along the start tangent (MODEL.md section 7)."""
-        p = self.scene.path
+        """The scene's ``start`` section; by default at rest at the path's start, principal axis
+        along the start tangent (MODEL.md section 7)."""
+        p, st = self.scene.path, self.scene.start
         tangent = p[1] - p[0] if np.linalg.norm(p[1] - p[0]) > 1e-12 else p[3] - p[0]
-        pos = torch.tensor(p[0], dtype=self.dtype, device=self.device).expand(batch, 3)
-        d = torch.tensor(tangent, dtype=self.dtype, device=self.device).expand(batch, 3)
-        return start_state(self.model, pos, d)
+        opts = dict(dtype=self.dtype, device=self.device)
+        pos = torch.tensor(p[0] if st.position is None else st.position, **opts).expand(batch, 3)
+        d = torch.tensor(tangent if st.heading is None else st.heading, **opts).expand(batch, 3)
+        state = start_state(self.model, pos, d)
+        velocity = torch.tensor(st.velocity, **opts).expand(batch, 3)
+        return State(state.x, state.q, self.model.mass * velocity, state.L)
 
 
 def make_water(model: AgentModel, density: float, facing_only: bool = False) -> Water:
@@ -63,34 +67,6 @@ def build_world(scene: SceneConfig, *, dtype: str | None = None, device: str | N
     return World(scene, model, water, cur, sim)
 
 
-def trajectory_fields(world: World, traj, row: int = 0) -> dict:
-    """The per-step part of a run file for batch row ``row`` of a Trajectory (numpy)."""
-    from .runfile import agent_to_yaml
-
-    def np_(t):
-        return t[row].detach().cpu().double().numpy()
-
-    fields = {
-        "time": traj.time.detach().cpu().double().numpy(),
-        "position": np_(traj.x),
-        "orientation": np_(traj.q),
-        "momentum": np_(traj.P),
-        "angular_momentum": np_(traj.L),
-        "phi": np_(traj.phi),
-        "current": np_(traj.current),
-        "scene": world.scene.text,
-        "agent": agent_to_yaml(world.scene.agent),
-        "body_length": world.model.body_length,
-        "dt": world.sim.dt,
-        "steps_per_cycle": world.sim.steps_per_cycle,
-        "resolution": world.model.resolution,
-    }
-    if traj.forces is not None:
-        fields["forces"] = np_(traj.forces)
-        fields["elements"] = np_(traj.elements)
-    return fields
-
-
 def check_finite(world: World, traj) -> None:
     """A diverged simulation is an error naming the step, never NaNs in a run file."""
     from .config import ConfigError
@@ -110,6 +86,8 @@ def simulate(world: World, strokes: np.ndarray, *, record_forces: bool = False) 
     traj = rollout(world.model, world.water, s, world.start(1), world.current, sim=world.sim,
                    record_forces=record_forces)
     check_finite(world, traj)
+    from .runfile import trajectory_fields
+
     fields = trajectory_fields(world, traj)
     fields["strokes"] = np.asarray(strokes, dtype=np.float64)
     return fields

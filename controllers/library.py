@@ -1,0 +1,174 @@
+"""Controller library files: one ``.npz`` of precomputed optimal cycles, ``allow_pickle=False``.
+
+Every cycle that the search controller swam in a build becomes an *entry*: the situation at the
+cycle's start as a context vector (:mod:`controllers.context`), the optimal strokes and the best
+few runners-up of the search, the real cycle's penalty (eq. 13), and where it came from (cell,
+cycle, with the state and the water at the cycle's start). Per cell the file keeps the current,
+the path, the shape label and the seed. It carries the agent (YAML) and a checksum of it, the
+settings the entries are valid for, the build spec, the format version and the build time.
+Fields are listed in README.md ("Library files"). This module alone reads and writes the format.
+"""
+from __future__ import annotations
+
+import os
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from torchagent.config import AgentConfig, ConfigError, parse_agent
+
+FORMAT = "torchagent-library"
+VERSION = 1
+# field -> shape (None: any length; N entries, C cells, K groups, R runners-up, D context size)
+ENTRY_FIELDS = {
+    "context": ("N", "D"), "strokes": ("N", "K", 2), "runners_up": ("N", "R", "K", 2), "runner_penalty": ("N", "R"),
+    "penalty": ("N",), "cell": ("N",), "cycle": ("N",), "time": ("N",), "progress": ("N",),
+    "position": ("N", 3), "orientation": ("N", 4), "momentum": ("N", 3), "angular_momentum": ("N", 3),
+    "water": ("N", 3),
+}
+CELL_FIELDS = {"cell_current": ("C", 3), "cell_path": ("C", 4, 3), "cell_shape": ("C",), "cell_curvature": ("C",),
+               "cell_start": ("C",), "cell_seed": ("C",), "cell_reached": ("C",), "cell_cycles": ("C",)}
+TEXT_FIELDS = ("format", "agent", "agent_checksum", "settings", "spec", "context_names", "built")
+SCALAR_FIELDS = ("version", "build_seconds", "body_length", "lookahead")
+
+
+def agent_checksum(agent: AgentConfig) -> str:
+    """The agent's checksum (:meth:`AgentConfig.checksum`)."""
+    return agent.checksum()
+
+
+def settings_of(scene) -> dict:
+    """The settings a library's entries hold for: what changes a cycle's outcome or its penalty."""
+    s, w, p = scene.sim, scene.water, scene.planner
+    return {"dt": s.dt, "steps_per_cycle": s.steps_per_cycle, "resolution": s.resolution, "integrator": s.integrator,
+            "density": w.density, "facing_only": w.facing_only, "weights": list(p.weights),
+            "return_band": p.return_band}
+
+
+def save_library(path: str | Path, fields: dict) -> Path:
+    """Write a library atomically (a temporary file, then a rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    arrays = {k: np.asarray(v) for k, v in fields.items()}
+    for k, v in arrays.items():
+        if v.dtype == object:
+            raise TypeError(f"library field {k!r} is not a plain array")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "wb") as fh:
+        np.savez_compressed(fh, **arrays)
+    os.replace(tmp, path)
+    return path
+
+
+class Library(dict):
+    """A loaded library: a dict of arrays, text fields as ``str``, plus accessors."""
+
+    source: str = ""
+
+    @property
+    def n_entries(self) -> int:
+        return len(self["penalty"])
+
+    @property
+    def n_cells(self) -> int:
+        return len(self["cell_seed"])
+
+    def agent_config(self) -> AgentConfig:
+        return parse_agent(yaml.safe_load(self["agent"]), f"{self.source} (agent)")
+
+    def settings(self) -> dict:
+        return yaml.safe_load(self["settings"])
+
+    def check_world(self, world) -> None:
+        """Raise ConfigError unless the library was built for this world's agent and settings."""
+        mine = agent_checksum(world.scene.agent)
+        if mine != self["agent_checksum"]:
+            raise ConfigError(self.source, "agent_checksum", f"built for another agent ({self['agent_checksum']}); "
+                              f"{world.scene.source} swims {world.scene.agent.source} ({mine})")
+        want = settings_of(world.scene)
+        for key, value in self.settings().items():
+            if want.get(key) != value:
+                raise ConfigError(self.source, f"settings.{key}", f"built for {value!r}, "
+                                  f"{world.scene.source} has {want.get(key)!r}")
+
+
+def load_library(path: str | Path) -> Library:
+    """Read and check a library; a missing, truncated, foreign or wrong-version file raises
+    ConfigError naming the file (and the field)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(path, "", "library file not found")
+    if not zipfile.is_zipfile(path):
+        raise ConfigError(path, "", "not a library file (not an .npz archive: truncated, or another kind of file)")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            lib = Library({k: data[k] for k in data.files})
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as err:
+        raise ConfigError(path, "", f"not a readable library file ({type(err).__name__}: {err})") from None
+    lib.source = str(path)
+    if "format" not in lib or str(lib["format"]) != FORMAT:
+        what = "a run file" if "position" in lib and "scene" in lib else "another kind of .npz"
+        raise ConfigError(path, "format", f"not a torchagent controller library (it looks like {what})")
+    version = int(lib["version"]) if "version" in lib else -1
+    if version != VERSION:
+        raise ConfigError(path, "version", f"library format version {version}; this torchagent reads version {VERSION}")
+    for key in TEXT_FIELDS:
+        if key not in lib:
+            raise ConfigError(path, key, "missing from the library")
+        if key != "context_names":
+            lib[key] = str(lib[key])
+    sizes: dict[str, int] = {}
+    for key, shape in {**ENTRY_FIELDS, **CELL_FIELDS}.items():
+        if key not in lib:
+            raise ConfigError(path, key, "missing from the library")
+        arr = lib[key]
+        if arr.ndim != len(shape):
+            raise ConfigError(path, key, f"has shape {list(arr.shape)}, expected {list(shape)}")
+        for n, s in zip(arr.shape, shape):
+            if isinstance(s, str) and sizes.setdefault(s, n) != n:
+                raise ConfigError(path, key, f"has {n} along {s}, other fields have {sizes[s]}")
+            if isinstance(s, int) and n != s:
+                raise ConfigError(path, key, f"has shape {list(arr.shape)}, expected {list(shape)}")
+        if arr.dtype.kind == "f" and key not in ("runner_penalty", "runners_up") and not np.all(np.isfinite(arr)):
+            raise ConfigError(path, key, "holds non-finite values")
+    if sizes.get("D") != len(lib["context_names"]):
+        raise ConfigError(path, "context_names", f"names {len(lib['context_names'])} values, contexts hold {sizes.get('D')}")
+    if sizes.get("N", 0) and (lib["cell"].min() < 0 or lib["cell"].max() >= sizes.get("C", 0)):
+        raise ConfigError(path, "cell", "refers to cells the library does not hold")
+    return lib
+
+
+def summary(lib: Library) -> dict:
+    """What ``torchagent library info`` prints."""
+    cur = lib["cell_current"]
+    speed = np.linalg.norm(cur, axis=1)
+    moving = cur[speed > 1e-12]
+    dirs = {tuple(np.round(v / np.linalg.norm(v), 3)) for v in moving}
+    spec = yaml.safe_load(lib["spec"]) or {}
+    shapes = {}
+    for s, k in zip(lib["cell_shape"], lib["cell_curvature"]):
+        shapes.setdefault(str(s), set()).add(round(float(k), 4))
+    return {
+        "file": lib.source,
+        "format_version": int(lib["version"]),
+        "entries": lib.n_entries,
+        "cells": lib.n_cells,
+        "cells_reached_end": int(lib["cell_reached"].sum()),
+        "current_speeds_m_s": sorted({round(float(s), 4) for s in speed}),
+        "current_directions": len(dirs),
+        "still_water_cells": int((speed <= 1e-12).sum()),
+        "path_shapes": {s: sorted(k) for s, k in sorted(shapes.items())},
+        "starts": {str(s): int((lib["cell_start"] == s).sum()) for s in sorted(set(lib["cell_start"].tolist()))},
+        "mean_penalty": float(lib["penalty"].mean()) if lib.n_entries else float("nan"),
+        "context_size": int(lib["context"].shape[1]),
+        "runners_up": int(lib["runners_up"].shape[1]),
+        "agent": yaml.safe_load(lib["agent"]).get("name", "agent"),
+        "agent_checksum": lib["agent_checksum"],
+        "symmetries": len(yaml.safe_load(lib["agent"]).get("symmetries", []) or []),
+        "settings": lib.settings(),
+        "optimizer": spec.get("optimizer", {}),
+        "built": lib["built"],
+        "build_seconds": float(lib["build_seconds"]),
+    }

@@ -1,0 +1,118 @@
+"""The search controller: each cycle's strokes found by an optimiser (MGG GA or CMA-ES, MODEL.md
+section 5), every population evaluated as one batched rollout from the agents' current states in
+the water they are told. It is the only controller that may be told the true current (the swim's
+``tell_current``); a warm start (``init``) lets a caller seed each search, e.g. from a library.
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+import torch
+
+from torchagent.config import OptimizerConfig
+from torchagent.rollout import Current, State, make_step, pick_unroll, rollout
+from torchagent.scene import World
+
+from .base import Optimizer, Streams
+from .cmaes import CMAES
+from .cycle import CycleProblem, penalty_of
+from .ga import MGG
+from .swim import Choice, Observation, check_together
+
+OPTIMIZERS = {"mgg": MGG, "cmaes": CMAES}  # the names are torchagent.config.OPTIMIZER_SECTIONS'
+
+
+def gene_bounds(cfg: OptimizerConfig, K: int, *, dtype, device) -> tuple[torch.Tensor, torch.Tensor]:
+    """``[2K]`` bounds, genes ordered ``a_1, b_1, ..., a_K, b_K``."""
+    low = torch.tensor([cfg.bounds_a[0], cfg.bounds_b[0]] * K, dtype=dtype, device=device)
+    high = torch.tensor([cfg.bounds_a[1], cfg.bounds_b[1]] * K, dtype=dtype, device=device)
+    return low, high
+
+
+def make_optimizer(cfg: OptimizerConfig, K: int, problems: int, generator, *, dtype, device,
+                   init: torch.Tensor | None = None, keep: int = 4) -> Optimizer:
+    """The optimiser ``cfg.method`` with its own section's settings. ``init: [S, n, 2K]`` warm start."""
+    low, high = gene_bounds(cfg, K, dtype=dtype, device=device)
+    return OPTIMIZERS[cfg.method].from_config(low, high, problems, generator=generator, cfg=cfg.settings,
+                                              init=init, keep=keep)
+
+
+def search_batch(cfg: OptimizerConfig, problems: int) -> int:
+    """Candidates per regular ask, all problems together (what a compiled step is made for)."""
+    s = cfg.settings
+    return problems * (s.families * s.children if cfg.method == "mgg" else s.population)
+
+
+def cycle_evaluator(model, water, sim, problem: CycleProblem, start: State, current: Current, *, t0: float = 0.0,
+                    step_fn=None, weights=(0.3, 0.3, 0.1, 0.3), band: float = 0.0, eager_step=None):
+    """``evaluate(genes [S, n, 2K], one_off=False) -> penalty [S, n]``: every candidate's cycle as
+    one batched rollout from its scene's ``start`` (rows of ``start``, ``current`` and ``problem``
+    are scenes). A ``one_off`` batch (the GA's initial population) runs ``eager_step`` so that a
+    compiled ``step_fn`` is made for the regular batch size only."""
+    K = model.n_groups
+
+    def evaluate(genes: torch.Tensor, one_off: bool = False) -> torch.Tensor:
+        A, n, _ = genes.shape
+        strokes = genes.reshape(A * n, 1, K, 2)
+        st = State(*(t.repeat_interleave(n, 0) for t in start.astuple()))
+        cur = Current(current.times, current.velocities.repeat_interleave(n, 0)) \
+            if current.velocities.shape[0] > 1 else current
+        fn = eager_step if (one_off and eager_step is not None) else step_fn
+        traj = rollout(model, water, strokes, st, cur, sim=sim, t0=t0, step_fn=fn, record=False)
+        return penalty_of(problem, traj.final(), model.axis, weights, n, band).view(A, n)
+
+    return evaluate
+
+
+class SearchController:
+    """Search every cycle (see the module docstring).
+
+    ``seed`` overrides every scene's own ``seed``; each scene's search draws from its own
+    generator, so its result does not depend on the scenes batched with it. ``optimizer``
+    overrides the scenes' optimizer section. ``init(obs) -> [B, n, 2K] | None`` warm-starts each
+    search. ``progress(event, info)`` gets ``"search_start"`` (``budget``) and ``"search"`` (after
+    every ask/tell: ``best`` per agent, ``asks``, ``budget``). ``keep`` candidates are archived:
+    ``Choice.info`` holds ``penalty [B]`` (the search's best), ``runners_up [B, keep-1, K, 2]``
+    and ``runner_penalty [B, keep-1]``; ``Choice.record`` the best-penalty ``history [B, asks]``.
+    """
+
+    def __init__(self, worlds: list[World] | World, *, seed: int | None = None, compile: bool = True,
+                 optimizer: OptimizerConfig | None = None,
+                 init: Callable[[Observation], torch.Tensor | None] | None = None,
+                 progress: Callable[[str, dict], None] | None = None, keep: int = 4):
+        worlds = [worlds] if isinstance(worlds, World) else list(worlds)
+        check_together(worlds)
+        w0 = worlds[0]
+        self.model, self.water, self.sim = w0.model, w0.water, w0.sim
+        self.cfg = optimizer or w0.scene.optimizer
+        self.planner = w0.scene.planner
+        self.generators = [torch.Generator().manual_seed(w.scene.seed if seed is None else seed) for w in worlds]
+        self.init, self.progress, self.keep = init, progress, keep
+        batch = search_batch(self.cfg, len(worlds))
+        unroll = pick_unroll(self.sim.steps_per_cycle, batch) if compile else 1
+        self.step = make_step(self.model, self.water, self.sim.integrator, self.sim.dt, compile=compile, unroll=unroll)
+        self.eager_step = make_step(self.model, self.water, self.sim.integrator, self.sim.dt)
+
+    def choose(self, obs: Observation) -> Choice:
+        if obs.told is None:
+            raise ValueError("the search controller searches in the water it is told: swim(..., tell_current=True)")
+        model, B, K = self.model, len(obs.rows), self.model.n_groups
+        streams = Streams([self.generators[r] for r in obs.rows], B)
+        init = self.init(obs) if self.init is not None else None
+        opt = make_optimizer(self.cfg, K, B, streams, dtype=model.dtype, device=model.device, init=init,
+                             keep=self.keep)
+        if self.progress:
+            self.progress("search_start", {"cycle": obs.cycle, "budget": opt.budget})
+        evaluate = cycle_evaluator(model, self.water, self.sim, obs.problem, obs.state, obs.told, t0=obs.t0,
+                                   step_fn=self.step, weights=self.planner.weights,
+                                   band=self.planner.return_band * model.body_length, eager_step=self.eager_step)
+        while not opt.done:
+            genes = opt.ask()
+            opt.tell(genes, evaluate(genes, one_off=opt.one_off))
+            if self.progress:
+                self.progress("search", {"cycle": obs.cycle, "best": opt.best_penalty, "asks": opt.asks,
+                                         "budget": opt.budget})
+        runners, runner_penalty = opt.runners_up
+        return Choice(opt.best_x.view(B, K, 2), record={"history": torch.stack(opt.history, 1)},
+                      info={"penalty": opt.best_penalty, "runners_up": runners.view(B, -1, K, 2),
+                            "runner_penalty": runner_penalty, "rollouts": torch.full((B,), opt.evaluations // B)})

@@ -1,0 +1,232 @@
+"""Library build specs: which situations (cells) a controller library is built from.
+
+A spec (YAML, validated here, errors name the file and the key) holds the agent, water, sim,
+optimizer and planner sections of a scene, and a ``sweep``: currents (still water plus speeds x
+directions in 3D), path shapes (straight, turns left / right / up / down at several curvatures,
+S-curves), and starts (on the path at rest, and random starts off it: offset, heading, speed).
+Every combination is a *cell*: one scene, swum cycle by cycle with the search controller; each
+cell has its own seed. Cells are grouped, in order, into fixed shards of ``shard_size``.
+"""
+from __future__ import annotations
+
+import copy
+import hashlib
+import itertools
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from torchagent.config import ConfigError, SceneConfig, _read_yaml, _Section, parse_scene
+from torchagent.runfile import agent_to_yaml
+
+SHAPES = ("straight", "left", "right", "up", "down", "s_left", "s_up")
+_TURN = {"left": (0.0, 1.0, 0.0), "right": (0.0, -1.0, 0.0), "up": (0.0, 0.0, 1.0), "down": (0.0, 0.0, -1.0),
+         "s_left": (0.0, 1.0, 0.0), "s_up": (0.0, 0.0, 1.0)}
+SCENE_KEYS = ("agent", "water", "sim", "optimizer", "planner")
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One situation: a constant ``current`` (m/s, world), a path ``shape`` label with its
+    ``curvature`` (1/BL), the start (``offset`` BL, ``heading`` degrees off the tangent,
+    ``speed`` m/s; all 0: on the path at rest) and its ``seed``."""
+
+    index: int
+    current: tuple[float, float, float]
+    shape: str
+    curvature: float
+    start: str  # "on_path" or "perturbed"
+    seed: int
+
+
+@dataclass(frozen=True)
+class LibrarySpec:
+    source: str
+    text: str  # the spec as YAML, its agent inline: all a worker needs
+    base: dict  # the scene part (agent inline), for every cell's scene
+    speeds: tuple[float, ...]
+    directions: tuple[tuple[float, float, float], ...]
+    shapes: tuple[str, ...]
+    curvatures: tuple[float, ...]
+    length: float  # body lengths
+    perturbed: int
+    max_offset: float  # BL
+    max_heading: float  # degrees
+    max_speed: float  # m/s
+    sample: int
+    seed: int
+    shard_size: int
+    compile: bool
+
+    @property
+    def digest(self) -> str:
+        """A checksum of the spec's text: shards of another spec are never mixed in."""
+        return hashlib.sha256(self.text.encode()).hexdigest()[:16]
+
+    def cells(self) -> list[Cell]:
+        """Every cell, in a fixed order (a ``sample`` draws that many, in order, with the seed)."""
+        currents = [(0.0, 0.0, 0.0)] + [tuple(float(s * d) for d in dirn) for s in self.speeds for dirn in self.directions]
+        paths = [("straight", 0.0)] if "straight" in self.shapes else []
+        paths += [(s, k) for s in self.shapes if s != "straight" for k in self.curvatures]
+        starts = ["on_path"] + ["perturbed"] * self.perturbed
+        combos = list(itertools.product(currents, paths, starts))
+        if self.sample:
+            keep = np.sort(np.random.default_rng(self.seed).choice(len(combos), self.sample, replace=False))
+            combos = [combos[i] for i in keep]
+        return [Cell(n, cur, shape, k, start, self.seed + n) for n, (cur, (shape, k), start) in enumerate(combos)]
+
+    def shards(self) -> list[list[Cell]]:
+        cells = self.cells()
+        return [cells[i:i + self.shard_size] for i in range(0, len(cells), self.shard_size)]
+
+    def scene(self, cell: Cell, body_length: float) -> SceneConfig:
+        """The cell as a scene."""
+        data = copy.deepcopy(self.base)
+        ctrl = path_shape(cell.shape, cell.curvature, self.length, body_length)
+        data.setdefault("water", {})["current"] = list(cell.current)
+        data["path"] = {"control_points": ctrl.tolist()}
+        data["seed"] = int(cell.seed)
+        if cell.start == "perturbed":
+            data["start"] = perturbed_start(ctrl, body_length, np.random.default_rng(cell.seed),
+                                            self.max_offset, self.max_heading, self.max_speed)
+        return parse_scene(data, f"{self.source} (cell {cell.index})")
+
+
+def path_shape(shape: str, curvature: float, length: float, body_length: float) -> np.ndarray:
+    """Control points ``[4, 3]`` of a path from the origin along +x, ``length`` body lengths
+    long: straight; a circular-arc turn of ``curvature`` (1/BL) toward +y (left), -y, +z (up) or
+    -z; or an S-curve that starts bending that way with about that curvature."""
+    L = length * body_length
+    if shape == "straight" or curvature == 0:
+        return np.array([[0, 0, 0], [L / 3, 0, 0], [2 * L / 3, 0, 0], [L, 0, 0]], dtype=np.float64)
+    side = np.array(_TURN[shape])
+    ex = np.array([1.0, 0.0, 0.0])
+    if shape.startswith("s_"):  # kappa(0) ~ 2 w / a^2 for handles a along x and offsets +-w
+        a = L / 3
+        w = 0.5 * (curvature / body_length) * a * a
+        return np.array([0 * ex, a * ex + w * side, 2 * a * ex - w * side, 3 * a * ex])
+    r = body_length / curvature
+    theta = min(L / r, 0.95 * math.pi)  # the arc's angle; a cubic holds up to about 180 degrees
+    end = r * math.sin(theta) * ex + r * (1 - math.cos(theta)) * side
+    t1 = math.cos(theta) * ex + math.sin(theta) * side
+    h = 4.0 / 3.0 * math.tan(theta / 4) * r
+    return np.array([0 * ex, h * ex, end - h * t1, end])
+
+
+def perturbed_start(ctrl: np.ndarray, body_length: float, rng: np.random.Generator, max_offset: float,
+                    max_heading: float, max_speed: float) -> dict:
+    """A ``start`` section off the path: up to ``max_offset`` BL beside its start, the heading up
+    to ``max_heading`` degrees from the tangent, moving at up to ``max_speed`` m/s in a random
+    direction."""
+    t = ctrl[1] - ctrl[0]
+    t = t / np.linalg.norm(t)
+    perp = np.cross(t, rng.normal(size=3))
+    perp /= np.linalg.norm(perp)
+    position = ctrl[0] + rng.uniform(0, max_offset) * body_length * perp
+    axis = np.cross(t, rng.normal(size=3))
+    axis /= np.linalg.norm(axis)
+    ang = math.radians(rng.uniform(0, max_heading))
+    heading = math.cos(ang) * t + math.sin(ang) * np.cross(axis, t)  # t turned about axis (axis is _|_ t)
+    d = rng.normal(size=3)
+    velocity = rng.uniform(0, max_speed) * d / np.linalg.norm(d)
+    return {"position": position.tolist(), "heading": heading.tolist(), "velocity": velocity.tolist()}
+
+
+def directions(n: int) -> list[tuple[float, float, float]]:
+    """6: the axis directions; 14: and the 8 cube diagonals; 26: and the 12 edge midpoints."""
+    axes = [v for i in range(3) for v in (np.eye(3)[i], -np.eye(3)[i])]
+    diag = [np.array(s) / math.sqrt(3) for s in itertools.product((1, -1), repeat=3)]
+    edges = [np.array(v) / math.sqrt(2) for v in itertools.product((1, -1, 0), repeat=3)
+             if sum(abs(c) for c in v) == 2]
+    table = {6: axes, 14: axes + diag, 26: axes + diag + edges}
+    return [tuple(float(c) for c in v) for v in table[n]]
+
+
+def load_spec(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> LibrarySpec:
+    """Read and validate a build spec file (see the module docstring); ``key=value`` overrides."""
+    from torchagent.config import apply_override
+
+    path = Path(path)
+    data = _read_yaml(path, "library spec")
+    if not isinstance(data, dict):
+        raise ConfigError(path, "", "a library spec must be a mapping")
+    for item in overrides:
+        apply_override(data, item, str(path))
+    return parse_spec(data, str(path), base_dir=path.parent)
+
+
+def parse_spec(data: dict, source: str, base_dir: str | Path = ".") -> LibrarySpec:
+    """A spec from its YAML mapping; an agent given as a path is read (relative to ``base_dir``)
+    and inlined, so that ``LibrarySpec.text`` alone rebuilds the spec anywhere."""
+    from torchagent.config import load_agent
+
+    top = _Section(data, source)
+    agent_raw = top.raw("agent", "../agents/jellyfish.yaml")
+    if isinstance(agent_raw, str):
+        agent_path = Path(agent_raw) if Path(agent_raw).is_absolute() else Path(base_dir) / agent_raw
+        if not agent_path.is_file():
+            raise ConfigError(source, "agent", f"agent file {agent_path} not found")
+        agent_raw = yaml.safe_load(agent_to_yaml(load_agent(agent_path)))
+    base = {"agent": agent_raw}
+    for key in SCENE_KEYS[1:]:
+        if top.has(key):
+            base[key] = copy.deepcopy(top.raw(key))
+    if isinstance(base.get("water"), dict) and "current" in base["water"]:
+        raise ConfigError(source, "water.current", "is set per cell by sweep.currents")
+    spec = _sweep(top.section("sweep"), source)
+    top.finish()
+    parse_scene(copy.deepcopy(base) | {"path": {"control_points": [[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]]}},
+                source)  # the scene sections are checked once, with their keys named
+    resolved = copy.deepcopy(data)
+    resolved["agent"] = agent_raw
+    return LibrarySpec(text=yaml.safe_dump(resolved, sort_keys=True), base=base, **spec)
+
+
+def _sweep(sw: _Section, source: str) -> dict:
+    cur = sw.section("currents")
+    speeds = cur.array("speeds", (None,), [0.025, 0.05])
+    if np.any(speeds <= 0):
+        cur.fail("speeds", "must be > 0 (still water is always included)")
+    dirs_raw = cur.raw("directions", 14)
+    if isinstance(dirs_raw, int) and not isinstance(dirs_raw, bool):
+        if dirs_raw not in (6, 14, 26):
+            cur.fail("directions", f"a count must be 6, 14 or 26, got {dirs_raw}")
+        dirs = directions(dirs_raw)
+    else:
+        arr = cur.array("directions", (None, 3))
+        norms = np.linalg.norm(arr, axis=1)
+        if np.any(norms < 1e-12):
+            cur.fail("directions", "must be non-zero vectors")
+        dirs = [tuple(float(c) for c in v / n) for v, n in zip(arr, norms)]
+    cur.finish()
+    ps = sw.section("paths")
+    shapes = ps.raw("shapes", list(SHAPES))
+    if not isinstance(shapes, list) or not shapes or any(s not in SHAPES for s in shapes):
+        ps.fail("shapes", f"must be a non-empty list of {', '.join(SHAPES)}")
+    curvatures = ps.array("curvatures", (None,), [0.3, 0.6])
+    if np.any(curvatures <= 0) or np.any(curvatures > 2):
+        ps.fail("curvatures", "must lie in (0, 2] (1 / body length)")
+    length = ps.number("length", 3.0, lo=0.5, hi=100.0)
+    ps.finish()
+    st = sw.section("starts")
+    perturbed = st.integer("perturbed", 2, lo=0, hi=1000)
+    max_offset = st.number("offset", 0.5, lo=0.0, hi=10.0)
+    max_heading = st.number("heading", 45.0, lo=0.0, hi=180.0)
+    max_speed = st.number("speed", 0.05, lo=0.0, hi=10.0)
+    st.finish()
+    sample = sw.integer("sample", 0, lo=0)
+    seed = sw.integer("seed", 0, lo=0, hi=2**62)
+    shard_size = sw.integer("shard_size", 16, lo=1, hi=100000)
+    compile_ = sw.boolean("compile", True)
+    sw.finish()
+    n_cells = (1 + len(speeds) * len(dirs)) * (("straight" in shapes) + len([s for s in shapes if s != "straight"])
+                                                * len(curvatures)) * (1 + perturbed)
+    if sample > n_cells:
+        sw.fail("sample", f"asks for {sample} cells, the sweep has {n_cells}")
+    return dict(source=source, speeds=tuple(float(s) for s in speeds), directions=tuple(dirs), shapes=tuple(shapes),
+                curvatures=tuple(float(k) for k in curvatures), length=length, perturbed=perturbed,
+                max_offset=max_offset, max_heading=max_heading, max_speed=max_speed, sample=sample, seed=seed,
+                shard_size=shard_size, compile=compile_)

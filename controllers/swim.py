@@ -1,0 +1,242 @@
+"""The closed loop: a controller chooses each cycle's strokes, the cycle is simulated in the true
+water, and the agent moves on (MODEL.md section 5, last paragraph, and section 7).
+
+At every cycle start the controller gets an :class:`Observation` of the active agents: what an
+agent could know (its state, the path and its progress along it, the time, what it was told
+about the water, and the previous cycle's observed motion). It returns a :class:`Choice`: the
+strokes ``[B, K, 2]``. The swim simulates them for real (one eager rollout of the active
+agents), scores the cycle with eq. (13), updates the progress, and stops a scene when the agent
+is within ``planner.end_distance`` body lengths of the path's end (or has passed it), at
+``planner.max_cycles``, when its controller has no strokes left, or, for all, when ``stop()``
+says so (Ctrl-C in the CLI). Several scenes that share an agent, water, sim and planner settings
+swim together, as one batch.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Protocol
+
+import torch
+
+from torchagent.config import ConfigError
+from torchagent.path import CubicPath
+from torchagent.rollout import Current, State, rollout, make_step
+from torchagent.runfile import swim_fields
+from torchagent.scene import World
+
+from .cycle import CycleProblem, Windows, closest_after, cycle_problem, penalty_of
+
+
+@dataclass(frozen=True)
+class Motion:
+    """The previous cycle as the agent saw it: ``start``, ``end`` states ``[B]``, the strokes it
+    swam ``[B, K, 2]`` and the cycle's start time ``t0`` (s)."""
+
+    start: State
+    strokes: torch.Tensor
+    end: State
+    t0: float
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What the B active agents could know at a cycle's start.
+
+    ``rows``: which scenes they are; ``state``: rigid-body state ``[B]``; ``path``: ``[B, 4, 3]``;
+    ``progress: [B]`` the path parameter reached so far; ``problem``: the cycle's penalty setup
+    from this state (closest point, tangent, windows); ``told``: the current ``[B]`` as the swim
+    told it (the truth where the swim tells it, else None); ``previous``: the last cycle's motion
+    (None in the first cycle).
+    """
+
+    rows: list[int]
+    cycle: int
+    t0: float
+    state: State
+    path: CubicPath
+    progress: torch.Tensor
+    windows: Windows
+    problem: CycleProblem
+    told: Current | None
+    previous: Motion | None
+
+
+@dataclass
+class Choice:
+    """A controller's answer. ``strokes: [B, K, 2]``; ``record``: per-row arrays stored in the run
+    file per cycle (e.g. ``history``); ``info``: per-row extras kept in :class:`CycleRecord` only;
+    ``exhausted: [B]`` rows that have no strokes to swim (their swim ends)."""
+
+    strokes: torch.Tensor
+    record: dict[str, torch.Tensor] = field(default_factory=dict)
+    info: dict[str, torch.Tensor] = field(default_factory=dict)
+    exhausted: torch.Tensor | None = None
+
+
+class Controller(Protocol):
+    def choose(self, obs: Observation) -> Choice:
+        """The strokes of the next cycle for every agent of ``obs``."""
+
+
+@dataclass(frozen=True)
+class CycleRecord:
+    """One swum cycle: what was observed, what was chosen, and what happened (``penalty: [B]``
+    the real cycle's eq. (13), ``end``: state ``[B]``)."""
+
+    obs: Observation
+    choice: Choice
+    penalty: torch.Tensor
+    end: State
+
+
+@dataclass
+class SwimResult:
+    """Per scene the run-file fields; the cycle records; whether ``stop()`` ended it."""
+
+    runs: list[dict]
+    records: list[CycleRecord]
+    interrupted: bool = False
+
+
+@dataclass
+class _Log:
+    strokes: list = field(default_factory=list)
+    penalty: list = field(default_factory=list)
+    record: dict = field(default_factory=dict)
+    trajs: list = field(default_factory=list)
+    reached: bool = False
+
+
+def check_together(worlds: list[World]) -> None:
+    """Scenes swum in one batch must share the agent, water, sim and planner settings."""
+    w0 = worlds[0]
+    for w in worlds[1:]:
+        for key, a, b in (("agent", w.scene.agent.checksum(), w0.scene.agent.checksum()), ("sim", w.sim, w0.sim),
+                          ("sim.resolution", w.model.resolution, w0.model.resolution),
+                          ("water", (w.water.density, w.water.facing_only), (w0.water.density, w0.water.facing_only)),
+                          ("optimizer", w.scene.optimizer, w0.scene.optimizer),
+                          ("planner", w.scene.planner, w0.scene.planner)):
+            if a != b:
+                raise ConfigError(w.scene.source, key, f"differs from {w0.scene.source}: scenes swum together "
+                                  "must share the agent, water, sim, optimizer and planner settings")
+
+
+def merged_current(worlds: list[World]) -> Current:
+    """One Current for several scenes: their schedules evaluated on the union of their times."""
+    times = sorted({float(t) for w in worlds for t in w.current.times.tolist()})
+    t = torch.tensor(times, dtype=worlds[0].dtype, device=worlds[0].device)
+    vel = torch.cat([w.current.at(t) for w in worlds], 0)
+    return Current(t, vel)
+
+
+def swim(worlds: list[World] | World, controller: Controller, *, tell_current: bool = False,
+         max_cycles: int | None = None, progress: Callable[[str, dict], None] | None = None,
+         stop: Callable[[], bool] = lambda: False) -> SwimResult:
+    """Swim every scene of ``worlds`` with ``controller`` (see the module docstring).
+
+    ``tell_current`` shows the controller the true current (``Observation.told``).
+    ``progress(event, info)`` is called with ``"cycle_start"`` and ``"cycle_end"``.
+    """
+    worlds = [worlds] if isinstance(worlds, World) else list(worlds)
+    check_together(worlds)
+    w0 = worlds[0]
+    model, water, sim, pcfg = w0.model, w0.water, w0.sim, w0.scene.planner
+    S = len(worlds)
+    opts = dict(dtype=model.dtype, device=model.device)
+    path = CubicPath(torch.stack([w.path_tensor() for w in worlds]))
+    windows = Windows.for_paths(path, model.body_length)
+    current = merged_current(worlds)
+    end = path.point(torch.ones(S, 1, **opts))[:, 0]
+    end_tangent = path.tangent(torch.ones(S, 1, **opts))[:, 0]
+    real_step = make_step(model, water, sim.integrator, sim.dt)
+    cycle_time = sim.dt * sim.steps_per_cycle
+    band = pcfg.return_band * model.body_length
+
+    state = State.cat([w.start(1) for w in worlds])
+    u_prog = torch.zeros(S, **opts)
+    logs = [_Log() for _ in range(S)]
+    records: list[CycleRecord] = []
+    previous: dict[int, tuple[State, torch.Tensor, State, float]] = {}
+    active = list(range(S))
+    interrupted = False
+    for cycle in range(pcfg.max_cycles if max_cycles is None else max_cycles):
+        if not active:
+            break
+        idx = torch.tensor(active, device=model.device)
+        t0 = cycle * cycle_time
+        st = state[idx]
+        sub_path, sub_windows = CubicPath(path.ctrl[idx]), windows[idx]
+        sub_current = Current(current.times, current.velocities[idx])
+        obs = Observation(list(active), cycle, t0, st, sub_path, u_prog[idx], sub_windows,
+                          cycle_problem(sub_path, st, u_prog[idx], sub_windows),
+                          sub_current if tell_current else None, _previous(previous, active))
+        if progress:
+            progress("cycle_start", {"cycle": cycle, "active": len(active)})
+        choice = controller.choose(obs)
+        if choice.exhausted is not None and bool(choice.exhausted.any()):
+            keep = [j for j in range(len(active)) if not bool(choice.exhausted[j])]
+            if not keep:
+                break
+            obs, choice = _keep_rows(obs, choice, keep, sub_current if tell_current else None)
+            active = obs.rows
+            idx, st, sub_path = torch.tensor(active, device=model.device), obs.state, obs.path
+            sub_current = Current(current.times, current.velocities[idx])
+
+        strokes = choice.strokes.view(len(active), 1, model.n_groups, 2)
+        traj = rollout(model, water, strokes, st, sub_current, sim=sim, t0=t0, step_fn=real_step)
+        final = traj.final()
+        e_real = penalty_of(obs.problem, final, model.axis, pcfg.weights, 1, band)
+        records.append(CycleRecord(obs, choice, e_real, final))
+        cp = closest_after(obs.problem, final.x)
+        for j, s in enumerate(active):
+            log = logs[s]
+            log.strokes.append(strokes[j, 0].detach().cpu().double().numpy())
+            log.penalty.append(float(e_real[j]))
+            for key, value in choice.record.items():
+                log.record.setdefault(key, []).append(value[j].detach().cpu().double().numpy())
+            log.trajs.append({k: getattr(traj, k)[j].detach() for k in ("x", "q", "P", "L", "phi", "current")}
+                             | {"time": traj.time})
+            previous[s] = (st[j:j + 1], strokes[j, 0], final[j:j + 1], t0)
+        state = State(*(t.index_put((idx,), f) for t, f in zip(state.astuple(), final.astuple())))
+        u_prog = u_prog.index_put((idx,), torch.maximum(u_prog[idx], cp.u))
+        to_end = final.x - end[idx]
+        near = to_end.norm(dim=-1) < pcfg.end_distance * model.body_length
+        past = (u_prog[idx] > 1 - 1e-6) & ((to_end * end_tangent[idx]).sum(-1) > 0)
+        done_now = [s for j, s in enumerate(active) if bool(near[j] | past[j])]
+        for s in done_now:
+            logs[s].reached = True
+        active = [s for s in active if s not in done_now]
+        if progress:
+            progress("cycle_end", {"cycle": cycle, "active": len(active), "reached": done_now})
+        if stop():
+            interrupted = True
+            break
+
+    runs = [swim_fields(worlds[s], logs[s].trajs, logs[s].strokes, logs[s].penalty, logs[s].record,
+                        reached=logs[s].reached, interrupted=interrupted) if logs[s].trajs else None
+            for s in range(S)]
+    return SwimResult(runs, records, interrupted)
+
+
+def _previous(previous: dict, active: list[int]) -> Motion | None:
+    if not all(s in previous for s in active):
+        return None
+    parts = [previous[s] for s in active]
+    return Motion(State.cat([p[0] for p in parts]), torch.stack([p[1] for p in parts]),
+                  State.cat([p[2] for p in parts]), parts[0][3])
+
+
+def _keep_rows(obs: Observation, choice: Choice, keep: list[int], told: Current | None):
+    """The observation and choice of the rows ``keep`` only."""
+    k = torch.tensor(keep, device=obs.state.x.device)
+    pr = obs.problem
+    problem = CycleProblem(CubicPath(pr.path.ctrl[k]), pr.x0[k], pr.p0[k], pr.pdot0[k], pr.u0[k], pr.windows[k])
+    prev = obs.previous
+    if prev is not None:
+        prev = Motion(prev.start[k], prev.strokes[k], prev.end[k], prev.t0)
+    obs = Observation([obs.rows[j] for j in keep], obs.cycle, obs.t0, obs.state[k], CubicPath(obs.path.ctrl[k]),
+                      obs.progress[k], obs.windows[k], problem,
+                      None if told is None else Current(told.times, told.velocities[k]), prev)
+    choice = Choice(choice.strokes[k], {n: v[k] for n, v in choice.record.items()},
+                    {n: v[k] for n, v in choice.info.items()}, None)
+    return obs, choice

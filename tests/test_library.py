@@ -1,0 +1,507 @@
+"""The controller seam (swim loop, search and replay controllers), contexts, symmetries, and the
+controller library: build, resume after a kill, Ray, the file format and its errors."""
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from controllers.build import build_library, build_shard
+from controllers.context import CONTEXT_NAMES, CONTEXT_SIZE, context, map_context
+from controllers.cycle import Windows, cycle_problem
+from controllers.library import FORMAT, load_library, save_library
+from controllers.planner import plan
+from controllers.replay import ReplayController
+from controllers.search import SearchController
+from controllers.sweep import load_spec, path_shape
+from controllers.swim import swim
+from torchagent import quaternion as quat
+from torchagent.cli import main
+from torchagent.config import load_scene
+from torchagent.path import CubicPath
+from torchagent.rollout import Current, State, rollout
+from torchagent.runfile import load_run, save_run
+from torchagent.scene import build_world
+from torchagent.symmetry import map_strokes
+
+from .conftest import ROOT, SCENES
+
+SHORT = ["path.control_points=[[0,0,0],[0.15,0,0],[0.3,0,0],[0.45,0,0]]", "planner.end_distance=0.2",
+         "planner.max_cycles=3", "optimizer.mgg.generations=60", "optimizer.mgg.families=10",
+         "optimizer.mgg.population=40", "optimizer.mgg.children=8"]
+
+SPEC = {
+    "agent": str(SCENES / "agents" / "jellyfish.yaml"),
+    "sim": {"dt": 0.0333, "steps_per_cycle": 60, "resolution": 4},
+    "optimizer": {"method": "cmaes", "cmaes": {"population": 6, "generations": 2}},
+    "planner": {"max_cycles": 2},
+    "sweep": {"currents": {"speeds": [0.05], "directions": [[0, 1, 0]]},
+              "paths": {"shapes": ["straight", "left"], "curvatures": [0.5], "length": 2.0},
+              "starts": {"perturbed": 1}, "shard_size": 2, "compile": False},
+}
+
+
+def _spec_file(tmp_path: Path, **changes) -> Path:
+    spec = yaml.safe_load(yaml.safe_dump(SPEC))
+    for key, value in changes.items():
+        node = spec
+        *parents, last = key.split(".")
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[last] = value
+    path = tmp_path / "spec.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    return path
+
+
+# ---------------------------------------------------------------- the seam
+
+
+def test_swimming_with_the_search_controller_gives_the_golden_plan():
+    # recorded with the planner before the controller seam existed (same seed, same settings)
+    run = plan(build_world(load_scene(SCENES / "straight.yaml", SHORT)), compile=False).runs[0]
+    golden_first = [[0.38943013548851013, 0.3904199004173279], [0.3967284560203552, 0.43326863646507263],
+                    [0.23060660064220428, 0.48109355568885803], [0.41259002685546875, 0.2791730761528015],
+                    [0.11797302961349487, 0.3895561099052429], [-0.46433237195014954, 0.45865947008132935],
+                    [0.23504969477653503, 0.49829673767089844], [0.07848089933395386, 0.5091719627380371]]
+    np.testing.assert_allclose(run["strokes"][0], golden_first, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(run["penalty"], [0.28535574674606323, 0.28957462310791016, 0.2819851338863373],
+                               rtol=1e-5)
+    np.testing.assert_allclose(run["position"][-1], [0.17977172136306763, -0.0033558676950633526,
+                                                     -0.00020325003424659371], atol=1e-5)
+
+
+def test_replaying_a_plan_reproduces_its_trajectory_exactly():
+    world = build_world(load_scene(SCENES / "straight.yaml", SHORT))
+    planned = plan(world, compile=False).runs[0]
+    again = swim(world, ReplayController(planned["strokes"]), max_cycles=10).runs[0]
+    assert len(again["strokes"]) == len(planned["strokes"])  # the replay stops when its strokes are used up
+    for key in ("position", "orientation", "momentum", "angular_momentum", "phi", "distance"):
+        assert np.array_equal(again[key], planned[key]), key
+    assert np.array_equal(again["penalty"], planned["penalty"])
+
+
+def test_replay_cli_drifts_in_a_current_the_plan_did_not_know(tmp_path, capsys):
+    world = build_world(load_scene(SCENES / "straight.yaml", SHORT))
+    run_path = save_run(tmp_path / "still.npz", plan(world, compile=False).runs[0])
+    out = tmp_path / "side.npz"
+    code = main(["replay", str(SCENES / "straight.yaml"), "--run", str(run_path), "-o", str(out),
+                 "--set", "water.current=[0,0.05,0]"] + sum((["--set", s] for s in SHORT), []))
+    assert code == 0 and "wrote" in capsys.readouterr().out
+    side, still = load_run(out), load_run(run_path)
+    assert np.array_equal(side["strokes"], still["strokes"])
+    assert side["distance"].max() > 3 * still["distance"].max()  # off the path the plan kept to
+    assert np.allclose(side["current"], [0, 0.05, 0]) and np.allclose(still["current"], 0)
+
+
+def test_the_search_controller_must_be_told_the_current():
+    world = build_world(load_scene(SCENES / "straight.yaml", SHORT))
+    with pytest.raises(ValueError, match="tell_current"):
+        swim(world, SearchController(world, compile=False), max_cycles=1)
+
+
+def test_the_controller_sees_the_previous_cycle_as_it_happened():
+    world = build_world(load_scene(SCENES / "straight.yaml"))
+    seen = []
+
+    class Spy(ReplayController):
+        def choose(self, obs):
+            seen.append(obs)
+            return super().choose(obs)
+
+    strokes = np.tile(np.array([[0.5, 0.25]]), (3, 8, 1))
+    result = swim(world, Spy(strokes), max_cycles=3)
+    assert seen[0].previous is None and seen[0].told is None
+    for c in (1, 2):
+        prev = seen[c].previous
+        assert torch.equal(prev.end.x, seen[c].state.x) and torch.equal(prev.start.x, seen[c - 1].state.x)
+        np.testing.assert_allclose(prev.strokes.numpy(), strokes[None, c - 1].astype(np.float32))
+        assert prev.t0 == pytest.approx(seen[c - 1].t0)
+    assert seen[2].t0 == pytest.approx(2 * world.sim.dt * world.sim.steps_per_cycle)
+    assert len(result.records) == 3
+
+
+def test_a_start_section_puts_the_agent_off_the_path_and_moving():
+    scene = load_scene(SCENES / "straight.yaml", ["start.position=[0, 0.2, 0]", "start.heading=[1, 1, 0]",
+                                                  "start.velocity=[0.01, 0, 0]"])
+    st = build_world(scene, dtype="float64").start(1)
+    assert torch.allclose(st.x, torch.tensor([[0.0, 0.2, 0.0]], dtype=torch.float64))
+    axis = quat.rotate(st.q, torch.tensor([[0.0, 0.0, 1.0]], dtype=torch.float64))
+    assert torch.allclose(axis, torch.tensor([[1.0, 1.0, 0.0]], dtype=torch.float64) / math.sqrt(2))
+    assert torch.allclose(st.P, torch.tensor([[1.0, 0.0, 0.0]], dtype=torch.float64))  # 100 kg x 0.01 m/s
+
+
+@pytest.mark.parametrize("setting,message", [
+    ("start.heading=[0, 0, 0]", "start.heading: must be a non-zero vector"),
+    ("start.velocity=[1, 2]", "start.velocity: must be a 3 list of numbers"),
+    ("start.spin=[0, 0, 1]", "start.spin: unknown key"),
+    ("optimizer.families=3", "optimizer.families: belongs to a method's own section now: optimizer.mgg.families"),
+    ("optimizer.cmaes.sigma0=0", "optimizer.cmaes.sigma0: must be > 0"),
+    ("optimizer.cmaes.crossover_rate=0.5", "optimizer.cmaes.crossover_rate: unknown key"),
+])
+def test_bad_start_and_optimizer_sections_fail_with_one_line(tmp_path, capsys, setting, message):
+    code = main(["plan", str(SCENES / "straight.yaml"), "-o", str(tmp_path / "r.npz"), "--set", setting])
+    err = capsys.readouterr().err
+    assert code == 2 and message in err and len(err.strip().splitlines()) == 1
+
+
+def test_warm_starts_seed_both_optimisers():
+    from controllers.cmaes import CMAES
+    from controllers.ga import MGG
+
+    low, high = -torch.ones(4, dtype=torch.float64), torch.ones(4, dtype=torch.float64)
+    centre = torch.tensor([0.7, -0.3, 0.2, 0.9], dtype=torch.float64)
+    sphere = lambda x: ((x - centre) ** 2).sum(-1)  # noqa: E731
+    g = torch.Generator().manual_seed(0)
+    mgg = MGG(low, high, 1, generator=g, population=10, children=4, generations=1, init=centre[None, None])
+    pop = mgg.ask()
+    assert torch.equal(pop[0, 0], centre)
+    mgg.tell(pop, sphere(pop))
+    assert float(mgg.best_penalty[0]) == 0.0
+    cold = CMAES(low, high, 1, generator=torch.Generator().manual_seed(1), population=8, generations=3, sigma0=0.05)
+    warm = CMAES(low, high, 1, generator=torch.Generator().manual_seed(1), population=8, generations=3, sigma0=0.05,
+                 init=centre[None, None])
+    for opt in (cold, warm):
+        while not opt.done:
+            x = opt.ask()
+            opt.tell(x, sphere(x))
+    assert float(warm.best_penalty[0]) < 0.01 < float(cold.best_penalty[0])
+
+
+def test_the_archive_keeps_the_best_distinct_candidates_in_order():
+    from controllers.cmaes import CMAES
+
+    low, high = -torch.ones(3), torch.ones(3)
+    opt = CMAES(low, high, 2, generator=torch.Generator().manual_seed(3), population=8, generations=5)
+    seen_x, seen_e = [], []
+    while not opt.done:
+        x = opt.ask()
+        e = (x ** 2).sum(-1)
+        opt.tell(x, e)
+        seen_x.append(x), seen_e.append(e)
+    all_e = torch.cat(seen_e, 1)
+    runners, runner_e = opt.runners_up
+    for s in range(2):
+        best4 = all_e[s].unique().sort().values[:4]
+        assert torch.allclose(opt.archive_penalty[s], best4)
+        assert torch.allclose(runner_e[s], best4[1:])
+    assert torch.allclose(opt.archive_x[:, 0], opt.best_x)
+
+
+# ---------------------------------------------------------------- contexts and symmetries
+
+
+def _rotation(axis, angle):
+    return quat.to_matrix(quat.from_axis_angle(torch.tensor([axis], dtype=torch.float64),
+                                               torch.tensor([angle], dtype=torch.float64)))[0]
+
+
+def _scene_state(world, gen, B=5):
+    x = 0.2 * torch.randn(B, 3, generator=gen, dtype=torch.float64)
+    q = quat.normalize(torch.randn(B, 4, generator=gen, dtype=torch.float64))
+    P = 3 * torch.randn(B, 3, generator=gen, dtype=torch.float64)
+    L = torch.randn(B, 3, generator=gen, dtype=torch.float64)
+    return State(x, q, P, L)
+
+
+def _context_of(world, state, path_ctrl, water):
+    path = CubicPath(path_ctrl)
+    windows = Windows.for_paths(path, world.model.body_length)
+    prob = cycle_problem(path, state, torch.zeros(state.x.shape[0], dtype=torch.float64), windows)
+    return context(world.model, state, path, prob.u0, water, cycle_time=2.0)
+
+
+def test_contexts_do_not_change_when_the_whole_scene_moves_and_turns(world64):
+    gen = torch.Generator().manual_seed(11)
+    st = _scene_state(world64, gen)
+    B = st.x.shape[0]
+    ctrl = torch.tensor(path_shape("left", 0.6, 3.0, world64.model.body_length), dtype=torch.float64).expand(B, 4, 3)
+    water = 0.05 * torch.randn(B, 3, generator=gen, dtype=torch.float64)
+    ctx = _context_of(world64, st, ctrl, water)
+    ax = (np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])).tolist()
+    R = _rotation(ax, 1.1)
+    shift = torch.tensor([1.5, -2.0, 0.7], dtype=torch.float64)
+    rq = quat.from_axis_angle(torch.tensor([ax], dtype=torch.float64), torch.tensor([1.1], dtype=torch.float64))
+    moved = State(st.x @ R.T + shift, quat.multiply(rq.expand(B, 4), st.q), st.P @ R.T, st.L @ R.T)
+    ctx2 = _context_of(world64, moved, ctrl @ R.T + shift, water @ R.T)
+    assert ctx.shape == (B, CONTEXT_SIZE) and len(CONTEXT_NAMES) == CONTEXT_SIZE
+    torch.testing.assert_close(ctx2, ctx, atol=1e-9, rtol=1e-9)
+    # ...but it does see a change of the water relative to the agent
+    ctx3 = _context_of(world64, st, ctrl, water + torch.tensor([0.0, 0.05, 0.0], dtype=torch.float64))
+    assert (ctx3 - ctx)[:, :3].abs().max() > 0.01 and torch.allclose(ctx3[:, 3:], ctx[:, 3:])
+
+
+def test_context_terms_have_the_documented_meaning(world64):
+    m = world64.model
+    bl = m.body_length
+    ctrl = torch.tensor(path_shape("straight", 0, 4.0, bl), dtype=torch.float64)[None]
+    # at rest, 0.1 BL to the +y side of a straight +x path, axis (apex) along +x: body z = world x
+    st = quat.from_two_vectors(torch.tensor([[0.0, 0.0, 1.0]], dtype=torch.float64),
+                               torch.tensor([[1.0, 0.0, 0.0]], dtype=torch.float64))
+    state = State(torch.tensor([[0.0, 0.1 * bl, 0.0]], dtype=torch.float64), st,
+                  torch.zeros(1, 3, dtype=torch.float64), torch.zeros(1, 3, dtype=torch.float64))
+    ctx = _context_of(world64, state, ctrl, torch.tensor([[0.0, 0.0, 0.0]], dtype=torch.float64))[0]
+    names = dict(zip(CONTEXT_NAMES, ctx.tolist()))
+    to_body = quat.to_matrix(st)[0].T
+    tangent_b = to_body @ torch.tensor([1.0, 0, 0], dtype=torch.float64)
+    offset_b = to_body @ torch.tensor([0, -0.1, 0], dtype=torch.float64)
+    assert [names[f"tangent_{c}"] for c in "xyz"] == pytest.approx(tangent_b.tolist(), abs=1e-9)
+    assert [names[f"offset_{c}"] for c in "xyz"] == pytest.approx(offset_b.tolist(), abs=1e-6)
+    assert names["tangent_z"] == pytest.approx(1.0)  # the path runs apex first
+    assert names["target_dist"] == pytest.approx(math.hypot(0.3, 0.1), abs=1e-3)
+    assert all(abs(names[f"curvature_{c}"]) < 1e-9 for c in "xyz")
+
+
+def test_a_symmetry_maps_strokes_states_and_contexts_consistently():
+    world = build_world(load_scene(SCENES / "straight.yaml"), dtype="float64")
+    syms = world.scene.agent.symmetries
+    assert len(syms) == 7 and any(s.det < 0 for s in syms)
+    gen = torch.Generator().manual_seed(5)
+    a = (torch.rand(1, 1, 8, generator=gen, dtype=torch.float64) * 2 - 1) * 0.5
+    b = 0.2 + 0.6 * torch.rand(1, 1, 8, generator=gen, dtype=torch.float64)
+    strokes = torch.stack([a, b], -1)
+    # body frame = world frame at the start; a current from an oblique side, a spin to start with
+    v0 = torch.tensor([[0.02, -0.03, 0.01]], dtype=torch.float64)
+    L0 = torch.tensor([[0.5, -0.2, 0.3]], dtype=torch.float64)
+    start = State(torch.zeros(1, 3, dtype=torch.float64), torch.tensor([[1.0, 0, 0, 0]], dtype=torch.float64),
+                  torch.zeros(1, 3, dtype=torch.float64), L0)
+    base = rollout(world.model, world.water, strokes, start, Current.constant(v0), sim=world.sim)
+    for sym in syms:
+        T = torch.tensor(sym.matrix, dtype=torch.float64)
+        mapped = torch.tensor(map_strokes(strokes.numpy(), sym))
+        st2 = State(start.x, start.q, start.P, sym.det * L0 @ T.T)
+        img = rollout(world.model, world.water, mapped, st2, Current.constant(v0 @ T.T), sim=world.sim)
+        torch.testing.assert_close(img.x, base.x @ T.T, atol=1e-9, rtol=1e-7)
+        torch.testing.assert_close(img.L, sym.det * base.L @ T.T, atol=1e-9, rtol=1e-7)
+        # a wrong sign on the mirrored amplitude would be caught
+        if sym.det < 0:
+            wrong = mapped.clone()
+            wrong[..., 0] = -wrong[..., 0]
+            bad = rollout(world.model, world.water, wrong, st2, Current.constant(v0 @ T.T), sim=world.sim)
+            assert (bad.x - base.x @ T.T).abs().max() > 1e-3
+    # the context of the mapped situation is the mapped context
+    path = torch.tensor(path_shape("left", 0.5, 3.0, world.model.body_length), dtype=torch.float64)[None]
+    state = State(torch.tensor([[0.1, 0.05, 0.0]], dtype=torch.float64),
+                  quat.normalize(torch.tensor([[0.7, 0.1, 0.6, 0.2]], dtype=torch.float64)),
+                  torch.tensor([[1.0, 2.0, 0.5]], dtype=torch.float64), L0)
+    water = torch.tensor([[0.01, 0.04, -0.02]], dtype=torch.float64)
+    ctx = _context_of(world, state, path, water).numpy()
+    R = quat.to_matrix(state.q)[0]
+    # the image situation: the same agent (its body maps onto itself, so its orientation stays),
+    # everything around it mapped by the symmetry as seen in the world, W = R T R^T
+    for sym in syms:
+        T = torch.tensor(sym.matrix, dtype=torch.float64)
+        W = R @ T @ R.T
+        det = sym.det
+        img = State(state.x, state.q, state.P @ W.T, det * state.L @ W.T)
+        img_path = (path - state.x[:, None]) @ W.T + state.x[:, None]
+        ctx2 = _context_of(world, img, img_path, water @ W.T).numpy()
+        np.testing.assert_allclose(ctx2, map_context(ctx, sym.matrix), atol=1e-9)
+
+
+def test_an_agent_file_symmetry_that_does_not_hold_is_refused(tmp_path, capsys):
+    agent = yaml.safe_load((SCENES / "agents" / "jellyfish.yaml").read_text())
+    agent["symmetries"] = [[[math.cos(0.3), -math.sin(0.3), 0], [math.sin(0.3), math.cos(0.3), 0], [0, 0, 1]]]
+    (tmp_path / "a.yaml").write_text(yaml.safe_dump(agent))
+    scene = yaml.safe_load((SCENES / "straight.yaml").read_text()) | {"agent": "a.yaml"}
+    (tmp_path / "s.yaml").write_text(yaml.safe_dump(scene))
+    code = main(["simulate", str(tmp_path / "s.yaml"), "--strokes", str(SCENES / "strokes" / "symmetric.yaml"),
+                 "-o", str(tmp_path / "r.npz")])
+    err = capsys.readouterr().err
+    assert code == 2 and "symmetries[0]: does not map the control net onto itself" in err
+
+
+# ---------------------------------------------------------------- building libraries
+
+
+@pytest.fixture(scope="module")
+def small_library(tmp_path_factory):
+    d = tmp_path_factory.mktemp("lib")
+    spec = load_spec(_spec_file(d))
+    out = d / "lib.npz"
+    build_library(spec, out)
+    return spec, out
+
+
+def test_a_library_holds_one_entry_per_swum_cycle(small_library):
+    spec, out = small_library
+    lib = load_library(out)
+    cells = spec.cells()
+    assert lib.n_cells == len(cells) == 2 * 2 * 2  # (still + 1 current) x (straight + left) x (on + off path)
+    assert lib.n_entries == int(lib["cell_cycles"].sum()) == 2 * len(cells)
+    assert lib["context"].shape == (lib.n_entries, CONTEXT_SIZE)
+    assert lib["runners_up"].shape[1:] == (3, 8, 2) and np.all(lib["runner_penalty"] >= lib["penalty"][:, None] - 0.05)
+    assert set(lib["cell_start"].tolist()) == {"on_path", "perturbed"}
+    # the water relative to the agent in the first cycle of an on-path cell is the current itself
+    first = (lib["cycle"] == 0) & (lib["cell_start"][lib["cell"]] == "on_path")
+    speed = np.linalg.norm(lib["context"][first, :3], axis=1) * lib["body_length"] / (0.0333 * 60)
+    np.testing.assert_allclose(speed, np.linalg.norm(lib["cell_current"][lib["cell"][first]], axis=1), atol=1e-6)
+    # an entry's strokes are those its cell's swim chose in that cycle
+    shard0 = build_shard(spec, 0)
+    np.testing.assert_array_equal(shard0["strokes"], lib["strokes"][: len(shard0["strokes"])])
+
+
+def test_a_killed_build_resumes_to_the_same_library(tmp_path, small_library):
+    spec_path = _spec_file(tmp_path)
+    _, whole = small_library
+    out = tmp_path / "lib.npz"
+    parts = tmp_path / "lib.npz.parts"
+    cmd = [sys.executable, "-m", "torchagent.cli", "library", "build", str(spec_path), "-o", str(out), "-q"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.time() + 180
+    while time.time() < deadline and not (parts / "shard-00001.npz").exists():
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    assert not out.exists() and (parts / "shard-00000.npz").exists()
+    kept = sorted(parts.glob("shard-*.npz"))
+    for p in kept:  # whatever the kill interrupted, every file left there loads
+        np.load(p, allow_pickle=False)["penalty"]
+    res = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert not parts.exists()
+    a, b = load_library(out), load_library(whole)
+    for key in a:
+        if key not in ("built", "build_seconds"):
+            assert np.array_equal(a[key], b[key]), key
+
+
+def test_ctrl_c_keeps_the_finished_shards(tmp_path):
+    spec_path = _spec_file(tmp_path)
+    out = tmp_path / "lib.npz"
+    cmd = [sys.executable, "-m", "torchagent.cli", "library", "build", str(spec_path), "-o", str(out), "-q"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 180
+    while time.time() < deadline and not (tmp_path / "lib.npz.parts" / "shard-00000.npz").exists():
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr[-2000:]
+    assert "rerun the same command to continue" in stdout and "Traceback" not in stderr
+    assert not out.exists() and 1 <= len(list((tmp_path / "lib.npz.parts").glob("shard-*.npz"))) < 4
+
+
+def test_shards_of_another_spec_are_never_mixed_in(tmp_path, capsys):
+    spec_a = _spec_file(tmp_path)
+    out = tmp_path / "lib.npz"
+    parts = tmp_path / "lib.npz.parts"
+    parts.mkdir()
+    (parts / "spec.yaml").write_text("something else")
+    code = main(["library", "build", str(spec_a), "-o", str(out), "-q"])
+    err = capsys.readouterr().err
+    assert code == 2 and "holds the shards of a different spec" in err
+
+
+def test_the_ray_engine_builds_the_same_library(tmp_path, small_library):
+    pytest.importorskip("ray")
+    _, whole = small_library
+    out = tmp_path / "ray.npz"
+    code = main(["library", "build", str(_spec_file(tmp_path)), "-o", str(out), "--engine", "ray", "-q"])
+    assert code == 0
+    a, b = load_library(out), load_library(whole)
+    for key in a:
+        if key not in ("built", "build_seconds"):
+            assert np.array_equal(a[key], b[key]), key
+
+
+# ---------------------------------------------------------------- the file and its errors
+
+
+def _tampered(tmp_path, lib_path, **changes):
+    with np.load(lib_path, allow_pickle=False) as d:
+        fields = {k: d[k] for k in d.files}
+    fields.update(changes)
+    for k, v in list(fields.items()):
+        if v is None:
+            del fields[k]
+    return save_library(tmp_path / "bad.npz", fields)
+
+
+def test_bad_libraries_fail_with_one_line(tmp_path, small_library, capsys):
+    _, lib_path = small_library
+    data = lib_path.read_bytes()
+    cases = {}
+    (tmp_path / "trunc.npz").write_bytes(data[: len(data) // 2])
+    cases["trunc.npz"] = "not a library file"
+    run_like = save_run(tmp_path / "run.npz", {"position": np.zeros((2, 3)), "scene": "x"})
+    cases[run_like.name] = "not a torchagent controller library (it looks like a run file)"
+    for name, change, message in [
+        ("version", {"version": np.int64(99)}, "format version 99; this torchagent reads version 1"),
+        ("nan", {"penalty": np.full(16, np.nan)}, "penalty: holds non-finite values"),
+        ("missing", {"strokes": None}, "strokes: missing from the library"),
+        ("shape", {"cell": np.zeros(3, dtype=np.int64)}, "cell: has 3 along N"),
+    ]:
+        p = _tampered(tmp_path, lib_path, **change)
+        p = p.rename(tmp_path / f"{name}.npz")
+        cases[p.name] = message
+    for name, message in cases.items():
+        code = main(["library", "info", str(tmp_path / name)])
+        err = capsys.readouterr().err
+        assert code == 2 and message in err and name in err and len(err.strip().splitlines()) == 1, (name, err)
+
+
+def test_a_library_refuses_another_agent_or_other_settings(small_library):
+    _, lib_path = small_library
+    lib = load_library(lib_path)
+    world = build_world(load_scene(SCENES / "straight.yaml"))
+    lib.check_world(world)
+    from torchagent.config import ConfigError
+
+    with pytest.raises(ConfigError, match="settings.dt: built for 0.0333"):
+        lib.check_world(build_world(load_scene(SCENES / "straight.yaml", ["sim.dt=0.02"])))
+    heavy = build_world(load_scene(SCENES / "straight.yaml", [f"agent={SCENES / 'agents' / 'jellyfish.yaml'}"]))
+    lib2 = load_library(_tampered(Path(lib_path).parent, lib_path, agent_checksum=np.array("0123456789abcdef")))
+    with pytest.raises(ConfigError, match="built for another agent"):
+        lib2.check_world(heavy)
+
+
+def test_library_info_names_what_is_covered(small_library, capsys):
+    _, lib_path = small_library
+    assert main(["library", "info", str(lib_path)]) == 0
+    out = capsys.readouterr().out
+    assert "16 entries from 8 cells" in out and "left (curvature 0.5 /BL)" in out and "7 symmetries" in out
+    assert main(["library", "info", str(lib_path), "--json"]) == 0
+    import json
+
+    s = json.loads(capsys.readouterr().out)
+    assert s["current_speeds_m_s"] == [0.0, 0.05] and s["starts"] == {"on_path": 4, "perturbed": 4}
+    assert str(FORMAT) == "torchagent-library"
+
+
+@pytest.mark.parametrize("change,message", [
+    ({"sweep.currents.speeds": [-0.1]}, "sweep.currents.speeds: must be > 0"),
+    ({"sweep.currents.directions": 5}, "sweep.currents.directions: a count must be 6, 14 or 26"),
+    ({"sweep.paths.shapes": ["zigzag"]}, "sweep.paths.shapes: must be a non-empty list of"),
+    ({"sweep.sample": 100}, "sweep.sample: asks for 100 cells, the sweep has 8"),
+    ({"sweep.shards": 3}, "sweep.shards: unknown key"),
+    ({"water.current": [0, 0, 0.1]}, "water.current: is set per cell by sweep.currents"),
+    ({"optimizer.method": "annealing"}, "optimizer.method: must be one of mgg, cmaes"),
+])
+def test_bad_specs_fail_with_one_line(tmp_path, capsys, change, message):
+    spec = _spec_file(tmp_path, **change)
+    code = main(["library", "build", str(spec), "-o", str(tmp_path / "lib.npz")])
+    err = capsys.readouterr().err
+    assert code == 2 and message in err and "spec.yaml" in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_path_shapes_turn_the_way_they_are_named():
+    bl = 0.84
+    for shape, axis, sign in (("left", 1, 1), ("right", 1, -1), ("up", 2, 1), ("down", 2, -1)):
+        ctrl = path_shape(shape, 0.5, 3.0, bl)
+        assert sign * ctrl[3, axis] > 0.3 * bl and np.allclose(ctrl[0], 0)
+        p = CubicPath(torch.tensor(ctrl))
+        u = torch.linspace(0, 1, 201, dtype=torch.float64)[None]
+        pts = p.point(u)[0]
+        length = (pts[1:] - pts[:-1]).norm(dim=-1).sum()
+        assert float(length) == pytest.approx(3.0 * bl, rel=0.02)  # an arc of the asked length
+    s = path_shape("s_left", 0.5, 3.0, bl)
+    assert s[1, 1] > 0 > s[2, 1] and s[3, 1] == 0
