@@ -197,7 +197,8 @@ def _run_ray(spec: LibrarySpec, todo: list[int], saved, *, address, compile, sto
         import ray
     except ImportError:
         raise MissingExtra("--engine ray needs Ray: pip install 'torchagent[cluster]'") from None
-    if not ray.is_initialized():
+    started = not ray.is_initialized()
+    if started:
         ray.init(address=address, include_dashboard=False, log_to_driver=False,
                  **({} if address else {"num_cpus": os.cpu_count()}))
     task = ray.remote(num_cpus=cpus_per_task, max_retries=3, retry_exceptions=True)(_ray_shard)
@@ -212,7 +213,7 @@ def _run_ray(spec: LibrarySpec, todo: list[int], saved, *, address, compile, sto
                     ray.cancel(ref, force=True)
                 return True
     finally:
-        if not address:
+        if started:
             ray.shutdown()
     return False
 

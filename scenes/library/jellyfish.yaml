@@ -1,6 +1,6 @@
 # Build spec of the shipped default library, controllers/libraries/jellyfish.npz:
 #   torchagent library build scenes/library/jellyfish.yaml -o controllers/libraries/jellyfish.npz
-# Cells: still water and currents of 0.025 and 0.05 m/s (a quarter and a half of the agent's own
+# Cells: still water and currents of 0.03 and 0.055 m/s (0.29 and 0.53 times the agent's own
 # full-stroke speed, about 0.1 m/s) from 14 directions in 3D; a straight path, turns left, right,
 # up and down at two curvatures and two S-curves; starts on the path at rest and off it (up to
 # half a body length aside, 45 degrees off the tangent, moving at up to 5 cm/s).
@@ -13,7 +13,7 @@ optimizer:
 planner: {max_cycles: 4, end_distance: 0.5}   # cycles swum per cell: each one an entry
 sweep:
   currents:
-    speeds: [0.025, 0.05]               # m/s; still water is always in
+    speeds: [0.03, 0.055]               # m/s; still water is always in
     directions: 14                      # the 6 axis directions and the 8 cube diagonals
   paths:
     shapes: [straight, left, right, up, down, s_left, s_up]

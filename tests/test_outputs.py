@@ -1,0 +1,70 @@
+"""Where plan, replay and library build write: checked before any work, never a lost result."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from controllers.planner import plan
+from torchagent.cli import main
+from torchagent.config import load_scene
+from torchagent.runfile import load_run
+from torchagent.scene import build_world
+
+from .conftest import SCENES
+
+TINY = ["path.control_points=[[0,0,0],[0.15,0,0],[0.3,0,0],[0.45,0,0]]", "planner.max_cycles=1",
+        "optimizer.method=cmaes", "optimizer.cmaes.population=4", "optimizer.cmaes.generations=1"]
+
+
+def _plan_args(*scenes, out):
+    return ["plan", *map(str, scenes), "-o", str(out), "--no-compile", "-q"] + sum((["--set", s] for s in TINY), [])
+
+
+def test_plan_into_an_existing_folder_writes_the_run_inside_it(tmp_path, capsys):
+    assert main(_plan_args(SCENES / "straight.yaml", out=tmp_path)) == 0
+    run = load_run(tmp_path / "straight.npz")
+    assert len(run["strokes"]) == 1 and not (tmp_path.with_name(tmp_path.name + ".tmp")).exists()
+
+
+def test_plan_makes_missing_folders(tmp_path):
+    out = tmp_path / "a" / "b" / "r.npz"
+    assert main(_plan_args(SCENES / "straight.yaml", out=out)) == 0
+    assert out.is_file()
+
+
+def test_an_output_under_a_file_fails_before_the_work(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    code = main(_plan_args(SCENES / "straight.yaml", out=blocker / "r.npz"))
+    err = capsys.readouterr().err
+    assert code == 2 and "cannot be written" in err and "cycles" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_two_scenes_of_the_same_name_are_refused(tmp_path, capsys):
+    other = tmp_path / "elsewhere"
+    other.mkdir()
+    (other / "straight.yaml").write_text((SCENES / "straight.yaml").read_text().replace("agents/", f"{SCENES}/agents/"))
+    code = main(_plan_args(SCENES / "straight.yaml", other / "straight.yaml", out=tmp_path / "runs"))
+    err = capsys.readouterr().err
+    assert code == 2 and "give the scenes different names" in err
+
+
+def test_each_scene_is_searched_with_its_own_seed():
+    a = build_world(load_scene(SCENES / "straight.yaml", TINY + ["seed=5"]))
+    b = build_world(load_scene(SCENES / "straight.yaml", TINY + ["seed=6", "water.current=[0, 0.01, 0]"]))
+    together = plan([a, b], compile=False).runs
+    alone = [plan(w, compile=False).runs[0] for w in (a, b)]
+    for t, s in zip(together, alone):  # the batch is shared, the draws are not
+        np.testing.assert_allclose(t["strokes"], s["strokes"], atol=1e-5)
+    assert not np.allclose(together[0]["strokes"], together[1]["strokes"])
+
+
+def test_scenes_that_cannot_share_a_batch_fail_with_one_line(tmp_path, capsys):
+    fine = SCENES / "straight.yaml"
+    code = main(_plan_args(fine, SCENES / "climb.yaml", out=tmp_path / "runs") + ["--set", "sim.dt=0.03"])
+    assert code == 0  # both get the same override: fine
+    (tmp_path / "other.yaml").write_text((SCENES / "straight.yaml").read_text().replace("agents/", f"{SCENES}/agents/")
+                                         .replace("dt: 0.0333", "dt: 0.02"))
+    code = main(_plan_args(fine, tmp_path / "other.yaml", out=tmp_path / "runs2"))
+    err = capsys.readouterr().err
+    assert code == 2 and "other.yaml: sim: differs from" in err and len(err.strip().splitlines()) == 1
