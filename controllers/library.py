@@ -20,6 +20,7 @@ import yaml
 from torchagent.config import AgentConfig, ConfigError, parse_agent
 
 FORMAT = "torchagent-library"
+SHIPPED = Path(__file__).resolve().parent / "libraries" / "jellyfish.npz"  # the default library
 VERSION = 1
 # field -> shape (None: any length; N entries, C cells, K groups, R runners-up, D context size)
 ENTRY_FIELDS = {

@@ -2,8 +2,8 @@
 controller library: build, resume after a kill, Ray, the file format and its errors."""
 from __future__ import annotations
 
+import json
 import math
-import os
 import signal
 import subprocess
 import sys
@@ -505,3 +505,99 @@ def test_path_shapes_turn_the_way_they_are_named():
         assert float(length) == pytest.approx(3.0 * bl, rel=0.02)  # an arc of the asked length
     s = path_shape("s_left", 0.5, 3.0, bl)
     assert s[1, 1] > 0 > s[2, 1] and s[3, 1] == 0
+
+
+# ---------------------------------------------------------------- the adaptive controller
+
+
+def test_an_exact_library_context_returns_that_entrys_strokes(small_library):
+    from controllers.lookup import BLENDS, LibraryIndex
+
+    _, lib_path = small_library
+    lib = load_library(lib_path)
+    index = LibraryIndex(lib, dtype=torch.float64)
+    assert len(index) == 8 * lib.n_entries  # the entries and their 7 symmetric images
+    q = torch.tensor(lib["context"][[3, 7]], dtype=torch.float64)
+    idx, dist = index.query(q, 5)
+    assert idx[:, 0].tolist() == [3, 7] and torch.all(dist[:, 0] == 0) and torch.all(dist[:, 1:] > 0)
+    for blend in BLENDS.values():
+        out = blend(index.strokes[idx], dist)
+        np.testing.assert_array_equal(out.numpy(), lib["strokes"][[3, 7]])
+    # an image's context finds the image, whose strokes are the permuted strokes
+    sym = lib.agent_config().symmetries[3]
+    idx, dist = index.query(torch.tensor(map_context(lib["context"][[3]], sym.matrix)), 1)
+    np.testing.assert_allclose(index.strokes[idx[0, 0]].numpy(), map_strokes(lib["strokes"][3], sym))
+
+
+def test_sensing_converges_on_a_steady_current_in_a_closed_loop():
+    from controllers.adaptive import AdaptiveConfig, AdaptiveController
+
+    lib = load_library(_shipped_or_small())
+    truth = np.array([0.02, -0.03, 0.01])
+    world = build_world(load_scene(SCENES / "straight.yaml", [f"water.current={truth.tolist()}",
+                                                              "planner.max_cycles=4"]))
+    result = swim(world, AdaptiveController(world, lib, compile=False))
+    sensed = result.runs[0]
+    est = sensed["current_estimate"]
+    assert np.allclose(est[0], 0)  # the first cycle believes still water
+    err = np.linalg.norm(est - truth, axis=1) / np.linalg.norm(truth)
+    assert err[2] < 0.10 and err[3] < 0.02, err  # within 10 % after two cycles, then closer
+    # once the estimate has converged, being told the current changes nothing: same choice
+    from dataclasses import replace
+
+    last = result.records[-1].obs
+    sensing = AdaptiveController(world, lib, compile=False)
+    sensing.estimate[:] = torch.tensor(est[-1], dtype=sensing.estimate.dtype)
+    knowing = AdaptiveController(world, lib, config=AdaptiveConfig(know_current=True), compile=False)
+    told = replace(last, told=Current.constant(torch.tensor(truth, dtype=torch.float32)))
+    a, b = sensing.choose(last), knowing.choose(told)
+    np.testing.assert_allclose(a.record["current_estimate"].numpy(), b.record["current_estimate"].numpy(), atol=2e-4)
+    np.testing.assert_array_equal(a.strokes.numpy(), b.strokes.numpy())
+
+
+def test_the_adaptive_controller_follows_a_straight_path_in_a_current_the_library_holds():
+    from controllers.adaptive import AdaptiveController
+
+    lib = load_library(_shipped_or_small())
+    world = build_world(load_scene(SCENES / "straight.yaml", ["water.current=[0, 0.03, 0]"]))
+    run = swim(world, AdaptiveController(world, lib, compile=False)).runs[0]
+    bl = run["body_length"]
+    assert run["reached"] and run["distance"].max() < 0.25 * bl and run["distance"].mean() < 0.1 * bl
+    assert np.all(run["rollouts"] <= 20)
+
+
+def test_evaluate_writes_both_tables_with_every_column(tmp_path, small_library, capsys):
+    from controllers.evaluate import COLUMNS
+
+    _, lib_path = small_library
+    cases = tmp_path / "cases.yaml"
+    cases.write_text(yaml.safe_dump({
+        "plan": {"optimizer": {"method": "cmaes", "cmaes": {"population": 6, "generations": 2}}},
+        "reoptimize": {"optimizer": {"method": "cmaes", "cmaes": {"population": 6, "generations": 2}}},
+        "refine": 8,
+        "cases": [{"name": "side", "scene": str(SCENES / "straight.yaml"), "current": [0.0, 0.03, 0.0]},
+                  {"name": "switch", "scene": str(SCENES / "straight.yaml"), "held_out": True,
+                   "current": [{"t": 0, "velocity": [0, 0.03, 0]}, {"t": 2, "velocity": [0, 0.03, 0]},
+                               {"t": 2.5, "velocity": [0, -0.03, 0]}]}]}))
+    code = main(["evaluate", str(cases), "--library", str(lib_path), "-o", str(tmp_path / "ev"), "--no-compile",
+                 "-q", "--set", "planner.max_cycles=3"])
+    assert code == 0, capsys.readouterr().err
+    table = json.loads((tmp_path / "ev" / "table.json").read_text())["rows"]
+    assert len(table) == 8 and {r["method"] for r in table} == {"replay", "adaptive", "adaptive+refine", "reoptimize"}
+    for r in table:
+        assert set(COLUMNS) <= set(r)
+        assert r["cycles"] == 3 and r["max_distance_bl"] >= r["mean_distance_bl"] > 0
+    md = (tmp_path / "ev" / "table.md").read_text().splitlines()
+    assert md[0] == "| " + " | ".join(COLUMNS) + " |" and len(md) == 2 + 8
+    by = {(r["case"], r["method"]): r for r in table}
+    assert by[("side", "replay")]["rollouts_per_cycle"] == 0 and by[("side", "reoptimize")]["rollouts_per_cycle"] == 12
+    assert by[("side", "adaptive")]["estimate_error_m_s"] < 0.005  # it sensed the side current
+    assert by[("switch", "adaptive")]["recovery_cycles"] is not None or by[("switch", "adaptive")]["cycles"] < 3
+    assert by[("side", "adaptive+refine")]["rollouts_per_cycle"] > by[("side", "adaptive")]["rollouts_per_cycle"]
+    assert len(list((tmp_path / "ev" / "runs").glob("*.npz"))) == 8
+
+
+def _shipped_or_small():
+    from controllers.library import SHIPPED
+
+    return SHIPPED

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from controllers.planner import plan
 from torchagent.cli import main

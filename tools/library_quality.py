@@ -27,7 +27,6 @@ from controllers.context import map_context  # noqa: E402
 from controllers.cycle import Windows, cycle_problem  # noqa: E402
 from controllers.library import load_library  # noqa: E402
 from controllers.search import cycle_evaluator, make_optimizer  # noqa: E402
-from controllers.base import minimize  # noqa: E402
 from torchagent.config import OptimizerConfig, parse_scene  # noqa: E402
 from torchagent.path import CubicPath  # noqa: E402
 from torchagent.rollout import Current, State, make_step, pick_unroll  # noqa: E402

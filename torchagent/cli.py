@@ -192,6 +192,76 @@ def cmd_replay(args) -> int:
     return 0
 
 
+def cmd_adapt(args) -> int:
+    import numpy as np
+
+    from controllers.adaptive import AdaptiveConfig, AdaptiveController
+    from controllers.library import load_library
+    from controllers.swim import swim
+    from .config import load_scene
+    from .runfile import save_run
+    from .scene import build_world
+
+    scene = load_scene(args.scene, args.overrides)
+    out = writable_file(args.output)
+    world = build_world(scene, dtype=args.dtype, device=_device(args.device, scene))
+    lib = load_library(args.library)
+    cfg = AdaptiveConfig(k=args.k, blend=args.blend, refine=args.refine, know_current=args.know_current)
+    controller = AdaptiveController(world, lib, config=cfg, compile=not args.no_compile)
+    from tqdm import tqdm
+
+    bar = tqdm(total=scene.planner.max_cycles, desc="cycles", unit="cycle", disable=args.quiet)
+
+    def progress(event, info):
+        if event == "cycle_end":
+            bar.update(1)
+
+    with StopOnSigint("Ctrl-C: stopping after this cycle and saving what was swum") as stop:
+        try:
+            result = swim(world, controller, tell_current=args.know_current, progress=progress, stop=stop)
+        finally:
+            bar.close()
+    run = result.runs[0]
+    save_run(out, run)
+    bl = run["body_length"]
+    est, truth = run["current_estimate"], run["current"][run["cycle_start"][:-1]]
+    err = np.linalg.norm(est[1:] - truth[1:], axis=1) if len(est) > 1 else np.zeros(1)
+    state = "reached the end" if run["reached"] else "did NOT reach the end"
+    print(f"{scene.source}: {state} in {len(run['strokes'])} cycles; distance to path mean "
+          f"{run['distance'].mean() / bl:.3f}, max {run['distance'].max() / bl:.3f} body lengths; "
+          f"{run['rollouts'].mean():.0f} rollouts and {np.median(run['controller_ms'][1:] if len(est) > 1 else run['controller_ms']):.0f} ms "
+          f"per cycle (median); current estimate off by {err.mean():.4f} m/s on average; wrote {out}")
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    from tqdm import tqdm
+
+    from controllers.evaluate import METHODS, load_cases, run_cases
+    from controllers.library import load_library
+
+    cases = load_cases(args.cases, args.overrides)
+    lib = load_library(args.library)
+    methods = tuple(args.methods or METHODS)
+    out = Path(args.output)
+    writable_file(out / "table.json")
+    bar = tqdm(total=len(methods), desc="methods", unit="method", disable=args.quiet)
+
+    def progress(method):
+        bar.set_postfix(now=method)
+        if bar.n or method != methods[0]:
+            bar.update(1)
+
+    try:
+        rows = run_cases(cases, lib, out, compile=not args.no_compile, methods=methods, progress=progress)
+        bar.update(bar.total - bar.n)
+    finally:
+        bar.close()
+    print((out / "table.md").read_text(), end="")
+    print(f"wrote {out / 'table.md'}, {out / 'table.json'} and {len(rows)} runs in {out / 'runs'}")
+    return 0
+
+
 def cmd_library_build(args) -> int:
     from tqdm import tqdm
 
@@ -373,6 +443,40 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, help="run file to write (.npz)")
     p.set_defaults(func=cmd_replay)
 
+    p = sub.add_parser("adapt", help="swim a scene with the adaptive controller (library lookup, sensed current)",
+                       description="Swim the scene choosing each cycle's strokes from a controller library: sense "
+                                   "the current from the last cycle, look the situation up, verify the blend and the "
+                                   "neighbours by simulation, optionally refine with a short search. The controller is "
+                                   "not told the current unless --know-current. Writes a run file with "
+                                   "current_estimate, rollouts and controller_ms per cycle.")
+    _scene_args(p)
+    from controllers.library import SHIPPED
+
+    p.add_argument("--library", default=str(SHIPPED), help=f"library file (default: the shipped {SHIPPED.name})")
+    p.add_argument("-o", "--output", required=True, help="run file to write (.npz)")
+    p.add_argument("--refine", type=_nonneg, default=0, help="rollouts of a warm-started search per cycle (default 0)")
+    p.add_argument("--know-current", action="store_true", help="give the controller the true current")
+    p.add_argument("--k", type=_positive, default=5, help="neighbours looked up and verified (default 5)")
+    p.add_argument("--blend", default="idw", choices=["idw", "nearest"], help="how neighbours are blended")
+    p.add_argument("--no-compile", action="store_true", help="do not torch.compile the verification rollouts")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_adapt)
+
+    p = sub.add_parser("evaluate", help="compare replay, adaptive, adaptive+refine and re-optimisation on cases",
+                       description="For every case of CASES (a scene and a current), swim (a) the still-water plan "
+                                   "replayed, (b) the adaptive controller, (c) adaptive + refine, (d) the search told "
+                                   "the true current; write DIR/table.md, DIR/table.json and the runs in DIR/runs.")
+    p.add_argument("cases", help="cases file (YAML), e.g. scenes/cases/adaptive.yaml")
+    p.add_argument("--library", default=str(SHIPPED), help=f"library file (default: the shipped {SHIPPED.name})")
+    p.add_argument("-o", "--output", required=True, help="output folder")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a value of every case's scene, e.g. --set planner.max_cycles=10")
+    p.add_argument("--methods", nargs="+", choices=["replay", "adaptive", "adaptive+refine", "reoptimize"],
+                   help="only these methods (default: all four)")
+    p.add_argument("--no-compile", action="store_true", help="do not torch.compile the rollout steps")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_evaluate)
+
     lib = sub.add_parser("library", help="build and inspect controller libraries",
                          description="Controller libraries: precomputed optimal cycles for many currents, path "
                                      "shapes and starts (README, 'Controller library').")
@@ -409,6 +513,23 @@ def build_parser() -> argparse.ArgumentParser:
 
     _viz_commands(sub)
     return ap
+
+
+def _nonneg(text: str) -> int:
+    try:
+        v = int(text)
+        if v < 0:
+            raise ValueError
+        return v
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 0, got {text!r}") from None
+
+
+def _positive(text: str) -> int:
+    v = _nonneg(text)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {text!r}")
+    return v
 
 
 def _size(text: str) -> tuple[int, int]:

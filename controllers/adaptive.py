@@ -1,0 +1,155 @@
+"""The adaptive controller: each cycle's strokes from a controller library, in milliseconds,
+in water it senses for itself (the paper's future work, MODEL.md section 8).
+
+Every cycle, per agent:
+
+1. **sense** the current from the previous cycle (:mod:`controllers.sensing`; the first cycle
+   believes still water), unless ``know_current`` lets it read the truth the swim tells;
+2. compute the **context** in the believed water (:func:`controllers.context.context`) and find
+   the ``k`` nearest library entries, symmetric images included (:mod:`controllers.lookup`);
+3. **propose** the blend of their strokes (``blend``: ``idw`` or ``nearest``) and **verify**:
+   simulate the proposal and the k neighbours' strokes as one small batch from the current state
+   in the believed water, and keep the one with the lowest penalty (strokes from different local
+   optima do not average well, so the blend alone is not trusted);
+4. optionally **refine**: a short CMA-ES search with its mean at the choice and a small step,
+   ``refine`` rollouts in all.
+
+``Choice.record`` holds per cycle ``current_estimate [3]`` (m/s, world: what it believed when it
+chose), ``current_change`` (the estimate jumped by more than ``change_threshold``: a sudden
+change), ``rollouts`` and ``controller_ms`` (the time ``choose`` took, sensing included).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import torch
+
+from torchagent.config import CMAESConfig, ConfigError, OptimizerConfig
+from torchagent.rollout import Current, make_step, pick_unroll
+from torchagent.scene import World
+
+from .context import context
+from .library import Library, load_library
+from .lookup import BLENDS, LibraryIndex
+from .search import cycle_evaluator, make_optimizer
+from .sensing import estimate_current
+from .swim import Choice, Observation, check_together
+
+
+@dataclass(frozen=True)
+class AdaptiveConfig:
+    k: int = 5  # neighbours looked up (and verified)
+    blend: str = "idw"  # BLENDS
+    verify: bool = True
+    refine: int = 0  # rollouts of a warm-started CMA-ES after the choice (0: none)
+    refine_sigma: float = 0.05  # its first step, in the unit box
+    sensing_iterations: int = 2
+    change_threshold: float = 0.01  # m/s: a larger jump of the estimate counts as a sudden change
+    symmetries: bool = True  # fold the library out by the agent's symmetries
+    know_current: bool = False  # read the true current (Observation.told) instead of sensing it
+
+
+class AdaptiveController:
+    """See the module docstring. ``library``: a :class:`Library` or its path."""
+
+    def __init__(self, worlds: list[World] | World, library: Library | str, *, config: AdaptiveConfig = AdaptiveConfig(),
+                 compile: bool = True, seed: int | None = None):
+        worlds = [worlds] if isinstance(worlds, World) else list(worlds)
+        check_together(worlds)
+        self.lib = load_library(library) if isinstance(library, str) else library
+        for w in worlds:
+            self.lib.check_world(w)
+        if config.blend not in BLENDS:
+            raise ConfigError("--blend", "", f"must be one of {', '.join(BLENDS)}, got {config.blend!r}")
+        w0 = worlds[0]
+        self.cfg, self.model, self.water, self.sim = config, w0.model, w0.water, w0.sim
+        self.planner, self.bounds = w0.scene.planner, w0.scene.optimizer
+        self.cycle_time = self.sim.dt * self.sim.steps_per_cycle
+        self.index = LibraryIndex(self.lib, symmetries=config.symmetries, dtype=self.model.dtype,
+                                  device=self.model.device)
+        self.generators = [torch.Generator().manual_seed(w.scene.seed if seed is None else seed) for w in worlds]
+        n = len(worlds)
+        step = lambda batch: make_step(self.model, self.water, self.sim.integrator, self.sim.dt,  # noqa: E731
+                                       compile=compile, unroll=pick_unroll(self.sim.steps_per_cycle, batch) if compile else 1)
+        self.verify_step = step(n * (config.k + 1))
+        self.sense_step = step(n * 4)
+        self.estimate = torch.zeros(n, 3, dtype=self.model.dtype, device=self.model.device)
+
+    def _believed(self, obs: Observation) -> tuple[torch.Tensor, torch.Tensor, int]:
+        """The current each agent believes in at the cycle start ``[B, 3]``, whether it jumped, rollouts spent."""
+        rows = torch.tensor(obs.rows, device=self.estimate.device)
+        if self.cfg.know_current:
+            if obs.told is None:
+                raise ValueError("know_current needs the swim to tell the current: swim(..., tell_current=True)")
+            t = torch.tensor([obs.t0], dtype=self.model.dtype, device=self.model.device)
+            new = obs.told.at(t)[:, 0].to(self.model.dtype)
+            spent = 0
+        elif obs.previous is None:
+            new, spent = self.estimate[rows], 0
+        else:
+            prev = obs.previous
+            new, _ = estimate_current(self.model, self.water, self.sim, prev.start, prev.strokes.to(self.model.dtype),
+                                      prev.end, self.estimate[rows], iterations=self.cfg.sensing_iterations,
+                                      step_fn=self.sense_step)
+            spent = 4 * self.cfg.sensing_iterations
+        jumped = (new - self.estimate[rows]).norm(dim=-1) > self.cfg.change_threshold
+        self.estimate[rows] = new
+        return new, jumped, spent
+
+    def choose(self, obs: Observation) -> Choice:
+        t_start = time.perf_counter()
+        cfg, model = self.cfg, self.model
+        B, K = len(obs.rows), model.n_groups
+        water, jumped, spent = self._believed(obs)
+        ctx = context(model, obs.state, obs.path, obs.problem.u0, water, cycle_time=self.cycle_time)
+        idx, dist = self.index.query(ctx, cfg.k)
+        neighbours = self.index.strokes[idx]  # [B, k, K, 2]
+        proposal = BLENDS[cfg.blend](neighbours, dist)
+        believed = Current(torch.zeros(1, dtype=water.dtype, device=water.device), water[:, None])
+        evaluate = cycle_evaluator(model, self.water, self.sim, obs.problem, obs.state, believed, t0=obs.t0,
+                                   step_fn=self.verify_step, weights=self.planner.weights,
+                                   band=self.planner.return_band * model.body_length)
+        if cfg.verify:
+            cands = torch.cat([proposal[:, None], neighbours], 1)  # [B, 1 + k, K, 2]
+            low, high = self._bounds()
+            cands = torch.minimum(torch.maximum(cands.reshape(B, -1, 2 * K), low), high)
+            e = evaluate(cands)
+            best = e.argmin(1)
+            strokes = cands[torch.arange(B), best].view(B, K, 2)
+            penalty = e[torch.arange(B), best]
+            spent += cands.shape[1]
+        else:
+            strokes, penalty = proposal, torch.full((B,), float("nan"), dtype=proposal.dtype)
+        if cfg.refine > 0:
+            strokes, penalty, used = self._refine(obs, strokes, evaluate)
+            spent += used
+        ms = (time.perf_counter() - t_start) * 1000
+        return Choice(strokes, record={"current_estimate": water, "current_change": jumped.to(water.dtype),
+                                       "rollouts": torch.full((B,), float(spent)),
+                                       "controller_ms": torch.full((B,), ms / B)},
+                      info={"penalty": penalty, "neighbours": self.index.entry[idx], "distance": dist})
+
+    def _bounds(self) -> tuple[torch.Tensor, torch.Tensor]:
+        from .search import gene_bounds
+
+        return gene_bounds(self.bounds, self.model.n_groups, dtype=self.model.dtype, device=self.model.device)
+
+    def _refine(self, obs: Observation, strokes: torch.Tensor, evaluate):
+        """A CMA-ES of ``refine`` rollouts, its mean at ``strokes``; the better of its best and the start."""
+        from .base import Streams
+
+        B, K = strokes.shape[0], self.model.n_groups
+        pop = max(4, min(10, self.cfg.refine))
+        gens = max(1, self.cfg.refine // pop)
+        ocfg = OptimizerConfig(method="cmaes", bounds_a=self.bounds.bounds_a, bounds_b=self.bounds.bounds_b,
+                               cmaes=CMAESConfig(population=pop, generations=gens, sigma0=self.cfg.refine_sigma))
+        opt = make_optimizer(ocfg, K, B, Streams([self.generators[r] for r in obs.rows], B), dtype=self.model.dtype,
+                             device=self.model.device, init=strokes.reshape(B, 1, 2 * K))
+        start = evaluate(strokes.reshape(B, 1, 2 * K))[:, 0]
+        while not opt.done:
+            x = opt.ask()
+            opt.tell(x, evaluate(x))
+        better = opt.best_penalty < start
+        chosen = torch.where(better[:, None], opt.best_x, strokes.reshape(B, 2 * K)).view(B, K, 2)
+        return chosen, torch.minimum(opt.best_penalty, start), opt.evaluations // B + 1

@@ -1,0 +1,190 @@
+"""``torchagent evaluate``: the adaptive controller against replay and re-optimisation.
+
+A cases file (YAML) lists scenes with a current each (constant or a schedule), possibly other
+than any the library was built for (``held_out: true`` marks currents or paths it does not
+hold). For every case, four methods swim the scene:
+
+(a) ``replay``: the strokes planned in *still* water by the ``plan`` search, replayed in the
+    case's water (the paper's failure case);
+(b) ``adaptive``: the adaptive controller, not told the current;
+(c) ``adaptive+refine``: the same with ``refine`` rollouts of a warm-started search per cycle;
+(d) ``reoptimize``: the search controller told the true current, every cycle (``reoptimize``
+    search settings).
+
+All cases of a method swim together as one batch. ``DIR/table.md`` and ``DIR/table.json`` get,
+per case and method: reached, mean / max distance to the path (body lengths), cycles, rollouts
+and milliseconds per cycle (the controller's own time: search, lookup, sensing), the current
+estimate's error, and after a switch of the current, the cycles until the agent is back within
+0.1 body lengths. Every run is kept in ``DIR/runs/``.
+"""
+from __future__ import annotations
+
+import copy
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import yaml
+
+from torchagent.config import _read_yaml, _Section, load_scene
+from torchagent.runfile import save_run
+from torchagent.scene import build_world
+
+from .adaptive import AdaptiveConfig, AdaptiveController
+from .library import Library
+from .replay import ReplayController
+from .search import SearchController
+from .swim import Choice, swim
+
+METHODS = ("replay", "adaptive", "adaptive+refine", "reoptimize")
+COLUMNS = ("case", "method", "held_out", "reached", "mean_distance_bl", "max_distance_bl", "cycles",
+           "rollouts_per_cycle", "ms_per_cycle", "estimate_error_m_s", "estimate_error_cycle2",
+           "recovery_cycles")
+
+
+@dataclass(frozen=True)
+class Case:
+    name: str
+    scene: Path
+    current: object  # as a scene's water.current
+    held_out: bool
+
+
+@dataclass(frozen=True)
+class Cases:
+    source: str
+    cases: tuple[Case, ...]
+    plan_overrides: tuple[str, ...]  # scene overrides of the still-water plan's search
+    reoptimize_overrides: tuple[str, ...]
+    refine: int
+    overrides: tuple[str, ...]  # for every case's scene
+
+
+def load_cases(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Cases:
+    """Read and check a cases file; every case's scene is loaded once here so errors name it."""
+    path = Path(path)
+    data = _read_yaml(path, "cases")
+    top = _Section(data, str(path))
+    raw = top.raw("cases")
+    if not isinstance(raw, list) or not raw:
+        top.fail("cases", "must be a non-empty list of {name, scene, current}")
+    cases, names = [], set()
+    for n, item in enumerate(raw):
+        cs = _Section(item, str(path), f"cases[{n}]")
+        name = str(cs.raw("name", f"case{n}"))
+        if name in names or not name.replace("_", "").replace("-", "").isalnum():
+            cs.fail("name", f"must be unique and plain (letters, digits, - and _), got {name!r}")
+        names.add(name)
+        scene = cs.raw("scene")
+        if not isinstance(scene, str):
+            cs.fail("scene", "must be a scene file path (relative to the cases file)")
+        scene_path = Path(scene) if Path(scene).is_absolute() else path.parent / scene
+        if not scene_path.is_file():
+            cs.fail("scene", f"scene file {scene_path} not found")
+        cases.append(Case(name, scene_path, cs.raw("current", [0.0, 0.0, 0.0]), cs.boolean("held_out", False)))
+        cs.finish()
+    settings = lambda key: tuple(_settings(top, key))  # noqa: E731
+    out = Cases(str(path), tuple(cases), settings("plan"), settings("reoptimize"),
+                top.integer("refine", 2005, lo=0), tuple(overrides))
+    top.finish()
+    for case in out.cases:
+        case_scene(out, case)  # validates the scene with its current
+    return out
+
+
+def _settings(top: _Section, key: str) -> list[str]:
+    """A section of scene values (e.g. ``optimizer: {...}``) as ``key=value`` overrides."""
+    sec = top.raw(key, {})
+    if not isinstance(sec, dict):
+        top.fail(key, "must be a mapping of scene sections, e.g. {optimizer: {method: cmaes}}")
+    return [f"{k}={yaml.safe_dump(v, default_flow_style=True).strip()}" for k, v in sec.items()]
+
+
+def case_scene(cases: Cases, case: Case, *, still: bool = False, extra: tuple[str, ...] = ()):
+    current = [0.0, 0.0, 0.0] if still else copy.deepcopy(case.current)
+    over = list(cases.overrides) + list(extra) + [f"water.current={yaml.safe_dump(current, default_flow_style=True).strip()}"]
+    return load_scene(case.scene, over)
+
+
+class Timed:
+    """A controller wrapped so that each cycle records ``controller_ms`` and ``rollouts``."""
+
+    def __init__(self, inner):
+        self.inner = inner
+
+    def choose(self, obs) -> Choice:
+        import torch
+
+        t = time.perf_counter()
+        choice = self.inner.choose(obs)
+        ms = (time.perf_counter() - t) * 1000
+        B = len(obs.rows)
+        rec = dict(choice.record)
+        rec.setdefault("controller_ms", torch.full((B,), ms / B))
+        rec.setdefault("rollouts", choice.info.get("rollouts", torch.zeros(B)).double())
+        return Choice(choice.strokes, rec, choice.info, choice.exhausted)
+
+
+def run_cases(cases: Cases, library: Library, out: str | Path, *, compile: bool = True,
+              methods: tuple[str, ...] = METHODS, progress: Callable[[str], None] | None = None) -> list[dict]:
+    """Swim every case with every method; write the runs and both tables; return the rows."""
+    out = Path(out)
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    worlds = [build_world(case_scene(cases, c)) for c in cases.cases]
+    runs: dict[str, list[dict]] = {}
+    for method in methods:
+        if progress:
+            progress(method)
+        if method == "replay":
+            still = [build_world(case_scene(cases, c, still=True, extra=cases.plan_overrides)) for c in cases.cases]
+            planned = swim(still, SearchController(still, compile=compile), tell_current=True).runs
+            result = swim(worlds, Timed(ReplayController([r["strokes"] for r in planned], dtype=worlds[0].dtype)))
+        elif method == "reoptimize":
+            re = [build_world(case_scene(cases, c, extra=cases.reoptimize_overrides)) for c in cases.cases]
+            result = swim(re, Timed(SearchController(re, compile=compile)), tell_current=True)
+        else:
+            cfg = AdaptiveConfig(refine=cases.refine if method == "adaptive+refine" else 0)
+            result = swim(worlds, AdaptiveController(worlds, library, config=cfg, compile=compile))
+        runs[method] = result.runs
+        for case, run in zip(cases.cases, result.runs):
+            save_run(out / "runs" / f"{case.name}_{method.replace('+', '_')}.npz", run)
+    rows = [row(case, method, run) for method in methods for case, run in zip(cases.cases, runs[method])]
+    write_tables(rows, out, cases, library)
+    return rows
+
+
+def row(case: Case, method: str, run: dict) -> dict:
+    bl = float(run["body_length"])
+    starts = run["cycle_start"][:-1]
+    truth = run["current"][starts]
+    r = {"case": case.name, "method": method, "held_out": case.held_out, "reached": bool(run["reached"]),
+         "mean_distance_bl": float(run["distance"].mean() / bl), "max_distance_bl": float(run["distance"].max() / bl),
+         "cycles": int(len(run["strokes"])), "rollouts_per_cycle": float(np.mean(run["rollouts"])),
+         "ms_per_cycle": float(np.median(run["controller_ms"][1:] if len(starts) > 1 else run["controller_ms"])),
+         "estimate_error_m_s": None, "estimate_error_cycle2": None, "recovery_cycles": None}
+    if "current_estimate" in run and len(starts) > 1:
+        err = np.linalg.norm(run["current_estimate"] - truth, axis=1)
+        r["estimate_error_m_s"] = float(err[1:].mean())
+        speed = np.linalg.norm(truth, axis=1)
+        if len(err) > 2 and speed[2] > 1e-9:
+            r["estimate_error_cycle2"] = float(err[2] / speed[2])  # relative, after two cycles in the water
+    jumps = np.nonzero(np.linalg.norm(np.diff(truth, axis=0), axis=1) > 0.01)[0]
+    if len(jumps):
+        first = jumps[-1] + 1  # the first cycle that starts in the new water
+        d = run["distance"][starts[first:]] / bl
+        back = np.nonzero(d < 0.1)[0]
+        r["recovery_cycles"] = int(back[0]) if len(back) else None
+    return r
+
+
+def write_tables(rows: list[dict], out: Path, cases: Cases, library: Library) -> None:
+    (out / "table.json").write_text(json.dumps({"cases": cases.source, "library": library.source, "rows": rows},
+                                               indent=2))
+    fmt = lambda v: "-" if v is None else ("yes" if v is True else "no" if v is False else  # noqa: E731
+                                           f"{v:.3f}" if isinstance(v, float) else str(v))
+    lines = ["| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
+    lines += ["| " + " | ".join(fmt(r[c]) for c in COLUMNS) + " |" for r in rows]
+    (out / "table.md").write_text("\n".join(lines) + "\n")

@@ -1,0 +1,64 @@
+"""Looking a situation up in a controller library, and blending what is found.
+
+The library's contexts are folded out by the agent's symmetries (each entry and its images,
+strokes permuted: :mod:`torchagent.symmetry`), z-scored per component (the spread of the plain
+library's contexts), and searched by brute force on the batch (``torch.cdist`` then ``topk``;
+at a few tens of thousands of keys that takes well under a millisecond for ~10 queries, less
+than building a k-d tree would save). Blend rules (``BLENDS``) turn the k neighbours into one
+proposal; the adaptive controller verifies it against the neighbours' own strokes.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from torchagent.symmetry import map_strokes
+
+from .context import map_context
+from .library import Library
+
+
+class LibraryIndex:
+    """The searchable form of a library. ``keys: [N', D]`` z-scored contexts (N' = N x (1 +
+    symmetries) when folded), ``strokes: [N', K, 2]``, ``entry: [N']`` the library entry each
+    key came from, ``image: [N']`` which symmetry (0: none)."""
+
+    def __init__(self, lib: Library, *, symmetries: bool = True, dtype=torch.float32, device="cpu"):
+        ctx, strokes = [lib["context"]], [lib["strokes"]]
+        syms = lib.agent_config().symmetries if symmetries else ()
+        for s in syms:
+            ctx.append(map_context(lib["context"], s.matrix))
+            strokes.append(map_strokes(lib["strokes"], s))
+        n = lib.n_entries
+        self.scale = torch.tensor(np.maximum(lib["context"].std(0), 1e-3), dtype=dtype, device=device)
+        self.keys = torch.tensor(np.concatenate(ctx), dtype=dtype, device=device) / self.scale
+        self.strokes = torch.tensor(np.concatenate(strokes), dtype=dtype, device=device)
+        self.entry = torch.arange(n, device=device).repeat(1 + len(syms))
+        self.image = torch.arange(1 + len(syms), device=device).repeat_interleave(n)
+
+    def __len__(self) -> int:
+        return self.keys.shape[0]
+
+    def query(self, context: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """The ``k`` nearest keys of ``context: [B, D]`` -> ``(index [B, k], distance [B, k])``,
+        nearest first (distance in z-scored units)."""
+        q = context.to(self.keys) / self.scale
+        d = torch.cdist(q, self.keys)
+        dist, idx = d.topk(min(k, len(self)), dim=1, largest=False)
+        return idx, dist
+
+
+def blend_nearest(strokes: torch.Tensor, dist: torch.Tensor) -> torch.Tensor:
+    """The nearest neighbour's strokes. ``strokes: [B, k, K, 2]``, ``dist: [B, k]`` -> ``[B, K, 2]``."""
+    return strokes[:, 0]
+
+
+def blend_idw(strokes: torch.Tensor, dist: torch.Tensor, power: float = 2.0) -> torch.Tensor:
+    """Inverse-distance weighted mean (weights ``d^-power``); an exact match returns its own strokes."""
+    w = 1.0 / dist.clamp_min(1e-12) ** power
+    w = torch.where((dist <= 1e-9).any(1, keepdim=True), (dist <= 1e-9).to(w), w)
+    w = w / w.sum(1, keepdim=True)
+    return (w[..., None, None] * strokes).sum(1)
+
+
+BLENDS = {"nearest": blend_nearest, "idw": blend_idw}
