@@ -137,85 +137,119 @@ def swim(worlds: list[World] | World, controller: Controller, *, tell_current: b
     ``tell_current`` shows the controller the true current (``Observation.told``).
     ``progress(event, info)`` is called with ``"cycle_start"`` and ``"cycle_end"``.
     """
-    worlds = [worlds] if isinstance(worlds, World) else list(worlds)
-    check_together(worlds)
-    w0 = worlds[0]
-    model, water, sim, pcfg = w0.model, w0.water, w0.sim, w0.scene.planner
-    S = len(worlds)
-    opts = dict(dtype=model.dtype, device=model.device)
-    path = CubicPath(torch.stack([w.path_tensor() for w in worlds]))
-    windows = Windows.for_paths(path, model.body_length)
-    current = merged_current(worlds)
-    end = path.point(torch.ones(S, 1, **opts))[:, 0]
-    end_tangent = path.tangent(torch.ones(S, 1, **opts))[:, 0]
-    real_step = make_step(model, water, sim.integrator, sim.dt)
-    cycle_time = sim.dt * sim.steps_per_cycle
-    band = pcfg.return_band * model.body_length
-
-    state = State.cat([w.start(1) for w in worlds])
-    u_prog = torch.zeros(S, **opts)
-    logs = [_Log() for _ in range(S)]
-    records: list[CycleRecord] = []
-    previous: dict[int, tuple[State, torch.Tensor, State, float]] = {}
-    active = list(range(S))
+    loop = Swim(worlds, controller, tell_current=tell_current, progress=progress)
     interrupted = False
-    for cycle in range(pcfg.max_cycles if max_cycles is None else max_cycles):
-        if not active:
+    for _ in range(loop.max_cycles if max_cycles is None else max_cycles):
+        if not loop.cycle():
             break
+        if stop():
+            interrupted = True
+            break
+    return loop.result(interrupted)
+
+
+class Swim:
+    """The swim loop as an object, one :meth:`cycle` at a time (:func:`swim` runs it to the end;
+    the live player runs it cycle by cycle and may change the water in between with
+    :meth:`set_current`)."""
+
+    def __init__(self, worlds: list[World] | World, controller: Controller, *, tell_current: bool = False,
+                 progress: Callable[[str, dict], None] | None = None):
+        worlds = [worlds] if isinstance(worlds, World) else list(worlds)
+        check_together(worlds)
+        self.worlds, self.controller, self.tell_current, self.progress = worlds, controller, tell_current, progress
+        w0 = worlds[0]
+        self.model, self.water, self.sim, self.pcfg = w0.model, w0.water, w0.sim, w0.scene.planner
+        self.max_cycles = self.pcfg.max_cycles
+        S = len(worlds)
+        opts = dict(dtype=self.model.dtype, device=self.model.device)
+        self.path = CubicPath(torch.stack([w.path_tensor() for w in worlds]))
+        self.windows = Windows.for_paths(self.path, self.model.body_length)
+        self.current = merged_current(worlds)
+        self.end = self.path.point(torch.ones(S, 1, **opts))[:, 0]
+        self.end_tangent = self.path.tangent(torch.ones(S, 1, **opts))[:, 0]
+        self.real_step = make_step(self.model, self.water, self.sim.integrator, self.sim.dt)
+        self.cycle_time = self.sim.dt * self.sim.steps_per_cycle
+        self.band = self.pcfg.return_band * self.model.body_length
+        self.state = State.cat([w.start(1) for w in worlds])
+        self.u_prog = torch.zeros(S, **opts)
+        self.logs = [_Log() for _ in range(S)]
+        self.records: list[CycleRecord] = []
+        self.previous: dict[int, tuple[State, torch.Tensor, State, float]] = {}
+        self.active = list(range(S))
+        self.n_cycles = 0
+
+    def set_current(self, current: Current) -> None:
+        """The true water from now on: ``velocities`` ``[S, T, 3]`` (one row per scene) or ``[1, T, 3]``."""
+        v = current.velocities.to(self.current.velocities)
+        self.current = Current(current.times.to(v), v.expand(len(self.worlds), -1, -1).contiguous())
+
+    def cycle(self) -> bool:
+        """Swim one cycle of every active scene; False when none is left (or the controller has no strokes)."""
+        if not self.active:
+            return False
+        model, cycle, active = self.model, self.n_cycles, self.active
         idx = torch.tensor(active, device=model.device)
-        t0 = cycle * cycle_time
-        st = state[idx]
-        sub_path, sub_windows = CubicPath(path.ctrl[idx]), windows[idx]
-        sub_current = Current(current.times, current.velocities[idx])
-        obs = Observation(list(active), cycle, t0, st, sub_path, u_prog[idx], sub_windows,
-                          cycle_problem(sub_path, st, u_prog[idx], sub_windows),
-                          sub_current if tell_current else None, _previous(previous, active))
-        if progress:
-            progress("cycle_start", {"cycle": cycle, "active": len(active)})
-        choice = controller.choose(obs)
+        t0 = cycle * self.cycle_time
+        st = self.state[idx]
+        sub_path, sub_windows = CubicPath(self.path.ctrl[idx]), self.windows[idx]
+        sub_current = Current(self.current.times, self.current.velocities[idx])
+        told = sub_current if self.tell_current else None
+        obs = Observation(list(active), cycle, t0, st, sub_path, self.u_prog[idx], sub_windows,
+                          cycle_problem(sub_path, st, self.u_prog[idx], sub_windows), told,
+                          _previous(self.previous, active))
+        if self.progress:
+            self.progress("cycle_start", {"cycle": cycle, "active": len(active)})
+        choice = self.controller.choose(obs)
         if choice.exhausted is not None and bool(choice.exhausted.any()):
             keep = [j for j in range(len(active)) if not bool(choice.exhausted[j])]
             if not keep:
-                break
-            obs, choice = _keep_rows(obs, choice, keep, sub_current if tell_current else None)
+                self.active = []
+                return False
+            obs, choice = _keep_rows(obs, choice, keep, told)
             active = obs.rows
-            idx, st, sub_path = torch.tensor(active, device=model.device), obs.state, obs.path
-            sub_current = Current(current.times, current.velocities[idx])
+            idx, st = torch.tensor(active, device=model.device), obs.state
+            sub_current = Current(self.current.times, self.current.velocities[idx])
 
         strokes = choice.strokes.view(len(active), 1, model.n_groups, 2)
-        traj = rollout(model, water, strokes, st, sub_current, sim=sim, t0=t0, step_fn=real_step)
+        traj = rollout(model, self.water, strokes, st, sub_current, sim=self.sim, t0=t0, step_fn=self.real_step)
         final = traj.final()
-        e_real = penalty_of(obs.problem, final, model.axis, pcfg.weights, 1, band)
-        records.append(CycleRecord(obs, choice, e_real, final))
+        e_real = penalty_of(obs.problem, final, model.axis, self.pcfg.weights, 1, self.band)
+        self.records.append(CycleRecord(obs, choice, e_real, final))
         cp = closest_after(obs.problem, final.x)
         for j, s in enumerate(active):
-            log = logs[s]
+            log = self.logs[s]
             log.strokes.append(strokes[j, 0].detach().cpu().double().numpy())
             log.penalty.append(float(e_real[j]))
             for key, value in choice.record.items():
                 log.record.setdefault(key, []).append(value[j].detach().cpu().double().numpy())
             log.trajs.append({k: getattr(traj, k)[j].detach() for k in ("x", "q", "P", "L", "phi", "current")}
                              | {"time": traj.time})
-            previous[s] = (st[j:j + 1], strokes[j, 0], final[j:j + 1], t0)
-        state = State(*(t.index_put((idx,), f) for t, f in zip(state.astuple(), final.astuple())))
-        u_prog = u_prog.index_put((idx,), torch.maximum(u_prog[idx], cp.u))
-        to_end = final.x - end[idx]
-        near = to_end.norm(dim=-1) < pcfg.end_distance * model.body_length
-        past = (u_prog[idx] > 1 - 1e-6) & ((to_end * end_tangent[idx]).sum(-1) > 0)
+            self.previous[s] = (st[j:j + 1], strokes[j, 0], final[j:j + 1], t0)
+        self.state = State(*(t.index_put((idx,), f) for t, f in zip(self.state.astuple(), final.astuple())))
+        self.u_prog = self.u_prog.index_put((idx,), torch.maximum(self.u_prog[idx], cp.u))
+        to_end = final.x - self.end[idx]
+        near = to_end.norm(dim=-1) < self.pcfg.end_distance * model.body_length
+        past = (self.u_prog[idx] > 1 - 1e-6) & ((to_end * self.end_tangent[idx]).sum(-1) > 0)
         done_now = [s for j, s in enumerate(active) if bool(near[j] | past[j])]
         for s in done_now:
-            logs[s].reached = True
-        active = [s for s in active if s not in done_now]
-        if progress:
-            progress("cycle_end", {"cycle": cycle, "active": len(active), "reached": done_now})
-        if stop():
-            interrupted = True
-            break
+            self.logs[s].reached = True
+        self.active = [s for s in active if s not in done_now]
+        self.n_cycles += 1
+        if self.progress:
+            self.progress("cycle_end", {"cycle": cycle, "active": len(self.active), "reached": done_now})
+        return True
 
-    runs = [swim_fields(worlds[s], logs[s].trajs, logs[s].strokes, logs[s].penalty, logs[s].record,
-                        reached=logs[s].reached, interrupted=interrupted) if logs[s].trajs else None
-            for s in range(S)]
-    return SwimResult(runs, records, interrupted)
+    def run_fields(self, s: int, interrupted: bool = False) -> dict | None:
+        """Scene ``s``'s run-file fields so far (None before its first cycle)."""
+        log = self.logs[s]
+        if not log.trajs:
+            return None
+        return swim_fields(self.worlds[s], log.trajs, log.strokes, log.penalty, log.record, reached=log.reached,
+                           interrupted=interrupted)
+
+    def result(self, interrupted: bool = False) -> SwimResult:
+        return SwimResult([self.run_fields(s, interrupted) for s in range(len(self.worlds))], self.records, interrupted)
 
 
 def _previous(previous: dict, active: list[int]) -> Motion | None:

@@ -601,3 +601,39 @@ def _shipped_or_small():
     from controllers.library import SHIPPED
 
     return SHIPPED
+
+
+def test_live_playback_reacts_to_the_current_slider(small_library):
+    pytest.importorskip("pyvista")
+    from controllers.adaptive import AdaptiveController
+    from torchagent.viz.live import LivePlayer
+
+    _, lib_path = small_library
+    lib = load_library(lib_path)
+    world = build_world(load_scene(SCENES / "straight.yaml"))
+
+    def player():
+        return LivePlayer(world, AdaptiveController(world, lib, compile=False), off_screen=True, size=(320, 240),
+                          resolution=3, frames_per_tick=20)
+
+    calm, windy = player(), player()
+    slider = windy.sliders["speed"]
+    slider.GetRepresentation().SetValue(0.06)
+    slider.InvokeEvent("EndInteractionEvent")
+    az = windy.sliders["azimuth"]
+    az.GetRepresentation().SetValue(90.0)
+    az.InvokeEvent("EndInteractionEvent")
+    np.testing.assert_allclose(windy.current, [0.0, 0.06, 0.0], atol=1e-9)
+    for p in (calm, windy):
+        for _ in range(9):  # 3 ticks a cycle: into the third cycle
+            p.tick()
+        assert p.swim.n_cycles == 3 and p.frame > 120
+    assert np.allclose(windy.run["current"][:61], 0) and np.allclose(windy.run["current"][61:], [0, 0.06, 0])
+    assert np.abs(windy.run["position"][-1] - calm.run["position"][-1]).max() > 0.01  # the trajectory changed
+    assert np.allclose(windy.run["position"][:61], calm.run["position"][:61])  # ... from the change on
+    est = windy.run["current_estimate"]
+    assert np.allclose(est[:2], 0) and est[2, 1] > 0.04  # it sensed the new current after one cycle in it
+    text = windy.overlay_text()
+    assert "true current (+0.000, +0.060, +0.000)" in text and "estimate" in text and "distance to path" in text
+    for p in (calm, windy):
+        p.pl.close()

@@ -552,9 +552,16 @@ def _viz_commands(sub) -> None:
                                    "the speed; check boxes toggle control points, forces, trail and the follow "
                                    "camera. " + keys_help() + ". Needs a display; use render for files.",
                        epilog=keys_help())
-    p.add_argument("run", help="run file (.npz)")
+    p.add_argument("run", help="run file (.npz); with --live, a scene file (YAML)")
     p.add_argument("--size", type=_size, default=(1024, 768), help="window size, e.g. 1280x720")
     p.add_argument("--resolution", type=int, default=10, help="display tessellation per patch (default 10)")
+    p.add_argument("--live", action="store_true",
+                   help="swim the scene live with the adaptive controller; sliders set the current's speed, "
+                        "azimuth and elevation from the next cycle on; space pauses, Right runs a cycle at once")
+    from controllers.library import SHIPPED
+
+    p.add_argument("--library", default=str(SHIPPED), help="with --live: the library (default: the shipped one)")
+    p.add_argument("--no-compile", action="store_true", help="with --live: do not torch.compile the rollouts")
     p.set_defaults(func=cmd_play)
 
     p = sub.add_parser("render", help="render a run off-screen to .mp4, .gif or .png",
@@ -610,11 +617,30 @@ def cmd_play(args) -> int:
     from .viz.backend import has_display
     from .viz.player import Player
 
+    if args.live:
+        return _play_live(args)
     run = load_run(args.run)
     if not has_display():
         raise MissingExtra("play needs a display (none found: DISPLAY is unset); "
                            "use `torchagent render RUN -o out.mp4` to render off-screen")
     Player(run, size=args.size, resolution=args.resolution).show()
+    return 0
+
+
+def _play_live(args) -> int:
+    from controllers.adaptive import AdaptiveController
+    from controllers.library import load_library
+    from .config import MissingExtra, load_scene
+    from .scene import build_world
+    from .viz.backend import has_display
+    from .viz.live import LivePlayer
+
+    scene = load_scene(args.run)
+    world = build_world(scene)
+    controller = AdaptiveController(world, load_library(args.library), compile=not args.no_compile)
+    if not has_display():
+        raise MissingExtra("play --live needs a display (none found: DISPLAY is unset)")
+    LivePlayer(world, controller, size=args.size, resolution=args.resolution).show()
     return 0
 
 

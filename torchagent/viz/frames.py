@@ -55,14 +55,8 @@ class Playback:
     """Per-frame geometry of a run. Frames are the run's samples, ``0 .. n_frames - 1``."""
 
     def __init__(self, run: Run, *, resolution: int = 10):
-        self.run = run
         self.model = AgentModel(run.agent_config(), resolution=resolution, dtype=torch.float64)
-        self.n_frames = run.n_frames
-        self.position = run["position"]
-        self.rotation = quat_matrix(run["orientation"])  # [T, 3, 3]
-        self.phi = torch.as_tensor(run["phi"], dtype=torch.float64)
-        self.time = run["time"]
-        self.current = run["current"]
+        self.set_run(run)
         self.steps_per_cycle = int(run["steps_per_cycle"]) if "steps_per_cycle" in run else 60
         self.path = run["path"] if "path" in run else _scene_path(run)
         self.path_points = bezier_points(self.path) if self.path is not None else None
@@ -74,6 +68,16 @@ class Playback:
         self.group_of_point = self.model.group_of_point.numpy()
         self.sim_model = AgentModel(run.agent_config(), resolution=int(run["resolution"]) if "resolution" in run else 4,
                                     dtype=torch.float64)
+
+    def set_run(self, run: Run) -> None:
+        """Show ``run`` (the same agent; a live swim calls this as its run grows)."""
+        self.run = run
+        self.n_frames = run.n_frames
+        self.position = run["position"]
+        self.rotation = quat_matrix(run["orientation"])  # [T, 3, 3]
+        self.phi = torch.as_tensor(run["phi"], dtype=torch.float64)
+        self.time = run["time"]
+        self.current = run["current"]
 
     def to_world(self, frame: int, pts_body: np.ndarray) -> np.ndarray:
         return pts_body @ self.rotation[frame].T + self.position[frame]
