@@ -23,13 +23,15 @@ class PlanResult:
 
 
 def plan(worlds: list[World] | World, *, seed: int | None = None, compile: bool = True,
-         progress: Callable[[str, dict], None] | None = None, stop: Callable[[], bool] = lambda: False) -> PlanResult:
+         progress: Callable[[str, dict], None] | None = None, stop: Callable[[], bool] = lambda: False,
+         after_cycle=None) -> PlanResult:
     """Plan every scene of ``worlds`` cycle by cycle, all their searches in one batch.
 
     ``compile`` torch.compiles the search's rollout step (the first search compiles it; about
     5 x faster afterwards). ``progress(event, info)`` gets the swim's ``"cycle_start"`` and
-    ``"cycle_end"`` and the search's ``"search_start"`` and ``"search"`` events.
+    ``"cycle_end"`` and the search's ``"search_start"`` and ``"search"`` events; ``after_cycle(swim)``
+    is called after every cycle (see :func:`controllers.swim.swim`).
     """
     controller = SearchController(worlds, seed=seed, compile=compile, progress=progress)
-    result = swim(worlds, controller, tell_current=True, progress=progress, stop=stop)
+    result = swim(worlds, controller, tell_current=True, progress=progress, stop=stop, after_cycle=after_cycle)
     return PlanResult(result.runs, result.interrupted, result.records)

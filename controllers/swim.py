@@ -131,17 +131,20 @@ def merged_current(worlds: list[World]) -> Current:
 
 def swim(worlds: list[World] | World, controller: Controller, *, tell_current: bool = False,
          max_cycles: int | None = None, progress: Callable[[str, dict], None] | None = None,
-         stop: Callable[[], bool] = lambda: False) -> SwimResult:
+         stop: Callable[[], bool] = lambda: False, after_cycle: Callable[["Swim"], None] | None = None) -> SwimResult:
     """Swim every scene of ``worlds`` with ``controller`` (see the module docstring).
 
     ``tell_current`` shows the controller the true current (``Observation.told``).
-    ``progress(event, info)`` is called with ``"cycle_start"`` and ``"cycle_end"``.
+    ``progress(event, info)`` is called with ``"cycle_start"`` and ``"cycle_end"``;
+    ``after_cycle(swim)`` after every cycle (the CLI saves the runs so far there).
     """
     loop = Swim(worlds, controller, tell_current=tell_current, progress=progress)
     interrupted = False
     for _ in range(loop.max_cycles if max_cycles is None else max_cycles):
         if not loop.cycle():
             break
+        if after_cycle is not None:
+            after_cycle(loop)
         if stop():
             interrupted = True
             break

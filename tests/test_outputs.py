@@ -67,3 +67,27 @@ def test_scenes_that_cannot_share_a_batch_fail_with_one_line(tmp_path, capsys):
     code = main(_plan_args(fine, tmp_path / "other.yaml", out=tmp_path / "runs2"))
     err = capsys.readouterr().err
     assert code == 2 and "other.yaml: sim: differs from" in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_killed_plan_keeps_every_finished_cycle(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from .conftest import ROOT
+
+    out = tmp_path / "r.npz"
+    args = [sys.executable, "-m", "torchagent.cli", "plan", str(SCENES / "straight.yaml"), "-o", str(out),
+            "--no-compile", "-q", "--set", "planner.max_cycles=30", "--set", "optimizer.method=cmaes",
+            "--set", "optimizer.cmaes.population=6", "--set", "optimizer.cmaes.generations=3"]
+    proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.time() + 120
+    while time.time() < deadline and not out.exists():
+        time.sleep(0.05)
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    run = load_run(out)  # whatever moment the kill came, the file loads
+    assert bool(run["interrupted"]) and 1 <= len(run["strokes"]) < 30
+    assert len(run["position"]) == len(run["strokes"]) * 60 + 1

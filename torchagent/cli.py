@@ -148,9 +148,16 @@ def cmd_plan(args) -> int:
     outputs = plan_outputs(args.output, scenes)
     worlds = [build_world(sc, dtype=args.dtype, device=_device(args.device, sc)) for sc in scenes]
     progress, close, _ = search_bars(args.quiet, scenes[0].planner.max_cycles)
+
+    def checkpoint(loop) -> None:  # every finished cycle is on disk at once: a kill loses none
+        for s, path in enumerate(outputs):
+            fields = loop.run_fields(s, interrupted=True)
+            if fields is not None and s in loop.records[-1].obs.rows:
+                save_run(path, fields)
+
     with StopOnSigint("Ctrl-C: stopping after this cycle and saving what was planned (press again to abort)") as stop:
         try:
-            result = plan(worlds, compile=not args.no_compile, progress=progress, stop=stop)
+            result = plan(worlds, compile=not args.no_compile, progress=progress, stop=stop, after_cycle=checkpoint)
         finally:
             close()
     for world, run, path in zip(worlds, result.runs, outputs):
@@ -366,6 +373,13 @@ def run_summary(run) -> dict:
             "max_distance_bl": float(run["distance"].max() / bl),
             "penalty": [float(p) for p in run["penalty"]],
         })
+    if "current_estimate" in run and "cycle_start" in run:
+        import numpy as np
+
+        truth = run["current"][run["cycle_start"][:-1]]
+        err = np.linalg.norm(run["current_estimate"] - truth, axis=1)
+        out["current_estimate_error_m_s"] = [float(e) for e in err]
+        out["rollouts_per_cycle"] = float(np.mean(run["rollouts"])) if "rollouts" in run else None
     return out
 
 
@@ -383,6 +397,9 @@ def cmd_report(args) -> int:
         print(f"  reached the end: {'yes' if s['reached'] else 'NO'}" + ("  (interrupted)" if s["interrupted"] else ""))
         print(f"  distance to the path: mean {s['mean_distance_bl']:.3f}, max {s['max_distance_bl']:.3f} body lengths")
         print("  penalty per cycle: " + " ".join(f"{p:.4f}" for p in s["penalty"]))
+    if "current_estimate_error_m_s" in s:
+        print("  current estimate off by (m/s, per cycle): "
+              + " ".join(f"{e:.4f}" for e in s["current_estimate_error_m_s"]))
     return 0
 
 

@@ -39,6 +39,8 @@ class FrameInfo:
     cycle: int
     penalty: float | None
     distance: float | None
+    current: tuple | None = None  # the true current at this frame (m/s)
+    estimate: tuple | None = None  # the controller's belief in this cycle (adaptive runs)
 
     def text(self, speed: float | None = None) -> str:
         parts = [f"t = {self.time:6.2f} s", f"cycle {self.cycle}"]
@@ -46,6 +48,9 @@ class FrameInfo:
             parts.append(f"penalty {self.penalty:.4f}")
         if self.distance is not None:
             parts.append(f"distance to path {self.distance:.3f} m")
+        if self.estimate is not None:
+            vec = lambda v: "(" + ", ".join(f"{c:+.3f}" for c in v) + ")"  # noqa: E731
+            parts.append(f"current {vec(self.current)} m/s, estimate {vec(self.estimate)}")
         if speed is not None:
             parts.append(f"speed x{speed:g}")
         return "\n".join(parts)
@@ -99,7 +104,8 @@ class Playback:
         cycle = min(frame // self.steps_per_cycle, max(len(self.run["strokes"]) - 1, 0))
         pen = float(self.run["penalty"][cycle]) if "penalty" in self.run and len(self.run["penalty"]) else None
         dist = float(self.run["distance"][frame]) if "distance" in self.run else None
-        return FrameInfo(float(self.time[frame]), cycle + 1, pen, dist)
+        est = tuple(self.run["current_estimate"][cycle]) if "current_estimate" in self.run else None
+        return FrameInfo(float(self.time[frame]), cycle + 1, pen, dist, tuple(self.current[frame]), est)
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         pts = [self.position]

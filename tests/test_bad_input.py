@@ -1,0 +1,57 @@
+"""Every command, given bad input, prints one line naming the file and exits 2: no traceback."""
+from __future__ import annotations
+
+import pytest
+
+from torchagent.cli import main
+
+from .conftest import SCENES
+
+STRAIGHT = str(SCENES / "straight.yaml")
+
+
+def _bad(tmp_path):
+    (tmp_path / "broken.yaml").write_text("water: {density: -1}\n")
+    (tmp_path / "garbage.npz").write_bytes(b"not a zip at all")
+    (tmp_path / "cases.yaml").write_text("cases: []\n")
+    (tmp_path / "spec.yaml").write_text("sweep: {sample: -3}\n")
+    return {
+        "simulate": ["simulate", str(tmp_path / "broken.yaml"), "--strokes", str(SCENES / "strokes" / "symmetric.yaml"),
+                     "-o", str(tmp_path / "r.npz")],
+        "plan": ["plan", str(tmp_path / "broken.yaml"), "-o", str(tmp_path / "r.npz")],
+        "replay": ["replay", STRAIGHT, "--run", str(tmp_path / "garbage.npz"), "-o", str(tmp_path / "r.npz")],
+        "adapt": ["adapt", STRAIGHT, "--library", str(tmp_path / "garbage.npz"), "-o", str(tmp_path / "r.npz")],
+        "evaluate": ["evaluate", str(tmp_path / "cases.yaml"), "-o", str(tmp_path / "ev")],
+        "library build": ["library", "build", str(tmp_path / "spec.yaml"), "-o", str(tmp_path / "l.npz")],
+        "library info": ["library", "info", str(tmp_path / "missing.npz")],
+        "report": ["report", str(tmp_path / "garbage.npz")],
+        "play": ["play", str(tmp_path / "missing.npz")],
+        "play --live": ["play", "--live", str(tmp_path / "broken.yaml")],
+        "render": ["render", str(tmp_path / "garbage.npz"), "-o", str(tmp_path / "x.png")],
+        "export": ["export", str(tmp_path / "garbage.npz"), "-o", str(tmp_path / "pv")],
+        "plot": ["plot", str(tmp_path / "missing.npz"), "-o", str(tmp_path / "pl")],
+    }
+
+
+COMMANDS = ["simulate", "plan", "replay", "adapt", "evaluate", "library build", "library info", "report", "play",
+            "play --live", "render", "export", "plot"]
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_bad_input_gives_one_line_and_exit_2(tmp_path, capsys, command):
+    argv = _bad(tmp_path)[command]
+    code = main(argv)
+    err = capsys.readouterr().err
+    assert code == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err and lines[0].startswith(f"torchagent {command.split(' --')[0]}")
+    assert any(name in lines[0] for name in ("broken.yaml", "garbage.npz", "missing.npz", "cases.yaml", "spec.yaml"))
+
+
+def test_every_command_is_covered():
+    from torchagent.cli import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command")
+    names = set(sub.choices) - {"library"} | {"library build", "library info"}
+    assert names <= {c.split(" --")[0] for c in COMMANDS}
