@@ -10,7 +10,6 @@ Fields are listed in README.md ("Library files"). This module alone reads and wr
 """
 from __future__ import annotations
 
-import os
 import zipfile
 from pathlib import Path
 
@@ -18,6 +17,7 @@ import numpy as np
 import yaml
 
 from torchagent.config import AgentConfig, ConfigError, parse_agent
+from torchagent.runfile import save_npz
 
 FORMAT = "torchagent-library"
 SHIPPED = Path(__file__).resolve().parent / "libraries" / "jellyfish.npz"  # the default library
@@ -50,17 +50,7 @@ def settings_of(scene) -> dict:
 
 def save_library(path: str | Path, fields: dict) -> Path:
     """Write a library atomically (a temporary file, then a rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    arrays = {k: np.asarray(v) for k, v in fields.items()}
-    for k, v in arrays.items():
-        if v.dtype == object:
-            raise TypeError(f"library field {k!r} is not a plain array")
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as fh:
-        np.savez_compressed(fh, **arrays)
-    os.replace(tmp, path)
-    return path
+    return save_npz(path, fields, "library")
 
 
 class Library(dict):

@@ -82,6 +82,11 @@ class LibrarySpec:
         cells = self.cells()
         return [cells[i:i + self.shard_size] for i in range(0, len(cells), self.shard_size)]
 
+    def probe_scene(self) -> SceneConfig:
+        """The spec's scene sections on a placeholder path (their settings, validated)."""
+        return parse_scene(copy.deepcopy(self.base) | {"path": {"control_points": [[0, 0, 0], [1, 0, 0], [2, 0, 0],
+                                                                                  [3, 0, 0]]}}, self.source)
+
     def scene(self, cell: Cell, body_length: float) -> SceneConfig:
         """The cell as a scene."""
         data = copy.deepcopy(self.base)
@@ -178,11 +183,11 @@ def parse_spec(data: dict, source: str, base_dir: str | Path = ".") -> LibrarySp
         raise ConfigError(source, "water.current", "is set per cell by sweep.currents")
     spec = _sweep(top.section("sweep"), source)
     top.finish()
-    parse_scene(copy.deepcopy(base) | {"path": {"control_points": [[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]]}},
-                source)  # the scene sections are checked once, with their keys named
     resolved = copy.deepcopy(data)
     resolved["agent"] = agent_raw
-    return LibrarySpec(text=yaml.safe_dump(resolved, sort_keys=True), base=base, **spec)
+    out = LibrarySpec(text=yaml.safe_dump(resolved, sort_keys=True), base=base, **spec)
+    out.probe_scene()  # the scene sections are checked once, with their keys named
+    return out
 
 
 def _sweep(sw: _Section, source: str) -> dict:

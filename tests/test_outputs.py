@@ -22,7 +22,7 @@ def _plan_args(*scenes, out):
 def test_plan_into_an_existing_folder_writes_the_run_inside_it(tmp_path, capsys):
     assert main(_plan_args(SCENES / "straight.yaml", out=tmp_path)) == 0
     run = load_run(tmp_path / "straight.npz")
-    assert len(run["strokes"]) == 1 and not (tmp_path.with_name(tmp_path.name + ".tmp")).exists()
+    assert len(run["strokes"]) == 1 and not list(tmp_path.glob(".*.tmp"))  # no temporary file left
 
 
 def test_plan_makes_missing_folders(tmp_path):

@@ -297,7 +297,7 @@ def cmd_library_build(args) -> int:
             if info["active"] == 0 or bars["cycles"].n >= spec_cycles:
                 bars.pop("cycles").close()
 
-    spec_cycles = _max_cycles(spec)
+    spec_cycles = spec.probe_scene().planner.max_cycles
     with StopOnSigint("Ctrl-C: stopping after this shard; rerun the same command to continue "
                       "(press again to abort at once: finished shards are kept)") as stop:
         try:
@@ -317,13 +317,6 @@ def cmd_library_build(args) -> int:
     print(f"wrote {out}: {s['entries']} entries from {s['cells']} cells in {result['seconds']:.0f} s "
           f"({s['build_seconds']:.0f} s of shard work in all)")
     return 0
-
-
-def _max_cycles(spec) -> int:
-    from .config import parse_scene
-
-    return parse_scene(dict(spec.base) | {"path": {"control_points": [[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]]}},
-                       spec.source).planner.max_cycles
 
 
 def cmd_library_info(args) -> int:

@@ -110,19 +110,25 @@ def _stack_padded(values: list[np.ndarray]) -> np.ndarray:
     return np.stack([np.concatenate([v, np.repeat(v[-1:], n - len(v), 0)]) if len(v) < n else v for v in values])
 
 
-def save_run(path: str | Path, fields: dict) -> Path:
-    """Write ``fields`` (arrays, numbers or strings) to ``path`` atomically."""
+def save_npz(path: str | Path, fields: dict, what: str = "run") -> Path:
+    """Write ``fields`` (arrays, numbers or strings) to ``path`` atomically: a temporary file of
+    this process beside it, then a rename, so a reader never sees half a file."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {k: (np.array(v) if isinstance(v, str) else np.asarray(v)) for k, v in fields.items()}
     for k, v in arrays.items():
         if v.dtype == object:
-            raise TypeError(f"run field {k!r} is not a plain array")
-    tmp = path.with_name(path.name + ".tmp")
+            raise TypeError(f"{what} field {k!r} is not a plain array")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     with open(tmp, "wb") as fh:
         np.savez_compressed(fh, **arrays)
     os.replace(tmp, path)
     return path
+
+
+def save_run(path: str | Path, fields: dict) -> Path:
+    """Write a run file atomically."""
+    return save_npz(path, fields, "run")
 
 
 class Run(dict):
