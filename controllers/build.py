@@ -49,7 +49,7 @@ def build_shard(spec: LibrarySpec, index: int, *, compile: bool | None = None,
     cells = spec.shards()[index]
     probe = build_world(spec.scene(cells[0], 1.0))
     bl = probe.model.body_length
-    worlds = [build_world(spec.scene(c, bl)) for c in cells]
+    worlds = [build_world(spec.scene(c, bl), like=probe) for c in cells]
     use_compile = spec.compile if compile is None else compile
     controller = SearchController(worlds, compile=use_compile, progress=progress)
     result = swim(worlds, controller, tell_current=True, progress=progress)
