@@ -92,6 +92,11 @@ def tessellate(index: np.ndarray, n_points: int, resolution: int) -> Tessellatio
     return Tessellation(n, grid, centre, np.asarray(corners), np.asarray(triangles), np.asarray(element_patch))
 
 
+def coefficient_tables(config: AgentConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The agent file's ``drag`` and ``lift`` tables as ``[R, 2]`` rows (radians, coefficient), on the host."""
+    return tuple(np.stack([np.radians(t[:, 0]), t[:, 1]], 1) for t in (config.drag, config.lift))
+
+
 class AgentModel:
     """The agent's fixed tensors for simulation, on one device and dtype.
 
@@ -178,8 +183,8 @@ class AgentModel:
         self.geom_basis = torch.tensor(basis.transpose(0, 2, 1).reshape(2 * K, -1), **t)  # [2K, 9*E]
         self.centre_basis = torch.tensor(basis[..., :3].transpose(0, 2, 1).reshape(2 * K, -1), **t)  # [2K, 3*E]
         self.grid_weights = torch.tensor(tess.grid, **t)  # [G, P]
-        self.drag_table = torch.tensor(np.stack([np.radians(config.drag[:, 0]), config.drag[:, 1]], 1), **t)
-        self.lift_table = torch.tensor(np.stack([np.radians(config.lift[:, 0]), config.lift[:, 1]], 1), **t)
+        drag, lift = coefficient_tables(config)
+        self.drag_table, self.lift_table = torch.tensor(drag, **t), torch.tensor(lift, **t)
 
     def to(self, dtype=None, device=None) -> "AgentModel":
         return AgentModel(self.config, resolution=self.resolution,

@@ -61,13 +61,13 @@ class Current:
         return Current(torch.zeros(1, dtype=v.dtype, device=v.device), v[:, None, :])
 
     def at(self, t: torch.Tensor) -> torch.Tensor:
-        """``t: [T]`` seconds -> ``[B, T, 3]``."""
+        """``t: [T]`` seconds -> ``[B, T, 3]``, on ``t``'s device and dtype."""
+        v = self.velocities.to(dtype=t.dtype, device=t.device)
         if self.times.numel() == 1:
-            return self.velocities.expand(-1, t.numel(), -1)
-        tt = self.times.to(t.dtype)
+            return v.expand(-1, t.numel(), -1)
+        tt = self.times.to(dtype=t.dtype, device=t.device)
         i = (torch.searchsorted(tt, t.contiguous(), right=True) - 1).clamp(0, tt.numel() - 2)
         w = ((t - tt[i]) / (tt[i + 1] - tt[i])).clamp(0.0, 1.0)[None, :, None]
-        v = self.velocities.to(t.dtype)
         return v[:, i] + w * (v[:, i + 1] - v[:, i])
 
 
@@ -238,7 +238,8 @@ def _rollout(model, water, strokes, start, current, *, sim, record_forces, t0, s
     B, C, K, _ = strokes.shape
     if K != model.n_groups:
         raise ValueError(f"strokes have {K} groups, the agent has {model.n_groups}")
-    strokes = strokes.to(model.dtype)
+    opts = dict(dtype=model.dtype, device=model.device)
+    strokes = strokes.to(**opts)
     step = step_fn or make_step(model, water, sim.integrator, sim.dt)
     if record_forces:  # forces are sampled at every step's start: one step per call
         step = make_step(model, water, sim.integrator, sim.dt)
@@ -248,7 +249,6 @@ def _rollout(model, water, strokes, start, current, *, sim, record_forces, t0, s
         raise ValueError(f"the step function unrolls {U} steps, which does not divide steps_per_cycle = {N}")
     D, later = step_nodes(sim.integrator)
     assert later == list(range(1, D + 1)), "a step's nodes must be consecutive multiples of dt / D"
-    opts = dict(dtype=model.dtype, device=model.device)
     node_times = torch.arange(N * D + 1, **opts) / (N * D)  # cycle times of every node
     T = C * N + 1
     sample_t = t0 + torch.arange(C * N * D + 1, **opts) * (dt / D)

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .agent import AgentModel
+from .agent import AgentModel, coefficient_tables
 from .config import SceneConfig
 from .rollout import Current, SimParams, State, start_state
 from .water import Coefficients, Water
@@ -45,7 +45,10 @@ class World:
 
 
 def make_water(model: AgentModel, density: float, facing_only: bool = False) -> Water:
-    return Water(density, Coefficients.from_tables(model.drag_table, model.lift_table), facing_only)
+    """The water for ``model``, its coefficient grid built from the agent file's tables on the host
+    and put on the model's device and dtype."""
+    drag, lift = (torch.from_numpy(t) for t in coefficient_tables(model.config))
+    return Water(density, Coefficients.from_tables(drag, lift, dtype=model.dtype, device=model.device), facing_only)
 
 
 def make_current(times, velocities, *, dtype=torch.float64, device="cpu") -> Current:

@@ -36,19 +36,26 @@ class Coefficients:
     cl_slope: torch.Tensor
 
     @staticmethod
-    def from_tables(drag: torch.Tensor, lift: torch.Tensor) -> "Coefficients":
-        """``drag, lift: [R, 2]`` rows (radians, value), first angle 0, last pi/2."""
-        millideg = [round(math.degrees(float(x)) * 1000) for x in torch.cat([drag[:, 0], lift[:, 0]])]
+    def from_tables(drag: torch.Tensor, lift: torch.Tensor, *, dtype: torch.dtype | None = None,
+                    device: torch.device | str | None = None) -> "Coefficients":
+        """``drag, lift: [R, 2]`` rows (radians, value), first angle 0, last pi/2.
+
+        The grid is built on the host in float64 (once per water, so the tables must be readable
+        there: not meta tensors); the result is put on ``device`` in ``dtype``, by default those
+        of ``drag``.
+        """
+        to = dict(dtype=dtype or drag.dtype, device=device or drag.device)
+        drag, lift = (t.detach().to("cpu", torch.float64) for t in (drag, lift))
+        millideg = [round(math.degrees(x) * 1000) for x in torch.cat([drag[:, 0], lift[:, 0]]).tolist()]
         g = 0
         for m in millideg:
             g = math.gcd(g, m)
         g = max(g, 10)  # at most 9000 intervals; finer breakpoints are rounded to 0.01 degree
         n = 90000 // g
-        grid = torch.arange(n + 1, dtype=torch.float64) * math.radians(g / 1000)
-        cd = _interp(grid, drag[:, 0].double(), drag[:, 1].double())
-        cl = _interp(grid, lift[:, 0].double(), lift[:, 1].double())
         step = math.radians(g / 1000)
-        to = dict(dtype=drag.dtype, device=drag.device)
+        grid = torch.arange(n + 1, dtype=torch.float64) * step
+        cd = _interp(grid, drag[:, 0], drag[:, 1])
+        cl = _interp(grid, lift[:, 0], lift[:, 1])
         return Coefficients(step, cd[:-1].to(**to), ((cd[1:] - cd[:-1]) / step).to(**to),
                             cl[:-1].to(**to), ((cl[1:] - cl[:-1]) / step).to(**to))
 
