@@ -303,7 +303,13 @@ def test_unrolled_and_compiled_steps_match_the_eager_step(world64):
     base = rollout(m, w, s, st, cur)
     unrolled = rollout(m, w, s, st, cur, step_fn=make_step(m, w, "heun", 0.0333, unroll=6))
     assert torch.equal(unrolled.x, base.x) and torch.equal(unrolled.q, base.q)
-    compiled = rollout(m, w, s, st, cur, step_fn=make_step(m, w, "heun", 0.0333, compile=True, unroll=5), record=False)
+    from torch._dynamo.utils import counters
+    graphs, breaks = counters["stats"]["unique_graphs"], sum(counters["graph_break"].values())
+    step = make_step(m, w, "heun", 0.0333, compile=True, unroll=5)
+    compiled = rollout(m, w, s, st, cur, step_fn=step, record=False)
+    assert step.failures == [], f"torch.compile fell back to eager: {step.failures}"
+    assert counters["stats"]["unique_graphs"] > graphs  # a graph really was compiled
+    assert sum(counters["graph_break"].values()) == breaks, dict(counters["graph_break"])  # one graph, no breaks
     np.testing.assert_allclose(compiled.x[:, -1].numpy(), base.x[:, -1].numpy(), atol=1e-9)
     with pytest.raises(ValueError, match="does not divide"):
         rollout(m, w, s, st, cur, step_fn=make_step(m, w, "heun", 0.0333, unroll=7))

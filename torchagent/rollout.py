@@ -174,10 +174,10 @@ def _compiled_or_eager(step):
     # torch's automatic dynamic shapes: the first batch size gets a specialised graph, a second
     # one a graph for any batch size (as a planner's batch shrinks when scenes finish), so one
     # process compiles at most twice per dtype, device and integrator
-    torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 64)
-    torch._dynamo.config.cache_size_limit = max(torch._dynamo.config.cache_size_limit, 64)
+    _raise_dynamo_limit("recompile_limit", 64)  # torch >= 2.7
+    _raise_dynamo_limit("cache_size_limit", 64)  # its name before 2.7, an alias of it since
     compiled = torch.compile(step)
-    failed = []
+    failed: list[Exception] = []
 
     def run(*args):
         if not failed:
@@ -189,7 +189,15 @@ def _compiled_or_eager(step):
                               "continuing with the eager step", RuntimeWarning)
         return step(*args)
 
+    run.failures = failed  # the compiler's error, if it fell back to eager
     return run
+
+
+def _raise_dynamo_limit(name: str, at_least: int) -> None:
+    """Raise a torch._dynamo.config limit where this torch has it (names differ across versions)."""
+    cfg = torch._dynamo.config
+    if hasattr(cfg, name):
+        setattr(cfg, name, max(getattr(cfg, name), at_least))
 
 
 def step_nodes(integrator: str) -> tuple[int, list[int]]:
