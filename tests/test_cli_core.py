@@ -164,3 +164,18 @@ def test_a_diverging_simulation_is_an_error_not_nans(tmp_path, capsys):
                         capsys)
     assert code == 2 and "sim.dt: the simulation diverged at step" in err
     assert not out.exists()
+
+
+def test_sim_defaults_have_one_source():
+    """A scene without a ``sim`` section, ``SimParams()`` and ``rollout``'s default all give
+    ``SimConfig()``'s values (so changing one default there changes it everywhere)."""
+    import inspect
+    from dataclasses import asdict
+
+    from torchagent.config import SimConfig, parse_scene
+    from torchagent.rollout import SimParams, rollout
+    data = yaml.safe_load((SCENES / "straight.yaml").read_text())
+    data.pop("sim", None)
+    assert parse_scene(data, "scene.yaml", base_dir=SCENES).sim == SimConfig()
+    assert inspect.signature(rollout).parameters["sim"].default == SimParams() == SimParams.of(SimConfig())
+    assert set(asdict(SimParams())) <= set(asdict(SimConfig()))

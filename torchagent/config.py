@@ -79,6 +79,8 @@ class WaterConfig:
 
 @dataclass(frozen=True)
 class SimConfig:
+    """The ``sim`` section. These defaults are the only ones: ``rollout.SimParams`` takes its own from them."""
+
     dt: float = 0.0333
     steps_per_cycle: int = 60
     resolution: int = 4

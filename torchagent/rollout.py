@@ -12,6 +12,7 @@ import torch
 
 from . import quaternion as quat
 from .agent import AgentModel
+from .config import SimConfig
 from .deform import Geometry, cycle_coefficients, geometry
 from .integrators import State4, get_integrator
 from .water import Water, element_forces, sum_forces
@@ -94,11 +95,20 @@ class Trajectory:
         return State(self.x[:, -1], self.q[:, -1], self.P[:, -1], self.L[:, -1])
 
 
+_SIM = SimConfig()  # the one source of the simulation defaults
+
+
 @dataclass(frozen=True)
 class SimParams:
-    dt: float = 0.0333
-    steps_per_cycle: int = 60
-    integrator: str = "heun"
+    """The step settings a rollout needs: the ``sim`` section's, its defaults included."""
+
+    dt: float = _SIM.dt
+    steps_per_cycle: int = _SIM.steps_per_cycle
+    integrator: str = _SIM.integrator
+
+    @staticmethod
+    def of(cfg: SimConfig) -> "SimParams":
+        return SimParams(cfg.dt, cfg.steps_per_cycle, cfg.integrator)
 
 
 def derivative(model: AgentModel, water: Water, geom: Geometry, y: State4, v0: torch.Tensor,

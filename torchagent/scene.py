@@ -62,7 +62,7 @@ def build_world(scene: SceneConfig, *, dtype: str | None = None, device: str | N
     model = AgentModel(scene.agent, resolution=scene.sim.resolution, dtype=dt, device=dev)
     water = make_water(model, scene.water.density, scene.water.facing_only)
     cur = make_current(scene.water.current.times, scene.water.current.velocities, dtype=dt, device=dev)
-    sim = SimParams(scene.sim.dt, scene.sim.steps_per_cycle, scene.sim.integrator)
+    sim = SimParams.of(scene.sim)
     return World(scene, model, water, cur, sim)
 
 
