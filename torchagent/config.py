@@ -52,6 +52,7 @@ class AgentConfig:
     groups: tuple[GroupConfig, ...]
     drag: np.ndarray  # [R, 2] (degrees in [0, 90], c_d), extended as an even function
     lift: np.ndarray  # [R, 2] (degrees in [0, 90], c_l), extended as an odd function
+    amplitude_limit: float = math.pi / 2  # rad: no stroke may have |a| past it
 
 
 @dataclass(frozen=True)
@@ -293,8 +294,9 @@ def parse_agent(data: Any, source: str, prefix: str = "") -> AgentConfig:
         gs.finish()
     drag = _table(sec, "drag", DEFAULT_DRAG, even=True)
     lift = _table(sec, "lift", DEFAULT_LIFT, even=False)
+    limit = sec.number("amplitude_limit", DEFAULT_AMPLITUDE_LIMIT, lo=0.0, lo_open=True, hi=math.pi)
     sec.finish()
-    return AgentConfig(source, name, mass, tuple(float(v) for v in axis), patches, tuple(groups), drag, lift)
+    return AgentConfig(source, name, mass, tuple(float(v) for v in axis), patches, tuple(groups), drag, lift, limit)
 
 
 def _unit(vec: np.ndarray, sec: _Section, name: str) -> np.ndarray:
@@ -320,6 +322,8 @@ def _table(sec: _Section, name: str, default: list, *, even: bool) -> np.ndarray
 # c_d = 0.05 + 2 sin^2(theta), tabulated every 5 degrees; c_l peaks at 1.8 at 15 degrees.
 DEFAULT_DRAG = [[float(d), round(0.05 + 2.0 * math.sin(math.radians(d)) ** 2, 6)] for d in range(0, 91, 5)]
 DEFAULT_LIFT = [[0.0, 0.0], [15.0, 1.8], [90.0, 0.0]]
+# Past a quarter turn a group swings its control points through the body (MODEL.md section 2).
+DEFAULT_AMPLITUDE_LIMIT = math.pi / 2
 
 
 # --------------------------------------------------------------------------- scenes
@@ -402,6 +406,9 @@ def parse_scene(data: dict, source: str, base_dir: Path | str = ".") -> SceneCon
     ss.finish()
 
     optimizer = _optimizer(top.section("optimizer"))
+    if max(abs(a) for a in optimizer.bounds_a) > agent.amplitude_limit:
+        raise ConfigError(source, "optimizer.bounds.a", f"must lie within +-{agent.amplitude_limit:g} rad (the "
+                          f"agent's amplitude_limit), got {list(optimizer.bounds_a)}")
 
     pl = top.section("planner")
     weights = pl.array("weights", (4,), [0.3, 0.3, 0.1, 0.3])
@@ -470,8 +477,9 @@ def _optimizer(os_: _Section) -> OptimizerConfig:
 # --------------------------------------------------------------------------- strokes files
 
 
-def load_strokes(path: str | Path, groups: int) -> np.ndarray:
-    """A strokes file ``strokes: [[[a1, b1], ..., [aK, bK]], ...]`` -> ``[C, K, 2]``."""
+def load_strokes(path: str | Path, groups: int, *, amplitude_limit: float = DEFAULT_AMPLITUDE_LIMIT) -> np.ndarray:
+    """A strokes file ``strokes: [[[a1, b1], ..., [aK, bK]], ...]`` -> ``[C, K, 2]``; every
+    ``|a|`` at most ``amplitude_limit`` (rad, the agent's), every ``b`` in (0, 1)."""
     path = Path(path)
     data = _read_yaml(path, "strokes")
     sec = _Section(data, str(path))
@@ -482,5 +490,16 @@ def load_strokes(path: str | Path, groups: int) -> np.ndarray:
     if len(bad):
         c, k = bad[0]
         sec.fail("strokes", f"cycle {c}, group {k}: b must lie in (0, 1) (eq. 2), got {arr[c, k, 1]:g}")
+    past = first_past_limit(arr, amplitude_limit)
+    if past:
+        c, k = past
+        sec.fail("strokes", f"cycle {c}, group {k}: |a| must be <= {amplitude_limit:g} rad (the agent's "
+                            f"amplitude_limit), got {arr[c, k, 0]:g}")
     sec.finish()
     return arr
+
+
+def first_past_limit(strokes: np.ndarray, limit: float) -> tuple[int, int] | None:
+    """``strokes: [C, K, 2]``: ``(cycle, group)`` of the first ``|a| > limit``, or None."""
+    bad = np.argwhere(np.abs(strokes[..., 0]) > limit)
+    return (int(bad[0][0]), int(bad[0][1])) if len(bad) else None

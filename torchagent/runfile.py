@@ -40,6 +40,7 @@ def agent_to_yaml(agent: AgentConfig) -> str:
                    for g in agent.groups],
         "drag": agent.drag.tolist(),
         "lift": agent.lift.tolist(),
+        "amplitude_limit": agent.amplitude_limit,
     }
     return yaml.safe_dump(doc, sort_keys=False, default_flow_style=None)
 

@@ -106,9 +106,18 @@ def check_finite(world: World, traj) -> None:
 
 
 def simulate(world: World, strokes: np.ndarray, *, record_forces: bool = False) -> dict:
-    """Simulate one agent from the path's start with ``strokes: [C, K, 2]``; run-file fields."""
+    """Simulate one agent from the path's start with ``strokes: [C, K, 2]``; run-file fields.
+    A stroke past the agent's ``amplitude_limit`` is a ConfigError naming the agent file."""
+    from .config import ConfigError, first_past_limit
     from .rollout import rollout
 
+    agent = world.scene.agent
+    past = first_past_limit(np.asarray(strokes, dtype=np.float64), agent.amplitude_limit)
+    if past:
+        c, k = past
+        key = "agent.amplitude_limit" if agent.source == world.scene.source else "amplitude_limit"  # inline agent
+        raise ConfigError(agent.source, key, f"is {agent.amplitude_limit:g} rad, but the strokes' "
+                          f"cycle {c}, group {k} ({agent.groups[k].name}) has a = {float(strokes[c][k][0]):g}")
     s = torch.as_tensor(np.asarray(strokes), dtype=world.dtype, device=world.device)[None]
     traj = rollout(world.model, world.water, s, world.start(1), world.current, sim=world.sim,
                    record_forces=record_forces)
