@@ -73,16 +73,44 @@ def test_mgg_keeps_size_and_never_loses_the_best():
 
 
 def test_mgg_step_changes_exactly_two_individuals_per_family():
+    """Each MGG step writes the two parents' slots of every family, with the family's best and one
+    other family member, and nothing else. Every call's penalties are made lower than any earlier
+    one's, so the best of a family is always one of its children and its slot always changes; the
+    roulette pick may be a parent again (a tie, counted as written: it is in the family)."""
     low, high = _bounds(4)
-    g = torch.Generator().manual_seed(3)
-    opt = MGG(low, high, 1, generator=g, population=10, children=6, generations=5, families=1)
+    P, F, C = 20, 4, 6
+    opt = MGG(low, high, 1, generator=torch.Generator().manual_seed(3), population=P, children=C, generations=10 * F,
+              families=F, crossover_rate=1.0, mutation_rate=0.0)
+    calls = [0]
+
+    def evaluate(x):  # later calls always better; _sphere <= 4 in the box
+        calls[0] += 1
+        return _sphere(x, 0.0) - 10.0 * calls[0]
+
     x = opt.ask()
-    opt.tell(x, _sphere(x, 0.0))
-    before = opt.population[0].clone()
-    x = opt.ask()
-    opt.tell(x, _sphere(x, 0.0))
-    changed = (opt.population[0] != before).any(-1).sum()
-    assert changed <= 2
+    opt.tell(x, evaluate(x))
+    second_changed = 0
+    while not opt.done:
+        before, before_e = (t[0].clone() for t in opt.population)
+        kids = opt.ask()[0].view(F, C, -1)
+        parents = opt._parents[0]  # [F, 2] population slots of each family's parents
+        e = evaluate(kids.view(1, F * C, -1))
+        opt.tell(kids.view(1, F * C, -1), e)
+        after = opt.population[0][0]
+        untouched = torch.ones(P, dtype=torch.bool)
+        untouched[parents.flatten()] = False
+        assert torch.equal(after[untouched], before[untouched])
+        for f in range(F):
+            i0, i1 = parents[f].tolist()
+            fam_x = torch.cat([before[[i0, i1]], kids[f]])
+            fam_e = torch.cat([before_e[[i0, i1]], e[0].view(F, C)[f]])
+            best = int(fam_e.argmin())
+            assert best >= 2 and torch.equal(after[i0], fam_x[best])  # the elite, a child
+            assert not torch.equal(after[i0], before[i0])
+            others = [m for m in range(2 + C) if m != best]
+            assert any(torch.equal(after[i1], fam_x[m]) for m in others)  # the roulette pick
+            second_changed += int(not torch.equal(after[i1], before[i1]))
+    assert second_changed > 0.7 * F * (opt.asks - 1)  # the pick is mostly not the second parent itself
 
 
 @pytest.mark.parametrize("cls", [MGG, CMAES])
