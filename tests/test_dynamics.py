@@ -313,3 +313,32 @@ def test_unrolled_and_compiled_steps_match_the_eager_step(world64):
     np.testing.assert_allclose(compiled.x[:, -1].numpy(), base.x[:, -1].numpy(), atol=1e-9)
     with pytest.raises(ValueError, match="does not divide"):
         rollout(m, w, s, st, cur, step_fn=make_step(m, w, "heun", 0.0333, unroll=7))
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_coasting_along_the_axis_slows_as_quadratic_drag_says(world64, sign):
+    """The rest shape coasting along its axis (apex or rim first) in still water feels only
+    ``F = -c |v| v`` (no lift or torque by symmetry, c_d and c_l depend on the direction only), so
+    ``M dv/dt = -c v^2``: ``v(t) = v0 / (1 + c v0 t / M)``, ``x(t) = M/c ln(1 + c v0 t / M)``,
+    with ``c`` read from one force evaluation at unit speed."""
+    from torchagent.deform import geometry
+    from torchagent.rollout import derivative
+
+    m, w = world64.model, world64.water
+    d = torch.tensor([[sign, 0.0, 0.0]], dtype=F64)  # the direction of motion; the axis points along +x
+    st = _start(m)
+    rest = geometry(m, torch.zeros(1, 2 * m.n_groups, dtype=F64), torch.zeros(1, 2 * m.n_groups, dtype=F64))
+    _, _, F, tau = derivative(m, w, rest, (st.x, st.q, m.mass * d, st.L), torch.zeros(1, 3, dtype=F64))
+    c = float(-(F @ d.T))  # drag against the motion at 1 m/s
+    assert c > 0 and torch.linalg.cross(F, d).norm() < 1e-9 * c and tau.norm() < 1e-9 * c
+    v0, M = 2.0, m.mass
+    n, dt = 200, 0.0005  # k dt ~ 0.01
+    tr = rollout(m, w, strokes_const(1, 2, 8, 0.0, 0.5), State(st.x, st.q, M * v0 * d, st.L), _still(),
+                 sim=_sim(dt=dt, steps_per_cycle=n))
+    t = tr.time
+    k = c * v0 / M
+    assert k * t[-1] > 1.0  # slowed to under half its speed: the decay is really tested
+    v = (tr.P[0] @ d[0]) / M
+    np.testing.assert_allclose(v.numpy(), (v0 / (1 + k * t)).numpy(), rtol=5e-5)  # Heun's error here: 1.2e-5
+    np.testing.assert_allclose((tr.x[0] @ d[0]).numpy(), (M / c * torch.log1p(k * t)).numpy(), rtol=5e-5, atol=1e-9)
+    assert torch.linalg.cross(tr.x[0], d.expand_as(tr.x[0])).norm() < 1e-9 and tr.L.norm() < 1e-9
