@@ -190,6 +190,12 @@ def cmd_replay(args) -> int:
     if strokes.shape[1] != world.model.n_groups:
         raise ConfigError(args.run, "strokes", f"has {strokes.shape[1]} groups, {scene.agent.source} has "
                           f"{world.model.n_groups}")
+    from .config import first_past_limit
+
+    past = first_past_limit(strokes, scene.agent.amplitude_limit)
+    if past:
+        raise ConfigError(args.run, "strokes", f"cycle {past[0]}, group {past[1]}: |a| must be <= "
+                          f"{scene.agent.amplitude_limit:g} rad (the agent's amplitude_limit)")
     with StopOnSigint("Ctrl-C: stopping after this cycle and saving what was swum") as stop:
         result = swim(world, ReplayController(strokes, dtype=world.dtype, device=world.device),
                       max_cycles=len(strokes), stop=stop)

@@ -12,6 +12,7 @@ import torch
 
 from . import quaternion as quat
 from .agent import AgentModel
+from .config import SimConfig
 from .deform import Geometry, cycle_coefficients, geometry
 from .integrators import State4, get_integrator
 from .water import Water, element_forces, sum_forces
@@ -61,13 +62,13 @@ class Current:
         return Current(torch.zeros(1, dtype=v.dtype, device=v.device), v[:, None, :])
 
     def at(self, t: torch.Tensor) -> torch.Tensor:
-        """``t: [T]`` seconds -> ``[B, T, 3]``."""
+        """``t: [T]`` seconds -> ``[B, T, 3]``, on ``t``'s device and dtype."""
+        v = self.velocities.to(dtype=t.dtype, device=t.device)
         if self.times.numel() == 1:
-            return self.velocities.expand(-1, t.numel(), -1)
-        tt = self.times.to(t.dtype)
+            return v.expand(-1, t.numel(), -1)
+        tt = self.times.to(dtype=t.dtype, device=t.device)
         i = (torch.searchsorted(tt, t.contiguous(), right=True) - 1).clamp(0, tt.numel() - 2)
         w = ((t - tt[i]) / (tt[i + 1] - tt[i])).clamp(0.0, 1.0)[None, :, None]
-        v = self.velocities.to(t.dtype)
         return v[:, i] + w * (v[:, i + 1] - v[:, i])
 
 
@@ -94,11 +95,20 @@ class Trajectory:
         return State(self.x[:, -1], self.q[:, -1], self.P[:, -1], self.L[:, -1])
 
 
+_SIM = SimConfig()  # the one source of the simulation defaults
+
+
 @dataclass(frozen=True)
 class SimParams:
-    dt: float = 0.0333
-    steps_per_cycle: int = 60
-    integrator: str = "heun"
+    """The step settings a rollout needs: the ``sim`` section's, its defaults included."""
+
+    dt: float = _SIM.dt
+    steps_per_cycle: int = _SIM.steps_per_cycle
+    integrator: str = _SIM.integrator
+
+    @staticmethod
+    def of(cfg: SimConfig) -> "SimParams":
+        return SimParams(cfg.dt, cfg.steps_per_cycle, cfg.integrator)
 
 
 def derivative(model: AgentModel, water: Water, geom: Geometry, y: State4, v0: torch.Tensor,
@@ -174,10 +184,10 @@ def _compiled_or_eager(step):
     # torch's automatic dynamic shapes: the first batch size gets a specialised graph, a second
     # one a graph for any batch size (as a planner's batch shrinks when scenes finish), so one
     # process compiles at most twice per dtype, device and integrator
-    torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 64)
-    torch._dynamo.config.cache_size_limit = max(torch._dynamo.config.cache_size_limit, 64)
+    _raise_dynamo_limit("recompile_limit", 64)  # torch >= 2.7
+    _raise_dynamo_limit("cache_size_limit", 64)  # its name before 2.7, an alias of it since
     compiled = torch.compile(step)
-    failed = []
+    failed: list[Exception] = []
 
     def run(*args):
         if not failed:
@@ -189,7 +199,15 @@ def _compiled_or_eager(step):
                               "continuing with the eager step", RuntimeWarning)
         return step(*args)
 
+    run.failures = failed  # the compiler's error, if it fell back to eager
     return run
+
+
+def _raise_dynamo_limit(name: str, at_least: int) -> None:
+    """Raise a torch._dynamo.config limit where this torch has it (names differ across versions)."""
+    cfg = torch._dynamo.config
+    if hasattr(cfg, name):
+        setattr(cfg, name, max(getattr(cfg, name), at_least))
 
 
 def step_nodes(integrator: str) -> tuple[int, list[int]]:
@@ -238,7 +256,8 @@ def _rollout(model, water, strokes, start, current, *, sim, record_forces, t0, s
     B, C, K, _ = strokes.shape
     if K != model.n_groups:
         raise ValueError(f"strokes have {K} groups, the agent has {model.n_groups}")
-    strokes = strokes.to(model.dtype)
+    opts = dict(dtype=model.dtype, device=model.device)
+    strokes = strokes.to(**opts)
     step = step_fn or make_step(model, water, sim.integrator, sim.dt)
     if record_forces:  # forces are sampled at every step's start: one step per call
         step = make_step(model, water, sim.integrator, sim.dt)
@@ -248,7 +267,6 @@ def _rollout(model, water, strokes, start, current, *, sim, record_forces, t0, s
         raise ValueError(f"the step function unrolls {U} steps, which does not divide steps_per_cycle = {N}")
     D, later = step_nodes(sim.integrator)
     assert later == list(range(1, D + 1)), "a step's nodes must be consecutive multiples of dt / D"
-    opts = dict(dtype=model.dtype, device=model.device)
     node_times = torch.arange(N * D + 1, **opts) / (N * D)  # cycle times of every node
     T = C * N + 1
     sample_t = t0 + torch.arange(C * N * D + 1, **opts) * (dt / D)

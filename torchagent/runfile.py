@@ -40,6 +40,7 @@ def agent_to_yaml(agent: AgentConfig) -> str:
                    for g in agent.groups],
         "drag": agent.drag.tolist(),
         "lift": agent.lift.tolist(),
+        "amplitude_limit": agent.amplitude_limit,
     }
     if agent.symmetries:
         doc["symmetries"] = [s.matrix.tolist() for s in agent.symmetries]

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .agent import AgentModel
+from .agent import AgentModel, coefficient_tables
 from .config import SceneConfig
 from .rollout import Current, SimParams, State, start_state
 from .water import Coefficients, Water
@@ -49,7 +49,10 @@ class World:
 
 
 def make_water(model: AgentModel, density: float, facing_only: bool = False) -> Water:
-    return Water(density, Coefficients.from_tables(model.drag_table, model.lift_table), facing_only)
+    """The water for ``model``, its coefficient grid built from the agent file's tables on the host
+    and put on the model's device and dtype."""
+    drag, lift = (torch.from_numpy(t) for t in coefficient_tables(model.config))
+    return Water(density, Coefficients.from_tables(drag, lift, dtype=model.dtype, device=model.device), facing_only)
 
 
 def make_current(times, velocities, *, dtype=torch.float64, device="cpu") -> Current:
@@ -70,7 +73,7 @@ def build_world(scene: SceneConfig, *, dtype: str | None = None, device: str | N
     model = like.model if same else AgentModel(scene.agent, resolution=scene.sim.resolution, dtype=dt, device=dev)
     water = like.water if same else make_water(model, scene.water.density, scene.water.facing_only)
     cur = make_current(scene.water.current.times, scene.water.current.velocities, dtype=dt, device=dev)
-    sim = SimParams(scene.sim.dt, scene.sim.steps_per_cycle, scene.sim.integrator)
+    sim = SimParams.of(scene.sim)
     return World(scene, model, water, cur, sim)
 
 
@@ -86,9 +89,18 @@ def check_finite(world: World, traj) -> None:
 
 
 def simulate(world: World, strokes: np.ndarray, *, record_forces: bool = False) -> dict:
-    """Simulate one agent from the path's start with ``strokes: [C, K, 2]``; run-file fields."""
+    """Simulate one agent from the path's start with ``strokes: [C, K, 2]``; run-file fields.
+    A stroke past the agent's ``amplitude_limit`` is a ConfigError naming the agent file."""
+    from .config import ConfigError, first_past_limit
     from .rollout import rollout
 
+    agent = world.scene.agent
+    past = first_past_limit(np.asarray(strokes, dtype=np.float64), agent.amplitude_limit)
+    if past:
+        c, k = past
+        key = "agent.amplitude_limit" if agent.source == world.scene.source else "amplitude_limit"  # inline agent
+        raise ConfigError(agent.source, key, f"is {agent.amplitude_limit:g} rad, but the strokes' "
+                          f"cycle {c}, group {k} ({agent.groups[k].name}) has a = {float(strokes[c][k][0]):g}")
     s = torch.as_tensor(np.asarray(strokes), dtype=world.dtype, device=world.device)[None]
     traj = rollout(world.model, world.water, s, world.start(1), world.current, sim=world.sim,
                    record_forces=record_forces)
