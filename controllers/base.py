@@ -107,7 +107,7 @@ class Optimizer:
         cand = penalty.gather(1, i[:, None])[:, 0]
         better = cand < self.best_penalty
         self.best_penalty = torch.where(better, cand, self.best_penalty)
-        self.best_x = torch.where(better[:, None], x[torch.arange(self.S), i], self.best_x)
+        self.best_x = torch.where(better[:, None], x[torch.arange(self.S, device=x.device), i], self.best_x)
         self._archive(x, penalty)
         self._tell(x, penalty)
         self.history.append(self.best_penalty.clone())

@@ -34,7 +34,7 @@ from torchagent.scene import build_world
 
 from .context import CONTEXT_NAMES, LOOKAHEAD, context
 from .library import FORMAT, VERSION, agent_checksum, save_library, settings_of
-from .search import SearchController
+from .search import SearchController, search_batch
 from .sweep import LibrarySpec, parse_spec
 from .swim import swim
 
@@ -51,7 +51,8 @@ def build_shard(spec: LibrarySpec, index: int, *, compile: bool | None = None,
     bl = probe.model.body_length
     worlds = [build_world(spec.scene(c, bl), like=probe) for c in cells]
     use_compile = spec.compile if compile is None else compile
-    controller = SearchController(worlds, compile=use_compile, progress=progress)
+    full = search_batch(worlds[0].scene.optimizer, spec.shard_size)  # every shard compiles the same step
+    controller = SearchController(worlds, compile=use_compile, progress=progress, batch=full)
     result = swim(worlds, controller, tell_current=True, progress=progress)
     cycle_time = worlds[0].sim.dt * worlds[0].sim.steps_per_cycle
     model = worlds[0].model

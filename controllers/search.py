@@ -74,12 +74,14 @@ class SearchController:
     every ask/tell: ``best`` per agent, ``asks``, ``budget``). ``keep`` candidates are archived:
     ``Choice.info`` holds ``penalty [B]`` (the search's best), ``runners_up [B, keep-1, K, 2]``
     and ``runner_penalty [B, keep-1]``; ``Choice.record`` the best-penalty ``history [B, asks]``.
+    ``batch``: the search batch to make a compiled step for (default: these worlds' own), so that
+    callers with batches of several sizes (a library build's last, smaller shard) compile one kind.
     """
 
     def __init__(self, worlds: list[World] | World, *, seed: int | None = None, compile: bool = True,
                  optimizer: OptimizerConfig | None = None,
                  init: Callable[[Observation], torch.Tensor | None] | None = None,
-                 progress: Callable[[str, dict], None] | None = None, keep: int = 4):
+                 progress: Callable[[str, dict], None] | None = None, keep: int = 4, batch: int | None = None):
         worlds = [worlds] if isinstance(worlds, World) else list(worlds)
         check_together(worlds)
         w0 = worlds[0]
@@ -88,7 +90,7 @@ class SearchController:
         self.planner = w0.scene.planner
         self.generators = [torch.Generator().manual_seed(w.scene.seed if seed is None else seed) for w in worlds]
         self.init, self.progress, self.keep = init, progress, keep
-        batch = search_batch(self.cfg, len(worlds))
+        batch = batch or search_batch(self.cfg, len(worlds))
         unroll = pick_unroll(self.sim.steps_per_cycle, batch) if compile else 1
         self.step = make_step(self.model, self.water, self.sim.integrator, self.sim.dt, compile=compile, unroll=unroll)
         self.eager_step = make_step(self.model, self.water, self.sim.integrator, self.sim.dt)

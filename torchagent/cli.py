@@ -25,7 +25,7 @@ def cmd_simulate(args) -> int:
 
     scene = load_scene(args.scene, args.overrides)
     world = build_world(scene, dtype=args.dtype, device=_device(args.device, scene))
-    strokes = load_strokes(args.strokes, world.model.n_groups)
+    strokes = load_strokes(args.strokes, world.model.n_groups, amplitude_limit=scene.agent.amplitude_limit)
     fields = simulate(world, strokes, record_forces=args.forces)
     out = save_run(args.output, fields)
     x = fields["position"]
