@@ -130,30 +130,44 @@ class Timed:
 
 def run_cases(cases: Cases, library: Library, out: str | Path, *, compile: bool = True,
               methods: tuple[str, ...] = METHODS, progress: Callable[[str], None] | None = None) -> list[dict]:
-    """Swim every case with every method; write the runs and both tables; return the rows."""
+    """Swim every case with every method; write the runs and both tables; return the rows.
+    Cases whose scenes share their settings swim together, as one batch."""
     out = Path(out)
     (out / "runs").mkdir(parents=True, exist_ok=True)
-    worlds = [build_world(case_scene(cases, c)) for c in cases.cases]
-    runs: dict[str, list[dict]] = {}
+    runs: dict[tuple[str, int], dict] = {}
     for method in methods:
         if progress:
             progress(method)
-        if method == "replay":
-            still = [build_world(case_scene(cases, c, still=True, extra=cases.plan_overrides)) for c in cases.cases]
-            planned = swim(still, SearchController(still, compile=compile), tell_current=True).runs
-            result = swim(worlds, Timed(ReplayController([r["strokes"] for r in planned], dtype=worlds[0].dtype)))
-        elif method == "reoptimize":
-            re = [build_world(case_scene(cases, c, extra=cases.reoptimize_overrides)) for c in cases.cases]
-            result = swim(re, Timed(SearchController(re, compile=compile)), tell_current=True)
-        else:
-            cfg = AdaptiveConfig(refine=cases.refine if method == "adaptive+refine" else 0)
-            result = swim(worlds, AdaptiveController(worlds, library, config=cfg, compile=compile))
-        runs[method] = result.runs
-        for case, run in zip(cases.cases, result.runs):
-            save_run(out / "runs" / f"{case.name}_{method.replace('+', '_')}.npz", run)
-    rows = [row(case, method, run) for method in methods for case, run in zip(cases.cases, runs[method])]
+        for group in _batches(cases):
+            for n, run in zip(group, _swim_method(cases, [cases.cases[n] for n in group], method, library, compile)):
+                runs[method, n] = run
+                save_run(out / "runs" / f"{cases.cases[n].name}_{method.replace('+', '_')}.npz", run)
+    rows = [row(case, method, runs[method, n]) for method in methods for n, case in enumerate(cases.cases)]
     write_tables(rows, out, cases, library)
     return rows
+
+
+def _batches(cases: Cases) -> list[list[int]]:
+    """Indices of the cases whose scenes can swim together (same agent, water, sim, optimizer, planner)."""
+    groups: dict[tuple, list[int]] = {}
+    for n, case in enumerate(cases.cases):
+        sc = case_scene(cases, case)
+        key = (sc.agent.checksum(), sc.sim, sc.water.density, sc.water.facing_only, sc.optimizer, sc.planner)
+        groups.setdefault(key, []).append(n)
+    return list(groups.values())
+
+
+def _swim_method(cases: Cases, group: list[Case], method: str, library: Library, compile: bool) -> list[dict]:
+    worlds = [build_world(case_scene(cases, c)) for c in group]
+    if method == "replay":
+        still = [build_world(case_scene(cases, c, still=True, extra=cases.plan_overrides)) for c in group]
+        planned = swim(still, SearchController(still, compile=compile), tell_current=True).runs
+        return swim(worlds, Timed(ReplayController([r["strokes"] for r in planned], dtype=worlds[0].dtype))).runs
+    if method == "reoptimize":
+        re = [build_world(case_scene(cases, c, extra=cases.reoptimize_overrides)) for c in group]
+        return swim(re, Timed(SearchController(re, compile=compile)), tell_current=True).runs
+    cfg = AdaptiveConfig(refine=cases.refine if method == "adaptive+refine" else 0)
+    return swim(worlds, AdaptiveController(worlds, library, config=cfg, compile=compile)).runs
 
 
 def row(case: Case, method: str, run: dict) -> dict:

@@ -232,3 +232,14 @@ def test_windowed_progress_does_not_jump_across_a_near_loop():
     assert anywhere.u > 0.8  # the end branch is nearer
     early = path.closest(x, 0.0, 0.3)
     assert early.u < 0.3
+
+
+def test_every_optimizer_name_has_one_config_section_and_one_class():
+    from controllers.search import OPTIMIZERS
+    from torchagent.config import OPTIMIZER_SECTIONS, OptimizerConfig
+
+    assert set(OPTIMIZERS) == set(OPTIMIZER_SECTIONS)
+    cfg = OptimizerConfig()
+    for name, section in OPTIMIZER_SECTIONS.items():
+        assert isinstance(getattr(cfg, name), section)  # each method's defaults live in its own section
+        assert hasattr(OPTIMIZERS[name], "from_config")
