@@ -3,7 +3,7 @@
 The library's contexts are folded out by the agent's symmetries (each entry and its images,
 strokes permuted: :mod:`torchagent.symmetry`), z-scored per component (the spread of the plain
 library's contexts), and searched by brute force on the batch (``torch.cdist`` then ``topk``;
-at a few tens of thousands of keys that takes well under a millisecond for ~10 queries, less
+at a few tens of thousands of keys that takes about a millisecond for ~10 queries, less
 than building a k-d tree would save). Blend rules (``BLENDS``) turn the k neighbours into one
 proposal; the adaptive controller verifies it against the neighbours' own strokes.
 """
@@ -43,7 +43,7 @@ class LibraryIndex:
         """The ``k`` nearest keys of ``context: [B, D]`` -> ``(index [B, k], distance [B, k])``,
         nearest first (distance in z-scored units)."""
         q = context.to(self.keys) / self.scale
-        d = torch.cdist(q, self.keys)
+        d = torch.cdist(q, self.keys, compute_mode="donot_use_mm_for_euclid_dist")  # exact: a match is 0
         dist, idx = d.topk(min(k, len(self)), dim=1, largest=False)
         return idx, dist
 

@@ -227,7 +227,7 @@ def test_the_agent_files_amplitude_limit_applies_to_strokes(tmp_path, capsys):
     scene = _scene_with(tmp_path, agent=str(apath), optimizer={"bounds": {"a": [-0.4, 0.4]}})
     code, _, err = _run(["simulate", scene, "--strokes", STROKES, "-o", tmp_path / "r.npz"], capsys)
     err = _one_line_error(code, err)  # the symmetric stroke has a = 0.5236 on every group
-    assert f"{apath}: amplitude_limit: is 0.4 rad" in err and "cycle 0, group 0" in err and "a = 0.5236" in err
+    assert f"{STROKES}: strokes: cycle 0, group 0: |a| must be <= 0.4 rad (the agent's amplitude_limit)" in err
 
 
 def test_the_amplitude_limit_travels_in_the_run_file(tmp_path, capsys):
