@@ -16,7 +16,8 @@ Every cycle, per agent:
 
 ``Choice.record`` holds per cycle ``current_estimate [3]`` (m/s, world: what it believed when it
 chose), ``current_change`` (the estimate jumped by more than ``change_threshold``: a sudden
-change), ``rollouts`` and ``controller_ms`` (the time ``choose`` took, sensing included).
+change), ``rollouts`` and ``controller_ms`` (this agent's share of the time ``choose`` took for
+its batch, sensing included: the call's time divided by the number of agents).
 """
 from __future__ import annotations
 
@@ -79,6 +80,8 @@ class AdaptiveController:
     def _believed(self, obs: Observation) -> tuple[torch.Tensor, torch.Tensor, int]:
         """The current each agent believes in at the cycle start ``[B, 3]``, whether it jumped, rollouts spent."""
         rows = torch.tensor(obs.rows, device=self.estimate.device)
+        if obs.cycle == 0:  # a new swim: still water until the first cycle is seen
+            self.estimate[rows] = 0.0
         if self.cfg.know_current:
             if obs.told is None:
                 raise ValueError("know_current needs the swim to tell the current: swim(..., tell_current=True)")
@@ -122,7 +125,7 @@ class AdaptiveController:
         else:
             strokes, penalty = proposal, torch.full((B,), float("nan"), dtype=proposal.dtype)
         if cfg.refine > 0:
-            strokes, penalty, used = self._refine(obs, strokes, evaluate)
+            strokes, penalty, used = self._refine(obs, strokes, penalty, evaluate)
             spent += used
         ms = (time.perf_counter() - t_start) * 1000
         return Choice(strokes, record={"current_estimate": water, "current_change": jumped.to(water.dtype),
@@ -135,8 +138,10 @@ class AdaptiveController:
 
         return gene_bounds(self.bounds, self.model.n_groups, dtype=self.model.dtype, device=self.model.device)
 
-    def _refine(self, obs: Observation, strokes: torch.Tensor, evaluate):
-        """A CMA-ES of ``refine`` rollouts, its mean at ``strokes``; the better of its best and the start."""
+    def _refine(self, obs: Observation, strokes: torch.Tensor, penalty: torch.Tensor, evaluate):
+        """A CMA-ES of about ``refine`` rollouts (generations of up to 10 candidates), its mean at
+        ``strokes`` (whose ``penalty`` verify found; NaN without verify); the better of its best
+        and the start."""
         from .base import Streams
 
         B, K = strokes.shape[0], self.model.n_groups
@@ -146,10 +151,11 @@ class AdaptiveController:
                                cmaes=CMAESConfig(population=pop, generations=gens, sigma0=self.cfg.refine_sigma))
         opt = make_optimizer(ocfg, K, B, Streams([self.generators[r] for r in obs.rows], B), dtype=self.model.dtype,
                              device=self.model.device, init=strokes.reshape(B, 1, 2 * K))
-        start = evaluate(strokes.reshape(B, 1, 2 * K))[:, 0]
+        known = bool(torch.isfinite(penalty).all())
+        start = penalty if known else evaluate(strokes.reshape(B, 1, 2 * K))[:, 0]
         while not opt.done:
             x = opt.ask()
             opt.tell(x, evaluate(x))
         better = opt.best_penalty < start
         chosen = torch.where(better[:, None], opt.best_x, strokes.reshape(B, 2 * K)).view(B, K, 2)
-        return chosen, torch.minimum(opt.best_penalty, start), opt.evaluations // B + 1
+        return chosen, torch.minimum(opt.best_penalty, start), opt.evaluations // B + (0 if known else 1)

@@ -33,7 +33,7 @@ from torchagent.runfile import agent_to_yaml
 from torchagent.scene import build_world
 
 from .context import CONTEXT_NAMES, LOOKAHEAD, context
-from .library import FORMAT, VERSION, agent_checksum, save_library, settings_of
+from .library import FORMAT, VERSION, save_library, settings_of
 from .search import SearchController, search_batch
 from .sweep import LibrarySpec, parse_spec
 from .swim import swim
@@ -89,20 +89,25 @@ def _shard_path(parts: Path, index: int) -> Path:
     return parts / f"shard-{index:05d}.npz"
 
 
-def _finished(parts: Path, spec: LibrarySpec, index: int) -> bool:
-    """A shard file that is there, loads, and was made by this spec."""
+def _finished(parts: Path, spec: LibrarySpec, index: int, compile: bool | None = None) -> bool:
+    """A shard file that is there, loads, and was made by this spec (and the same compile
+    choice: compiled and eager steps differ in the last bits)."""
     p = _shard_path(parts, index)
     if not p.is_file():
         return False
+    use_compile = spec.compile if compile is None else compile
     try:
         with np.load(p, allow_pickle=False) as d:
-            return str(d["spec_digest"]) == spec.digest and int(d["shard"]) == index
+            return (str(d["spec_digest"]) == spec.digest and int(d["shard"]) == index
+                    and bool(d["compiled"]) == use_compile)
     except Exception:  # noqa: BLE001 - an unreadable shard is simply made again
         return False
 
 
-def _save_shard(parts: Path, spec: LibrarySpec, index: int, fields: dict) -> None:
-    save_library(_shard_path(parts, index), fields | {"spec_digest": np.array(spec.digest), "shard": np.int64(index)})
+def _save_shard(parts: Path, spec: LibrarySpec, index: int, fields: dict, compile: bool | None) -> None:
+    use_compile = spec.compile if compile is None else compile
+    save_library(_shard_path(parts, index), fields | {"spec_digest": np.array(spec.digest), "shard": np.int64(index),
+                                                      "compiled": np.bool_(use_compile)})
 
 
 def _prepare_parts(out: Path, spec: LibrarySpec) -> Path:
@@ -132,14 +137,14 @@ def build_library(spec: LibrarySpec, out: str | Path, *, engine: str = "local", 
     t0 = time.perf_counter()
     parts = _prepare_parts(out, spec)
     shards = spec.shards()
-    todo = [i for i in range(len(shards)) if not _finished(parts, spec, i)]
+    todo = [i for i in range(len(shards)) if not _finished(parts, spec, i, compile)]
     if progress:
         progress("build_start", {"shards": len(shards), "done": len(shards) - len(todo),
                                  "cells": sum(len(s) for s in shards),
                                  "done_cells": sum(len(s) for i, s in enumerate(shards) if i not in todo)})
 
     def saved(i: int, fields: dict) -> None:
-        _save_shard(parts, spec, i, fields)
+        _save_shard(parts, spec, i, fields, compile)
         if progress:
             progress("shard_done", {"shard": i, "cells": len(shards[i]), "entries": len(fields["penalty"])})
 
@@ -153,7 +158,7 @@ def build_library(spec: LibrarySpec, out: str | Path, *, engine: str = "local", 
     else:
         interrupted = _run_ray(spec, todo, saved, address=address, compile=compile, stop=stop,
                                cpus_per_task=cpus_per_task)
-    done = sum(_finished(parts, spec, i) for i in range(len(shards)))
+    done = sum(_finished(parts, spec, i, compile) for i in range(len(shards)))
     result = {"path": out, "done": done, "shards": len(shards), "interrupted": interrupted,
               "seconds": time.perf_counter() - t0}
     if done == len(shards):
@@ -182,7 +187,7 @@ def merge(spec: LibrarySpec, parts: Path, out: Path) -> Path:
     world = build_world(scene)
     fields.update({
         "format": np.array(FORMAT), "version": np.int64(VERSION), "agent": np.array(agent_to_yaml(agent)),
-        "agent_checksum": np.array(agent_checksum(agent)),
+        "agent_checksum": np.array(agent.checksum()),
         "settings": np.array(yaml.safe_dump(settings_of(scene), sort_keys=True)),
         "spec": np.array(spec.text), "context_names": np.array(CONTEXT_NAMES), "lookahead": np.float64(LOOKAHEAD),
         "body_length": np.float64(world.model.body_length),
@@ -209,7 +214,10 @@ def _run_ray(spec: LibrarySpec, todo: list[int], saved, *, address, compile, sto
             ready, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
             for ref in ready:
                 saved(pending.pop(ref), ray.get(ref))
-            if stop() and pending:
+            if stop() and pending:  # keep every shard that has finished, cancel the rest
+                ready, _ = ray.wait(list(pending), num_returns=len(pending), timeout=0)
+                for ref in ready:
+                    saved(pending.pop(ref), ray.get(ref))
                 for ref in pending:
                     ray.cancel(ref, force=True)
                 return True

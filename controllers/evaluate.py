@@ -11,7 +11,7 @@ hold). For every case, four methods swim the scene:
 (d) ``reoptimize``: the search controller told the true current, every cycle (``reoptimize``
     search settings).
 
-All cases of a method swim together as one batch. ``DIR/table.md`` and ``DIR/table.json`` get,
+Cases whose scenes share their settings swim together, as one batch. ``DIR/table.md`` and ``DIR/table.json`` get,
 per case and method: reached, mean / max distance to the path (body lengths), cycles, rollouts
 and milliseconds per cycle (the controller's own time: search, lookup, sensing), the current
 estimate's error, and after a switch of the current, the cycles until the agent is back within
@@ -30,7 +30,7 @@ import numpy as np
 import yaml
 
 from torchagent.config import _read_yaml, _Section, load_scene
-from torchagent.runfile import save_run
+from torchagent.runfile import estimate_errors, save_run
 from torchagent.scene import build_world
 
 from .adaptive import AdaptiveConfig, AdaptiveController
@@ -180,7 +180,7 @@ def row(case: Case, method: str, run: dict) -> dict:
          "ms_per_cycle": float(np.median(run["controller_ms"][1:] if len(starts) > 1 else run["controller_ms"])),
          "estimate_error_m_s": None, "estimate_error_cycle2": None, "recovery_cycles": None}
     if "current_estimate" in run and len(starts) > 1:
-        err = np.linalg.norm(run["current_estimate"] - truth, axis=1)
+        err = estimate_errors(run)
         r["estimate_error_m_s"] = float(err[1:].mean())
         speed = np.linalg.norm(truth, axis=1)
         if len(err) > 2 and speed[2] > 1e-9:

@@ -35,11 +35,6 @@ TEXT_FIELDS = ("format", "agent", "agent_checksum", "settings", "spec", "context
 SCALAR_FIELDS = ("version", "build_seconds", "body_length", "lookahead")
 
 
-def agent_checksum(agent: AgentConfig) -> str:
-    """The agent's checksum (:meth:`AgentConfig.checksum`)."""
-    return agent.checksum()
-
-
 def settings_of(scene) -> dict:
     """The settings a library's entries hold for: what changes a cycle's outcome or its penalty."""
     s, w, p = scene.sim, scene.water, scene.planner
@@ -74,7 +69,7 @@ class Library(dict):
 
     def check_world(self, world) -> None:
         """Raise ConfigError unless the library was built for this world's agent and settings."""
-        mine = agent_checksum(world.scene.agent)
+        mine = world.scene.agent.checksum()
         if mine != self["agent_checksum"]:
             raise ConfigError(self.source, "agent_checksum", f"built for another agent ({self['agent_checksum']}); "
                               f"{world.scene.source} swims {world.scene.agent.source} ({mine})")

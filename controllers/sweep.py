@@ -103,7 +103,7 @@ class LibrarySpec:
 def path_shape(shape: str, curvature: float, length: float, body_length: float) -> np.ndarray:
     """Control points ``[4, 3]`` of a path from the origin along +x, ``length`` body lengths
     long: straight; a circular-arc turn of ``curvature`` (1/BL) toward +y (left), -y, +z (up) or
-    -z; or an S-curve that starts bending that way with about that curvature."""
+    -z; or an S-curve that swings out that way and back across (curvature about that at its ends)."""
     L = length * body_length
     if shape == "straight" or curvature == 0:
         return np.array([[0, 0, 0], [L / 3, 0, 0], [2 * L / 3, 0, 0], [L, 0, 0]], dtype=np.float64)

@@ -18,7 +18,7 @@ import yaml
 from controllers.build import build_library, build_shard
 from controllers.context import CONTEXT_NAMES, CONTEXT_SIZE, context, map_context
 from controllers.cycle import Windows, cycle_problem
-from controllers.library import FORMAT, load_library, save_library
+from controllers.library import FORMAT, SHIPPED, load_library, save_library
 from controllers.planner import plan
 from controllers.replay import ReplayController
 from controllers.search import SearchController
@@ -532,7 +532,7 @@ def test_an_exact_library_context_returns_that_entrys_strokes(small_library):
 def test_sensing_converges_on_a_steady_current_in_a_closed_loop():
     from controllers.adaptive import AdaptiveConfig, AdaptiveController
 
-    lib = load_library(_shipped_or_small())
+    lib = load_library(SHIPPED)
     truth = np.array([0.02, -0.03, 0.01])
     world = build_world(load_scene(SCENES / "straight.yaml", [f"water.current={truth.tolist()}",
                                                               "planner.max_cycles=4"]))
@@ -558,7 +558,7 @@ def test_sensing_converges_on_a_steady_current_in_a_closed_loop():
 def test_the_adaptive_controller_follows_a_straight_path_in_a_current_the_library_holds():
     from controllers.adaptive import AdaptiveController
 
-    lib = load_library(_shipped_or_small())
+    lib = load_library(SHIPPED)
     world = build_world(load_scene(SCENES / "straight.yaml", ["water.current=[0, 0.03, 0]"]))
     run = swim(world, AdaptiveController(world, lib, compile=False)).runs[0]
     bl = run["body_length"]
@@ -592,15 +592,9 @@ def test_evaluate_writes_both_tables_with_every_column(tmp_path, small_library, 
     by = {(r["case"], r["method"]): r for r in table}
     assert by[("side", "replay")]["rollouts_per_cycle"] == 0 and by[("side", "reoptimize")]["rollouts_per_cycle"] == 12
     assert by[("side", "adaptive")]["estimate_error_m_s"] < 0.005  # it sensed the side current
-    assert by[("switch", "adaptive")]["recovery_cycles"] is not None or by[("switch", "adaptive")]["cycles"] < 3
+    assert by[("switch", "adaptive")]["recovery_cycles"] is not None  # the switch is seen and measured
     assert by[("side", "adaptive+refine")]["rollouts_per_cycle"] > by[("side", "adaptive")]["rollouts_per_cycle"]
     assert len(list((tmp_path / "ev" / "runs").glob("*.npz"))) == 8
-
-
-def _shipped_or_small():
-    from controllers.library import SHIPPED
-
-    return SHIPPED
 
 
 def test_live_playback_reacts_to_the_current_slider(small_library):

@@ -1,4 +1,5 @@
-"""Where plan, replay and library build write: checked before any work, never a lost result."""
+"""Where plan writes: checked before any work, every finished cycle kept (replay, adapt and
+library build use the same writable_file check; tests/test_bad_input.py covers their bad input)."""
 from __future__ import annotations
 
 import numpy as np

@@ -78,7 +78,7 @@ def plan_outputs(output: str, scenes) -> list[Path]:
 
 def search_bars(quiet: bool, total_cycles: int | None, desc: str = "cycles"):
     """tqdm bars for a swim with the search controller: cycles, and each cycle's search.
-    Returns ``(progress(event, info), close())``."""
+    Returns ``(progress(event, info), close(), bars)``."""
     from tqdm import tqdm
 
     bars = {"cycles": tqdm(total=total_cycles, desc=desc, unit="cycle", position=0, disable=quiet)}
@@ -148,12 +148,7 @@ def cmd_plan(args) -> int:
     outputs = plan_outputs(args.output, scenes)
     worlds = [build_world(sc, dtype=args.dtype, device=_device(args.device, sc)) for sc in scenes]
     progress, close, _ = search_bars(args.quiet, scenes[0].planner.max_cycles)
-
-    def checkpoint(loop) -> None:  # every finished cycle is on disk at once: a kill loses none
-        for s, path in enumerate(outputs):
-            fields = loop.run_fields(s, interrupted=True)
-            if fields is not None and s in loop.records[-1].obs.rows:
-                save_run(path, fields)
+    checkpoint = checkpointer(outputs)
 
     with StopOnSigint("Ctrl-C: stopping after this cycle and saving what was planned (press again to abort)") as stop:
         try:
@@ -166,6 +161,20 @@ def cmd_plan(args) -> int:
     if result.interrupted:
         print("interrupted: the run files hold the cycles planned so far")
     return 0
+
+
+def checkpointer(outputs: list[Path]):
+    """``after_cycle(swim)`` that saves every scene's run so far (``interrupted`` until the swim
+    ends), so every finished cycle is on disk at once: a kill loses none."""
+    from .runfile import save_run
+
+    def checkpoint(loop) -> None:
+        for s, path in enumerate(outputs):
+            fields = loop.run_fields(s, interrupted=True)
+            if fields is not None and s in loop.records[-1].obs.rows:
+                save_run(path, fields)
+
+    return checkpoint
 
 
 def _print_swim(world, run, path) -> None:
@@ -198,7 +207,7 @@ def cmd_replay(args) -> int:
                           f"{scene.agent.amplitude_limit:g} rad (the agent's amplitude_limit)")
     with StopOnSigint("Ctrl-C: stopping after this cycle and saving what was swum") as stop:
         result = swim(world, ReplayController(strokes, dtype=world.dtype, device=world.device),
-                      max_cycles=len(strokes), stop=stop)
+                      max_cycles=len(strokes), stop=stop, after_cycle=checkpointer([out]))
     fields = result.runs[0]
     save_run(out, fields)
     _print_swim(world, fields, out)
@@ -231,19 +240,22 @@ def cmd_adapt(args) -> int:
 
     with StopOnSigint("Ctrl-C: stopping after this cycle and saving what was swum") as stop:
         try:
-            result = swim(world, controller, tell_current=args.know_current, progress=progress, stop=stop)
+            result = swim(world, controller, tell_current=args.know_current, progress=progress, stop=stop,
+                          after_cycle=checkpointer([out]))
         finally:
             bar.close()
     run = result.runs[0]
     save_run(out, run)
     bl = run["body_length"]
-    est, truth = run["current_estimate"], run["current"][run["cycle_start"][:-1]]
-    err = np.linalg.norm(est[1:] - truth[1:], axis=1) if len(est) > 1 else np.zeros(1)
+    from .runfile import estimate_errors
+
+    err = estimate_errors(run)[1:]  # from the first cycle that could sense
+    later = slice(1, None) if len(err) else slice(None)
     state = "reached the end" if run["reached"] else "did NOT reach the end"
     print(f"{scene.source}: {state} in {len(run['strokes'])} cycles; distance to path mean "
           f"{run['distance'].mean() / bl:.3f}, max {run['distance'].max() / bl:.3f} body lengths; "
-          f"{run['rollouts'].mean():.0f} rollouts and {np.median(run['controller_ms'][1:] if len(est) > 1 else run['controller_ms']):.0f} ms "
-          f"per cycle (median); current estimate off by {err.mean():.4f} m/s on average; wrote {out}")
+          f"{run['rollouts'].mean():.0f} rollouts and {np.median(run['controller_ms'][later]):.0f} ms per cycle "
+          f"(median); current estimate off by {err.mean() if len(err) else 0.0:.4f} m/s on average; wrote {out}")
     return 0
 
 
@@ -304,8 +316,9 @@ def cmd_library_build(args) -> int:
                 bars.pop("cycles").close()
 
     spec_cycles = spec.probe_scene().planner.max_cycles
-    with StopOnSigint("Ctrl-C: stopping after this shard; rerun the same command to continue "
-                      "(press again to abort at once: finished shards are kept)") as stop:
+    when = "after this shard" if args.engine == "local" else "now (running Ray tasks are cancelled)"
+    with StopOnSigint(f"Ctrl-C: stopping {when}; finished shards are kept, rerun the same command to continue "
+                      "(press again to abort at once)") as stop:
         try:
             result = build_library(spec, out, engine=args.engine, address=args.address,
                                    compile=False if args.no_compile else None, progress=progress, stop=stop)
@@ -373,11 +386,9 @@ def run_summary(run) -> dict:
             "penalty": [float(p) for p in run["penalty"]],
         })
     if "current_estimate" in run and "cycle_start" in run:
-        import numpy as np
+        from .runfile import estimate_errors
 
-        truth = run["current"][run["cycle_start"][:-1]]
-        err = np.linalg.norm(run["current_estimate"] - truth, axis=1)
-        out["current_estimate_error_m_s"] = [float(e) for e in err]
+        out["current_estimate_error_m_s"] = [float(e) for e in estimate_errors(run)]
         out["rollouts_per_cycle"] = float(np.mean(run["rollouts"])) if "rollouts" in run else None
     return out
 
@@ -397,7 +408,7 @@ def cmd_report(args) -> int:
         print(f"  distance to the path: mean {s['mean_distance_bl']:.3f}, max {s['max_distance_bl']:.3f} body lengths")
         print("  penalty per cycle: " + " ".join(f"{p:.4f}" for p in s["penalty"]))
     if "current_estimate_error_m_s" in s:
-        print("  current estimate off by (m/s, per cycle): "
+        print("  current estimate off by (m/s, per cycle; the first believes still water): "
               + " ".join(f"{e:.4f}" for e in s["current_estimate_error_m_s"]))
     return 0
 
@@ -709,6 +720,10 @@ def main(argv: list[str] | None = None) -> int:
     except MissingExtra as err:
         print(f"torchagent {args.command}: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print(f"torchagent {args.command}: interrupted (what was finished is saved, as the command's "
+              "--help says)", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

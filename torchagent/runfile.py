@@ -111,6 +111,13 @@ def _stack_padded(values: list[np.ndarray]) -> np.ndarray:
     return np.stack([np.concatenate([v, np.repeat(v[-1:], n - len(v), 0)]) if len(v) < n else v for v in values])
 
 
+def estimate_errors(run) -> np.ndarray:
+    """``|current_estimate - true current|`` at each cycle's start, ``[C]`` m/s (an adaptive run;
+    cycle 0 believes still water, so its error is the current itself)."""
+    truth = np.asarray(run["current"])[np.asarray(run["cycle_start"])[:-1]]
+    return np.linalg.norm(np.asarray(run["current_estimate"]) - truth, axis=1)
+
+
 def save_npz(path: str | Path, fields: dict, what: str = "run") -> Path:
     """Write ``fields`` (arrays, numbers or strings) to ``path`` atomically: a temporary file of
     this process beside it, then a rename, so a reader never sees half a file."""
