@@ -78,7 +78,7 @@ def plan_outputs(output: str, scenes) -> list[Path]:
 
 def search_bars(quiet: bool, total_cycles: int | None, desc: str = "cycles"):
     """tqdm bars for a swim with the search controller: cycles, and each cycle's search.
-    Returns ``(progress(event, info), close(), bars)``."""
+    Returns ``(progress(event, info), close())``."""
     from tqdm import tqdm
 
     bars = {"cycles": tqdm(total=total_cycles, desc=desc, unit="cycle", position=0, disable=quiet)}
@@ -104,7 +104,7 @@ def search_bars(quiet: bool, total_cycles: int | None, desc: str = "cycles"):
         for bar in bars.values():
             bar.close()
 
-    return progress, close, bars
+    return progress, close
 
 
 class StopOnSigint:
@@ -147,7 +147,7 @@ def cmd_plan(args) -> int:
     scenes = [load_scene(s, overrides) for s in args.scene]
     outputs = plan_outputs(args.output, scenes)
     worlds = [build_world(sc, dtype=args.dtype, device=_device(args.device, sc)) for sc in scenes]
-    progress, close, _ = search_bars(args.quiet, scenes[0].planner.max_cycles)
+    progress, close = search_bars(args.quiet, scenes[0].planner.max_cycles)
     checkpoint = checkpointer(outputs)
 
     with StopOnSigint("Ctrl-C: stopping after this cycle and saving what was planned (press again to abort)") as stop:
