@@ -126,13 +126,52 @@ def load_library(path: str | Path) -> Library:
     return lib
 
 
+def specs(lib: Library) -> list[dict]:
+    """The build specs a library came from: one, or those of every library merged into it."""
+    spec = yaml.safe_load(lib["spec"]) or {}
+    return list(spec["merged"]) if isinstance(spec, dict) and "merged" in spec else [spec]
+
+
+def merge_libraries(libs: list[Library]) -> dict:
+    """The fields of one library holding every entry and cell of ``libs`` (in order; entries'
+    ``cell`` renumbered), for libraries built for one agent with the same settings, e.g. halves of
+    a sweep built on different machines. Raises ConfigError naming the file and the field that
+    differs."""
+    if len(libs) < 2:
+        raise ConfigError("library merge", "", "needs at least two libraries")
+    first = libs[0]
+    for lib in libs[1:]:
+        for key in ("agent_checksum", "settings", "body_length", "lookahead"):
+            if str(lib[key]) != str(first[key]):
+                raise ConfigError(lib.source, key, f"differs from {first.source}: only libraries built for the same "
+                                  "agent and settings can be merged")
+        if list(lib["context_names"]) != list(first["context_names"]):
+            raise ConfigError(lib.source, "context_names", f"differs from {first.source}")
+        if lib["runners_up"].shape[1] != first["runners_up"].shape[1]:
+            raise ConfigError(lib.source, "runners_up", f"keeps {lib['runners_up'].shape[1]} runners-up per entry, "
+                              f"{first.source} {first['runners_up'].shape[1]}")
+    offsets = np.cumsum([0] + [lib.n_cells for lib in libs[:-1]])
+    fields = {k: np.concatenate([lib[k] for lib in libs]) for k in (*ENTRY_FIELDS, *CELL_FIELDS) if k != "cell"}
+    fields["cell"] = np.concatenate([lib["cell"] + off for lib, off in zip(libs, offsets)])
+    merged = [sp for lib in libs for sp in specs(lib)]
+    fields.update({k: np.array(first[k]) for k in ("format", "agent", "agent_checksum", "settings", "context_names")})
+    fields.update({
+        "version": np.int64(VERSION), "body_length": np.float64(first["body_length"]),
+        "lookahead": np.float64(first["lookahead"]),
+        "spec": np.array(yaml.safe_dump({"merged": merged}, sort_keys=True)),
+        "built": np.array(max(str(lib["built"]) for lib in libs)),
+        "build_seconds": np.float64(sum(float(lib["build_seconds"]) for lib in libs)),
+    })
+    return fields
+
+
 def summary(lib: Library) -> dict:
     """What ``torchagent library info`` prints."""
     cur = lib["cell_current"]
     speed = np.linalg.norm(cur, axis=1)
     moving = cur[speed > 1e-12]
     dirs = {tuple(np.round(v / np.linalg.norm(v), 3)) for v in moving}
-    spec = yaml.safe_load(lib["spec"]) or {}
+    optimizers = [sp.get("optimizer", {}) for sp in specs(lib)]
     shapes = {}
     for s, k in zip(lib["cell_shape"], lib["cell_curvature"]):
         shapes.setdefault(str(s), set()).add(round(float(k), 4))
@@ -154,7 +193,8 @@ def summary(lib: Library) -> dict:
         "agent_checksum": lib["agent_checksum"],
         "symmetries": len(yaml.safe_load(lib["agent"]).get("symmetries", []) or []),
         "settings": lib.settings(),
-        "optimizer": spec.get("optimizer", {}),
+        "optimizer": optimizers[0] if all(o == optimizers[0] for o in optimizers) else optimizers,
+        "merged_from": len(optimizers),
         "built": lib["built"],
         "build_seconds": float(lib["build_seconds"]),
     }

@@ -3,7 +3,9 @@
 A spec (YAML, validated here, errors name the file and the key) holds the agent, water, sim,
 optimizer and planner sections of a scene, and a ``sweep``: currents (still water plus speeds x
 directions in 3D), path shapes (straight, turns left / right / up / down at several curvatures,
-S-curves), and starts (on the path at rest, and random starts off it: offset, heading, speed).
+S-curves), and starts (on the path at rest; random starts off it: offset, heading, speed; and
+random *cruise* starts: near the path, moving and turning as a swimmer between two strokes is,
+rolled by any angle about its axis).
 Every combination is a *cell*: one scene, swum cycle by cycle with the search controller; each
 cell has its own seed. Cells are grouped, in order, into fixed shards of ``shard_size``.
 """
@@ -38,8 +40,24 @@ class Cell:
     current: tuple[float, float, float]
     shape: str
     curvature: float
-    start: str  # "on_path" or "perturbed"
+    start: str  # "on_path", "perturbed" or "cruise"
     seed: int
+
+
+@dataclass(frozen=True)
+class CruiseStarts:
+    """Random starts of a swimmer under way (``starts.cruise``): up to ``offset`` BL beside the
+    path's start, the axis up to ``heading`` degrees off the tangent and rolled by a uniform angle
+    about itself, moving along the axis at a speed drawn from ``speed`` (m/s; negative is
+    backwards: at a cycle's start, after the recovery stroke, a cruising jellyfish drifts back)
+    plus up to ``drift`` m/s across it, turning at up to ``spin`` rad/s about a random axis."""
+
+    count: int
+    offset: float
+    heading: float
+    speed: tuple[float, float]
+    drift: float
+    spin: float
 
 
 @dataclass(frozen=True)
@@ -60,6 +78,8 @@ class LibrarySpec:
     seed: int
     shard_size: int
     compile: bool
+    on_path: bool = True
+    cruise: "CruiseStarts | None" = None
 
     @property
     def digest(self) -> str:
@@ -71,7 +91,8 @@ class LibrarySpec:
         currents = [(0.0, 0.0, 0.0)] + [tuple(float(s * d) for d in dirn) for s in self.speeds for dirn in self.directions]
         paths = [("straight", 0.0)] if "straight" in self.shapes else []
         paths += [(s, k) for s in self.shapes if s != "straight" for k in self.curvatures]
-        starts = ["on_path"] + ["perturbed"] * self.perturbed
+        n_cruise = self.cruise.count if self.cruise else 0
+        starts = ["on_path"] * self.on_path + ["perturbed"] * self.perturbed + ["cruise"] * n_cruise
         combos = list(itertools.product(currents, paths, starts))
         if self.sample:
             keep = np.sort(np.random.default_rng(self.seed).choice(len(combos), self.sample, replace=False))
@@ -97,6 +118,8 @@ class LibrarySpec:
         if cell.start == "perturbed":
             data["start"] = perturbed_start(ctrl, body_length, np.random.default_rng(cell.seed),
                                             self.max_offset, self.max_heading, self.max_speed)
+        elif cell.start == "cruise":
+            data["start"] = cruise_start(ctrl, body_length, np.random.default_rng(cell.seed), self.cruise)
         return parse_scene(data, f"{self.source} (cell {cell.index})")
 
 
@@ -138,6 +161,27 @@ def perturbed_start(ctrl: np.ndarray, body_length: float, rng: np.random.Generat
     d = rng.normal(size=3)
     velocity = rng.uniform(0, max_speed) * d / np.linalg.norm(d)
     return {"position": position.tolist(), "heading": heading.tolist(), "velocity": velocity.tolist()}
+
+
+def _perpendicular(v: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """A random unit vector perpendicular to the unit vector ``v``."""
+    p = np.cross(v, rng.normal(size=3))
+    return p / np.linalg.norm(p)
+
+
+def cruise_start(ctrl: np.ndarray, body_length: float, rng: np.random.Generator, c: CruiseStarts) -> dict:
+    """A ``start`` section of a swimmer under way (see :class:`CruiseStarts`)."""
+    t = ctrl[1] - ctrl[0]
+    t = t / np.linalg.norm(t)
+    position = ctrl[0] + rng.uniform(0, c.offset) * body_length * _perpendicular(t, rng)
+    axis = _perpendicular(t, rng)
+    ang = math.radians(rng.uniform(0, c.heading))
+    heading = math.cos(ang) * t + math.sin(ang) * np.cross(axis, t)
+    velocity = rng.uniform(*c.speed) * heading + rng.uniform(0, c.drift) * _perpendicular(heading, rng)
+    d = rng.normal(size=3)
+    spin = rng.uniform(0, c.spin) * d / np.linalg.norm(d)
+    return {"position": position.tolist(), "heading": heading.tolist(), "velocity": velocity.tolist(),
+            "roll": float(rng.uniform(0.0, 360.0)), "spin": spin.tolist()}
 
 
 def directions(n: int) -> list[tuple[float, float, float]]:
@@ -221,6 +265,23 @@ def _sweep(sw: _Section, source: str) -> dict:
     max_offset = st.number("offset", 0.5, lo=0.0, hi=10.0)
     max_heading = st.number("heading", 45.0, lo=0.0, hi=180.0)
     max_speed = st.number("speed", 0.05, lo=0.0, hi=10.0)
+    on_path = st.boolean("on_path", True)
+    cruise = None
+    if st.has("cruise"):
+        cs = st.section("cruise")
+        speed = cs.array("speed", (2,), [-0.05, -0.01])
+        if speed[1] < speed[0]:
+            cs.fail("speed", f"must be [low, high] with low <= high, got {speed.tolist()}")
+        if np.any(np.abs(speed) > 10):
+            cs.fail("speed", "must lie within +-10 m/s")
+        cruise = CruiseStarts(count=cs.integer("count", 1, lo=0, hi=1000), offset=cs.number("offset", 0.15, lo=0.0, hi=10.0),
+                              heading=cs.number("heading", 15.0, lo=0.0, hi=180.0),
+                              speed=(float(speed[0]), float(speed[1])), drift=cs.number("drift", 0.02, lo=0.0, hi=10.0),
+                              spin=cs.number("spin", 0.025, lo=0.0, hi=100.0))
+        cs.finish()
+    n_starts = on_path + perturbed + (cruise.count if cruise else 0)
+    if n_starts == 0:
+        st.fail("on_path", "no starts: on_path is false and there are no perturbed or cruise starts")
     st.finish()
     sample = sw.integer("sample", 0, lo=0)
     seed = sw.integer("seed", 0, lo=0, hi=2**62)
@@ -228,10 +289,10 @@ def _sweep(sw: _Section, source: str) -> dict:
     compile_ = sw.boolean("compile", True)
     sw.finish()
     n_cells = (1 + len(speeds) * len(dirs)) * (("straight" in shapes) + len([s for s in shapes if s != "straight"])
-                                                * len(curvatures)) * (1 + perturbed)
+                                                * len(curvatures)) * n_starts
     if sample > n_cells:
         sw.fail("sample", f"asks for {sample} cells, the sweep has {n_cells}")
     return dict(source=source, speeds=tuple(float(s) for s in speeds), directions=tuple(dirs), shapes=tuple(shapes),
                 curvatures=tuple(float(k) for k in curvatures), length=length, perturbed=perturbed,
                 max_offset=max_offset, max_heading=max_heading, max_speed=max_speed, sample=sample, seed=seed,
-                shard_size=shard_size, compile=compile_)
+                shard_size=shard_size, compile=compile_, on_path=on_path, cruise=cruise)

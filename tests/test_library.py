@@ -140,10 +140,28 @@ def test_a_start_section_puts_the_agent_off_the_path_and_moving():
     assert torch.allclose(st.P, torch.tensor([[1.0, 0.0, 0.0]], dtype=torch.float64))  # 100 kg x 0.01 m/s
 
 
+def test_a_start_section_rolls_about_the_axis_and_spins():
+    args = ["start.heading=[0, 1, 0]", "start.spin=[0.05, 0, -0.2]"]
+    plain = build_world(load_scene(SCENES / "straight.yaml", args), dtype="float64").start(1)
+    rolled = build_world(load_scene(SCENES / "straight.yaml", args + ["start.roll=90"]), dtype="float64")
+    st = rolled.start(1)
+    h = torch.tensor([[0.0, 1.0, 0.0]], dtype=torch.float64)
+    ex = torch.tensor([[1.0, 0.0, 0.0]], dtype=torch.float64)
+    assert torch.allclose(quat.rotate(st.q, torch.tensor([[0.0, 0.0, 1.0]], dtype=torch.float64)), h)  # axis kept
+    # +90 degrees about the heading, right-handed: the body x axis goes to h x (its unrolled image)
+    assert torch.allclose(quat.rotate(st.q, ex), torch.cross(h, quat.rotate(plain.q, ex), dim=-1), atol=1e-12)
+    m = rolled.model
+    R = quat.to_matrix(st.q)
+    omega = (R @ (m.inertia_inv @ (R.transpose(1, 2) @ st.L[..., None])))[..., 0]  # eq. (5)
+    assert torch.allclose(omega, torch.tensor([[0.05, 0.0, -0.2]], dtype=torch.float64))
+
+
 @pytest.mark.parametrize("setting,message", [
     ("start.heading=[0, 0, 0]", "start.heading: must be a non-zero vector"),
     ("start.velocity=[1, 2]", "start.velocity: must be a 3 list of numbers"),
-    ("start.spin=[0, 0, 1]", "start.spin: unknown key"),
+    ("start.spin=[0, 1]", "start.spin: must be a 3 list of numbers"),
+    ("start.roll=400", "start.roll: must be <= 360"),
+    ("start.omega=[0, 0, 1]", "start.omega: unknown key"),
     ("optimizer.families=3", "optimizer.families: belongs to a method's own section now: optimizer.mgg.families"),
     ("optimizer.cmaes.sigma0=0", "optimizer.cmaes.sigma0: must be > 0"),
     ("optimizer.cmaes.crossover_rate=0.5", "optimizer.cmaes.crossover_rate: unknown key"),
@@ -485,12 +503,79 @@ def test_library_info_names_what_is_covered(small_library, capsys):
     ({"sweep.shards": 3}, "sweep.shards: unknown key"),
     ({"water.current": [0, 0, 0.1]}, "water.current: is set per cell by sweep.currents"),
     ({"optimizer.method": "annealing"}, "optimizer.method: must be one of mgg, cmaes"),
+    ({"sweep.starts.cruise": {"speed": [0.05, -0.05]}}, "sweep.starts.cruise.speed: must be [low, high]"),
+    ({"sweep.starts.cruise": {"roll": 10}}, "sweep.starts.cruise.roll: unknown key"),
+    ({"sweep.starts.on_path": False, "sweep.starts.perturbed": 0}, "sweep.starts.on_path: no starts"),
 ])
 def test_bad_specs_fail_with_one_line(tmp_path, capsys, change, message):
     spec = _spec_file(tmp_path, **change)
     code = main(["library", "build", str(spec), "-o", str(tmp_path / "lib.npz")])
     err = capsys.readouterr().err
     assert code == 2 and message in err and "spec.yaml" in err and len(err.strip().splitlines()) == 1, err
+
+
+CRUISE = {"count": 3, "offset": 0.15, "heading": 15.0, "speed": [-0.05, -0.01], "drift": 0.02, "spin": 0.03}
+
+
+def test_cruise_starts_are_under_way_near_the_path_within_their_bounds(tmp_path):
+    spec = load_spec(_spec_file(tmp_path, **{"sweep.starts": {"on_path": False, "perturbed": 0, "cruise": CRUISE}}))
+    cells = spec.cells()
+    assert len(cells) == 2 * 2 * 3 and {c.start for c in cells} == {"cruise"}
+    bl = 0.84
+    rolls = []
+    for cell in cells:
+        scene = spec.scene(cell, bl)
+        st, p = scene.start, scene.path
+        t = (p[1] - p[0]) / np.linalg.norm(p[1] - p[0])
+        h, v = np.array(st.heading), np.array(st.velocity)
+        assert np.linalg.norm(np.array(st.position) - p[0]) <= 0.15 * bl + 1e-12
+        assert math.degrees(math.acos(min(1.0, float(h @ t)))) <= 15.0 + 1e-9
+        assert -0.05 <= v @ h <= -0.01 and np.linalg.norm(v - (v @ h) * h) <= 0.02 + 1e-12
+        assert np.linalg.norm(st.spin) <= 0.03 + 1e-12 and 0.0 <= st.roll < 360.0
+        rolls.append(st.roll)
+    assert np.ptp(rolls) > 90  # rolled every way, not about one angle
+    world = build_world(spec.scene(cells[0], bl), dtype="float64")
+    start = world.start(1)
+    np.testing.assert_allclose(start.P[0].numpy() / world.model.mass, spec.scene(cells[0], bl).start.velocity)
+
+
+@pytest.fixture(scope="module")
+def cruise_library(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cruise")
+    spec = load_spec(_spec_file(d, **{"sweep.paths.shapes": ["straight"], "sweep.seed": 1000,
+                                      "sweep.starts": {"on_path": False, "perturbed": 0, "cruise": {"count": 1}}}))
+    out = d / "cruise.npz"
+    build_library(spec, out)
+    return spec, out
+
+
+def test_merged_libraries_hold_every_entry_with_its_own_cell(tmp_path, small_library, cruise_library, capsys):
+    from controllers.library import specs
+
+    a, b = load_library(small_library[1]), load_library(cruise_library[1])
+    out = tmp_path / "merged.npz"
+    assert main(["library", "merge", str(small_library[1]), str(cruise_library[1]), "-o", str(out)]) == 0
+    assert f"{a.n_entries + b.n_entries} entries from {a.n_cells + b.n_cells} cells of 2 libraries" in capsys.readouterr().out
+    m = load_library(out)
+    for key in ("context", "strokes", "penalty", "cell_current", "cell_start", "cell_seed"):
+        np.testing.assert_array_equal(m[key], np.concatenate([a[key], b[key]]))
+    # every entry still points at the cell it came from
+    np.testing.assert_array_equal(m["cell_current"][m["cell"]], np.concatenate([a["cell_current"][a["cell"]],
+                                                                                b["cell_current"][b["cell"]]]))
+    assert [sp["sweep"]["starts"] for sp in specs(m)] == [specs(a)[0]["sweep"]["starts"], specs(b)[0]["sweep"]["starts"]]
+    assert main(["library", "info", str(out), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["starts"] == {"cruise": 2, "on_path": 4, "perturbed": 4} and info["merged_from"] == 2
+
+
+def test_libraries_of_other_settings_or_onto_themselves_are_not_merged(tmp_path, small_library, cruise_library, capsys):
+    other = _tampered(tmp_path, cruise_library[1], settings=np.array("dt: 0.02\n"))
+    code = main(["library", "merge", str(small_library[1]), str(other), "-o", str(tmp_path / "m.npz")])
+    err = capsys.readouterr().err
+    assert code == 2 and "settings: differs from" in err and len(err.strip().splitlines()) == 1
+    code = main(["library", "merge", str(small_library[1]), str(cruise_library[1]), "-o", str(cruise_library[1])])
+    err = capsys.readouterr().err
+    assert code == 2 and "is one of the libraries being merged" in err
 
 
 def test_path_shapes_turn_the_way_they_are_named():

@@ -32,11 +32,11 @@ from torchagent.path import CubicPath  # noqa: E402
 from torchagent.rollout import Current, State, make_step, pick_unroll  # noqa: E402
 from torchagent.scene import build_world  # noqa: E402
 from torchagent.symmetry import map_strokes  # noqa: E402
-import yaml  # noqa: E402
+from controllers.library import specs  # noqa: E402
 
 
 def world_of(lib):
-    spec = yaml.safe_load(lib["spec"])
+    spec = specs(lib)[0]  # the scene sections (a merged library's halves share them)
     base = {k: spec[k] for k in ("agent", "water", "sim", "optimizer", "planner") if k in spec}
     base["path"] = {"control_points": lib["cell_path"][0].tolist()}
     return build_world(parse_scene(base, lib.source))

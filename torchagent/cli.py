@@ -338,6 +338,20 @@ def cmd_library_build(args) -> int:
     return 0
 
 
+def cmd_library_merge(args) -> int:
+    from controllers.library import load_library, merge_libraries, save_library, summary
+
+    out = writable_file(args.output)
+    libs = [load_library(p) for p in args.libraries]
+    if any(Path(p).resolve() == out.resolve() for p in args.libraries):
+        from .config import ConfigError
+        raise ConfigError(out, "", "is one of the libraries being merged; write the merge to a new file")
+    save_library(out, merge_libraries(libs))
+    s = summary(load_library(out))
+    print(f"wrote {out}: {s['entries']} entries from {s['cells']} cells of {len(libs)} libraries")
+    return 0
+
+
 def cmd_library_info(args) -> int:
     from controllers.library import load_library, summary
 
@@ -525,6 +539,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-compile", action="store_true", help="do not torch.compile the search's rollout step")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_library_build)
+    p = lsub.add_parser("merge", help="join libraries built for the same agent and settings",
+                        description="Write one library holding every entry and cell of the given libraries, e.g. "
+                                    "sweeps built on different machines, or the start and cruise halves of the "
+                                    "shipped library. They must share the agent and the settings.")
+    p.add_argument("libraries", nargs="+", help="library files (.npz), two or more")
+    p.add_argument("-o", "--output", required=True, help="library file to write (.npz)")
+    p.set_defaults(func=cmd_library_merge)
     p = lsub.add_parser("info", help="what a library holds",
                         description="Entries, cells, currents and path shapes covered, settings, build time.")
     p.add_argument("library", help="library file (.npz)")

@@ -164,6 +164,8 @@ class StartConfig:
     position: tuple[float, float, float] | None = None
     heading: tuple[float, float, float] | None = None  # principal-axis direction (unit)
     velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m/s
+    roll: float = 0.0  # degrees about the principal axis, after the heading is set
+    spin: tuple[float, float, float] = (0.0, 0.0, 0.0)  # angular velocity, rad/s, world axes
 
 
 @dataclass(frozen=True)
@@ -515,8 +517,10 @@ def _start(st: _Section) -> StartConfig:
     position = tuple(st.array("position", (3,))) if st.has("position") else None
     heading = tuple(_unit(st.array("heading", (3,)), st, "heading")) if st.has("heading") else None
     velocity = tuple(st.array("velocity", (3,), [0.0, 0.0, 0.0]))
+    roll = st.number("roll", 0.0, lo=-360.0, hi=360.0)
+    spin = tuple(st.array("spin", (3,), [0.0, 0.0, 0.0]))
     st.finish()
-    return StartConfig(position, heading, velocity)
+    return StartConfig(position, heading, velocity, roll, spin)
 
 
 def _current(ws: _Section) -> CurrentConfig:

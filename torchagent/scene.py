@@ -1,11 +1,13 @@
 """From a validated scene to the objects a simulation needs (model, water, current, start)."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
+from . import quaternion as quat
 from .agent import AgentModel, coefficient_tables
 from .config import SceneConfig
 from .rollout import Current, SimParams, State, start_state
@@ -44,8 +46,16 @@ class World:
         pos = torch.tensor(p[0] if st.position is None else st.position, **opts).expand(batch, 3)
         d = torch.tensor(tangent if st.heading is None else st.heading, **opts).expand(batch, 3)
         state = start_state(self.model, pos, d)
+        q = state.q
+        if st.roll:  # turned about the principal axis (now along d), in the world frame
+            axis = d / d.norm(dim=-1, keepdim=True)
+            turn = quat.from_axis_angle(axis, torch.full((batch,), math.radians(st.roll), **opts))
+            q = quat.normalize(quat.multiply(turn, q))
         velocity = torch.tensor(st.velocity, **opts).expand(batch, 3)
-        return State(state.x, state.q, self.model.mass * velocity, state.L)
+        R = quat.to_matrix(q)  # L = R I0 R^T w for the world angular velocity w (eq. 5)
+        spin = torch.tensor(st.spin, **opts).expand(batch, 3)
+        L = (R @ (self.model.inertia @ (R.transpose(1, 2) @ spin[..., None])))[..., 0]
+        return State(state.x, q, self.model.mass * velocity, L)
 
 
 def make_water(model: AgentModel, density: float, facing_only: bool = False) -> Water:
