@@ -8,9 +8,12 @@ Every cycle, per agent:
 2. compute the **context** in the believed water (:func:`controllers.context.context`) and find
    the ``k`` nearest library entries, symmetric images included (:mod:`controllers.lookup`);
 3. **propose** the blend of their strokes (``blend``: ``idw`` or ``nearest``) and **verify**:
-   simulate the proposal and the k neighbours' strokes as one small batch from the current state
-   in the believed water, and keep the one with the lowest penalty (strokes from different local
-   optima do not average well, so the blend alone is not trusted);
+   simulate the proposal, the k neighbours' strokes and the nearest entry's runners-up
+   (``runners_up``) as one small batch from the current state in the believed water, and keep
+   the one with the lowest penalty (strokes from different local optima do not average well, so
+   the blend alone is not trusted). The penalty is eq. (13) plus ``spin_weight`` times the
+   squared spin (rad per cycle) the cycle leaves the body with: the library holds bodies that
+   turn slowly, and a choice that sets the body tumbling takes it where no entry helps;
 4. optionally **refine**: a short CMA-ES search with its mean at the choice and a small step,
    ``refine`` rollouts in all.
 
@@ -26,14 +29,16 @@ from dataclasses import dataclass
 
 import torch
 
+from torchagent import quaternion as quat
 from torchagent.config import CMAESConfig, ConfigError, OptimizerConfig
-from torchagent.rollout import Current, make_step, pick_unroll
+from torchagent.rollout import Current, State, make_step, pick_unroll, rollout
 from torchagent.scene import World
 
 from .context import context
 from .library import Library, load_library
 from .lookup import BLENDS, LibraryIndex
-from .search import cycle_evaluator, make_optimizer
+from .cycle import penalty_of
+from .search import make_optimizer
 from .sensing import estimate_current
 from .swim import Choice, Observation, check_together
 
@@ -41,6 +46,8 @@ from .swim import Choice, Observation, check_together
 @dataclass(frozen=True)
 class AdaptiveConfig:
     k: int = 5  # neighbours looked up (and verified)
+    runners_up: bool = True  # verify the nearest entry's runners-up too
+    spin_weight: float = 1.0  # verify (and refine) by eq. (13) plus this times the squared spin left (rad/cycle)
     blend: str = "idw"  # BLENDS
     verify: bool = True
     refine: int = 0  # rollouts of a warm-started CMA-ES after the choice (0: none)
@@ -52,13 +59,13 @@ class AdaptiveConfig:
 
 
 class AdaptiveController:
-    """See the module docstring. ``library``: a :class:`Library` or its path."""
+    """See the module docstring. ``library``: a :class:`Library` or its path (str or Path)."""
 
     def __init__(self, worlds: list[World] | World, library: Library | str, *, config: AdaptiveConfig = AdaptiveConfig(),
                  compile: bool = True, seed: int | None = None):
         worlds = [worlds] if isinstance(worlds, World) else list(worlds)
         check_together(worlds)
-        self.lib = load_library(library) if isinstance(library, str) else library
+        self.lib = library if isinstance(library, Library) else load_library(library)
         for w in worlds:
             self.lib.check_world(w)
         if config.blend not in BLENDS:
@@ -73,7 +80,8 @@ class AdaptiveController:
         n = len(worlds)
         step = lambda batch: make_step(self.model, self.water, self.sim.integrator, self.sim.dt,  # noqa: E731
                                        compile=compile, unroll=pick_unroll(self.sim.steps_per_cycle, batch) if compile else 1)
-        self.verify_step = step(n * (config.k + 1))
+        self.candidates = 1 + config.k + config.runners_up * self.lib["runners_up"].shape[1]
+        self.verify_step = step(n * self.candidates)
         self.sense_step = step(n * 4)
         self.estimate = torch.zeros(n, 3, dtype=self.model.dtype, device=self.model.device)
 
@@ -110,11 +118,13 @@ class AdaptiveController:
         neighbours = self.index.strokes[idx]  # [B, k, K, 2]
         proposal = BLENDS[cfg.blend](neighbours, dist)
         believed = Current(torch.zeros(1, dtype=water.dtype, device=water.device), water[:, None])
-        evaluate = cycle_evaluator(model, self.water, self.sim, obs.problem, obs.state, believed, t0=obs.t0,
-                                   step_fn=self.verify_step, weights=self.planner.weights,
-                                   band=self.planner.return_band * model.body_length)
+        evaluate = self._evaluator(obs, believed)
         if cfg.verify:
-            cands = torch.cat([proposal[:, None], neighbours], 1)  # [B, 1 + k, K, 2]
+            parts = [proposal[:, None], neighbours]  # [B, 1 + k, K, 2]
+            if cfg.runners_up:
+                runners = self.index.runners_up[idx[:, 0]]  # [B, R, K, 2]
+                parts.append(torch.where(torch.isfinite(runners), runners, neighbours[:, :1]))
+            cands = torch.cat(parts, 1)
             low, high = self._bounds()
             cands = torch.minimum(torch.maximum(cands.reshape(B, -1, 2 * K), low), high)
             e = evaluate(cands)
@@ -132,6 +142,29 @@ class AdaptiveController:
                                        "rollouts": torch.full((B,), float(spent)),
                                        "controller_ms": torch.full((B,), ms / B)},
                       info={"penalty": penalty, "neighbours": self.index.entry[idx], "distance": dist})
+
+    def _evaluator(self, obs: Observation, believed: Current):
+        """``evaluate(genes [B, n, 2K]) -> [B, n]``: eq. (13) of every candidate's cycle from the
+        current state in the believed water, plus ``spin_weight`` times the squared spin (rad per
+        cycle) it leaves the body with."""
+        model, K, n_rows = self.model, self.model.n_groups, len(obs.rows)
+        band = self.planner.return_band * model.body_length
+        w = self.cfg.spin_weight
+
+        def evaluate(genes: torch.Tensor) -> torch.Tensor:
+            n = genes.shape[1]
+            start = State(*(t.repeat_interleave(n, 0) for t in obs.state.astuple()))
+            cur = Current(believed.times, believed.velocities.repeat_interleave(n, 0))
+            final = rollout(model, self.water, genes.reshape(n_rows * n, 1, K, 2), start, cur, sim=self.sim,
+                            t0=obs.t0, step_fn=self.verify_step, record=False).final()
+            e = penalty_of(obs.problem, final, model.axis, self.planner.weights, n, band)
+            if w:
+                R = quat.to_matrix(quat.normalize(final.q))
+                spin = ((R.transpose(1, 2) @ final.L[..., None])[..., 0] @ model.inertia_inv) * self.cycle_time
+                e = e + w * (spin * spin).sum(-1)
+            return e.view(n_rows, n)
+
+        return evaluate
 
     def _bounds(self) -> tuple[torch.Tensor, torch.Tensor]:
         from .search import gene_bounds

@@ -21,18 +21,21 @@ from .library import Library
 class LibraryIndex:
     """The searchable form of a library. ``keys: [N', D]`` z-scored contexts (N' = N x (1 +
     symmetries) when folded), ``strokes: [N', K, 2]``, ``entry: [N']`` the library entry each
-    key came from, ``image: [N']`` which symmetry (0: none)."""
+    key came from, ``image: [N']`` which symmetry (0: none), ``runners_up: [N', R, K, 2]``."""
 
     def __init__(self, lib: Library, *, symmetries: bool = True, dtype=torch.float32, device="cpu"):
-        ctx, strokes = [lib["context"]], [lib["strokes"]]
+        ctx, strokes, runners = [lib["context"]], [lib["strokes"]], [lib["runners_up"]]
         syms = lib.agent_config().symmetries if symmetries else ()
         for s in syms:
             ctx.append(map_context(lib["context"], s.matrix))
             strokes.append(map_strokes(lib["strokes"], s))
+            runners.append(map_strokes(lib["runners_up"], s))
         n = lib.n_entries
         self.scale = torch.tensor(np.maximum(lib["context"].std(0), 1e-3), dtype=dtype, device=device)
         self.keys = torch.tensor(np.concatenate(ctx), dtype=dtype, device=device) / self.scale
         self.strokes = torch.tensor(np.concatenate(strokes), dtype=dtype, device=device)
+        # the search's next best distinct candidates [N', R, K, 2] (NaN where a search kept fewer)
+        self.runners_up = torch.tensor(np.concatenate(runners), dtype=dtype, device=device)
         self.entry = torch.arange(n, device=device).repeat(1 + len(syms))
         self.image = torch.arange(1 + len(syms), device=device).repeat_interleave(n)
 

@@ -651,6 +651,22 @@ def test_the_adaptive_controller_follows_a_straight_path_in_a_current_the_librar
     assert np.all(run["rollouts"] <= 20)
 
 
+def test_verification_charges_the_spin_a_cycle_leaves_and_only_that():
+    from controllers.adaptive import AdaptiveConfig, AdaptiveController
+
+    world = build_world(load_scene(SCENES / "straight.yaml", ["planner.max_cycles=1"]), dtype="float64")
+    obs = swim(world, ReplayController(np.zeros((1, 8, 2)) + [0.3, 0.3])).records[0].obs  # at rest, on the path
+    believed = Current.constant(torch.zeros(1, 3, dtype=torch.float64))
+    plain, charged = (AdaptiveController(world, SHIPPED, config=AdaptiveConfig(spin_weight=w), compile=False)
+                      for w in (0.0, 2.0))
+    symmetric = torch.tensor([0.4, 0.3] * 8, dtype=torch.float64)
+    one_sided = torch.tensor([0.4, 0.3] + [0.0, 0.3] * 7, dtype=torch.float64)  # group 0 alone
+    genes = torch.stack([symmetric, one_sided])[None]  # [1, 2, 2K]
+    extra = charged._evaluator(obs, believed)(genes) - plain._evaluator(obs, believed)(genes)
+    assert abs(float(extra[0, 0])) < 1e-12  # a symmetric stroke from rest in still water leaves no spin
+    assert float(extra[0, 1]) > 1e-4  # one flap swinging alone turns the body, and that is charged
+
+
 def test_evaluate_writes_both_tables_with_every_column(tmp_path, small_library, capsys):
     from controllers.evaluate import COLUMNS
 

@@ -228,7 +228,8 @@ def cmd_adapt(args) -> int:
     out = writable_file(args.output)
     world = build_world(scene, dtype=args.dtype, device=_device(args.device, scene))
     lib = load_library(args.library)
-    cfg = AdaptiveConfig(k=args.k, blend=args.blend, refine=args.refine, know_current=args.know_current)
+    cfg = AdaptiveConfig(k=args.k, blend=args.blend, refine=args.refine, know_current=args.know_current,
+                         runners_up=not args.no_runners_up, spin_weight=args.spin_weight)
     controller = AdaptiveController(world, lib, config=cfg, compile=not args.no_compile)
     from tqdm import tqdm
 
@@ -360,7 +361,8 @@ def cmd_library_info(args) -> int:
         print(json.dumps(s, indent=2))
         return 0
     print(f"{s['file']}: controller library, format version {s['format_version']}, built {s['built']} "
-          f"in {s['build_seconds']:.0f} s of shard work")
+          f"in {s['build_seconds']:.0f} s of shard work" + (f", merged from {s['merged_from']} libraries"
+                                                            if s["merged_from"] > 1 else ""))
     print(f"  agent {s['agent']} (checksum {s['agent_checksum']}, {s['symmetries']} symmetries)")
     print(f"  {s['entries']} entries from {s['cells']} cells ({s['cells_reached_end']} swam to their path's end); "
           f"context of {s['context_size']}, {s['runners_up']} runners-up per entry; mean penalty {s['mean_penalty']:.4f}")
@@ -499,6 +501,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--know-current", action="store_true", help="give the controller the true current")
     p.add_argument("--k", type=_positive, default=5, help="neighbours looked up and verified (default 5)")
     p.add_argument("--blend", default="idw", choices=["idw", "nearest"], help="how neighbours are blended")
+    p.add_argument("--no-runners-up", action="store_true",
+                   help="verify only the blend and the neighbours, not the nearest entry's runners-up")
+    p.add_argument("--spin-weight", type=_nonneg_float, default=1.0,
+                   help="verify by eq. (13) plus this times the squared spin (rad/cycle) a cycle leaves (default 1)")
     p.add_argument("--no-compile", action="store_true", help="do not torch.compile the verification rollouts")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_adapt)
@@ -571,6 +577,16 @@ def _nonneg(text: str) -> int:
         return v
     except ValueError:
         raise argparse.ArgumentTypeError(f"must be a whole number >= 0, got {text!r}") from None
+
+
+def _nonneg_float(text: str) -> float:
+    try:
+        v = float(text)
+        if not v >= 0 or v == float("inf"):
+            raise ValueError
+        return v
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text!r}") from None
 
 
 def _positive(text: str) -> int:

@@ -1,5 +1,7 @@
-# Build spec of the shipped default library, controllers/libraries/jellyfish.npz:
-#   torchagent library build scenes/library/jellyfish.yaml -o controllers/libraries/jellyfish.npz
+# Build spec of the first third of the shipped default library, controllers/libraries/jellyfish.npz
+# (the cells that set off; jellyfish_cruise.yaml and jellyfish_coast.yaml hold those under way):
+#   torchagent library build scenes/library/jellyfish.yaml -o runs/start.npz
+#   torchagent library merge runs/start.npz runs/cruise.npz runs/coast.npz -o controllers/libraries/jellyfish.npz
 # Cells: still water and currents of 0.03 and 0.055 m/s (0.29 and 0.53 times the agent's own
 # full-stroke speed, about 0.1 m/s) from 14 directions in 3D; a straight path, turns left, right,
 # up and down at two curvatures and two S-curves; starts on the path at rest and off it (up to

@@ -1,7 +1,7 @@
-# Build spec of the cruise half of the shipped default library (README "Controller library"):
+# Build spec of the cruise third of the shipped default library (README "Controller library"):
 #   torchagent library build scenes/library/jellyfish_cruise.yaml -o runs/cruise.npz
-#   torchagent library merge runs/start.npz runs/cruise.npz -o controllers/libraries/jellyfish.npz
-# The first half (scenes/library/jellyfish.yaml) starts every cell from rest or a slow start off
+#   torchagent library merge runs/start.npz runs/cruise.npz runs/coast.npz -o controllers/libraries/jellyfish.npz
+# The first third (scenes/library/jellyfish.yaml) starts every cell from rest or a slow start off
 # the path, so it knows setting off and recovering, not a swimmer under way. These cells start
 # under way: near the path (up to 0.15 BL aside, 15 degrees off the tangent, rolled by any angle
 # about the axis), drifting back at 0.013-0.055 m/s as a cruising jellyfish does at a cycle's
@@ -24,7 +24,7 @@ sweep:
     curvatures: [0.3, 0.6]              # 1 / body length
     length: 3.0                         # body lengths
   starts:
-    on_path: false                      # the first half has them
+    on_path: false                      # the first third has them
     perturbed: 0
     cruise: {count: 3, offset: 0.15, heading: 15.0, speed: [-0.055, -0.013], drift: 0.02, spin: 0.025}
   sample: 0
