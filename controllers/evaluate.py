@@ -22,7 +22,7 @@ from __future__ import annotations
 import copy
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Callable
 
@@ -129,9 +129,11 @@ class Timed:
 
 
 def run_cases(cases: Cases, library: Library, out: str | Path, *, compile: bool = True,
-              methods: tuple[str, ...] = METHODS, progress: Callable[[str], None] | None = None) -> list[dict]:
+              methods: tuple[str, ...] = METHODS, progress: Callable[[str], None] | None = None,
+              adaptive: AdaptiveConfig = AdaptiveConfig()) -> list[dict]:
     """Swim every case with every method; write the runs and both tables; return the rows.
-    Cases whose scenes share their settings swim together, as one batch."""
+    Cases whose scenes share their settings swim together, as one batch. ``adaptive``: the
+    adaptive controller's settings (its ``refine`` is the cases file's for adaptive+refine, 0 else)."""
     out = Path(out)
     (out / "runs").mkdir(parents=True, exist_ok=True)
     runs: dict[tuple[str, int], dict] = {}
@@ -139,7 +141,8 @@ def run_cases(cases: Cases, library: Library, out: str | Path, *, compile: bool 
         if progress:
             progress(method)
         for group in _batches(cases):
-            for n, run in zip(group, _swim_method(cases, [cases.cases[n] for n in group], method, library, compile)):
+            for n, run in zip(group, _swim_method(cases, [cases.cases[n] for n in group], method, library, compile,
+                                                            adaptive)):
                 runs[method, n] = run
                 save_run(out / "runs" / f"{cases.cases[n].name}_{method.replace('+', '_')}.npz", run)
     rows = [row(case, method, runs[method, n]) for method in methods for n, case in enumerate(cases.cases)]
@@ -157,7 +160,8 @@ def _batches(cases: Cases) -> list[list[int]]:
     return list(groups.values())
 
 
-def _swim_method(cases: Cases, group: list[Case], method: str, library: Library, compile: bool) -> list[dict]:
+def _swim_method(cases: Cases, group: list[Case], method: str, library: Library, compile: bool,
+                 adaptive: AdaptiveConfig) -> list[dict]:
     worlds = [build_world(case_scene(cases, c)) for c in group]
     if method == "replay":
         still = [build_world(case_scene(cases, c, still=True, extra=cases.plan_overrides)) for c in group]
@@ -166,7 +170,7 @@ def _swim_method(cases: Cases, group: list[Case], method: str, library: Library,
     if method == "reoptimize":
         re = [build_world(case_scene(cases, c, extra=cases.reoptimize_overrides)) for c in group]
         return swim(re, Timed(SearchController(re, compile=compile)), tell_current=True).runs
-    cfg = AdaptiveConfig(refine=cases.refine if method == "adaptive+refine" else 0)
+    cfg = replace(adaptive, refine=cases.refine if method == "adaptive+refine" else 0)
     return swim(worlds, AdaptiveController(worlds, library, config=cfg, compile=compile)).runs
 
 

@@ -279,7 +279,11 @@ def cmd_evaluate(args) -> int:
             bar.update(1)
 
     try:
-        rows = run_cases(cases, lib, out, compile=not args.no_compile, methods=methods, progress=progress)
+        from controllers.adaptive import AdaptiveConfig
+
+        adaptive = AdaptiveConfig(runners_up=not args.no_runners_up, spin_weight=args.spin_weight)
+        rows = run_cases(cases, lib, out, compile=not args.no_compile, methods=methods, progress=progress,
+                         adaptive=adaptive)
         bar.update(bar.total - bar.n)
     finally:
         bar.close()
@@ -501,10 +505,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--know-current", action="store_true", help="give the controller the true current")
     p.add_argument("--k", type=_positive, default=5, help="neighbours looked up and verified (default 5)")
     p.add_argument("--blend", default="idw", choices=["idw", "nearest"], help="how neighbours are blended")
-    p.add_argument("--no-runners-up", action="store_true",
-                   help="verify only the blend and the neighbours, not the nearest entry's runners-up")
-    p.add_argument("--spin-weight", type=_nonneg_float, default=1.0,
-                   help="verify by eq. (13) plus this times the squared spin (rad/cycle) a cycle leaves (default 1)")
+    _verify_args(p)
     p.add_argument("--no-compile", action="store_true", help="do not torch.compile the verification rollouts")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_adapt)
@@ -520,6 +521,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override a value of every case's scene, e.g. --set planner.max_cycles=10")
     p.add_argument("--methods", nargs="+", choices=["replay", "adaptive", "adaptive+refine", "reoptimize"],
                    help="only these methods (default: all four)")
+    _verify_args(p)
     p.add_argument("--no-compile", action="store_true", help="do not torch.compile the rollout steps")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_evaluate)
@@ -577,6 +579,14 @@ def _nonneg(text: str) -> int:
         return v
     except ValueError:
         raise argparse.ArgumentTypeError(f"must be a whole number >= 0, got {text!r}") from None
+
+
+def _verify_args(p) -> None:
+    """The adaptive controller's verification settings (``adapt`` and ``evaluate``)."""
+    p.add_argument("--no-runners-up", action="store_true",
+                   help="verify only the blend and the neighbours, not the nearest entry's runners-up")
+    p.add_argument("--spin-weight", type=_nonneg_float, default=1.0,
+                   help="verify by eq. (13) plus this times the squared spin (rad/cycle) a cycle leaves (default 1)")
 
 
 def _nonneg_float(text: str) -> float:

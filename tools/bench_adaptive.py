@@ -1,0 +1,76 @@
+"""The adaptive controller's cost per cycle: lookup alone, and the whole choice (sensing, lookup,
+verification) for batches of agents, eager and compiled, in one run.
+
+    python tools/bench_adaptive.py [--library LIB] [--batches 1 6 10] [--cycles 8] [--no-compile]
+
+Every agent swims ``scenes/long_straight.yaml`` in a 3 cm/s side current with the adaptive
+controller (defaults: k = 5, runners-up, spin weight 1). The figure per batch is the median time
+of one ``choose`` call over the cycles after the first two (the first compiles, the second
+senses for the first time), and that divided by the batch (the time per agent). Lookup alone is
+the median of 200 ``LibraryIndex.query`` calls.
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from controllers.adaptive import AdaptiveController  # noqa: E402
+from controllers.library import SHIPPED, load_library  # noqa: E402
+from controllers.lookup import LibraryIndex  # noqa: E402
+from controllers.swim import swim  # noqa: E402
+from torchagent.config import load_scene  # noqa: E402
+from torchagent.scene import build_world  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--library", default=str(SHIPPED))
+    ap.add_argument("--batches", type=int, nargs="+", default=[1, 6, 10])
+    ap.add_argument("--cycles", type=int, default=8)
+    ap.add_argument("--no-compile", action="store_true", help="eager only")
+    args = ap.parse_args()
+    lib = load_library(args.library)
+    print(f"{lib.source}: {lib.n_entries} entries; torch {torch.__version__}, {torch.get_num_threads()} threads")
+    index = LibraryIndex(lib)
+    gen = torch.Generator().manual_seed(0)
+    print(f"lookup, {len(index)} keys (symmetric images included), k = 5:")
+    for B in args.batches:
+        q = torch.tensor(lib["context"][:B]) + 0.1 * torch.randn(B, lib["context"].shape[1], generator=gen)
+        times = []
+        for _ in range(200):
+            t = time.perf_counter()
+            index.query(q, 5)
+            times.append(time.perf_counter() - t)
+        print(f"  batch {B:3d}: {statistics.median(times) * 1e3:7.2f} ms a query")
+    scene = load_scene(ROOT / "scenes" / "long_straight.yaml", ["water.current=[0, 0.03, 0]"])
+    print(f"choose (sensing + lookup + verification), median over cycles 3-{args.cycles}:")
+    for compile in ([False] if args.no_compile else [False, True]):
+        for B in args.batches:
+            worlds = [build_world(scene) for _ in range(B)]
+            ctrl = AdaptiveController(worlds, lib, compile=compile)
+            calls = []
+            inner = ctrl.choose
+
+            def timed(obs, inner=inner):
+                t = time.perf_counter()
+                out = inner(obs)
+                calls.append(time.perf_counter() - t)
+                return out
+
+            ctrl.choose = timed
+            swim(worlds, ctrl, max_cycles=args.cycles)
+            med = statistics.median(calls[2:]) * 1e3
+            print(f"  {'compiled' if compile else 'eager   '} batch {B:3d}: first call {calls[0]:7.1f} s, "
+                  f"then {med:7.1f} ms a call, {med / B:6.1f} ms an agent, "
+                  f"{ctrl.candidates * B + 8 * B} rollouts a call")
+
+
+if __name__ == "__main__":
+    main()
