@@ -342,3 +342,40 @@ def test_coasting_along_the_axis_slows_as_quadratic_drag_says(world64, sign):
     np.testing.assert_allclose(v.numpy(), (v0 / (1 + k * t)).numpy(), rtol=5e-5)  # Heun's error here: 1.2e-5
     np.testing.assert_allclose((tr.x[0] @ d[0]).numpy(), (M / c * torch.log1p(k * t)).numpy(), rtol=5e-5, atol=1e-9)
     assert torch.linalg.cross(tr.x[0], d.expand_as(tr.x[0])).norm() < 1e-9 and tr.L.norm() < 1e-9
+
+
+@pytest.mark.parametrize("tables", ["default", "coarse"])
+@pytest.mark.parametrize("dtype", [torch.float32, F64])
+def test_the_compiled_steps_table_lookup_is_atan2_and_the_table(tables, dtype):
+    """The compiled step reads c_d, c_l without atan2 or a gather (Coefficients.of_flow, select
+    path): against atan2 and the table in float64 it must agree to the dtype's rounding, as the
+    eager lookup does, at the breakpoints, across them, in the degenerate cases, and keep NaN."""
+    from torchagent.config import DEFAULT_DRAG, DEFAULT_LIFT
+    from torchagent.water import Coefficients
+
+    rad = lambda t: torch.tensor([[math.radians(a), c] for a, c in t], dtype=F64)
+    if tables == "default":
+        drag, lift = rad(DEFAULT_DRAG), rad(DEFAULT_LIFT)
+    else:  # 15-degree grid: the select path splits each interval in three 5-degree cells
+        drag = rad([[0, 0.1], [15, 0.4], [30, 1.2], [45, 1.5], [60, 1.9], [75, 2.0], [90, 2.1]])
+        lift = rad([[0, 0.0], [15, 1.5], [45, 0.5], [90, 0.0]])
+    c64 = Coefficients.from_tables(drag, lift)
+    c = Coefficients.from_tables(drag, lift, dtype=dtype)
+    assert c.cells is not None and len(c.cells) == 18  # 5-degree cells: 18 intervals, or 6 split in three
+    g = torch.Generator().manual_seed(3)
+    ang = torch.cat([torch.arange(0, 90.5, 0.5, dtype=F64), torch.rand(20000, generator=g, dtype=F64) * 90])
+    ang = torch.cat([ang, -ang]) * (math.pi / 180)
+    speed = torch.exp(torch.randn(ang.numel(), generator=g, dtype=F64))
+    un, ut = speed * torch.sin(ang), speed * torch.cos(ang).clamp_min(0)
+    un = torch.cat([un, torch.tensor([0.0, 0.0, 1.0, -1.0, 1e-30, float("nan")], dtype=F64)])
+    ut = torch.cat([ut, torch.tensor([0.0, 1.0, 0.0, 0.0, 0.0, 1.0], dtype=F64)])
+    ref_d, ref_l = c64.of_flow(un, ut, select=False)
+    sel_d, sel_l = c.of_flow(un.to(dtype), ut.to(dtype), select=True)
+    eag_d, eag_l = c.of_flow(un.to(dtype), ut.to(dtype), select=False)
+    tol = 8 * torch.finfo(dtype).eps * 2.5  # a few ulps of the largest coefficient
+    for sel, eag, ref in ((sel_d, eag_d, ref_d), (sel_l, eag_l, ref_l)):
+        assert torch.isnan(sel[-1]) and torch.isnan(eag[-1])
+        err_sel = (sel[:-1].double() - ref[:-1]).abs().max().item()
+        err_eager = (eag[:-1].double() - ref[:-1]).abs().max().item()
+        assert err_sel < tol and err_eager < tol, (err_sel, err_eager)
+    assert sel_d[-6] == eag_d[-6] and sel_l[-6] == 0  # no flow reads theta = 0, as atan2(0, 0)

@@ -15,7 +15,7 @@ from .agent import AgentModel
 from .config import SimConfig
 from .deform import Geometry, cycle_coefficients, geometry
 from .integrators import State4, get_integrator
-from .water import Water, element_forces, sum_forces
+from .water import Water, element_forces, total_forces
 
 
 @dataclass(frozen=True)
@@ -120,13 +120,13 @@ def derivative(model: AgentModel, water: Water, geom: Geometry, y: State4, v0: t
     v = P / model.mass  # eq. (5)
     omega_b = (Rt @ L[..., None])[..., 0] @ model.inertia_inv  # I0^-1 R^T L (I0 symmetric)
     flow_b = (Rt @ (v0 - v)[..., None])[..., 0]
-    f = element_forces(water, flow_b, omega_b, geom.centres, geom.areas, geom.area, geom.velocities)
-    F_b, tau_b = sum_forces(f, geom.centres)  # eq. (11)-(12)
+    F_b, tau_b = total_forces(water, flow_b, omega_b, geom.centres, geom.areas, geom.area, geom.velocities)  # (6)-(12)
     F = (R @ F_b[..., None])[..., 0]
     tau = (R @ tau_b[..., None])[..., 0]
     omega = (R @ omega_b[..., None])[..., 0]
     dy = (v, 0.5 * quat.omega_times(omega, q), F, tau)  # eq. (4)
     if want_forces:  # per-element forces and element centres, [B, 3, E], world
+        f = element_forces(water, flow_b, omega_b, geom.centres, geom.areas, geom.area, geom.velocities)
         return dy, R @ f, R @ geom.centres + x[..., None]
     return dy
 

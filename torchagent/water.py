@@ -17,6 +17,8 @@ from dataclasses import dataclass
 import torch
 
 _TINY = 1e-30
+SELECT_ROWS = 64  # compiled steps select among at most this many cells instead of gathering
+_CELL = math.radians(5.0)  # the select path's cells are at most this wide (its atan series, below)
 
 
 @dataclass(frozen=True)
@@ -25,8 +27,14 @@ class Coefficients:
 
     The grid step is the largest that holds every breakpoint of both tables (the greatest
     common divisor of the breakpoints, in 1/1000 degree), so the lookup is exact and costs a
-    multiply and a gather instead of a search. ``values: [R, 4]`` rows are
-    ``(cd0, cd_slope, cl0, cl_slope)`` per grid interval.
+    multiply and a gather instead of a search. Per grid interval: ``cd0, cl0`` the values at its
+    start, ``cd_slope, cl_slope`` the slopes (per radian), each ``[R]``.
+
+    ``cells`` holds the same tables for a compiled step (:meth:`of_flow`), as host numbers in the
+    tables' dtype, one row per cell of at most 5 degrees (the grid's intervals, split evenly if
+    wider): ``(cd0, cd_slope, cl0, cl_slope, cos, sin, sin / (sin + cos))`` of the cell's start angle. None when
+    that would take more than ``SELECT_ROWS`` cells (a very fine table): then compiled steps
+    gather too.
     """
 
     step: float  # radians
@@ -34,6 +42,7 @@ class Coefficients:
     cd_slope: torch.Tensor
     cl0: torch.Tensor
     cl_slope: torch.Tensor
+    cells: tuple[tuple[float, ...], ...] | None = None
 
     @staticmethod
     def from_tables(drag: torch.Tensor, lift: torch.Tensor, *, dtype: torch.dtype | None = None,
@@ -56,8 +65,18 @@ class Coefficients:
         grid = torch.arange(n + 1, dtype=torch.float64) * step
         cd = _interp(grid, drag[:, 0], drag[:, 1])
         cl = _interp(grid, lift[:, 0], lift[:, 1])
-        return Coefficients(step, cd[:-1].to(**to), ((cd[1:] - cd[:-1]) / step).to(**to),
-                            cl[:-1].to(**to), ((cl[1:] - cl[:-1]) / step).to(**to))
+        cols = (cd[:-1], (cd[1:] - cd[:-1]) / step, cl[:-1], (cl[1:] - cl[:-1]) / step)
+        split = math.ceil(step / _CELL - 1e-9)  # cells per grid interval
+        cells = None
+        if n * split <= SELECT_ROWS:
+            start = torch.arange(n * split, dtype=torch.float64) * (step / split)
+            j = torch.arange(n * split)
+            row, off = j // split, (j % split).to(torch.float64) * (step / split)
+            c, s = torch.cos(start), torch.sin(start)
+            table = [cols[0][row] + cols[1][row] * off, cols[1][row], cols[2][row] + cols[3][row] * off, cols[3][row],
+                     c, s, s / (s + c)]
+            cells = tuple(zip(*(c.to(to["dtype"]).tolist() for c in table)))
+        return Coefficients(step, *(c.to(**to) for c in cols), cells=cells)
 
     def __call__(self, theta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``theta: [...]`` in ``[-pi/2, pi/2]`` -> ``(c_d, c_l)``, each ``[...]``; c_d even, c_l odd."""
@@ -68,6 +87,40 @@ class Coefficients:
         cd = self.cd0.take(i) + self.cd_slope.take(i) * dx
         cl = (self.cl0.take(i) + self.cl_slope.take(i) * dx) * torch.sign(theta)
         return cd, cl
+
+    def of_flow(self, un: torch.Tensor, ut: torch.Tensor, select: bool | None = None):
+        """``(c_d, c_l)`` at ``theta = atan2(un, ut)``, eq. (7), from the flow's normal part
+        ``un`` and the size of its tangential part ``ut >= 0`` (``[...]`` each).
+
+        The eager step takes ``atan2`` and gathers from the tables (:meth:`__call__`). Compiled
+        (or with ``select=True``) it reads the same tables without ``atan2`` or a gather, the two
+        most expensive operations of a compiled step: the cell ``k`` holding ``|theta|`` is the
+        last whose start angle ``t_k`` lies below ``|theta|``, found by a chain of
+        selects on ``|un| / (|un| + ut)`` (which a compiler vectorises; a gather becomes one scalar
+        load per element; a cell chosen one off by rounding at its edge changes nothing but rounding), and
+        the angle past the cell's start is ``atan(y / x)`` with ``(x, y)`` the flow turned back
+        by ``t_k``; ``y / x <= tan 5 deg``, so an odd series to ``t^15`` gives ``atan`` to
+        float64 rounding. The same function, up to rounding (tests/test_dynamics.py).
+        """
+        if select is None:
+            select = self.cells is not None and torch.compiler.is_compiling()
+        if not select:
+            return self(torch.atan2(un, ut))
+        a = un.abs()
+        tiny = torch.finfo(a.dtype).tiny  # only a flow of exactly zero is clamped
+        q = a / (a + ut).clamp_min(tiny)  # sin / (sin + cos) of |theta|: rises with it, one compare a cell
+        vals = [torch.full_like(a, v) for v in self.cells[0][:6]]
+        for row in self.cells[1:]:
+            later = q > row[6]  # |theta| past this cell's start (no flow: q = 0, cell 0, as atan2 gives)
+            vals = [torch.where(later, v, o) for v, o in zip(row[:6], vals)]
+        cd0, cds, cl0, cls, c, s = vals
+        t = (a * c - ut * s) / (ut * c + a * s).clamp_min(tiny)  # tan(|theta| - t_k), in [0, tan 5 deg]
+        t2 = t * t
+        poly = torch.full_like(t2, -1.0 / 15)
+        for k in (13, 11, 9, 7, 5, 3, 1):  # atan t = t - t^3/3 + t^5/5 - ... (error < t^17/17)
+            poly = poly * t2 + (1.0 / k if k % 4 == 1 else -1.0 / k)
+        dx = t * poly
+        return cd0 + cds * dx, (cl0 + cls * dx) * torch.sign(un)
 
 
 def _interp(x: torch.Tensor, xp: torch.Tensor, fp: torch.Tensor) -> torch.Tensor:
@@ -96,6 +149,27 @@ def element_forces(water: Water, flow: torch.Tensor, omega: torch.Tensor, centre
     ``area: [B, E]`` ``s_i``; ``velocities: [B, 3, E]`` deformation velocities ``xdot_i``.
     Returns ``D_i + L_i: [B, 3, E]``.
     """
+    return torch.stack(_element_forces(water, flow, omega, centres, areas, area, velocities), dim=1)
+
+
+def total_forces(water: Water, flow: torch.Tensor, omega: torch.Tensor, centres: torch.Tensor,
+                 areas: torch.Tensor, area: torch.Tensor, velocities: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Total force and torque about the centre of mass, eq. (11)-(12), of :func:`element_forces`
+    without storing them: six sums over the elements of ``[B, E]`` planes, each a reduction over
+    the same rows, so a compiler fuses the whole force pass into one loop over the elements
+    (stacking to ``[B, 3, E]`` first split it into several loops with buffers between them).
+    Same numbers as ``sum_forces(element_forces(...), centres)``. Arguments as there ->
+    ``(F [B, 3], tau [B, 3])``, body frame."""
+    fx, fy, fz = _element_forces(water, flow, omega, centres, areas, area, velocities)
+    cx, cy, cz = centres.unbind(1)
+    F = torch.stack([fx.sum(-1), fy.sum(-1), fz.sum(-1)], dim=1)  # eq. (11)
+    tau = torch.stack([(cy * fz - cz * fy).sum(-1), (cz * fx - cx * fz).sum(-1), (cx * fy - cy * fx).sum(-1)],
+                      dim=1)  # eq. (12)
+    return F, tau
+
+
+def _element_forces(water, flow, omega, centres, areas, area, velocities):
+    """:func:`element_forces` as three ``[B, E]`` planes (x, y, z)."""
     cx, cy, cz = centres.unbind(1)
     ax, ay, az = areas.unbind(1)
     fx, fy, fz = flow[:, :, None].unbind(1)
@@ -107,8 +181,7 @@ def element_forces(water: Water, flow: torch.Tensor, omega: torch.Tensor, centre
     un = (ux * ax + uy * ay + uz * az) / (area + _TINY)  # v_i . n_i
     uu = ux * ux + uy * uy + uz * uz  # |v_i|^2
     ut = torch.sqrt((uu - un * un).clamp_min(0.0))  # |v_t|
-    theta = torch.atan2(un, ut)  # eq. (7)
-    cd, cl = water.coefficients(theta)
+    cd, cl = water.coefficients.of_flow(un, ut)  # eq. (7) and the tables
     speed = torch.sqrt(uu)
     # eq. (8)-(10): D = 1/2 c_d rho s |v|^2 d with d = v/|v|;  L = 1/2 c_l rho s |v|^2 l with
     # l = (n - (d.n) d) / |d x n|, which gives s |v|^2 l = |v| (|v|^2 s n - (v.n) s v) / |v_t|.
@@ -120,7 +193,7 @@ def element_forces(water: Water, flow: torch.Tensor, omega: torch.Tensor, centre
     if water.facing_only:  # only elements whose outer face meets the flow feel it
         facing = (un < 0).to(k_u.dtype)
         k_u, k_a = k_u * facing, k_a * facing
-    return torch.stack([k_u * ux + k_a * ax, k_u * uy + k_a * ay, k_u * uz + k_a * az], dim=1)
+    return k_u * ux + k_a * ax, k_u * uy + k_a * ay, k_u * uz + k_a * az
 
 
 def sum_forces(forces: torch.Tensor, centres: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
