@@ -1,13 +1,21 @@
 """Rollout speed: agent-steps per second, batched against one agent at a time, in one run.
 
     python tools/bench_rollout.py [--device cpu] [--batches 1 40 1000 10000] [--no-compile]
+                                  [--no-baseline] [--no-roofline] [--dtypes float32 float64]
 
 For each dtype and batch size it times one cycle (60 steps) of random strokes with the eager
-step and with the torch.compile'd step (10 steps unrolled per call below batch 256; compile
-time reported apart), and a plain loop that
-simulates the same agents one at a time with the same physics. Peak memory is the process's
-peak resident set so far (CPU; it only grows, so read it down the column) or torch's peak
-allocation during that run (CUDA). Batches above 1,024 run in chunks of 1,024 on the CPU.
+step, with the torch.compile'd step (10 steps unrolled per call below batch 256; compile
+time reported apart), and with the step as it was before issue #9 (``baseline``, compiled the
+same way, from tools/baseline_step.py), so ``x base`` is a ratio measured side by side in one
+run; ``loop`` simulates the same agents one at a time with the same physics. Peak memory is
+the process's peak resident set so far (CPU; it only grows, so read it down the column) or
+torch's peak allocation during that run (CUDA). Batches above 1,024 run in chunks of 1,024 on
+the CPU.
+
+The roofline (CPU, float32, last): this machine's copy bandwidth (a STREAM-like copy of 256 MiB
+in torch, bytes read plus written) and arithmetic rate (a 1024^3 float32 matmul, whose inner
+loop is fused multiply-adds: flops / 2 = lane operations per second), against what one
+compiled agent-step needs, counted from the code (see :func:`step_cost`).
 """
 from __future__ import annotations
 
@@ -22,6 +30,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from torchagent.config import load_scene  # noqa: E402
 from torchagent.rollout import make_step, pick_unroll, rollout  # noqa: E402
 from torchagent.scene import build_world  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from baseline_step import make_baseline_step  # noqa: E402
 
 SCENE = Path(__file__).resolve().parents[1] / "scenes" / "straight.yaml"
 
@@ -59,11 +70,15 @@ def main() -> None:
     ap.add_argument("--dtypes", nargs="+", default=["float32", "float64"])
     ap.add_argument("--loop-agents", type=int, default=20, help="agents timed in the one-by-one loop")
     ap.add_argument("--no-compile", action="store_true", help="skip the torch.compile'd step")
+    ap.add_argument("--no-baseline", action="store_true", help="skip the pre-issue-#9 compiled step")
+    ap.add_argument("--no-roofline", action="store_true")
+    ap.add_argument("--no-breakdown", action="store_true")
     args = ap.parse_args()
     scene = load_scene(SCENE)
     print(f"torch {torch.__version__}, device {args.device}, threads {torch.get_num_threads()}, "
           f"resolution {scene.sim.resolution}, integrator {scene.sim.integrator}, {scene.sim.steps_per_cycle} steps")
-    header = f"{'dtype':8} {'batch':>6} {'mode':9} {'agent-steps/s':>14} {'x loop':>8} {'peak MB':>8} {'compile s':>9}"
+    header = (f"{'dtype':8} {'batch':>6} {'mode':9} {'agent-steps/s':>14} {'x loop':>8} {'x base':>7} {'peak MB':>8} "
+              f"{'compile s':>9}")
     print(header)
     print("-" * len(header))
     for dname in args.dtypes:
@@ -82,14 +97,18 @@ def main() -> None:
 
         rollout(m, w, s_loop[:1], one, world.current, sim=sim)  # warm up
         loop_rate = n_loop * N / _time(loop, args.device)
-        print(f"{dname:8} {1:>6} {'loop':9} {loop_rate:>14,.0f} {1.0:>8.1f} {'':>8} {'':>9}")
+        print(f"{dname:8} {1:>6} {'loop':9} {loop_rate:>14,.0f} {1.0:>8.1f} {'':>7} {'':>8} {'':>9}")
+        fast32 = {}
         for B in args.batches:
             s = _strokes(B, m.dtype, args.device)
             st = world.start(B)
-            modes = [("eager", False)] + ([] if args.no_compile else [("compiled", True)])
+            modes = [("eager", False)] + ([] if args.no_compile else
+                                          ([] if args.no_baseline else [("baseline", True)]) + [("compiled", True)])
+            base_rate = None
             for mode, comp in modes:
                 compile_s = ""
-                step = make_step(m, w, sim.integrator, sim.dt, compile=comp, unroll=pick_unroll(N, B) if comp else 1)
+                make = make_baseline_step if mode == "baseline" else make_step
+                step = make(m, w, sim.integrator, sim.dt, compile=comp, unroll=pick_unroll(N, B) if comp else 1)
                 if comp:
                     t = time.perf_counter()
                     rollout(m, w, s, st, world.current, sim=sim, step_fn=step)
@@ -105,10 +124,63 @@ def main() -> None:
                 else:
                     peak = _rss_peak_mb()
                 rate = B * N / el
-                print(f"{dname:8} {B:>6} {mode:9} {rate:>14,.0f} {rate / loop_rate:>8.1f} {peak:>8.0f} {compile_s:>9}")
+                if mode == "baseline":
+                    base_rate = rate
+                ratio = f"{rate / base_rate:.2f}" if base_rate and mode != "baseline" else ""
+                if mode == "compiled" and dname == "float32":
+                    fast32[B] = rate
+                print(f"{dname:8} {B:>6} {mode:9} {rate:>14,.0f} {rate / loop_rate:>8.1f} {ratio:>7} {peak:>8.0f} "
+                      f"{compile_s:>9}")
                 sys.stdout.flush()
-    if not args.no_compile:
+    if not args.no_compile and not args.no_breakdown:
         breakdown(scene, args.device)
+    if not args.no_roofline and args.device == "cpu":
+        world = build_world(scene, dtype="float32")
+        roofline(world, fast32 if not args.no_compile and "float32" in args.dtypes else {})
+
+
+def step_cost(world) -> tuple[float, float]:
+    """``(bytes, lane operations)`` one compiled Heun agent-step of today's step needs, counted
+    from the code (float32, E elements, K groups; an operation is one add, multiply, fused
+    multiply-add, compare, select, division or square root on one lane of a vector).
+
+    Bytes: the geometry's matmul writes 9 planes of E (centres and the two quad diagonals) and
+    the velocities' 3; the area pass reads the 9 and writes 4 (s n and s); each of the two force
+    passes reads 10 (centres, s n, s, velocities); per-agent numbers are negligible. That is
+    45 E floats, with no cache reuse across passes (a chunk of 1,024 agents is 8 MB of
+    planes, more than this machine's L2). Operations: the two matmuls 2K x 12E multiply-adds,
+    the area pass about 18 E, and per element and force pass 66 plus the table lookup's
+    select chain (one compare and six selects per cell boundary) and its atan series (26).
+    """
+    m, c = world.model, world.water.coefficients
+    E, K = m.n_elements, m.n_groups
+    cells = len(c.cells) if c.cells is not None else 0
+    per_element_pass = 66 + 7 * max(cells - 1, 0) + 26
+    ops = 2 * K * 12 * E + 18 * E + 2 * E * per_element_pass
+    return 45 * E * 4.0, float(ops)
+
+
+def roofline(world, rates: dict[int, float]) -> None:
+    """Measured copy bandwidth and arithmetic rate, the step's need, and the fraction reached."""
+    n = 64 * 2**20  # floats: 256 MiB per buffer
+    src, dst = torch.rand(n), torch.empty(n)
+    copy_s = _time(lambda: dst.copy_(src), "cpu", repeat=5)
+    bandwidth = 2 * n * 4 / copy_s  # read + write
+    a, b = torch.rand(1024, 1024), torch.rand(1024, 1024)
+    mm_s = _time(lambda: a @ b, "cpu", repeat=5)
+    flops = 2 * 1024**3 / mm_s
+    lane_ops = flops / 2  # one fused multiply-add per lane and instruction
+    nbytes, ops = step_cost(world)
+    mem_limit, ops_limit = bandwidth / nbytes, lane_ops / ops
+    limit = min(mem_limit, ops_limit)
+    print(f"\nroofline (float32, {world.model.n_elements} elements, {torch.get_num_threads()} thread(s)): "
+          f"copy {bandwidth / 1e9:.1f} GB/s, matmul {flops / 1e9:.1f} GFLOP/s = {lane_ops / 1e9:.1f} G lane-ops/s")
+    print(f"one agent-step: {nbytes / 1e3:.1f} kB moved, {ops / 1e3:.1f} k lane-ops "
+          f"({ops / nbytes:.1f} per byte); limits {mem_limit:,.0f} agent-steps/s by memory, "
+          f"{ops_limit:,.0f} by arithmetic")
+    for B, rate in sorted(rates.items()):
+        print(f"  batch {B:>6} compiled: {rate:>10,.0f} agent-steps/s = {rate / limit:.0%} of the roofline "
+              f"({rate * nbytes / 1e9:.1f} GB/s, {rate * ops / 1e9:.1f} G lane-ops/s)")
 
 
 def breakdown(scene, device, B: int = 1000) -> None:
