@@ -6,7 +6,7 @@ All work per element is done in the body frame; only per-agent vectors are rotat
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 
@@ -142,9 +142,15 @@ def make_step(model: AgentModel, water: Water, integrator: str, dt: float, compi
     (``unroll`` of them). The geometry at the last step's end is returned so the next call
     starts from it. With ``compile`` the function goes through torch.compile; unrolling several
     steps into one compiled call removes most of the per-step overhead at small batches.
+
+    An unrolled step reads the coefficient tables by gathering (as the eager step does), not
+    by the select chain of :meth:`Coefficients.of_flow`: in a 10-step graph that chain made
+    compiling 2.6 x slower (297 s against 114 s at batch 40, empty cache) for 5% more speed.
     """
     integ = get_integrator(integrator)
     D, _ = step_nodes(integrator)
+    if unroll > 1 and water.coefficients.cells is not None:
+        water = replace(water, coefficients=replace(water.coefficients, cells=None))
 
     def one(g0: Geometry, z: torch.Tensor, zdot: torch.Tensor, v0: torch.Tensor, y: State4):
         geoms = [g0] + [geometry(model, z[:, m], zdot[:, m]) for m in range(z.shape[1])]
