@@ -15,7 +15,7 @@ from .agent import AgentModel
 from .config import SimConfig
 from .deform import Geometry, cycle_coefficients, geometry
 from .integrators import State4, get_integrator
-from .water import Water, element_forces, total_forces
+from .water import Water, element_forces, sum_forces, total_forces
 
 
 @dataclass(frozen=True)
@@ -112,15 +112,22 @@ class SimParams:
 
 
 def derivative(model: AgentModel, water: Water, geom: Geometry, y: State4, v0: torch.Tensor,
-               want_forces: bool = False):
-    """``dY/dt`` of eq. (4) with eq. (5) and the water forces. ``v0: [B, 3]`` world frame."""
+               want_forces: bool = False, fused: bool = True):
+    """``dY/dt`` of eq. (4) with eq. (5) and the water forces. ``v0: [B, 3]`` world frame.
+    ``fused``: force and torque as six sums of ``[B, E]`` planes (:func:`total_forces`, one loop
+    per force pass when compiled), else the per-element forces stacked to ``[B, 3, E]`` and summed
+    (:func:`sum_forces`), which compiles to faster code at small batches. Same numbers."""
     x, q, P, L = y
     R = quat.to_matrix(quat.normalize(q))  # [B, 3, 3]
     Rt = R.transpose(1, 2)
     v = P / model.mass  # eq. (5)
     omega_b = (Rt @ L[..., None])[..., 0] @ model.inertia_inv  # I0^-1 R^T L (I0 symmetric)
     flow_b = (Rt @ (v0 - v)[..., None])[..., 0]
-    F_b, tau_b = total_forces(water, flow_b, omega_b, geom.centres, geom.areas, geom.area, geom.velocities)  # (6)-(12)
+    if fused:
+        F_b, tau_b = total_forces(water, flow_b, omega_b, geom.centres, geom.areas, geom.area, geom.velocities)
+    else:
+        F_b, tau_b = sum_forces(element_forces(water, flow_b, omega_b, geom.centres, geom.areas, geom.area,
+                                               geom.velocities), geom.centres)  # eq. (6)-(12)
     F = (R @ F_b[..., None])[..., 0]
     tau = (R @ tau_b[..., None])[..., 0]
     omega = (R @ omega_b[..., None])[..., 0]
@@ -129,6 +136,9 @@ def derivative(model: AgentModel, water: Water, geom: Geometry, y: State4, v0: t
         f = element_forces(water, flow_b, omega_b, geom.centres, geom.areas, geom.area, geom.velocities)
         return dy, R @ f, R @ geom.centres + x[..., None]
     return dy
+
+
+FUSED_FROM = 32  # batches from which a step sums the element forces fused (see make_step)
 
 
 def make_step(model: AgentModel, water: Water, integrator: str, dt: float, compile: bool = False,
@@ -143,9 +153,12 @@ def make_step(model: AgentModel, water: Water, integrator: str, dt: float, compi
     starts from it. With ``compile`` the function goes through torch.compile; unrolling several
     steps into one compiled call removes most of the per-step overhead at small batches.
 
-    An unrolled step reads the coefficient tables by gathering (as the eager step does), not
-    by the select chain of :meth:`Coefficients.of_flow`: in a 10-step graph that chain made
-    compiling 2.6 x slower (297 s against 114 s at batch 40, empty cache) for 5% more speed.
+    An unrolled step (the small batches) is compiled as the step was before issue #9: it reads
+    the coefficient tables by gathering, not by the select chain of :meth:`Coefficients.of_flow`
+    (in a 10-step graph that chain made compiling 2.6 x slower, 297 s against 114 s at batch 40
+    on an empty cache, for 5% more speed), and sums stacked element forces (the fused sums ran
+    at 0.68 x and 0.81 x of that at batches 1 and 10, but 1.21 x at batch 40, so they are used
+    from ``FUSED_FROM`` agents on). ``tools/bench_rollout.py`` measures both.
     """
     integ = get_integrator(integrator)
     D, _ = step_nodes(integrator)
@@ -156,8 +169,9 @@ def make_step(model: AgentModel, water: Water, integrator: str, dt: float, compi
         geoms = [g0] + [geometry(model, z[:, m], zdot[:, m]) for m in range(z.shape[1])]
 
         def f(node: int, yy: State4) -> State4:
-            return derivative(model, water, geoms[node], yy, v0[:, node])
+            return derivative(model, water, geoms[node], yy, v0[:, node], fused=fused)
 
+        fused = unroll == 1 or y[0].shape[0] >= FUSED_FROM  # decided when a graph is traced
         x, q, P, L = integ.step(f, y, dt)
         return (x, quat.normalize(q), P, L), geoms[-1]
 
