@@ -29,16 +29,14 @@ from dataclasses import dataclass
 
 import torch
 
-from torchagent import quaternion as quat
 from torchagent.config import CMAESConfig, ConfigError, OptimizerConfig
-from torchagent.rollout import Current, State, make_step, pick_unroll, rollout
+from torchagent.rollout import Current, State, make_step, pick_unroll
 from torchagent.scene import World
 
-from .context import context
+from .context import body_spin, context
 from .library import Library, load_library
 from .lookup import BLENDS, LibraryIndex
-from .cycle import penalty_of
-from .search import make_optimizer
+from .search import cycle_evaluator, make_optimizer
 from .sensing import estimate_current
 from .swim import Choice, Observation, check_together
 
@@ -147,24 +145,15 @@ class AdaptiveController:
         """``evaluate(genes [B, n, 2K]) -> [B, n]``: eq. (13) of every candidate's cycle from the
         current state in the believed water, plus ``spin_weight`` times the squared spin (rad per
         cycle) it leaves the body with."""
-        model, K, n_rows = self.model, self.model.n_groups, len(obs.rows)
-        band = self.planner.return_band * model.body_length
-        w = self.cfg.spin_weight
+        model, w = self.model, self.cfg.spin_weight
 
-        def evaluate(genes: torch.Tensor) -> torch.Tensor:
-            n = genes.shape[1]
-            start = State(*(t.repeat_interleave(n, 0) for t in obs.state.astuple()))
-            cur = Current(believed.times, believed.velocities.repeat_interleave(n, 0))
-            final = rollout(model, self.water, genes.reshape(n_rows * n, 1, K, 2), start, cur, sim=self.sim,
-                            t0=obs.t0, step_fn=self.verify_step, record=False).final()
-            e = penalty_of(obs.problem, final, model.axis, self.planner.weights, n, band)
-            if w:
-                R = quat.to_matrix(quat.normalize(final.q))
-                spin = ((R.transpose(1, 2) @ final.L[..., None])[..., 0] @ model.inertia_inv) * self.cycle_time
-                e = e + w * (spin * spin).sum(-1)
-            return e.view(n_rows, n)
+        def spin_cost(final: State) -> torch.Tensor:
+            spin = body_spin(model, final, cycle_time=self.cycle_time)
+            return w * (spin * spin).sum(-1)
 
-        return evaluate
+        return cycle_evaluator(model, self.water, self.sim, obs.problem, obs.state, believed, t0=obs.t0,
+                               step_fn=self.verify_step, weights=self.planner.weights,
+                               band=self.planner.return_band * model.body_length, end_cost=spin_cost if w else None)
 
     def _bounds(self) -> tuple[torch.Tensor, torch.Tensor]:
         from .search import gene_bounds

@@ -65,6 +65,12 @@ def target_point(path: CubicPath, u0: torch.Tensor, length: torch.Tensor | float
     return torch.where(cum[:, -1] <= length, torch.ones_like(u0), u0i + w * (u1i - u0i))
 
 
+def body_spin(model, state: State, *, cycle_time: float) -> torch.Tensor:
+    """The angular velocity ``w = I0^-1 R^T L`` in body axes, rad per cycle (eq. 5). -> ``[B, 3]``."""
+    R = quat.to_matrix(quat.normalize(state.q))
+    return ((R.transpose(1, 2) @ state.L[..., None])[..., 0] @ model.inertia_inv) * cycle_time
+
+
 def context(model, state: State, path: CubicPath, u0: torch.Tensor, water: torch.Tensor, *, cycle_time: float,
             lookahead: float = LOOKAHEAD) -> torch.Tensor:
     """The context of B agents (see the module docstring).
@@ -79,7 +85,7 @@ def context(model, state: State, path: CubicPath, u0: torch.Tensor, water: torch
     body = lambda v: (Rt @ v[..., None])[..., 0]  # noqa: E731
     x = state.x
     v = state.P / model.mass
-    spin = (body(state.L) @ model.inertia_inv) * cycle_time  # I0^-1 R^T L, rad per cycle
+    spin = body_spin(model, state, cycle_time=cycle_time)
     u0 = u0.to(x.dtype)
     p0 = path.point(u0[:, None])[:, 0]
     t0 = path.tangent(u0[:, None])[:, 0]

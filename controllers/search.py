@@ -44,11 +44,13 @@ def search_batch(cfg: OptimizerConfig, problems: int) -> int:
 
 
 def cycle_evaluator(model, water, sim, problem: CycleProblem, start: State, current: Current, *, t0: float = 0.0,
-                    step_fn=None, weights=(0.3, 0.3, 0.1, 0.3), band: float = 0.0, eager_step=None):
+                    step_fn=None, weights=(0.3, 0.3, 0.1, 0.3), band: float = 0.0, eager_step=None,
+                    end_cost: Callable[[State], torch.Tensor] | None = None):
     """``evaluate(genes [S, n, 2K], one_off=False) -> penalty [S, n]``: every candidate's cycle as
     one batched rollout from its scene's ``start`` (rows of ``start``, ``current`` and ``problem``
     are scenes). A ``one_off`` batch (the GA's initial population) runs ``eager_step`` so that a
-    compiled ``step_fn`` is made for the regular batch size only."""
+    compiled ``step_fn`` is made for the regular batch size only. ``end_cost(final) -> [S*n]``,
+    if given, is added to eq. (13): a cost of the state each candidate's cycle ends in."""
     K = model.n_groups
 
     def evaluate(genes: torch.Tensor, one_off: bool = False) -> torch.Tensor:
@@ -58,8 +60,9 @@ def cycle_evaluator(model, water, sim, problem: CycleProblem, start: State, curr
         cur = Current(current.times, current.velocities.repeat_interleave(n, 0)) \
             if current.velocities.shape[0] > 1 else current
         fn = eager_step if (one_off and eager_step is not None) else step_fn
-        traj = rollout(model, water, strokes, st, cur, sim=sim, t0=t0, step_fn=fn, record=False)
-        return penalty_of(problem, traj.final(), model.axis, weights, n, band).view(A, n)
+        final = rollout(model, water, strokes, st, cur, sim=sim, t0=t0, step_fn=fn, record=False).final()
+        e = penalty_of(problem, final, model.axis, weights, n, band)
+        return (e if end_cost is None else e + end_cost(final)).view(A, n)
 
     return evaluate
 

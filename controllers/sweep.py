@@ -149,18 +149,28 @@ def perturbed_start(ctrl: np.ndarray, body_length: float, rng: np.random.Generat
     """A ``start`` section off the path: up to ``max_offset`` BL beside its start, the heading up
     to ``max_heading`` degrees from the tangent, moving at up to ``max_speed`` m/s in a random
     direction."""
-    t = ctrl[1] - ctrl[0]
-    t = t / np.linalg.norm(t)
-    perp = np.cross(t, rng.normal(size=3))
-    perp /= np.linalg.norm(perp)
-    position = ctrl[0] + rng.uniform(0, max_offset) * body_length * perp
-    axis = np.cross(t, rng.normal(size=3))
-    axis /= np.linalg.norm(axis)
-    ang = math.radians(rng.uniform(0, max_heading))
-    heading = math.cos(ang) * t + math.sin(ang) * np.cross(axis, t)  # t turned about axis (axis is _|_ t)
-    d = rng.normal(size=3)
-    velocity = rng.uniform(0, max_speed) * d / np.linalg.norm(d)
+    t = _start_tangent(ctrl)
+    aside = _perpendicular(t, rng)
+    position = ctrl[0] + rng.uniform(0, max_offset) * body_length * aside
+    heading = _tilted(t, max_heading, rng)
+    velocity = _random_vector(max_speed, rng)
     return {"position": position.tolist(), "heading": heading.tolist(), "velocity": velocity.tolist()}
+
+
+def cruise_start(ctrl: np.ndarray, body_length: float, rng: np.random.Generator, c: CruiseStarts) -> dict:
+    """A ``start`` section of a swimmer under way (see :class:`CruiseStarts`)."""
+    t = _start_tangent(ctrl)
+    position = ctrl[0] + rng.uniform(0, c.offset) * body_length * _perpendicular(t, rng)
+    heading = _tilted(t, c.heading, rng)
+    velocity = rng.uniform(*c.speed) * heading + rng.uniform(0, c.drift) * _perpendicular(heading, rng)
+    spin = _random_vector(c.spin, rng)
+    return {"position": position.tolist(), "heading": heading.tolist(), "velocity": velocity.tolist(),
+            "roll": float(rng.uniform(0.0, 360.0)), "spin": spin.tolist()}
+
+
+def _start_tangent(ctrl: np.ndarray) -> np.ndarray:
+    t = ctrl[1] - ctrl[0]
+    return t / np.linalg.norm(t)
 
 
 def _perpendicular(v: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -169,19 +179,17 @@ def _perpendicular(v: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return p / np.linalg.norm(p)
 
 
-def cruise_start(ctrl: np.ndarray, body_length: float, rng: np.random.Generator, c: CruiseStarts) -> dict:
-    """A ``start`` section of a swimmer under way (see :class:`CruiseStarts`)."""
-    t = ctrl[1] - ctrl[0]
-    t = t / np.linalg.norm(t)
-    position = ctrl[0] + rng.uniform(0, c.offset) * body_length * _perpendicular(t, rng)
+def _tilted(t: np.ndarray, max_degrees: float, rng: np.random.Generator) -> np.ndarray:
+    """The unit vector ``t`` turned by up to ``max_degrees`` about a random axis perpendicular to it."""
     axis = _perpendicular(t, rng)
-    ang = math.radians(rng.uniform(0, c.heading))
-    heading = math.cos(ang) * t + math.sin(ang) * np.cross(axis, t)
-    velocity = rng.uniform(*c.speed) * heading + rng.uniform(0, c.drift) * _perpendicular(heading, rng)
+    ang = math.radians(rng.uniform(0, max_degrees))
+    return math.cos(ang) * t + math.sin(ang) * np.cross(axis, t)
+
+
+def _random_vector(max_norm: float, rng: np.random.Generator) -> np.ndarray:
+    """A vector in a random direction, its length uniform in ``[0, max_norm]``."""
     d = rng.normal(size=3)
-    spin = rng.uniform(0, c.spin) * d / np.linalg.norm(d)
-    return {"position": position.tolist(), "heading": heading.tolist(), "velocity": velocity.tolist(),
-            "roll": float(rng.uniform(0.0, 360.0)), "spin": spin.tolist()}
+    return rng.uniform(0, max_norm) * d / np.linalg.norm(d)
 
 
 def directions(n: int) -> list[tuple[float, float, float]]:

@@ -379,3 +379,22 @@ def test_the_compiled_steps_table_lookup_is_atan2_and_the_table(tables, dtype):
         err_eager = (eag[:-1].double() - ref[:-1]).abs().max().item()
         assert err_sel < tol and err_eager < tol, (err_sel, err_eager)
     assert sel_d[-6] == eag_d[-6] and sel_l[-6] == 0  # no flow reads theta = 0, as atan2(0, 0)
+
+
+def test_fused_and_stacked_force_sums_agree(world64):
+    # derivative(fused=True) sums six [B, E] planes, fused=False stacks [B, 3, E] and sums: one physics
+    from torchagent.deform import geometry
+    from torchagent.rollout import derivative
+
+    m, F64 = world64.model, torch.float64
+    g = torch.Generator().manual_seed(3)
+    B = 5
+    geom = geometry(m, 0.3 * torch.randn(B, 2 * m.n_groups, generator=g, dtype=F64),
+                    torch.randn(B, 2 * m.n_groups, generator=g, dtype=F64))
+    st = _start(m, B)
+    y = (st.x, st.q, 5 * torch.randn(B, 3, generator=g, dtype=F64), torch.randn(B, 3, generator=g, dtype=F64))
+    v0 = torch.tensor([[0.02, -0.03, 0.01]], dtype=F64).expand(B, 3)
+    a, b = (derivative(m, world64.water, geom, y, v0, fused=f) for f in (True, False))
+    for u, w in zip(a, b):
+        torch.testing.assert_close(u, w, rtol=1e-12, atol=1e-12)
+    assert float(a[2].abs().max()) > 1e-3  # the force is not trivially zero

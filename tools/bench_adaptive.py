@@ -1,5 +1,6 @@
 """The adaptive controller's cost per cycle: lookup alone, and the whole choice (sensing, lookup,
-verification) for batches of agents, eager and compiled, in one run.
+verification, as the controller records it in ``controller_ms``) for batches of agents, eager
+and compiled, in one run.
 
     python tools/bench_adaptive.py [--library LIB] [--batches 1 6 10] [--cycles 8] [--no-compile]
 
@@ -55,17 +56,8 @@ def main() -> None:
         for B in args.batches:
             worlds = [build_world(scene) for _ in range(B)]
             ctrl = AdaptiveController(worlds, lib, compile=compile)
-            calls = []
-            inner = ctrl.choose
-
-            def timed(obs, inner=inner):
-                t = time.perf_counter()
-                out = inner(obs)
-                calls.append(time.perf_counter() - t)
-                return out
-
-            ctrl.choose = timed
-            swim(worlds, ctrl, max_cycles=args.cycles)
+            run = swim(worlds, ctrl, max_cycles=args.cycles).runs[0]
+            calls = [ms * B / 1e3 for ms in run["controller_ms"]]  # each agent's share is the call over B
             med = statistics.median(calls[2:]) * 1e3
             print(f"  {'compiled' if compile else 'eager   '} batch {B:3d}: first call {calls[0]:7.1f} s, "
                   f"then {med:7.1f} ms a call, {med / B:6.1f} ms an agent, "
