@@ -39,12 +39,26 @@ class Streams:
     def randn(self, *shape: int, dtype=torch.float32) -> torch.Tensor:
         return self._draw(torch.randn, shape, dtype=dtype)
 
-    def multinomial(self, weights: torch.Tensor) -> torch.Tensor:
-        """One draw per row of ``weights: [S, R, n]`` (CPU, float64) -> ``[S, R]``."""
-        S, R, n = weights.shape
-        if self.each is None:
-            return torch.multinomial(weights.reshape(S * R, n), 1, generator=self.shared).view(S, R)
-        return torch.stack([torch.multinomial(w, 1, generator=g)[:, 0] for w, g in zip(weights, self.each)])
+    def exponential(self, *shape: int, dtype=torch.float64) -> torch.Tensor:
+        """Exp(1) samples, ``shape = (S, ...)``, on the CPU: what :meth:`multinomial` draws."""
+        return self._draw(lambda sh, generator, dtype: torch.empty(sh, dtype=dtype).exponential_(1, generator=generator),
+                          shape, dtype=dtype)
+
+    def multinomial(self, weights: torch.Tensor, q: torch.Tensor | None = None) -> torch.Tensor:
+        """One draw per row of ``weights: [S, R, n]`` (CPU, float64, >= 0, each row some > 0) ->
+        ``[S, R]``, with probability proportional to the weights.
+
+        Drawn as torch.multinomial draws one sample: ``argmax(w / q)`` with ``q ~ Exp(1)`` of the
+        weights' shape (the same numbers from the same generator state), so the random numbers do
+        not depend on the weights and ``q`` (from :meth:`exponential`) may be drawn in advance."""
+        if q is None:
+            q = self.exponential(*weights.shape)
+        return (weights / q).argmax(-1)
+
+
+def finite_or_inf(penalty: torch.Tensor) -> torch.Tensor:
+    """NaN and -inf penalties become +inf: they always lose."""
+    return torch.where(torch.isfinite(penalty), penalty, torch.full_like(penalty, float("inf")))
 
 
 def as_streams(generator, problems: int) -> Streams:
@@ -101,7 +115,13 @@ class Optimizer:
         return self._ask()
 
     def tell(self, x: torch.Tensor, penalty: torch.Tensor) -> None:
-        penalty = torch.where(torch.isfinite(penalty), penalty, torch.full_like(penalty, float("inf")))
+        penalty = finite_or_inf(penalty)
+        self._record(x, penalty)
+        self._tell(x, penalty)
+        self.history.append(self.best_penalty.clone())
+
+    def _record(self, x: torch.Tensor, penalty: torch.Tensor) -> None:
+        """The bookkeeping of one tell: evaluations, best so far, archive."""
         self.evaluations += penalty.numel()
         i = penalty.argmin(1)
         cand = penalty.gather(1, i[:, None])[:, 0]
@@ -109,8 +129,6 @@ class Optimizer:
         self.best_penalty = torch.where(better, cand, self.best_penalty)
         self.best_x = torch.where(better[:, None], x[torch.arange(self.S, device=x.device), i], self.best_x)
         self._archive(x, penalty)
-        self._tell(x, penalty)
-        self.history.append(self.best_penalty.clone())
 
     def _archive(self, x: torch.Tensor, penalty: torch.Tensor) -> None:
         """Merge ``x: [S, n, G]`` into the best-``keep`` archive; exact repeats count once."""

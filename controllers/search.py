@@ -16,7 +16,7 @@ from torchagent.scene import World
 from .base import Optimizer, Streams
 from .cmaes import CMAES
 from .cycle import CycleProblem, penalty_of
-from .ga import MGG
+from .ga import MGG, in_flight
 from .swim import Choice, Observation, check_together
 
 OPTIMIZERS = {"mgg": MGG, "cmaes": CMAES}  # the names are torchagent.config.OPTIMIZER_SECTIONS'
@@ -40,7 +40,9 @@ def make_optimizer(cfg: OptimizerConfig, K: int, problems: int, generator, *, dt
 def search_batch(cfg: OptimizerConfig, problems: int) -> int:
     """Candidates per regular ask, all problems together (what a compiled step is made for)."""
     s = cfg.settings
-    return problems * (s.families * s.children if cfg.method == "mgg" else s.population)
+    if cfg.method == "mgg":
+        return problems * s.families * s.children * in_flight(s.population, s.families, s.lookahead)
+    return problems * s.population
 
 
 def cycle_evaluator(model, water, sim, problem: CycleProblem, start: State, current: Current, *, t0: float = 0.0,

@@ -243,3 +243,52 @@ def test_every_optimizer_name_has_one_config_section_and_one_class():
     for name, section in OPTIMIZER_SECTIONS.items():
         assert isinstance(getattr(cfg, name), section)  # each method's defaults live in its own section
         assert hasattr(OPTIMIZERS[name], "from_config")
+
+
+@pytest.mark.parametrize("problems,families,lookahead,per_problem", [(1, 1, 8, False), (2, 1, 8, True),
+                                                                     (2, 2, 4, False), (1, 3, 8, True)])
+def test_mgg_lookahead_is_the_one_round_search_exactly(problems, families, lookahead, per_problem):
+    """Rounds evaluated ahead, several to a batch, give the same search as one round per ask:
+    population, best, archive, history and evaluations equal bit for bit, in fewer asks; a batch
+    with room for more rounds than were ready is padded and the padding's penalties are unused."""
+    low, high = _bounds(5)
+
+    def run(la):
+        gens = [torch.Generator().manual_seed(11 + s) for s in range(problems)] if per_problem else \
+            torch.Generator().manual_seed(11)
+        opt = MGG(low, high, problems, generator=gens, population=24, children=6, generations=90, families=families,
+                  lookahead=la)
+        sizes, asks = set(), 0
+        while not opt.done:
+            x = opt.ask()
+            asks += 1
+            e = torch.sin(3 * x).sum(-1) + (x ** 2).sum(-1)
+            if not opt.one_off:
+                sizes.add(x.shape[1])
+                e = torch.where(x[..., 0] > 0.8, torch.full_like(e, float("nan")), e)  # some "diverge"
+            opt.tell(x, e)
+        return opt, asks, sizes
+
+    one, asks1, sizes1 = run(1)
+    ahead, asks8, sizes8 = run(lookahead)
+    for a, b in zip(one.population + (one.best_x, one.best_penalty) + one.runners_up,
+                    ahead.population + (ahead.best_x, ahead.best_penalty) + ahead.runners_up):
+        assert torch.equal(a, b)
+    assert torch.equal(torch.stack(one.history), torch.stack(ahead.history))
+    assert one.evaluations == ahead.evaluations == problems * (24 + 90 // families * families * 6)
+    assert ahead.asks == one.asks == 1 + math.ceil(90 / families)
+    W = min(lookahead, 24 // (2 * families))
+    assert sizes1 == {families * 6} and sizes8 == {W * families * 6}  # one batch size: one compiled step
+    assert asks8 < asks1 * (0.5 if (problems, families) == (1, 1) else 1.0), (asks8, asks1)
+
+
+def test_roulette_draw_is_torch_multinomial():
+    """Streams.multinomial draws what torch.multinomial draws from the same generator, so a seed
+    repeats searches recorded before it drew its numbers in advance."""
+    from controllers.base import Streams
+    w = torch.rand(6, 42, dtype=F64, generator=torch.Generator().manual_seed(0))
+    w[w < 0.4] = 0
+    for seed in range(20):
+        ref = torch.multinomial(w, 1, generator=torch.Generator().manual_seed(seed))[:, 0]
+        got = Streams(torch.Generator().manual_seed(seed), 2).multinomial(w.view(2, 3, 42)).view(6)
+        assert torch.equal(ref, got)

@@ -92,7 +92,7 @@ def search_bars(quiet: bool, total_cycles: int | None, desc: str = "cycles"):
         elif event == "search":
             bar = bars["search"]
             bar.total = max(bar.total, info["budget"])
-            bar.update(1)
+            bar.update(info["asks"] - bar.n)  # an ask may take several MGG steps (the GA's lookahead)
             bar.set_postfix(best=f"{float(info['best'].min()):.4f}")
         elif event == "cycle_end":
             if "search" in bars:
@@ -152,7 +152,7 @@ def cmd_plan(args) -> int:
 
     with StopOnSigint("Ctrl-C: stopping after this cycle and saving what was planned (press again to abort)") as stop:
         try:
-            result = plan(worlds, compile=not args.no_compile, progress=progress, stop=stop, after_cycle=checkpoint)
+            result = plan(worlds, compile=False if args.no_compile else "background", progress=progress, stop=stop, after_cycle=checkpoint)
         finally:
             close()
     for world, run, path in zip(worlds, result.runs, outputs):

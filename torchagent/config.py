@@ -107,7 +107,9 @@ class SimConfig:
 @dataclass(frozen=True)
 class MGGConfig:
     """The paper's real-coded GA (MODEL.md section 5, Table 1). ``generations`` counts MGG steps;
-    ``families`` disjoint parent pairs are drawn per round and evaluated in one batch."""
+    ``families`` disjoint parent pairs are drawn per round and evaluated in one batch; up to
+    ``lookahead`` rounds whose parents are disjoint from every earlier pending round's are
+    evaluated together, which gives the same search as one round at a time, bit for bit."""
 
     population: int = 50
     children: int = 40
@@ -116,6 +118,7 @@ class MGGConfig:
     mutation_rate: float = 0.05
     alpha: float = 0.1
     families: int = 1
+    lookahead: int = 8  # rounds evaluated in one batch at most, the same search exactly (controllers/ga.py)
 
     @property
     def rollouts(self) -> int:
@@ -540,7 +543,8 @@ def _current(ws: _Section) -> CurrentConfig:
     return CurrentConfig((0.0,), (tuple(vel),))
 
 
-_MOVED_TO_MGG = ("population", "children", "generations", "crossover_rate", "mutation_rate", "alpha", "families")
+_MOVED_TO_MGG = ("population", "children", "generations", "crossover_rate", "mutation_rate", "alpha", "families",
+                 "lookahead")
 
 
 def _optimizer(os_: _Section) -> OptimizerConfig:
@@ -582,6 +586,7 @@ def _mgg(ms: _Section) -> MGGConfig:
         mutation_rate=ms.number("mutation_rate", d.mutation_rate, lo=0.0, hi=1.0),
         alpha=ms.number("alpha", d.alpha, lo=0.0, hi=10.0),
         families=families,
+        lookahead=ms.integer("lookahead", d.lookahead, lo=1, hi=64),
     )
     ms.finish()
     return cfg
