@@ -22,13 +22,14 @@ class PlanResult:
     records: list[CycleRecord] | None = None
 
 
-def plan(worlds: list[World] | World, *, seed: int | None = None, compile: bool = True,
+def plan(worlds: list[World] | World, *, seed: int | None = None, compile: bool | str = "background",
          progress: Callable[[str, dict], None] | None = None, stop: Callable[[], bool] = lambda: False,
          after_cycle=None) -> PlanResult:
     """Plan every scene of ``worlds`` cycle by cycle, all their searches in one batch.
 
-    ``compile`` torch.compiles the search's rollout step (the first search compiles it; about
-    5 x faster afterwards). ``progress(event, info)`` gets the swim's ``"cycle_start"`` and
+    ``compile`` torch.compiles the search's rollout step (about 4 x faster than eager):
+    ``"background"`` while the first cycle is searched with the eager step, True before the first
+    search, False not at all (see :class:`~controllers.search.SearchController`). ``progress(event, info)`` gets the swim's ``"cycle_start"`` and
     ``"cycle_end"`` and the search's ``"search_start"`` and ``"search"`` events; ``after_cycle(swim)``
     is called after every cycle (see :func:`controllers.swim.swim`).
     """

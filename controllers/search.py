@@ -10,7 +10,7 @@ from typing import Callable
 import torch
 
 from torchagent.config import OptimizerConfig
-from torchagent.rollout import Current, State, make_step, pick_unroll, rollout
+from torchagent.rollout import Current, State, compile_in_background, make_step, pick_unroll, rollout
 from torchagent.scene import World
 
 from .base import Optimizer, Streams
@@ -81,9 +81,16 @@ class SearchController:
     and ``runner_penalty [B, keep-1]``; ``Choice.record`` the best-penalty ``history [B, asks]``.
     ``batch``: the search batch to make a compiled step for (default: these worlds' own), so that
     callers with batches of several sizes (a library build's last, smaller shard) compile one kind.
+
+    ``compile``: True compiles the step at the first search (which waits for it); ``"background"``
+    compiles it in another process while the first cycle's search runs with the eager step
+    (:func:`~torchagent.rollout.compile_in_background`), and every later cycle runs compiled
+    (the second waits for that process, then compiles from its cache), so the first result comes
+    without waiting for the compiler and a seed still repeats a run exactly (the switch is always
+    at cycle 2); False runs eager throughout.
     """
 
-    def __init__(self, worlds: list[World] | World, *, seed: int | None = None, compile: bool = True,
+    def __init__(self, worlds: list[World] | World, *, seed: int | None = None, compile: bool | str = True,
                  optimizer: OptimizerConfig | None = None,
                  init: Callable[[Observation], torch.Tensor | None] | None = None,
                  progress: Callable[[str, dict], None] | None = None, keep: int = 4, batch: int | None = None):
@@ -97,12 +104,32 @@ class SearchController:
         self.init, self.progress, self.keep = init, progress, keep
         batch = batch or search_batch(self.cfg, len(worlds))
         unroll = pick_unroll(self.sim.steps_per_cycle, batch) if compile else 1
-        self.step = make_step(self.model, self.water, self.sim.integrator, self.sim.dt, compile=compile, unroll=unroll)
+        self.step = make_step(self.model, self.water, self.sim.integrator, self.sim.dt, compile=bool(compile),
+                              unroll=unroll)
         self.eager_step = make_step(self.model, self.water, self.sim.integrator, self.sim.dt)
+        self._compiling = None  # the background compile, until a search has waited for it
+        self._eager_searches = 0
+        if compile == "background":
+            self._compiling = compile_in_background(self.model, self.water, batch, unroll, sim=self.sim)
+            self._eager_searches = 1
 
     def choose(self, obs: Observation) -> Choice:
         if obs.told is None:
             raise ValueError("the search controller searches in the water it is told: swim(..., tell_current=True)")
+        step, threads = self.step, torch.get_num_threads()
+        if self._eager_searches:
+            self._eager_searches -= 1
+            step = self.eager_step
+            torch.set_num_threads(1)  # beside the compiling process: more threads would spin against it
+        elif self._compiling is not None:
+            self._compiling.join(timeout=900)  # then compile here, from its cache if it finished
+            self._compiling = None
+        try:
+            return self._search(obs, step)
+        finally:
+            torch.set_num_threads(threads)
+
+    def _search(self, obs: Observation, step) -> Choice:
         model, B, K = self.model, len(obs.rows), self.model.n_groups
         streams = Streams([self.generators[r] for r in obs.rows], B)
         init = self.init(obs) if self.init is not None else None
@@ -111,7 +138,7 @@ class SearchController:
         if self.progress:
             self.progress("search_start", {"cycle": obs.cycle, "budget": opt.budget})
         evaluate = cycle_evaluator(model, self.water, self.sim, obs.problem, obs.state, obs.told, t0=obs.t0,
-                                   step_fn=self.step, weights=self.planner.weights,
+                                   step_fn=step, weights=self.planner.weights,
                                    band=self.planner.return_band * model.body_length, eager_step=self.eager_step)
         while not opt.done:
             genes = opt.ask()

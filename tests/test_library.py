@@ -80,6 +80,60 @@ def test_swimming_with_the_search_controller_gives_the_golden_plan():
                                                      -0.00020325003424659371], atol=1e-5)
 
 
+def test_background_compile_searches_the_first_cycle_eagerly_then_waits_for_the_compiler(monkeypatch):
+    """compile="background": a compiling process is started for the search batch, the first cycle
+    is searched by the eager step on one thread (beside that process), the second waits for the
+    process and uses the controller's compiled step. The compiler is faked here (it takes most of
+    a minute): a stand-in process, and the eager step in the compiled step's place."""
+    import controllers.search as search_mod
+    from controllers.search import search_batch
+    from torchagent.rollout import pick_unroll
+
+    events = []
+
+    class Started:
+        def join(self, timeout=None):
+            events.append("joined")
+
+    monkeypatch.setattr(search_mod, "compile_in_background",
+                        lambda model, water, batch, unroll, sim: events.append(("started", batch, unroll)) or Started())
+    world = build_world(load_scene(SCENES / "straight.yaml", SHORT + ["planner.max_cycles=2"]))
+    ctl = SearchController(world, compile="background")
+    batch = search_batch(world.scene.optimizer, 1)
+    assert events == [("started", batch, pick_unroll(world.sim.steps_per_cycle, batch))]
+
+    def counting(step, name):
+        def run(*args):
+            events.append((name, torch.get_num_threads()))
+            return step(*args)
+        return run
+
+    eager = ctl.eager_step
+    ctl.eager_step, ctl.step = counting(eager, "eager"), counting(eager, "compiled")
+    threads = torch.get_num_threads()
+    run = swim(world, ctl, tell_current=True).runs[0]
+    assert torch.get_num_threads() == threads
+    joined = events.index("joined")
+    assert {e for e in events[1:joined] if e != "joined"} == {("eager", 1)}  # cycle 1: eager, one thread
+    assert {e[0] for e in events[joined + 1:]} == {"compiled", "eager"}  # cycle 2: compiled (and the one-off batch)
+    assert ("compiled", threads) in events[joined + 1:]
+    alone = plan(world, compile=False).runs[0]  # the same numbers: every step here is the eager one
+    assert np.array_equal(run["strokes"], alone["strokes"]) and np.array_equal(run["position"], alone["position"])
+
+
+def test_the_background_compile_process_fills_the_compile_cache(tmp_path, monkeypatch):
+    """The real process (about 40 s): it unpickles the model and water, compiles the step for the
+    batch and exits cleanly, leaving the compiled code in torch's on-disk cache."""
+    from torchagent.rollout import compile_in_background
+
+    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path / "cache"))
+    world = build_world(load_scene(SCENES / "straight.yaml"))
+    proc = compile_in_background(world.model, world.water, 4, 1, sim=world.sim)
+    proc.join(timeout=600)
+    assert proc.exitcode == 0
+    assert list((tmp_path / "cache").rglob("*.so")) and list((tmp_path / "cache").rglob("*.py"))
+
+
 def test_replaying_a_plan_reproduces_its_trajectory_exactly():
     world = build_world(load_scene(SCENES / "straight.yaml", SHORT))
     planned = plan(world, compile=False).runs[0]

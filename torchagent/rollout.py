@@ -187,6 +187,36 @@ def make_step(model: AgentModel, water: Water, integrator: str, dt: float, compi
     return fn
 
 
+def compile_in_background(model: AgentModel, water: Water, batch: int, unroll: int, *, sim: SimParams = SimParams()):
+    """Start compiling the step of ``make_step(..., compile=True, unroll=unroll)`` for batches
+    of ``batch`` agents in a separate process (one rollout of still strokes), which fills torch's
+    on-disk compile cache; returns the process (a daemon: it ends with the caller).
+
+    The caller goes on with an eager step meanwhile, then joins the process and makes its own
+    compiled step: compiling it then reads the cache (a few seconds instead of most of a
+    minute). A process, not a thread: the compiler is Python that holds the GIL, and beside it an
+    eager search ran 4 x slower; if the process fails, the caller's compile simply starts cold."""
+    import multiprocessing
+
+    proc = multiprocessing.get_context("spawn").Process(
+        target=_compile_for, args=(model, water, batch, unroll, sim), name="torchagent-compile", daemon=True)
+    proc.start()
+    return proc
+
+
+def _compile_for(model: AgentModel, water: Water, batch: int, unroll: int, sim: SimParams) -> None:
+    import os
+    import sys
+
+    sys.stdout = sys.stderr = open(os.devnull, "w")  # the caller's terminal is its own
+    torch._inductor.config.compile_threads = 1  # the C++ compiler in this process: one core, the caller has the other
+    K, opts = model.n_groups, dict(dtype=model.dtype, device=model.device)
+    step = make_step(model, water, sim.integrator, sim.dt, compile=True, unroll=unroll)
+    start = start_state(model, torch.zeros(batch, 3, **opts), model.axis.expand(batch, 3))
+    rollout(model, water, torch.zeros(batch, 1, K, 2, **opts), start, Current.constant(torch.zeros(3, **opts)),
+            sim=sim, step_fn=step, record=False)
+
+
 def pick_unroll(steps_per_cycle: int, batch: int, wanted: int = 10) -> int:
     """Steps per compiled call: at small batches the per-call overhead dominates, so up to
     ``wanted`` steps (a divisor of ``steps_per_cycle``) are unrolled into one call; from batch
