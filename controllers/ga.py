@@ -84,6 +84,7 @@ class MGG(Optimizer):
         self.pc, self.pm, self.alpha = crossover_rate, mutation_rate, alpha
         self.rounds = math.ceil(generations / families)
         self.W = in_flight(population, families, lookahead)
+        self.fixed_batch = True  # pad every regular ask to W rounds (one compiled step); False for an eager one
         self.budget = 1 + self.rounds
         self.init_retries = init_retries
         self.pop: torch.Tensor | None = None  # [S, P, G]
@@ -190,8 +191,8 @@ class MGG(Optimizer):
         self._asked = ready
         self._parents = ready[0].parents
         x = torch.cat([rd.kids for rd in ready], 1)
-        pad = (self.W - len(ready)) * self.F * self.C  # a fixed batch: repeat the first child
-        return torch.cat([x, x[:, :1].expand(-1, pad, -1)], 1) if pad else x
+        pad = (self.W - len(ready)) * self.F * self.C if self.fixed_batch else 0
+        return torch.cat([x, x[:, :1].expand(-1, pad, -1)], 1) if pad else x  # padded with the first child
 
     # -------------------------------------------------------------------- tell
     def tell(self, x: torch.Tensor, penalty: torch.Tensor) -> None:

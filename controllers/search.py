@@ -5,6 +5,7 @@ the water they are told. It is the only controller that may be told the true cur
 """
 from __future__ import annotations
 
+import subprocess
 from typing import Callable
 
 import torch
@@ -122,7 +123,10 @@ class SearchController:
             step = self.eager_step
             torch.set_num_threads(1)  # beside the compiling process: more threads would spin against it
         elif self._compiling is not None:
-            self._compiling.join(timeout=900)  # then compile here, from its cache if it finished
+            try:
+                self._compiling.wait(timeout=900)  # then compile here, from its cache if it finished
+            except subprocess.TimeoutExpired:
+                self._compiling.kill()
             self._compiling = None
         try:
             return self._search(obs, step)
@@ -137,6 +141,8 @@ class SearchController:
                              keep=self.keep)
         if self.progress:
             self.progress("search_start", {"cycle": obs.cycle, "budget": opt.budget})
+        if isinstance(opt, MGG):
+            opt.fixed_batch = step is not self.eager_step  # an eager step gains nothing from padding
         evaluate = cycle_evaluator(model, self.water, self.sim, obs.problem, obs.state, obs.told, t0=obs.t0,
                                    step_fn=step, weights=self.planner.weights,
                                    band=self.planner.return_band * model.body_length, eager_step=self.eager_step)

@@ -92,7 +92,7 @@ def test_background_compile_searches_the_first_cycle_eagerly_then_waits_for_the_
     events = []
 
     class Started:
-        def join(self, timeout=None):
+        def wait(self, timeout=None):
             events.append("joined")
 
     monkeypatch.setattr(search_mod, "compile_in_background",
@@ -129,8 +129,7 @@ def test_the_background_compile_process_fills_the_compile_cache(tmp_path, monkey
     monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path / "cache"))
     world = build_world(load_scene(SCENES / "straight.yaml"))
     proc = compile_in_background(world.model, world.water, 4, 1, sim=world.sim)
-    proc.join(timeout=600)
-    assert proc.exitcode == 0
+    assert proc.wait(timeout=600) == 0
     assert list((tmp_path / "cache").rglob("*.so")) and list((tmp_path / "cache").rglob("*.py"))
 
 

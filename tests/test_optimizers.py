@@ -253,11 +253,12 @@ def test_mgg_lookahead_is_the_one_round_search_exactly(problems, families, looka
     with room for more rounds than were ready is padded and the padding's penalties are unused."""
     low, high = _bounds(5)
 
-    def run(la):
+    def run(la, fixed_batch=True):
         gens = [torch.Generator().manual_seed(11 + s) for s in range(problems)] if per_problem else \
             torch.Generator().manual_seed(11)
         opt = MGG(low, high, problems, generator=gens, population=24, children=6, generations=90, families=families,
                   lookahead=la)
+        opt.fixed_batch = fixed_batch
         sizes, asks = set(), 0
         while not opt.done:
             x = opt.ask()
@@ -271,6 +272,8 @@ def test_mgg_lookahead_is_the_one_round_search_exactly(problems, families, looka
 
     one, asks1, sizes1 = run(1)
     ahead, asks8, sizes8 = run(lookahead)
+    unpadded, _, sizes_free = run(lookahead, fixed_batch=False)
+    assert torch.equal(unpadded.population[0], one.population[0]) and len(sizes_free) > 1
     for a, b in zip(one.population + (one.best_x, one.best_penalty) + one.runners_up,
                     ahead.population + (ahead.best_x, ahead.best_penalty) + ahead.runners_up):
         assert torch.equal(a, b)

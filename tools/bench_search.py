@@ -41,6 +41,8 @@ def search(world, families: int, compile: bool, seed: int = 0, step_fn=None, mak
     st = world.start(1)
     prob = cycle_problem(path, st, torch.zeros(1, dtype=m.dtype), Windows.for_paths(path, m.body_length))
     opt = make_optimizer(ocfg, m.n_groups, 1, torch.Generator().manual_seed(seed), dtype=m.dtype, device=m.device)
+    if hasattr(opt, "fixed_batch"):
+        opt.fixed_batch = compile  # as the planner: an eager search is not padded
     step = step_fn or make(m, world.water, sim.integrator, sim.dt, compile=compile,
                            unroll=pick_unroll(sim.steps_per_cycle, search_batch(ocfg, 1)) if compile else 1)
     evaluate = cycle_evaluator(m, world.water, sim, prob, st, world.current, step_fn=step,

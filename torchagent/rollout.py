@@ -189,26 +189,38 @@ def make_step(model: AgentModel, water: Water, integrator: str, dt: float, compi
 
 def compile_in_background(model: AgentModel, water: Water, batch: int, unroll: int, *, sim: SimParams = SimParams()):
     """Start compiling the step of ``make_step(..., compile=True, unroll=unroll)`` for batches
-    of ``batch`` agents in a separate process (one rollout of still strokes), which fills torch's
-    on-disk compile cache; returns the process (a daemon: it ends with the caller).
+    of ``batch`` agents in a separate Python process (one rollout of still strokes), which fills
+    torch's on-disk compile cache; returns the ``subprocess.Popen``, killed when the caller exits.
 
-    The caller goes on with an eager step meanwhile, then joins the process and makes its own
+    The caller goes on with an eager step meanwhile, then waits for the process and makes its own
     compiled step: compiling it then reads the cache (a few seconds instead of most of a
     minute). A process, not a thread: the compiler is Python that holds the GIL, and beside it an
     eager search ran 4 x slower; if the process fails, the caller's compile simply starts cold."""
-    import multiprocessing
+    import atexit
+    import os
+    import pickle
+    import subprocess
+    import sys
 
-    proc = multiprocessing.get_context("spawn").Process(
-        target=_compile_for, args=(model, water, batch, unroll, sim), name="torchagent-compile", daemon=True)
-    proc.start()
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # where this package is importable
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([root] + [p for p in [os.environ.get("PYTHONPATH")] if p]))
+    proc = subprocess.Popen([sys.executable, "-c", "from torchagent.rollout import _compile_main; _compile_main()"],
+                            stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    try:
+        proc.stdin.write(pickle.dumps((model, water, batch, unroll, sim)))
+        proc.stdin.close()
+    except OSError:  # it died at once: the caller compiles cold
+        pass
+    atexit.register(lambda: proc.poll() is None and proc.kill())
     return proc
 
 
-def _compile_for(model: AgentModel, water: Water, batch: int, unroll: int, sim: SimParams) -> None:
-    import os
+def _compile_main() -> None:
+    """The process of :func:`compile_in_background`: its arguments come pickled on stdin."""
+    import pickle
     import sys
 
-    sys.stdout = sys.stderr = open(os.devnull, "w")  # the caller's terminal is its own
+    model, water, batch, unroll, sim = pickle.loads(sys.stdin.buffer.read())
     torch._inductor.config.compile_threads = 1  # the C++ compiler in this process: one core, the caller has the other
     K, opts = model.n_groups, dict(dtype=model.dtype, device=model.device)
     step = make_step(model, water, sim.integrator, sim.dt, compile=True, unroll=unroll)
