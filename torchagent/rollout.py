@@ -190,7 +190,8 @@ def make_step(model: AgentModel, water: Water, integrator: str, dt: float, compi
 def compile_in_background(model: AgentModel, water: Water, batch: int, unroll: int, *, sim: SimParams = SimParams()):
     """Start compiling the step of ``make_step(..., compile=True, unroll=unroll)`` for batches
     of ``batch`` agents in a separate Python process (one rollout of still strokes), which fills
-    torch's on-disk compile cache; returns the ``subprocess.Popen``, killed when the caller exits.
+    torch's on-disk compile cache; returns the ``subprocess.Popen`` (killed when the caller exits),
+    or None where no process could be started.
 
     The caller goes on with an eager step meanwhile, then waits for the process and makes its own
     compiled step: compiling it then reads the cache (a few seconds instead of most of a
@@ -204,8 +205,11 @@ def compile_in_background(model: AgentModel, water: Water, batch: int, unroll: i
 
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))  # where this package is importable
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([root] + [p for p in [os.environ.get("PYTHONPATH")] if p]))
-    proc = subprocess.Popen([sys.executable, "-c", "from torchagent.rollout import _compile_main; _compile_main()"],
-                            stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    try:
+        proc = subprocess.Popen([sys.executable, "-c", "from torchagent.rollout import _compile_main; _compile_main()"],
+                                stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    except OSError:  # no process to be had: the caller compiles cold when it needs the step
+        return None
     try:
         proc.stdin.write(pickle.dumps((model, water, batch, unroll, sim)))
         proc.stdin.close()
