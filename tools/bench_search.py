@@ -7,8 +7,9 @@ prints wall time, rollouts (one agent, one cycle) per second and agent-steps per
 each families setting, eager, torch.compile'd, and with the compiled step as it was before
 issue #9 (``baseline``: tools/baseline_step.py, one MGG round per batch; ``x base`` is measured
 side by side in this run). ``look`` is the MGG lookahead (rounds per batch at most; the same
-search exactly), ``batches`` the rollout batches the search took. Compile time is reported
-apart, from a warm-up search (seed 1).
+search exactly), ``batches`` the rollout batches the search took, ``GA %`` the share of the
+wall time in the optimiser's ask and tell (the rest is the evaluation: rollouts and
+penalties). Compile time is reported apart, from a warm-up search (seed 1).
 """
 from __future__ import annotations
 
@@ -48,12 +49,17 @@ def search(world, families: int, compile: bool, seed: int = 0, step_fn=None, mak
     evaluate = cycle_evaluator(m, world.water, sim, prob, st, world.current, step_fn=step,
                                weights=scene.planner.weights, band=scene.planner.return_band * m.body_length,
                                eager_step=make(m, world.water, sim.integrator, sim.dt))
-    batches = 0
+    batches, ga, t = 0, 0.0, time.perf_counter()
     while not opt.done:  # as the planner's SearchController: the one-off initial population runs eager
+        t0 = time.perf_counter()
         genes = opt.ask()
-        opt.tell(genes, evaluate(genes, one_off=opt.one_off))
+        t1 = time.perf_counter()
+        penalty = evaluate(genes, one_off=opt.one_off)
+        t2 = time.perf_counter()
+        opt.tell(genes, penalty)
+        ga += (t1 - t0) + (time.perf_counter() - t2)
         batches += 1
-    opt.batches = batches
+    opt.batches, opt.ga_share = batches, ga / (time.perf_counter() - t)
     return opt, opt.evaluations, step
 
 
@@ -71,7 +77,7 @@ def main() -> None:
     print(f"one cycle search, paper settings (population 50, children 40, 500 MGG steps), {N} steps per rollout, "
           f"{world.scene.sim.dtype}, device {args.device}, {torch.get_num_threads()} threads")
     print(f"{'families':>8} {'mode':9} {'look':>4} {'batches':>7} {'wall s':>8} {'x base':>7} {'rollouts':>9} "
-          f"{'rollouts/s':>11} {'agent-steps/s':>14} {'best E':>8} {'warm-up s':>9}")
+          f"{'rollouts/s':>11} {'agent-steps/s':>14} {'GA %':>5} {'best E':>8} {'warm-up s':>9}")
     for fam in args.families:
         base = None
         for mode in args.modes:
@@ -91,7 +97,7 @@ def main() -> None:
                 base = wall
             ratio = f"{base / wall:.2f}" if base and mode == "compiled" else ""
             print(f"{fam:>8} {mode:9} {look:>4} {batches:>7} {wall:>8.2f} {ratio:>7} {n:>9} {n / wall:>11,.0f} "
-                  f"{n * N / wall:>14,.0f} "
+                  f"{n * N / wall:>14,.0f} {100 * opt.ga_share:>5.1f} "
                   f"{float(opt.best_penalty[0]):>8.4f} {warm:>9}", flush=True)
 
 
