@@ -83,7 +83,7 @@ class MGG(Optimizer):
         self.P, self.C, self.F = population, children, families
         self.pc, self.pm, self.alpha = crossover_rate, mutation_rate, alpha
         self.rounds = math.ceil(generations / families)
-        self.W = in_flight(population, families, lookahead)
+        self.W = in_flight(population, families, lookahead, problems)
         self.fixed_batch = True  # pad every regular ask to W rounds (one compiled step); False for an eager one
         self.budget = 1 + self.rounds
         self.init_retries = init_retries
@@ -186,6 +186,8 @@ class MGG(Optimizer):
         if self._asked:
             raise RuntimeError("ask() twice without tell()")
         ready = self._ready_rounds()
+        if not ready:
+            raise RuntimeError("ask() after the search is done")
         for rd in ready:
             rd.kids = self._children(rd)
         self._asked = ready
@@ -260,6 +262,10 @@ class MGG(Optimizer):
         return self.pop, self.pen
 
 
-def in_flight(population: int, families: int, lookahead: int) -> int:
-    """Rounds one ask can hold: ``lookahead``, but no more than have room for disjoint parents."""
-    return max(1, min(lookahead, population // (2 * families)))
+def in_flight(population: int, families: int, lookahead: int, problems: int = 1) -> int:
+    """Rounds one ask holds (padded): ``lookahead``, but no more than have room for disjoint
+    parents, and ``ceil(lookahead / problems)`` for several problems, since a round runs ahead
+    only when it is ready in every problem: with 50 parents and one family, a batch of 8 fills
+    7.4 rounds for one problem, while 2 and 5 problems fill 3.8 of 4 and 1.9 of 2 (8 would be
+    filled half)."""
+    return max(1, min(lookahead, population // (2 * families), -(-lookahead // problems)))

@@ -42,7 +42,7 @@ def search_batch(cfg: OptimizerConfig, problems: int) -> int:
     """Candidates per regular ask, all problems together (what a compiled step is made for)."""
     s = cfg.settings
     if cfg.method == "mgg":
-        return problems * s.families * s.children * in_flight(s.population, s.families, s.lookahead)
+        return problems * s.families * s.children * in_flight(s.population, s.families, s.lookahead, problems)
     return problems * s.population
 
 

@@ -280,7 +280,7 @@ def test_mgg_lookahead_is_the_one_round_search_exactly(problems, families, looka
     assert torch.equal(torch.stack(one.history), torch.stack(ahead.history))
     assert one.evaluations == ahead.evaluations == problems * (24 + 90 // families * families * 6)
     assert ahead.asks == one.asks == 1 + math.ceil(90 / families)
-    W = min(lookahead, 24 // (2 * families))
+    W = min(lookahead, 24 // (2 * families), math.ceil(lookahead / problems))
     assert sizes1 == {families * 6} and sizes8 == {W * families * 6}  # one batch size: one compiled step
     assert asks8 < asks1 * (0.5 if (problems, families) == (1, 1) else 1.0), (asks8, asks1)
 
