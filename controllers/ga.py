@@ -24,6 +24,7 @@ With one family per round (the paper's GA) about 7.4 of 8 slots are filled on av
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
 
@@ -54,16 +55,22 @@ def mutate(x: torch.Tensor, rate: float, low: torch.Tensor, high: torch.Tensor, 
     return torch.where(r < rate, low + (high - low) * u, x)
 
 
+@dataclass(eq=False)
 class _Round:
     """One MGG round drawn ahead: ``index`` in the search, ``parents: [S, F, 2]`` population slots,
-    ``busy: [S, P]`` those slots as a mask, and every uniform draw it makes, in the stream's order."""
+    ``busy: [S, P]`` those slots as a mask, every random draw it makes (in the stream's order), and
+    its children once they are made."""
 
-    __slots__ = ("index", "parents", "busy", "u", "pick_a", "do_cross", "r", "fresh", "q", "kids")
-
-    def __init__(self, index, parents, busy, u, pick_a, do_cross, r, fresh, q):
-        self.index, self.parents, self.busy = index, parents, busy
-        self.u, self.pick_a, self.do_cross, self.r, self.fresh, self.q = u, pick_a, do_cross, r, fresh, q
-        self.kids = None
+    index: int
+    parents: torch.Tensor
+    busy: torch.Tensor
+    u: torch.Tensor
+    pick_a: torch.Tensor
+    do_cross: torch.Tensor
+    r: torch.Tensor
+    fresh: torch.Tensor
+    q: torch.Tensor
+    kids: torch.Tensor | None = None
 
 
 class MGG(Optimizer):
@@ -218,9 +225,6 @@ class MGG(Optimizer):
             self.asks += 1
             self._next_record += 1
 
-    def _tell(self, x: torch.Tensor, penalty: torch.Tensor) -> None:
-        self._tell_init(x, penalty)
-
     def _select(self, rd: _Round, x: torch.Tensor, penalty: torch.Tensor) -> None:
         """The MGG rule for every family of round ``rd``: its best member and one roulette pick
         from the rest replace its two parents. ``x: [S, F*C, G]``, ``penalty: [S, F*C]``."""
@@ -244,7 +248,8 @@ class MGG(Optimizer):
         self.pop[ar, par[..., 1]] = take(fam_x, pick)
         self.pen[ar, par[..., 1]] = take(fam_e, pick)
 
-    def _tell_init(self, x: torch.Tensor, penalty: torch.Tensor) -> None:
+    def _tell(self, x: torch.Tensor, penalty: torch.Tensor) -> None:
+        """The initial population (or its re-drawn individuals) told: keep the finite."""
         if self.pop is None:
             self.pop, self.pen = x.clone(), penalty.clone()
         else:

@@ -109,17 +109,16 @@ class SearchController:
                               unroll=unroll)
         self.eager_step = make_step(self.model, self.water, self.sim.integrator, self.sim.dt)
         self._compiling = None  # the background compile, until a search has waited for it
-        self._eager_searches = 0
-        if compile == "background":
+        self._eager_first = compile == "background"  # the first search runs eager, beside the compiler
+        if self._eager_first:
             self._compiling = compile_in_background(self.model, self.water, batch, unroll, sim=self.sim)
-            self._eager_searches = 1
 
     def choose(self, obs: Observation) -> Choice:
         if obs.told is None:
             raise ValueError("the search controller searches in the water it is told: swim(..., tell_current=True)")
         step, threads = self.step, torch.get_num_threads()
-        if self._eager_searches:
-            self._eager_searches -= 1
+        if self._eager_first:
+            self._eager_first = False
             step = self.eager_step
             torch.set_num_threads(1)  # beside the compiling process: more threads would spin against it
         elif self._compiling is not None:

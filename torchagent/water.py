@@ -43,6 +43,7 @@ class Coefficients:
     cl0: torch.Tensor
     cl_slope: torch.Tensor
     cells: tuple[tuple[float, ...], ...] | None = None
+    columns: torch.Tensor | None = None  # [R, 4]: the four columns side by side, for the eager gather
 
     @staticmethod
     def from_tables(drag: torch.Tensor, lift: torch.Tensor, *, dtype: torch.dtype | None = None,
@@ -76,7 +77,8 @@ class Coefficients:
             table = [cols[0][row] + cols[1][row] * off, cols[1][row], cols[2][row] + cols[3][row] * off, cols[3][row],
                      c, s, s / (s + c)]
             cells = tuple(zip(*(c.to(to["dtype"]).tolist() for c in table)))
-        return Coefficients(step, *(c.to(**to) for c in cols), cells=cells)
+        cols = tuple(c.to(**to) for c in cols)
+        return Coefficients(step, *cols, cells=cells, columns=torch.stack(cols, 1))
 
     def __call__(self, theta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``theta: [...]`` in ``[-pi/2, pi/2]`` -> ``(c_d, c_l)``, each ``[...]``; c_d even, c_l odd."""
@@ -87,8 +89,7 @@ class Coefficients:
         if torch.compiler.is_compiling():  # what the unrolled compiled steps were measured with
             cd0, cds, cl0, cls = (t.take(i) for t in (self.cd0, self.cd_slope, self.cl0, self.cl_slope))
         else:  # eager: one gather of the four columns, 3 x faster than four takes, the same values
-            cols = torch.stack([self.cd0, self.cd_slope, self.cl0, self.cl_slope], 1)
-            cd0, cds, cl0, cls = torch.embedding(cols, i).unbind(-1)
+            cd0, cds, cl0, cls = torch.embedding(self.columns, i).unbind(-1)
         cd = cd0 + cds * dx
         cl = (cl0 + cls * dx) * torch.sign(theta)
         return cd, cl
