@@ -51,8 +51,9 @@ def cycle_evaluator(model, water, sim, problem: CycleProblem, start: State, curr
                     end_cost: Callable[[State], torch.Tensor] | None = None):
     """``evaluate(genes [S, n, 2K], one_off=False) -> penalty [S, n]``: every candidate's cycle as
     one batched rollout from its scene's ``start`` (rows of ``start``, ``current`` and ``problem``
-    are scenes). A ``one_off`` batch (the GA's initial population) runs ``eager_step`` so that a
-    compiled ``step_fn`` is made for the regular batch size only. ``end_cost(final) -> [S*n]``,
+    are scenes). A ``one_off`` batch (the GA's initial population) runs ``eager_step`` when
+    ``step_fn`` is a torch.compile'd step (its ``kind``), so that a graph is made for the regular
+    batch size only; the C step takes every batch. ``end_cost(final) -> [S*n]``,
     if given, is added to eq. (13): a cost of the state each candidate's cycle ends in."""
     K = model.n_groups
 
@@ -62,7 +63,9 @@ def cycle_evaluator(model, water, sim, problem: CycleProblem, start: State, curr
         st = State(*(t.repeat_interleave(n, 0) for t in start.astuple()))
         cur = Current(current.times, current.velocities.repeat_interleave(n, 0)) \
             if current.velocities.shape[0] > 1 else current
-        fn = eager_step if (one_off and eager_step is not None) else step_fn
+        # torch.compile makes a graph per batch size: a one-off batch runs eager (the C step takes any)
+        fn = eager_step if (one_off and eager_step is not None and getattr(step_fn, "kind", "") == "torch.compile") \
+            else step_fn
         final = rollout(model, water, strokes, st, cur, sim=sim, t0=t0, step_fn=fn, record=False).final()
         e = penalty_of(problem, final, model.axis, weights, n, band)
         return (e if end_cost is None else e + end_cost(final)).view(A, n)
@@ -83,8 +86,10 @@ class SearchController:
     ``batch``: the search batch to make a compiled step for (default: these worlds' own), so that
     callers with batches of several sizes (a library build's last, smaller shard) compile one kind.
 
-    ``compile``: True compiles the step at the first search (which waits for it); ``"background"``
-    compiles it in another process while the first cycle's search runs with the eager step
+    ``compile``: as :func:`~torchagent.rollout.make_step`'s (True: the C step on the CPU, built
+    in about a second, else torch.compile at the first search, which waits for it; ``"torch"``,
+    ``"native"``: that one), or ``"background"``: as True, but where that is torch.compile it
+    compiles in another process while the first cycle's search runs with the eager step
     (:func:`~torchagent.rollout.compile_in_background`), and every later cycle runs compiled
     (the second waits for that process, then compiles from its cache), so the first result comes
     without waiting for the compiler and a seed still repeats a run exactly (the switch is always
@@ -105,11 +110,12 @@ class SearchController:
         self.init, self.progress, self.keep = init, progress, keep
         batch = batch or search_batch(self.cfg, len(worlds))
         unroll = pick_unroll(self.sim.steps_per_cycle, batch) if compile else 1
-        self.step = make_step(self.model, self.water, self.sim.integrator, self.sim.dt, compile=bool(compile),
-                              unroll=unroll)
+        self.step = make_step(self.model, self.water, self.sim.integrator, self.sim.dt,
+                              compile=True if compile == "background" else compile, unroll=unroll)
         self.eager_step = make_step(self.model, self.water, self.sim.integrator, self.sim.dt)
         self._compiling = None  # the background compile, until a search has waited for it
-        self._eager_first = compile == "background"  # the first search runs eager, beside the compiler
+        # the first search runs eager beside the compiler; the C step (the CPU's) is built already
+        self._eager_first = compile == "background" and self.step.kind == "torch.compile"
         if self._eager_first:
             self._compiling = compile_in_background(self.model, self.water, batch, unroll, sim=self.sim)
 
@@ -141,7 +147,7 @@ class SearchController:
         if self.progress:
             self.progress("search_start", {"cycle": obs.cycle, "budget": opt.budget})
         if isinstance(opt, MGG):
-            opt.fixed_batch = step is not self.eager_step  # an eager step gains nothing from padding
+            opt.fixed_batch = getattr(step, "kind", "") == "torch.compile"  # one graph for every ask; no gain elsewhere
         evaluate = cycle_evaluator(model, self.water, self.sim, obs.problem, obs.state, obs.told, t0=obs.t0,
                                    step_fn=step, weights=self.planner.weights,
                                    band=self.planner.return_band * model.body_length, eager_step=self.eager_step)

@@ -80,12 +80,15 @@ def test_swimming_with_the_search_controller_gives_the_golden_plan():
                                                      -0.00020325003424659371], atol=1e-5)
 
 
-def test_background_compile_searches_the_first_cycle_eagerly_then_waits_for_the_compiler(monkeypatch):
-    """compile="background": a compiling process is started for the search batch, the first cycle
-    is searched by the eager step on one thread (beside that process), the second waits for the
-    process and uses the controller's compiled step. The compiler is faked here (it takes most of
-    a minute): a stand-in process, and the eager step in the compiled step's place."""
+def test_background_compile_searches_the_first_cycle_eagerly_then_waits_for_the_compiler(monkeypatch, tmp_path):
+    """compile="background" where torch.compile it is (here: no C compiler for the C step): a
+    compiling process is started for the search batch, the first cycle is searched by the eager
+    step on one thread (beside that process), the second waits for the process and uses the
+    controller's compiled step. The compiler is faked here (it takes most of a minute): a
+    stand-in process, and the eager step in the compiled step's place."""
     import controllers.search as search_mod
+    monkeypatch.setenv("TORCHAGENT_CACHE", str(tmp_path))
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
     from controllers.search import search_batch
     from torchagent.rollout import pick_unroll
 
@@ -98,7 +101,9 @@ def test_background_compile_searches_the_first_cycle_eagerly_then_waits_for_the_
     monkeypatch.setattr(search_mod, "compile_in_background",
                         lambda model, water, batch, unroll, sim: events.append(("started", batch, unroll)) or Started())
     world = build_world(load_scene(SCENES / "straight.yaml", SHORT + ["planner.max_cycles=2"]))
-    ctl = SearchController(world, compile="background")
+    with pytest.warns(RuntimeWarning, match="C step cannot be had"):
+        ctl = SearchController(world, compile="background")
+    assert ctl.step.kind == "torch.compile"
     batch = search_batch(world.scene.optimizer, 1)
     assert events == [("started", batch, pick_unroll(world.sim.steps_per_cycle, batch))]
 
@@ -106,6 +111,7 @@ def test_background_compile_searches_the_first_cycle_eagerly_then_waits_for_the_
         def run(*args):
             events.append((name, torch.get_num_threads()))
             return step(*args)
+        run.kind = "torch.compile" if name == "compiled" else "eager"
         return run
 
     eager = ctl.eager_step

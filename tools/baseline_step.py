@@ -110,4 +110,5 @@ def make_baseline_step(model, water, integrator: str, dt: float, compile: bool =
 
     fn = _compiled_or_eager(step) if compile else step
     fn.unroll = unroll
+    fn.kind = "torch.compile" if compile else "eager"  # as make_step's: a search then runs one-off batches eager
     return fn

@@ -4,10 +4,12 @@
                                   [--no-baseline] [--no-roofline] [--dtypes float32 float64]
 
 For each dtype and batch size it times one cycle (60 steps) of random strokes with the eager
-step, with the torch.compile'd step (10 steps unrolled per call below batch 256; compile
-time reported apart), and with the step as it was before issue #9 (``baseline``, compiled the
-same way, from tools/baseline_step.py), so ``x base`` is a ratio measured side by side in one
-run; ``loop`` simulates the same agents one at a time with the same physics. Peak memory is
+step, with the torch.compile'd step (``compiled``: 10 steps unrolled per call below batch 256;
+compile time reported apart), with the C step (``native``, torchagent/native.py: a whole cycle
+per call; its build time under ``compile s``), and with the step as it was before issue #9
+(``baseline``, compiled as ``compiled`` is, from tools/baseline_step.py), so ``x base`` is a
+ratio measured side by side in one run; ``loop`` simulates the same agents one at a time with
+the same physics. Peak memory is
 the process's peak resident set so far (CPU; it only grows, so read it down the column) or
 torch's peak allocation during that run (CUDA). Batches above 1,024 run in chunks of 1,024 on
 the CPU.
@@ -15,7 +17,8 @@ the CPU.
 The roofline (CPU, float32, last): this machine's copy bandwidth (a STREAM-like copy of 256 MiB
 in torch, bytes read plus written) and arithmetic rate (a 1024^3 float32 matmul, whose inner
 loop is fused multiply-adds: flops / 2 = lane operations per second), against what one
-compiled agent-step needs, counted from the code (see :func:`step_cost`).
+compiled agent-step needs, counted from the code (see :func:`step_cost` and
+:func:`native_cost`).
 """
 from __future__ import annotations
 
@@ -71,6 +74,7 @@ def main() -> None:
     ap.add_argument("--loop-agents", type=int, default=20, help="agents timed in the one-by-one loop")
     ap.add_argument("--no-compile", action="store_true", help="skip the torch.compile'd step")
     ap.add_argument("--no-baseline", action="store_true", help="skip the pre-issue-#9 compiled step")
+    ap.add_argument("--no-native", action="store_true", help="skip the C step")
     ap.add_argument("--no-roofline", action="store_true")
     ap.add_argument("--no-breakdown", action="store_true")
     args = ap.parse_args()
@@ -102,14 +106,19 @@ def main() -> None:
         for B in args.batches:
             s = _strokes(B, m.dtype, args.device)
             st = world.start(B)
-            modes = [("eager", False)] + ([] if args.no_compile else
-                                          ([] if args.no_baseline else [("baseline", True)]) + [("compiled", True)])
+            modes = ([("eager", False)] + ([] if args.no_compile else
+                                           ([] if args.no_baseline else [("baseline", True)]) + [("compiled", "torch")])
+                     + ([] if args.no_native or args.device != "cpu" else [("native", "native")]))
             base_rate = None
             for mode, comp in modes:
                 compile_s = ""
                 make = make_baseline_step if mode == "baseline" else make_step
+                t = time.perf_counter()
                 step = make(m, w, sim.integrator, sim.dt, compile=comp, unroll=pick_unroll(N, B) if comp else 1)
-                if comp:
+                if mode == "native":  # built (or found in its cache) by make_step
+                    compile_s = f"{time.perf_counter() - t:.1f}"
+                    rollout(m, w, s, st, world.current, sim=sim, step_fn=step)
+                elif comp:
                     t = time.perf_counter()
                     rollout(m, w, s, st, world.current, sim=sim, step_fn=step)
                     compile_s = f"{time.perf_counter() - t:.1f}"
@@ -127,8 +136,8 @@ def main() -> None:
                 if mode == "baseline":
                     base_rate = rate
                 ratio = f"{rate / base_rate:.2f}" if base_rate and mode != "baseline" else ""
-                if mode == "compiled" and dname == "float32":
-                    fast32[B] = rate
+                if mode in ("compiled", "native") and dname == "float32":
+                    fast32[(B, mode)] = rate
                 print(f"{dname:8} {B:>6} {mode:9} {rate:>14,.0f} {rate / loop_rate:>8.1f} {ratio:>7} {peak:>8.0f} "
                       f"{compile_s:>9}")
                 sys.stdout.flush()
@@ -160,7 +169,21 @@ def step_cost(world) -> tuple[float, float]:
     return 45 * E * 4.0, float(ops)
 
 
-def roofline(world, rates: dict[int, float]) -> None:
+def native_cost(world) -> tuple[float, float]:
+    """``(bytes, lane operations)`` of one agent-step of the C step (float32, Heun), counted as
+    :func:`step_cost` counts. Bytes: what comes from or goes to memory, the stroke coefficients
+    (2 x 2K), the current (3) and the state (13) of every step; the element planes (10 E a
+    node) stay in the L1 cache and the bases (12 x 2K x E) in the L2. Operations: the two
+    matmuls and the area pass as in :func:`step_cost`, and per element and force pass 66 plus
+    the lookup's atan (about 30: the octant's compares and selects, two divisions, a degree-9
+    series) and its four gathers."""
+    m = world.model
+    E, K = m.n_elements, m.n_groups
+    ops = 2 * K * 12 * E + 18 * E + 2 * E * (66 + 30 + 4)
+    return (4 * K + 3 + 13) * 4.0, float(ops)
+
+
+def roofline(world, rates: dict[tuple[int, str], float]) -> None:
     """Measured copy bandwidth and arithmetic rate, the step's need, and the fraction reached."""
     n = 64 * 2**20  # floats: 256 MiB per buffer
     src, dst = torch.rand(n), torch.empty(n)
@@ -170,17 +193,19 @@ def roofline(world, rates: dict[int, float]) -> None:
     mm_s = _time(lambda: a @ b, "cpu", repeat=5)
     flops = 2 * 1024**3 / mm_s
     lane_ops = flops / 2  # one fused multiply-add per lane and instruction
-    nbytes, ops = step_cost(world)
-    mem_limit, ops_limit = bandwidth / nbytes, lane_ops / ops
-    limit = min(mem_limit, ops_limit)
     print(f"\nroofline (float32, {world.model.n_elements} elements, {torch.get_num_threads()} thread(s)): "
           f"copy {bandwidth / 1e9:.1f} GB/s, matmul {flops / 1e9:.1f} GFLOP/s = {lane_ops / 1e9:.1f} G lane-ops/s")
-    print(f"one agent-step: {nbytes / 1e3:.1f} kB moved, {ops / 1e3:.1f} k lane-ops "
-          f"({ops / nbytes:.1f} per byte); limits {mem_limit:,.0f} agent-steps/s by memory, "
-          f"{ops_limit:,.0f} by arithmetic")
-    for B, rate in sorted(rates.items()):
-        print(f"  batch {B:>6} compiled: {rate:>10,.0f} agent-steps/s = {rate / limit:.0%} of the roofline "
-              f"({rate * nbytes / 1e9:.1f} GB/s, {rate * ops / 1e9:.1f} G lane-ops/s)")
+    for mode, cost in (("compiled", step_cost), ("native", native_cost)):
+        nbytes, ops = cost(world)
+        mem_limit, ops_limit = bandwidth / nbytes, lane_ops / ops
+        limit = min(mem_limit, ops_limit)
+        print(f"one {mode} agent-step: {nbytes / 1e3:.2f} kB moved, {ops / 1e3:.1f} k lane-ops "
+              f"({ops / nbytes:.1f} per byte); limits {mem_limit:,.0f} agent-steps/s by memory, "
+              f"{ops_limit:,.0f} by arithmetic")
+        for (B, m), rate in sorted(rates.items()):
+            if m == mode:
+                print(f"  batch {B:>6} {mode:8}: {rate:>10,.0f} agent-steps/s = {rate / limit:.0%} of the roofline "
+                      f"({rate * nbytes / 1e9:.2f} GB/s, {rate * ops / 1e9:.1f} G lane-ops/s)")
 
 
 def breakdown(scene, device, B: int = 1000) -> None:

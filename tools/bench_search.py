@@ -1,12 +1,13 @@
 """One paper-sized cycle search (500 MGG steps x 40 children x 60 steps), timed.
 
-    python tools/bench_search.py [--families 1 25] [--modes eager baseline compiled] [--lookahead 8]
+    python tools/bench_search.py [--families 1 25] [--modes eager baseline compiled native] [--lookahead 8]
 
 Searches the first cycle of scenes/paper_sharp.yaml with the planner's own evaluation and
 prints wall time, rollouts (one agent, one cycle) per second and agent-steps per second, for
-each families setting, eager, torch.compile'd, and with the compiled step as it was before
-issue #9 (``baseline``: tools/baseline_step.py, one MGG round per batch; ``x base`` is measured
-side by side in this run). ``look`` is the MGG lookahead (rounds per batch at most; the same
+each families setting, eager, torch.compile'd (``compiled``), with the C step (``native``,
+torchagent/native.py: what the planner uses on a CPU), and with the compiled step as it was
+before issue #9 (``baseline``: tools/baseline_step.py, one MGG round per batch; ``x base`` is
+measured side by side in this run). ``look`` is the MGG lookahead (rounds per batch at most; the same
 search exactly), ``batches`` the rollout batches the search took, ``GA %`` the share of the
 wall time in the optimiser's ask and tell (the rest is the evaluation: rollouts and
 penalties). Compile time is reported apart, from a warm-up search (seed 1).
@@ -33,7 +34,8 @@ sys.path.insert(0, str(ROOT / "tools"))
 from baseline_step import make_baseline_step  # noqa: E402
 
 
-def search(world, families: int, compile: bool, seed: int = 0, step_fn=None, make=make_step, lookahead: int = 8):
+def search(world, families: int, compile: bool | str, seed: int = 0, step_fn=None, make=make_step,
+           lookahead: int = 8):
     scene = world.scene
     from dataclasses import replace
     ocfg = replace(scene.optimizer, mgg=replace(scene.optimizer.mgg, families=families, lookahead=lookahead))
@@ -43,14 +45,14 @@ def search(world, families: int, compile: bool, seed: int = 0, step_fn=None, mak
     prob = cycle_problem(path, st, torch.zeros(1, dtype=m.dtype), Windows.for_paths(path, m.body_length))
     opt = make_optimizer(ocfg, m.n_groups, 1, torch.Generator().manual_seed(seed), dtype=m.dtype, device=m.device)
     if hasattr(opt, "fixed_batch"):
-        opt.fixed_batch = compile  # as the planner: an eager search is not padded
+        opt.fixed_batch = compile in (True, "torch")  # as the planner: padded for torch.compile only
     step = step_fn or make(m, world.water, sim.integrator, sim.dt, compile=compile,
                            unroll=pick_unroll(sim.steps_per_cycle, search_batch(ocfg, 1)) if compile else 1)
     evaluate = cycle_evaluator(m, world.water, sim, prob, st, world.current, step_fn=step,
                                weights=scene.planner.weights, band=scene.planner.return_band * m.body_length,
                                eager_step=make(m, world.water, sim.integrator, sim.dt))
     batches, ga, t = 0, 0.0, time.perf_counter()
-    while not opt.done:  # as the planner's SearchController: the one-off initial population runs eager
+    while not opt.done:  # as the planner's SearchController: with torch.compile the one-off initial population runs eager
         t0 = time.perf_counter()
         genes = opt.ask()
         t1 = time.perf_counter()
@@ -66,8 +68,8 @@ def search(world, families: int, compile: bool, seed: int = 0, step_fn=None, mak
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--families", type=int, nargs="+", default=[1, 25])
-    ap.add_argument("--modes", nargs="+", default=["eager", "baseline", "compiled"],
-                    choices=["eager", "baseline", "compiled"])
+    ap.add_argument("--modes", nargs="+", default=["eager", "baseline", "compiled", "native"],
+                    choices=["eager", "baseline", "compiled", "native"])
     ap.add_argument("--lookahead", type=int, default=8,
                     help="MGG rounds per batch at most for eager and compiled (baseline: 1, as before issue #9)")
     ap.add_argument("--device", default="cpu")
@@ -85,17 +87,18 @@ def main() -> None:
             step = None
             make = make_baseline_step if mode == "baseline" else make_step
             look = 1 if mode == "baseline" else args.lookahead
+            comp = {"eager": False, "baseline": True, "compiled": "torch", "native": "native"}[mode]
             if mode != "eager":
                 t = time.perf_counter()
-                _, _, step = search(world, fam, True, seed=1, make=make, lookahead=look)
+                _, _, step = search(world, fam, comp, seed=1, make=make, lookahead=look)
                 warm = f"{time.perf_counter() - t:.1f}"
             t = time.perf_counter()
-            opt, n, _ = search(world, fam, mode != "eager", step_fn=step, make=make, lookahead=look)
+            opt, n, _ = search(world, fam, comp, step_fn=step, make=make, lookahead=look)
             wall = time.perf_counter() - t
             batches = opt.batches
             if mode == "baseline":
                 base = wall
-            ratio = f"{base / wall:.2f}" if base and mode == "compiled" else ""
+            ratio = f"{base / wall:.2f}" if base and mode in ("compiled", "native") else ""
             print(f"{fam:>8} {mode:9} {look:>4} {batches:>7} {wall:>8.2f} {ratio:>7} {n:>9} {n / wall:>11,.0f} "
                   f"{n * N / wall:>14,.0f} {100 * opt.ga_share:>5.1f} "
                   f"{float(opt.best_penalty[0]):>8.4f} {warm:>9}", flush=True)

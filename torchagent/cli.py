@@ -477,7 +477,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default=None, help="torch device (cpu, cuda); default: the scene's sim.device")
     p.add_argument("--dtype", default=None, choices=["float32", "float64"], help="default: the scene's sim.dtype")
     p.add_argument("--seed", type=int, default=None, help="random seed (default: the scene's seed)")
-    p.add_argument("--no-compile", action="store_true", help="do not torch.compile the rollout step")
+    p.add_argument("--no-compile", action="store_true",
+                   help="step the rollouts eagerly in torch (not the C step or torch.compile)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_plan)
 
@@ -506,7 +507,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--k", type=_positive, default=5, help="neighbours looked up and verified (default 5)")
     p.add_argument("--blend", default="idw", choices=["idw", "nearest"], help="how neighbours are blended")
     _verify_args(p)
-    p.add_argument("--no-compile", action="store_true", help="do not torch.compile the verification rollouts")
+    p.add_argument("--no-compile", action="store_true",
+                   help="step the verification rollouts eagerly in torch (not the C step or torch.compile)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_adapt)
 
@@ -522,7 +524,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--methods", nargs="+", choices=["replay", "adaptive", "adaptive+refine", "reoptimize"],
                    help="only these methods (default: all four)")
     _verify_args(p)
-    p.add_argument("--no-compile", action="store_true", help="do not torch.compile the rollout steps")
+    p.add_argument("--no-compile", action="store_true",
+                   help="step the rollouts eagerly in torch (not the C step or torch.compile)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_evaluate)
 
@@ -544,7 +547,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="local: shards one after another in this process (default); ray: one Ray task per shard")
     p.add_argument("--address", default=None,
                    help="Ray cluster address (default: start a local Ray instance on this machine's CPUs)")
-    p.add_argument("--no-compile", action="store_true", help="do not torch.compile the search's rollout step")
+    p.add_argument("--no-compile", action="store_true",
+                   help="step the search's rollouts eagerly in torch (not the C step or torch.compile)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_library_build)
     p = lsub.add_parser("merge", help="join libraries built for the same agent and settings",
@@ -635,7 +639,8 @@ def _viz_commands(sub) -> None:
     from controllers.library import SHIPPED
 
     p.add_argument("--library", default=str(SHIPPED), help="with --live: the library (default: the shipped one)")
-    p.add_argument("--no-compile", action="store_true", help="with --live: do not torch.compile the rollouts")
+    p.add_argument("--no-compile", action="store_true",
+                   help="with --live: step the rollouts eagerly in torch (not the C step or torch.compile)")
     p.set_defaults(func=cmd_play)
 
     p = sub.add_parser("render", help="render a run off-screen to .mp4, .gif or .png",

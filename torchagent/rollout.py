@@ -141,9 +141,15 @@ def derivative(model: AgentModel, water: Water, geom: Geometry, y: State4, v0: t
 FUSED_FROM = 32  # batches from which a step sums the element forces fused (see make_step)
 
 
-def make_step(model: AgentModel, water: Water, integrator: str, dt: float, compile: bool = False,
+def make_step(model: AgentModel, water: Water, integrator: str, dt: float, compile: bool | str = False,
               unroll: int = 1):
     """``unroll`` integrator steps as one pure function of tensors.
+
+    ``compile``: False, the eager torch step; ``"torch"``, the step through torch.compile;
+    ``"native"``, the C step of :mod:`torchagent.native` (CPU only; an error where it cannot be
+    built); True, the fastest there is: the C step on the CPU, else (another device, no C
+    compiler: a warning says why) torch.compile. The C step takes any number of steps per call
+    (its ``unroll`` is None: :func:`rollout` gives it a whole cycle) and ignores ``unroll``.
 
     ``step(g0, z, zdot, v0, y) -> (states, g_end)``: ``g0`` the geometry at the first step's
     start; ``z, zdot: [B, unroll*D, 2K]`` the stroke coefficients at every later node of those
@@ -162,6 +168,20 @@ def make_step(model: AgentModel, water: Water, integrator: str, dt: float, compi
     """
     integ = get_integrator(integrator)
     D, _ = step_nodes(integrator)
+    if compile not in (False, True, "torch", "native"):
+        raise ValueError(f"compile must be False, True, 'torch' or 'native', got {compile!r}")
+    if compile is True or compile == "native":
+        from .native import native_step
+
+        native, why = native_step(model, water, integrator, dt)
+        if native is not None:
+            return native
+        if compile == "native":
+            raise RuntimeError(f"the C step cannot be had: {why}")
+        if model.device.type == "cpu":
+            import warnings
+
+            warnings.warn(f"the C step cannot be had ({why}); using torch.compile", RuntimeWarning)
     if unroll > 1 and water.coefficients.cells is not None:
         water = replace(water, coefficients=replace(water.coefficients, cells=None))
 
@@ -184,11 +204,12 @@ def make_step(model: AgentModel, water: Water, integrator: str, dt: float, compi
 
     fn = _compiled_or_eager(step) if compile else step
     fn.unroll = unroll
+    fn.kind = "torch.compile" if compile else "eager"
     return fn
 
 
 def compile_in_background(model: AgentModel, water: Water, batch: int, unroll: int, *, sim: SimParams = SimParams()):
-    """Start compiling the step of ``make_step(..., compile=True, unroll=unroll)`` for batches
+    """Start compiling the step of ``make_step(..., compile="torch", unroll=unroll)`` for batches
     of ``batch`` agents in a separate Python process (one rollout of still strokes), which fills
     torch's on-disk compile cache; returns the ``subprocess.Popen`` (killed when the caller exits),
     or None where no process could be started.
@@ -227,7 +248,7 @@ def _compile_main() -> None:
     model, water, batch, unroll, sim = pickle.loads(sys.stdin.buffer.read())
     torch._inductor.config.compile_threads = 1  # the C++ compiler in this process: one core, the caller has the other
     K, opts = model.n_groups, dict(dtype=model.dtype, device=model.device)
-    step = make_step(model, water, sim.integrator, sim.dt, compile=True, unroll=unroll)
+    step = make_step(model, water, sim.integrator, sim.dt, compile="torch", unroll=unroll)
     start = start_state(model, torch.zeros(batch, 3, **opts), model.axis.expand(batch, 3))
     rollout(model, water, torch.zeros(batch, 1, K, 2, **opts), start, Current.constant(torch.zeros(3, **opts)),
             sim=sim, step_fn=step, record=False)
@@ -328,7 +349,7 @@ def _rollout(model, water, strokes, start, current, *, sim, record_forces, t0, s
     if record_forces:  # forces are sampled at every step's start: one step per call
         step = make_step(model, water, sim.integrator, sim.dt)
     N, dt = sim.steps_per_cycle, sim.dt
-    U = getattr(step, "unroll", 1)
+    U = getattr(step, "unroll", 1) or N  # None: any number of steps a call, so a whole cycle
     if N % U:
         raise ValueError(f"the step function unrolls {U} steps, which does not divide steps_per_cycle = {N}")
     D, later = step_nodes(sim.integrator)

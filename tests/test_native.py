@@ -1,0 +1,124 @@
+"""The C step (torchagent/native.py, native_step.c) against the eager torch step it must equal."""
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from torchagent import native
+from torchagent.rollout import Current, SimParams, make_step, rollout, start_state
+from torchagent.scene import make_water
+
+from .conftest import random_strokes, strokes_const
+
+F64 = torch.float64
+
+
+def _case(model, batch, gen):
+    """Random strokes and start poses, and a current that differs per agent and changes within the
+    cycles (so the table lookup sees flow from every side)."""
+    dtype = model.dtype
+    s = random_strokes(gen, batch, 2, model.n_groups, dtype=F64).to(dtype)
+    direction = torch.nn.functional.normalize(torch.randn(batch, 3, generator=gen, dtype=F64), dim=1)
+    start = start_state(model, torch.randn(batch, 3, generator=gen, dtype=F64), direction)
+    times = torch.tensor([0.0, 0.5, 1.5], dtype=F64)
+    velocities = 0.05 * torch.randn(batch, 3, 3, generator=gen, dtype=F64)
+    return s, start, Current(times.to(dtype), velocities.to(dtype))
+
+
+@pytest.mark.parametrize("integrator", ["heun", "euler", "rk4"])
+@pytest.mark.parametrize("facing_only", [False, True])
+def test_the_c_step_is_the_eager_step_in_float64(world64, integrator, facing_only):
+    m = world64.model
+    w = make_water(m, world64.scene.water.density, facing_only=facing_only)
+    sim = replace(SimParams(), integrator=integrator)
+    s, start, cur = _case(m, 7, torch.Generator().manual_seed(3))
+    step = make_step(m, w, integrator, sim.dt, compile="native")
+    assert step.kind == "native"
+    eager = rollout(m, w, s, start, cur, sim=sim)
+    c = rollout(m, w, s, start, cur, sim=sim, step_fn=step)
+    assert c.x.shape == eager.x.shape  # every step recorded
+    for k, scale in (("x", 1.0), ("q", 1.0), ("P", float(eager.P.abs().max())), ("L", float(eager.L.abs().max()))):
+        err = float((getattr(c, k) - getattr(eager, k)).abs().max())
+        assert err < 1e-12 * max(scale, 1.0), (k, err)
+    assert float(eager.P.abs().max()) > 0.1  # the agents really swam
+
+
+def test_the_c_step_follows_the_eager_step_in_float32(straight_scene):
+    from torchagent.scene import build_world
+    world = build_world(straight_scene, dtype="float32")
+    m, w = world.model, world.water
+    s, start, cur = _case(m, 6, torch.Generator().manual_seed(5))
+    eager = rollout(m, w, s, start, cur, record=False).final()
+    c = rollout(m, w, s, start, cur, record=False, step_fn=make_step(m, w, "heun", SimParams().dt, compile="native")).final()
+    np.testing.assert_allclose(c.x.numpy(), eager.x.numpy(), atol=2e-6)
+    np.testing.assert_allclose(c.P.numpy(), eager.P.numpy(), atol=2e-5 * float(eager.P.abs().max()))
+
+
+def test_the_c_step_keeps_rest_exactly_at_rest(world64):
+    m, w = world64.model, world64.water
+    start = start_state(m, torch.zeros(2, 3, dtype=F64), torch.tensor([[1.0, 0, 0], [0, 0.6, 0.8]], dtype=F64))
+    tr = rollout(m, w, strokes_const(2, 2, m.n_groups, 0.0, 0.5), start, Current.constant(torch.zeros(2, 3, dtype=F64)),
+                 step_fn=make_step(m, w, "heun", SimParams().dt, compile="native"))
+    assert torch.count_nonzero(tr.x - start.x[:, None]) == 0 and torch.count_nonzero(tr.P) == 0
+    assert torch.count_nonzero(tr.L) == 0
+
+
+def test_the_c_step_gives_the_same_bits_on_any_number_of_threads(world64):
+    m, w = world64.model, world64.water
+    s, start, cur = _case(m, 12, torch.Generator().manual_seed(8))
+    step = make_step(m, w, "heun", SimParams().dt, compile="native")
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        one = rollout(m, w, s, start, cur, step_fn=step, record=False).final()
+        torch.set_num_threads(3)  # 12 agents in 3 parts, each on its own thread
+        three = rollout(m, w, s, start, cur, step_fn=step, record=False).final()
+    finally:
+        torch.set_num_threads(threads)
+    assert all(torch.equal(a, b) for a, b in zip(one.astuple(), three.astuple()))
+    alone = rollout(m, w, s[5:6], start[5:6], Current(cur.times, cur.velocities[5:6]), step_fn=step,
+                    record=False).final()
+    assert all(torch.equal(a[5:6], b) for a, b in zip(one.astuple(), alone.astuple()))  # no agent sees another
+
+
+def test_a_nan_stroke_gives_a_nan_agent_and_leaves_the_others_alone(world64):
+    m, w = world64.model, world64.water
+    s, start, cur = _case(m, 3, torch.Generator().manual_seed(2))
+    s[1, 0, 0, 0] = math.nan
+    step = make_step(m, w, "heun", SimParams().dt, compile="native")
+    final = rollout(m, w, s, start, cur, step_fn=step, record=False).final()
+    assert torch.isnan(final.x[1]).all() and torch.isfinite(final.x[[0, 2]]).all()
+    ok = rollout(m, w, s[[0, 2]], start[[0, 2]], Current(cur.times, cur.velocities[[0, 2]]), step_fn=step,
+                 record=False).final()
+    assert torch.equal(ok.x, final.x[[0, 2]])
+
+
+def test_without_a_c_compiler_the_compiled_step_is_torch_compile(world64, tmp_path, monkeypatch):
+    m, w = world64.model, world64.water
+    monkeypatch.setenv("TORCHAGENT_CACHE", str(tmp_path))
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
+    lib, why = native.build(F64)
+    assert lib is None and "no-such-cc" in why
+    with pytest.warns(RuntimeWarning, match="C step cannot be had"):
+        step = make_step(m, w, "heun", SimParams().dt, compile=True, unroll=5)
+    assert step.kind == "torch.compile" and step.unroll == 5
+    with pytest.raises(RuntimeError, match="C step cannot be had"):
+        make_step(m, w, "heun", SimParams().dt, compile="native")
+    with pytest.raises(ValueError, match="compile must be"):
+        make_step(m, w, "heun", SimParams().dt, compile="fast")
+
+
+def test_the_c_library_is_built_once_and_kept(world64, tmp_path, monkeypatch):
+    monkeypatch.setenv("TORCHAGENT_CACHE", str(tmp_path))
+    lib, why = native.build(F64)
+    assert lib is not None, why
+    built = sorted(tmp_path.glob("native_step_double_*.so"))
+    assert len(built) == 1
+    stamp = built[0].stat().st_mtime_ns
+    again, _ = native.build(F64)
+    assert again is not None and built[0].stat().st_mtime_ns == stamp
+    assert sorted(tmp_path.glob("*")) == built  # no temporary files left behind

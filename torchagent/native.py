@@ -1,0 +1,171 @@
+"""The rollout step as C on the CPU: ``native_step.c``, built by the system C compiler.
+
+Same physics as :func:`torchagent.rollout.derivative` and the integrators, computed one agent at
+a time through a whole cycle: an agent's element data (10 planes of E numbers, a few kB) stays in
+the L1 cache from step to step, where a torch step, compiled or not, writes every intermediate
+plane of the whole batch to memory and reads it back. Built in about a second (once per dtype
+and machine; the library is kept in a cache directory, see :func:`cache_dir`) and loaded with
+ctypes, whose calls release the GIL, so a batch is split over ``torch.get_num_threads()``
+threads. The tables are read at ``|theta|`` from a vectorised ``atan2`` (an octant reduction and
+an odd series, below the dtype's rounding), the same tables as the eager step's.
+
+:func:`native_step` returns None with a reason where no C compiler is found or the build fails;
+``make_step`` then goes on with torch.compile.
+"""
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import torch
+
+from .agent import AgentModel
+from .deform import Geometry
+from .water import Water
+
+SOURCE = Path(__file__).with_name("native_step.c")
+INTEGRATORS = {"euler": 0, "heun": 1, "rk4": 2}  # the C code's numbering; D nodes a step: 1, 1, 2
+REALS = {torch.float32: "float", torch.float64: "double"}
+FLAGS = ["-O3", "-std=gnu11", "-fPIC", "-shared", "-fno-math-errno", "-fno-trapping-math", "-fopenmp-simd"]
+MIN_PER_THREAD = 4  # agents a thread gets at least (below that one thread steps them all)
+
+
+def cache_dir() -> Path:
+    """Where built libraries are kept: ``$TORCHAGENT_CACHE``, else ``$XDG_CACHE_HOME/torchagent``
+    (``~/.cache/torchagent``)."""
+    if os.environ.get("TORCHAGENT_CACHE"):
+        return Path(os.environ["TORCHAGENT_CACHE"])
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "torchagent"
+
+
+def _compiler() -> str | None:
+    return os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
+
+
+def build(dtype: torch.dtype) -> tuple[ctypes.CDLL | None, str]:
+    """``(library, "")`` for ``dtype``, built or found in :func:`cache_dir`, or ``(None, why)``."""
+    if dtype not in REALS:
+        return None, f"no C step for {dtype}"
+    cc = _compiler()
+    if cc is None:
+        return None, "no C compiler (cc, gcc or clang; or set CC)"
+    src = SOURCE.read_bytes()
+    x86 = platform.machine().lower() in ("x86_64", "amd64")
+    tuned = ["-march=native", "-mprefer-vector-width=512"] if x86 else ["-mcpu=native"]  # AVX-512's full width
+    why = ""
+    for arch in (tuned, []):  # the machine's vector units, else the compiler's defaults
+        flags = FLAGS + arch + [f"-DREAL={REALS[dtype]}"]
+        key = hashlib.sha256(b"\0".join([src, cc.encode(), " ".join(flags).encode(), _cpu().encode()])).hexdigest()[:16]
+        path = cache_dir() / f"native_step_{REALS[dtype]}_{key}.so"
+        if not path.exists():
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                with tempfile.TemporaryDirectory(dir=path.parent) as tmp:
+                    out = Path(tmp) / path.name
+                    done = subprocess.run([cc, *flags, "-o", str(out), str(SOURCE), "-lm"],
+                                          capture_output=True, text=True, timeout=120)
+                    if done.returncode != 0:
+                        why = f"{cc} failed: {done.stderr.strip()[:300]}"
+                        continue
+                    os.replace(out, path)  # atomic: a concurrent build finds a whole file or none
+            except (OSError, subprocess.SubprocessError) as err:
+                why = f"could not build with {cc}: {err}"
+                continue
+        try:
+            lib = ctypes.CDLL(str(path))
+        except OSError as err:
+            why = f"could not load {path}: {err}"
+            continue
+        fn = lib.ta_steps
+        fn.restype = ctypes.c_int
+        fn.argtypes = ([ctypes.c_int] * 4 + [ctypes.c_double] + [ctypes.c_int] * 4 + [ctypes.c_double] * 3
+                       + [ctypes.c_void_p] * 12)
+        return lib, ""
+    return None, why
+
+
+def _cpu() -> str:
+    """The processor's name, so a library built with -march=native elsewhere is not reused."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith(("model name", "flags")):
+                return line
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+class _States:
+    """The states after each of a call's U steps, ``[B, U, 13]`` read as a sequence of
+    ``(x, q, P, L)`` tuples, made only when asked for (most callers want the last)."""
+
+    def __init__(self, packed: torch.Tensor):
+        self.packed = packed
+
+    def __len__(self) -> int:
+        return self.packed.shape[1]
+
+    def __getitem__(self, u: int):
+        s = self.packed[:, u]
+        return s[:, 0:3], s[:, 3:7], s[:, 7:10], s[:, 10:13]
+
+    def __iter__(self):
+        return (self[u] for u in range(len(self)))
+
+
+def native_step(model: AgentModel, water: Water, integrator: str, dt: float):
+    """The C step with :func:`torchagent.rollout.make_step`'s interface, taking any number of
+    steps per call (``unroll`` is None: the rollout gives it a whole cycle at once), or
+    ``(None, why)`` where it cannot be had (not the CPU, another dtype, no C compiler)."""
+    if model.device.type != "cpu":
+        return None, f"the C step runs on the CPU, not {model.device.type}"
+    if integrator not in INTEGRATORS:
+        return None, f"no C step for the integrator {integrator!r}"
+    lib, why = build(model.dtype)
+    if lib is None:
+        return None, why
+    kernel = lib.ta_steps
+    opts = dict(dtype=model.dtype, device="cpu")
+    coef = water.coefficients
+    held = [t.to(**opts).contiguous() for t in (model.inertia_inv, model.geom_rest, model.geom_basis,
+                                                 model.centre_basis, coef.columns)]
+    ptrs = [t.data_ptr() for t in held]
+    E, K2, R = model.n_elements, 2 * model.n_groups, coef.cd0.numel()
+    code, D = INTEGRATORS[integrator], 2 if integrator == "rk4" else 1
+    fixed = (E, K2, R, int(water.facing_only), model.mass, 0.5 * water.density, coef.step)
+    pool: list[tuple[ThreadPoolExecutor, int]] = []  # made at the first call that splits the batch
+
+    def step(g: Geometry, z: torch.Tensor, zdot: torch.Tensor, v0: torch.Tensor, y):
+        B, U = z.shape[0], z.shape[1] // D
+        g0 = torch.cat([g.centres, g.areas, g.area[:, None], g.velocities], 1).to(**opts).contiguous()
+        z, zdot, v0 = (t.to(**opts).contiguous() for t in (z, zdot, v0))
+        y0 = torch.cat(y, 1).to(**opts).contiguous()
+        states = torch.empty(B, U, 13, **opts)
+        g_end = torch.empty(B, 10, E, **opts)
+        args = (U, code, float(dt), *fixed, *ptrs, g0.data_ptr(), z.data_ptr(), zdot.data_ptr(), v0.data_ptr(),
+                y0.data_ptr(), states.data_ptr(), g_end.data_ptr())
+        parts = max(1, min(torch.get_num_threads(), B // MIN_PER_THREAD))
+        edges = [B * i // parts for i in range(parts + 1)]
+        if parts == 1:
+            failed = kernel(0, B, *args)
+        else:
+            if not pool or pool[0][1] < parts - 1:
+                pool[:] = [(ThreadPoolExecutor(max_workers=parts - 1, thread_name_prefix="torchagent-step"), parts - 1)]
+            jobs = [pool[0][0].submit(kernel, edges[i], edges[i + 1], *args) for i in range(1, parts)]
+            failed = kernel(edges[0], edges[1], *args) + sum(j.result() for j in jobs)
+        if failed:
+            raise MemoryError("the C step could not allocate its scratch space")
+        return _States(states), Geometry(g_end[:, 0:3], g_end[:, 3:6], g_end[:, 6], g_end[:, 7:10])
+
+    step.unroll = None
+    step.held = held  # the tables the kernel reads through ptrs
+    step.kind = "native"
+    step.failures = []
+    return step, ""
