@@ -360,7 +360,7 @@ def _rollout(model, water, strokes, start, current, *, sim, record_forces, t0, s
     v0_all = current.at(sample_t).to(**opts).expand(B, -1, -1).contiguous()  # [B, C*N*D+1, 3]
 
     y: State4 = tuple(s.to(**opts) for s in start.astuple())  # type: ignore[assignment]
-    xs, qs, Ps, Ls = [y[0]], [y[1]], [y[2]], [y[3]]
+    rows = [torch.cat(y, 1)[:, None]]  # the states kept, [B, n, 13] each: x, q, P, L side by side
     phis, forces = [], []
     for c in range(C):
         ang, z, zdot = cycle_coefficients(strokes[:, c], node_times, N * dt)  # deformation of the cycle
@@ -373,19 +373,20 @@ def _rollout(model, water, strokes, start, current, *, sim, record_forces, t0, s
                 forces.append(derivative(model, water, g, y, v0[:, 0], True)[1:])
             states, g = step(g, z[:, i + 1: i + U * D + 1], zdot[:, i + 1: i + U * D + 1], v0, y)
             y = states[-1]
-            if record:
-                for s in states:
-                    xs.append(s[0]), qs.append(s[1]), Ps.append(s[2]), Ls.append(s[3])
+            if record:  # the C step's states come packed so already
+                rows.append(states.packed if hasattr(states, "packed") else
+                            torch.stack([torch.cat(s, 1) for s in states], 1))
             elif c == C - 1 and n == N - U:
-                xs.append(y[0]), qs.append(y[1]), Ps.append(y[2]), Ls.append(y[3])
+                rows.append(torch.cat(y, 1)[:, None])
     if record_forces:
         forces.append(derivative(model, water, g, y, v0_all[:, -1], True)[1:])
+    packed = torch.cat(rows, 1)
+    x, q, P, L = (packed[..., a:b].contiguous() for a, b in ((0, 3), (3, 7), (7, 10), (10, 13)))
     time = t0 + torch.arange(T, **opts) * dt
     phi_all, cur_all = torch.cat(phis, 1), v0_all[:, ::D]
     if not record:
         time, phi_all, cur_all = time[[0, -1]], phi_all[:, [0, -1]], cur_all[:, [0, -1]]
     return Trajectory(
-        time=time, x=torch.stack(xs, 1), q=torch.stack(qs, 1), P=torch.stack(Ps, 1), L=torch.stack(Ls, 1),
-        phi=phi_all, current=cur_all,
+        time=time, x=x, q=q, P=P, L=L, phi=phi_all, current=cur_all,
         forces=torch.stack([f for f, _ in forces], 1).transpose(2, 3) if record_forces else None,
         elements=torch.stack([e for _, e in forces], 1).transpose(2, 3) if record_forces else None)
