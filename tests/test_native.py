@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from torchagent import native
+from torchagent.agent import AgentModel
 from torchagent.rollout import Current, SimParams, make_step, rollout, start_state
 from torchagent.scene import make_water
 
@@ -122,3 +123,15 @@ def test_the_c_library_is_built_once_and_kept(world64, tmp_path, monkeypatch):
     again, _ = native.build(F64)
     assert again is not None and built[0].stat().st_mtime_ns == stamp
     assert sorted(tmp_path.glob("*")) == built  # no temporary files left behind
+
+
+@pytest.mark.parametrize("resolution", [3, 5])
+def test_the_c_step_at_other_resolutions(world64, resolution):
+    """E = 72 and 200 elements: the bases' last blocks are partial (native_step.c's combine)."""
+    m = AgentModel(world64.model.config, resolution=resolution, dtype=F64)
+    w = make_water(m, world64.scene.water.density)
+    assert (9 * m.n_elements) % 16 != 0
+    s, start, cur = _case(m, 3, torch.Generator().manual_seed(4))
+    eager = rollout(m, w, s, start, cur, record=False).final()
+    c = rollout(m, w, s, start, cur, record=False, step_fn=make_step(m, w, "heun", SimParams().dt, compile="native")).final()
+    assert float((c.x - eager.x).abs().max()) < 1e-12 and float((c.P - eager.P).abs().max()) < 1e-11

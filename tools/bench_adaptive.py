@@ -1,6 +1,7 @@
 """The adaptive controller's cost per cycle: lookup alone, and the whole choice (sensing, lookup,
 verification, as the controller records it in ``controller_ms``) for batches of agents, eager
-and compiled, in one run.
+and with the controller's default step (``native``: the C step on a CPU; ``torch.compile``
+elsewhere), in one run.
 
     python tools/bench_adaptive.py [--library LIB] [--batches 1 6 10] [--cycles 8] [--no-compile]
 
@@ -59,7 +60,8 @@ def main() -> None:
             run = swim(worlds, ctrl, max_cycles=args.cycles).runs[0]
             calls = [ms * B / 1e3 for ms in run["controller_ms"]]  # each agent's share is the call over B
             med = statistics.median(calls[2:]) * 1e3
-            print(f"  {'compiled' if compile else 'eager   '} batch {B:3d}: first call {calls[0]:7.1f} s, "
+            kind = ctrl.verify_step.kind if compile else "eager"
+            print(f"  {kind:13} batch {B:3d}: first call {calls[0]:7.1f} s, "
                   f"then {med:7.1f} ms a call, {med / B:6.1f} ms an agent, "
                   f"{ctrl.candidates * B + 8 * B} rollouts a call")
 

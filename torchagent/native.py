@@ -7,7 +7,10 @@ plane of the whole batch to memory and reads it back. Built in about a second (o
 and machine; the library is kept in a cache directory, see :func:`cache_dir`) and loaded with
 ctypes, whose calls release the GIL, so a batch is split over ``torch.get_num_threads()``
 threads. The tables are read at ``|theta|`` from a vectorised ``atan2`` (an octant reduction and
-an odd series, below the dtype's rounding), the same tables as the eager step's.
+an odd series, below the dtype's rounding), the same tables as the eager step's. The geometry's
+bases are kept by blocks of outputs with only the modes that move each block
+(:func:`block_basis`): a group swings only some patches, so three quarters of the paper
+agent's basis is zero and skipped.
 
 :func:`native_step` returns None with a reason where no C compiler is found or the build fails;
 ``make_step`` then goes on with torch.compile.
@@ -85,8 +88,10 @@ def build(dtype: torch.dtype) -> tuple[ctypes.CDLL | None, str]:
             continue
         fn = lib.ta_steps
         fn.restype = ctypes.c_int
-        fn.argtypes = ([ctypes.c_int] * 4 + [ctypes.c_double] + [ctypes.c_int] * 4 + [ctypes.c_double] * 3
-                       + [ctypes.c_void_p] * 12)
+        P, I = ctypes.c_void_p, ctypes.c_int
+        fn.argtypes = ([I] * 4 + [ctypes.c_double] + [I] * 4 + [ctypes.c_double] * 3 + [P] * 3
+                       + [I, P, P, P] * 2 + [P] * 7)
+        lib.ta_block.restype = ctypes.c_int
         return lib, ""
     return None, why
 
@@ -120,6 +125,23 @@ class _States:
         return (self[u] for u in range(len(self)))
 
 
+def block_basis(basis: torch.Tensor, width: int) -> tuple[int, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``basis: [K2, N]`` by blocks of ``width`` outputs, as native_step.c's ``Basis`` reads it:
+    ``(blocks, start [blocks + 1] int32, mode [M] int32, data [M, width])``, for block ``j`` the
+    modes ``mode[start[j]:start[j+1]]`` that move any of its outputs and their rows of the block
+    (the last block zero-padded)."""
+    K2, N = basis.shape
+    blocks = -(-N // width)
+    padded = torch.zeros(K2, blocks * width, dtype=basis.dtype)
+    padded[:, :N] = basis.cpu()
+    rows = padded.view(K2, blocks, width).transpose(0, 1)  # [blocks, K2, width]
+    moves = rows.ne(0).any(-1)  # [blocks, K2]
+    start = torch.zeros(blocks + 1, dtype=torch.int32)
+    start[1:] = moves.sum(1).cumsum(0)
+    mode = moves.nonzero()[:, 1].to(torch.int32)  # block-major, modes ascending
+    return blocks, start, mode.contiguous(), rows[moves].contiguous()
+
+
 def native_step(model: AgentModel, water: Water, integrator: str, dt: float):
     """The C step with :func:`torchagent.rollout.make_step`'s interface, taking any number of
     steps per call (``unroll`` is None: the rollout gives it a whole cycle at once), or
@@ -134,9 +156,15 @@ def native_step(model: AgentModel, water: Water, integrator: str, dt: float):
     kernel = lib.ta_steps
     opts = dict(dtype=model.dtype, device="cpu")
     coef = water.coefficients
-    held = [t.to(**opts).contiguous() for t in (model.inertia_inv, model.geom_rest, model.geom_basis,
-                                                 model.centre_basis, coef.columns)]
-    ptrs = [t.data_ptr() for t in held]
+    width = lib.ta_block()
+    g_blocks, *g_basis = block_basis(model.geom_basis.to(**opts), width)
+    c_blocks, *c_basis = block_basis(model.centre_basis.to(**opts), width)
+    rest = torch.zeros(g_blocks * width, **opts)
+    rest[:model.geom_rest.numel()] = model.geom_rest
+    held = [t.to(device="cpu").contiguous() for t in (model.inertia_inv.to(**opts), rest, coef.columns.to(**opts),
+                                                       *g_basis, *c_basis)]
+    p = [t.data_ptr() for t in held]
+    ptrs = [*p[:3], g_blocks, *p[3:6], c_blocks, *p[6:9]]
     E, K2, R = model.n_elements, 2 * model.n_groups, coef.cd0.numel()
     code, D = INTEGRATORS[integrator], 2 if integrator == "rk4" else 1
     fixed = (E, K2, R, int(water.facing_only), model.mass, 0.5 * water.density, coef.step)

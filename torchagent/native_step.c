@@ -22,50 +22,67 @@ typedef REAL real;
 
 #define TINY ((real)1e-30) /* water.py's _TINY */
 
+/* A basis [K2, N] (modes by outputs) kept by blocks of W = 2 vectors of outputs: for block j the
+ * modes that move any of its outputs, mode[start[j]] ... mode[start[j+1] - 1], and their rows of
+ * the block, data [., W]. A group swings only some patches, so most blocks are moved by few
+ * modes (a quarter of the paper agent's basis is not zero). Built by native.py. */
+typedef struct {
+    int N, blocks;
+    const int *start, *mode;
+    const real *data;
+} Basis;
+
 typedef struct {
     int E, K2, R, facing_only;
     real mass, half_rho, step, inv_step;
     real Iinv[9];                   /* I0^-1, row major */
-    const real *rest;               /* [9E] */
-    const real *basis;              /* [K2, 9E] */
-    const real *cbasis;             /* [K2, 3E] */
+    const real *rest;               /* [blocks * W] of the geometry's basis: 9E, zeros after */
+    Basis basis;                    /* [K2, 9E]: centres and the two quad diagonals */
+    Basis cbasis;                   /* [K2, 3E]: the centres alone, for the deformation velocities */
     const real *table;              /* [R, 4]: cd0, cd_slope, cl0, cl_slope */
 } Model;
 
-/* out[n] = (add ? add[n] : 0) + sum_k z[k] basis[k, n] for n < N: blocks of NV vectors held in
- * registers over the sum (K2 is small), one store each (GCC's and Clang's vector extension). */
+/* out[n] = (add ? add[n] : 0) + sum_k z[k] basis[k, n] for n < N, block by block, the sum held in
+ * registers (GCC's and Clang's vector extension). add: blocks * W numbers. */
 typedef real vec __attribute__((vector_size(64), aligned(sizeof(real)))); /* unaligned loads and stores */
 #define VL ((int)(64 / sizeof(real)))
-#define NV 8
-static void combine(int N, int K2, const real *restrict z, const real *restrict basis, const real *restrict add,
-                    real *restrict out)
+#define W (2 * VL)
+static void combine(const Basis *b, const real *restrict z, const real *restrict add, real *restrict out)
 {
-    int n0 = 0;
-    for (; n0 + NV * VL <= N; n0 += NV * VL) {
-        vec a[NV];
-#pragma GCC unroll 8
-        for (int j = 0; j < NV; j++) a[j] = add ? *(const vec *)(add + n0 + j * VL) : (vec){0};
-        for (int k = 0; k < K2; k++) {
-            const real zk = z[k], *bk = basis + (size_t)k * N + n0;
-#pragma GCC unroll 8
-            for (int j = 0; j < NV; j++) a[j] += zk * *(const vec *)(bk + j * VL);
+    for (int j = 0; j < b->blocks; j++) {
+        const int n0 = j * W;
+        vec a0 = add ? *(const vec *)(add + n0) : (vec){0};
+        vec a1 = add ? *(const vec *)(add + n0 + VL) : (vec){0};
+        for (int i = b->start[j]; i < b->start[j + 1]; i++) {
+            const real zk = z[b->mode[i]], *row = b->data + (size_t)i * W;
+            a0 += zk * *(const vec *)row;
+            a1 += zk * *(const vec *)(row + VL);
         }
-#pragma GCC unroll 8
-        for (int j = 0; j < NV; j++) *(vec *)(out + n0 + j * VL) = a[j];
-    }
-    for (int n = n0; n < N; n++) {
-        real a = add ? add[n] : (real)0;
-        for (int k = 0; k < K2; k++) a += z[k] * basis[(size_t)k * N + n];
-        out[n] = a;
+        if (n0 + W <= b->N) {
+            *(vec *)(out + n0) = a0;
+            *(vec *)(out + n0 + VL) = a1;
+        } else { /* the last, partial block */
+            real tmp[W];
+            *(vec *)tmp = a0;
+            *(vec *)(tmp + VL) = a1;
+            memcpy(out + n0, tmp, (size_t)(b->N - n0) * sizeof(real));
+        }
     }
 }
 
-/* The element geometry of modal coefficients z, zdot [K2] (deform.geometry). */
-static void geometry(const Model *m, const real *z, const real *zdot, real *restrict g /* [10E] */,
+/* Plane 10 of a node: 1 / (s + TINY), read by both force passes that use the node. */
+static void inverse_areas(int E, real *g)
+{
+    for (int e = 0; e < E; e++) g[10 * E + e] = 1 / (g[6 * E + e] + TINY);
+}
+
+/* The element geometry of modal coefficients z, zdot [K2] (deform.geometry): planes 0-9 as
+ * torch's (centres, s n, s, xdot), plane 10 the inverse areas. */
+static void geometry(const Model *m, const real *z, const real *zdot, real *restrict g /* [11E] */,
                      real *restrict acc /* [9E] scratch */)
 {
     const int E = m->E;
-    combine(9 * E, m->K2, z, m->basis, m->rest, acc);
+    combine(&m->basis, z, m->rest, acc);
     memcpy(g, acc, 3 * E * sizeof(real)); /* centres */
     const real *d1x = acc + 3 * E, *d1y = acc + 4 * E, *d1z = acc + 5 * E;
     const real *d2x = acc + 6 * E, *d2y = acc + 7 * E, *d2z = acc + 8 * E;
@@ -77,23 +94,26 @@ static void geometry(const Model *m, const real *z, const real *zdot, real *rest
         ax[e] = x; ay[e] = y; az[e] = w;
         s[e] = sqrt(x * x + y * y + w * w);
     }
-    combine(3 * E, m->K2, zdot, m->cbasis, NULL, g + 7 * E); /* deformation velocities */
+    inverse_areas(E, g);
+    combine(&m->cbasis, zdot, NULL, g + 7 * E); /* deformation velocities */
 }
 
-/* |theta| = atan2(a, c) for a, c >= 0, vectorisable: the octant's angle k pi/8 (k = 0, 1, 2 on
- * [0, 1]) plus atan of the rest, |t| <= tan(pi/16), by its odd series (t^21: below double rounding;
- * t^9: below float rounding). */
+/* |theta| = atan2(a, c) for a, c >= 0, vectorisable: the octant's angle k pi/8 (k = 0, 1, 2 for
+ * num / den in [0, 1]) plus atan of the rest, |t| <= tan(pi/16), by its odd series (t^21: below
+ * double rounding; t^9: below float rounding). t = (r - tan(k pi/8)) / (1 + r tan(k pi/8)) with
+ * r = num / den, written with one division. */
 static inline real abs_atan2(real a, real c)
 {
     const int hi = a > c;
-    const real num = hi ? c : a, den = hi ? a : c;
-    const real r = num / (den > 0 ? den : (real)1); /* no flow: 0 / 1, theta = 0 as atan2 gives */
+    const real num = hi ? c : a, den0 = hi ? a : c;
+    const real den = den0 > 0 ? den0 : (real)1; /* no flow: t = 0, theta = 0 as atan2 gives */
     const real T1 = (real)0.41421356237309504880;  /* tan(pi/8) */
     const real L1 = (real)0.19891236737965800691;  /* tan(pi/16) */
     const real L3 = (real)0.66817863791929891999;  /* tan(3 pi/16) */
-    const real ck = r > L3 ? (real)1 : (r > L1 ? T1 : (real)0);
-    const real base = r > L3 ? (real)0.78539816339744830962 : (r > L1 ? (real)0.39269908169872415481 : (real)0);
-    const real t = (r - ck) / (1 + r * ck);
+    const int k2 = num > L3 * den, k1 = num > L1 * den;
+    const real ck = k2 ? (real)1 : (k1 ? T1 : (real)0);
+    const real base = k2 ? (real)0.78539816339744830962 : (k1 ? (real)0.39269908169872415481 : (real)0);
+    const real t = (num - ck * den) / (den + ck * num);
     const real t2 = t * t;
     real p;
     if (sizeof(real) == sizeof(double)) {
@@ -132,7 +152,7 @@ static void derivative(const Model *m, const real *g, const real *y, const real 
     for (int j = 0; j < 3; j++) om[j] = RtL[0] * m->Iinv[0 * 3 + j] + RtL[1] * m->Iinv[1 * 3 + j] + RtL[2] * m->Iinv[2 * 3 + j];
     const real fx = fl[0], fy = fl[1], fz = fl[2], ox = om[0], oy = om[1], oz = om[2];
     const real *cx = g, *cy = g + E, *cz = g + 2 * E, *ax = g + 3 * E, *ay = g + 4 * E, *az = g + 5 * E;
-    const real *s = g + 6 * E, *vx = g + 7 * E, *vy = g + 8 * E, *vz = g + 9 * E;
+    const real *s = g + 6 * E, *vx = g + 7 * E, *vy = g + 8 * E, *vz = g + 9 * E, *inv_s = g + 10 * E;
     const real half_rho = m->half_rho, inv_step = m->inv_step, step = m->step, last = (real)(m->R - 1);
     const real *tab = m->table;
     const int facing_only = m->facing_only;
@@ -142,7 +162,7 @@ static void derivative(const Model *m, const real *g, const real *y, const real 
         const real ux = fx - vx[e] - (oy * cz[e] - oz * cy[e]); /* eq. (6) */
         const real uy = fy - vy[e] - (oz * cx[e] - ox * cz[e]);
         const real uz = fz - vz[e] - (ox * cy[e] - oy * cx[e]);
-        const real un = (ux * ax[e] + uy * ay[e] + uz * az[e]) / (s[e] + TINY);
+        const real un = (ux * ax[e] + uy * ay[e] + uz * az[e]) * inv_s[e];
         const real uu = ux * ux + uy * uy + uz * uz;
         const real d = uu - un * un;
         const real ut = sqrt(d > 0 ? d : (real)0);
@@ -184,6 +204,9 @@ static void axpy(const real *y, real h, const real *k, real *out)
     for (int i = 0; i < 13; i++) out[i] = y[i] + h * k[i];
 }
 
+/* W, the block of the bases in numbers (native.py reads it) */
+int ta_block(void) { return W; }
+
 /* Steps agents [b0, b1) through U steps of integrator 0 euler, 1 heun, 2 rk4 (D nodes a step:
  * 1, 1, 2), as rollout.make_step's step: g0 [B, 10, E] the geometry at the first step's start,
  * z, zdot [B, U*D, K2] the modal coefficients at every later node, v0 [B, U*D+1, 3] the current
@@ -191,28 +214,34 @@ static void axpy(const real *y, real h, const real *k, real *out)
  * and g_end [B, 10, E] (the geometry at the last node). Returns 0, or 1 if out of memory. */
 int ta_steps(int b0, int b1, int U, int integrator, double dt,
              int E, int K2, int R, int facing_only, double mass, double half_rho, double step,
-             const real *Iinv, const real *rest, const real *basis, const real *cbasis, const real *table,
+             const real *Iinv, const real *rest, const real *table,
+             int g_blocks, const int *g_start, const int *g_mode, const real *g_data,
+             int c_blocks, const int *c_start, const int *c_mode, const real *c_data,
              const real *g0, const real *z, const real *zdot, const real *v0, const real *y0,
              real *states, real *g_end)
 {
     Model m = {E, K2, R, facing_only, (real)mass, (real)half_rho, (real)step, (real)(1.0 / step),
-               {0}, rest, basis, cbasis, table};
+               {0}, rest, {9 * E, g_blocks, g_start, g_mode, g_data}, {3 * E, c_blocks, c_start, c_mode, c_data},
+               table};
     for (int i = 0; i < 9; i++) m.Iinv[i] = Iinv[i];
     const int D = integrator == 2 ? 2 : 1, nodes = U * D;
-    const size_t G = (size_t)10 * E, stride = G + 9 * (size_t)E; /* a node's planes and its scratch */
+    /* a node: the 10 planes given and returned, the inverse areas, 9 planes of scratch */
+    const size_t G = (size_t)10 * E, stride = G + (size_t)E + 9 * (size_t)E;
     real *buf = malloc(sizeof(real) * stride * (D + 1));
     if (!buf) return 1;
     const real h = (real)dt;
     for (int b = b0; b < b1; b++) {
         real *gn[3] = {buf, buf + stride, buf + 2 * stride};
         memcpy(gn[0], g0 + (size_t)b * G, G * sizeof(real));
+        inverse_areas(E, gn[0]);
         real y[13], k1[13], k2[13], k3[13], k4[13], t[13];
         memcpy(y, y0 + (size_t)b * 13, sizeof y);
         const real *zb = z + (size_t)b * nodes * K2, *zdb = zdot + (size_t)b * nodes * K2;
         const real *vb = v0 + (size_t)b * (nodes + 1) * 3;
         for (int u = 0; u < U; u++) {
             for (int j = 1; j <= D; j++)
-                geometry(&m, zb + (size_t)(u * D + j - 1) * K2, zdb + (size_t)(u * D + j - 1) * K2, gn[j], gn[j] + G);
+                geometry(&m, zb + (size_t)(u * D + j - 1) * K2, zdb + (size_t)(u * D + j - 1) * K2, gn[j],
+                         gn[j] + G + E);
             const real *vu = vb + (size_t)u * D * 3;
             derivative(&m, gn[0], y, vu, k1);
             if (integrator == 0) {

@@ -319,12 +319,14 @@ def rollout(model: AgentModel, water: Water, strokes: torch.Tensor, start: State
     ``current`` gives every agent's water velocity over time (world frame); ``t0`` is the time
     of the first step, so a planner can continue a schedule. One fixed step ``sim.dt`` for the
     whole batch. ``step_fn`` (from :func:`make_step`) lets callers reuse a compiled step.
-    Batches larger than ``chunk`` on the CPU are simulated ``chunk`` agents at a time.
+    Batches larger than ``chunk`` on the CPU are simulated ``chunk`` agents at a time (not with
+    the C step, which keeps one agent in the cache at a time anyway).
     With ``record=False`` only the start and the final sample are kept (T = 2), as an
     optimiser needs.
     """
     B = strokes.shape[0]
-    if B > chunk and model.device.type == "cpu":
+    native = getattr(step_fn, "kind", "") == "native"  # it steps one agent at a time: chunks gain nothing
+    if B > chunk and model.device.type == "cpu" and not native:
         parts = []
         for i in range(0, B, chunk):
             sl = slice(i, i + chunk)
