@@ -319,14 +319,13 @@ def rollout(model: AgentModel, water: Water, strokes: torch.Tensor, start: State
     ``current`` gives every agent's water velocity over time (world frame); ``t0`` is the time
     of the first step, so a planner can continue a schedule. One fixed step ``sim.dt`` for the
     whole batch. ``step_fn`` (from :func:`make_step`) lets callers reuse a compiled step.
-    Batches larger than ``chunk`` on the CPU are simulated ``chunk`` agents at a time (not with
-    the C step, which keeps one agent in the cache at a time anyway).
+    Batches larger than ``chunk`` on the CPU are simulated ``chunk`` agents at a time (with the C
+    step too: the cycle's stroke coefficients of 10,000 agents are 150 MB; in chunks x 1.1).
     With ``record=False`` only the start and the final sample are kept (T = 2), as an
     optimiser needs.
     """
     B = strokes.shape[0]
-    native = getattr(step_fn, "kind", "") == "native"  # it steps one agent at a time: chunks gain nothing
-    if B > chunk and model.device.type == "cpu" and not native:
+    if B > chunk and model.device.type == "cpu":
         parts = []
         for i in range(0, B, chunk):
             sl = slice(i, i + chunk)
