@@ -172,14 +172,19 @@ def step_cost(world) -> tuple[float, float]:
 def native_cost(world) -> tuple[float, float]:
     """``(bytes, lane operations)`` of one agent-step of the C step (float32, Heun), counted as
     :func:`step_cost` counts. Bytes: what comes from or goes to memory, the stroke coefficients
-    (2 x 2K), the current (3) and the state (13) of every step; the element planes (10 E a
-    node) stay in the L1 cache and the bases (12 x 2K x E) in the L2. Operations: the two
-    matmuls and the area pass as in :func:`step_cost`, and per element and force pass 66 plus
-    the lookup's atan (about 30: the octant's compares and selects, two divisions, a degree-9
-    series) and its four gathers."""
+    (2 x 2K), the current (3) and the state (13) of every step; the element planes (11 E a
+    node) stay in the L1 cache and the bases in the L2. Operations: the bases' multiply-adds
+    over the blocks they keep (:func:`torchagent.native.block_basis`, zeros skipped), the area
+    pass (18 E) and the inverse areas (E), and per element and force pass 66 plus the lookup's
+    atan (about 30: the octant's compares and selects, one division, a degree-9 series) and its
+    four gathers."""
+    from torchagent.native import block_basis
+
     m = world.model
     E, K = m.n_elements, m.n_groups
-    ops = 2 * K * 12 * E + 18 * E + 2 * E * (66 + 30 + 4)
+    width = 2 * 64 // 4  # native_step.c's block W in float32
+    kept = sum(block_basis(b, width)[2].numel() * width for b in (m.geom_basis, m.centre_basis))
+    ops = kept + 19 * E + 2 * E * (66 + 30 + 4)
     return (4 * K + 3 + 13) * 4.0, float(ops)
 
 
