@@ -4,8 +4,9 @@
 
 Builds the same sample of the spec's cells (``sweep.sample``) with ``--engine local`` and with
 ``--engine ray`` on a local Ray instance of ``--workers`` CPUs (one CPU per task), and prints
-cycle searches and entries per hour for each, and the ratio. Compiling the step is part of the
-cost (each Ray task compiles its own, helped by torch's on-disk cache).
+cycle searches and entries per hour for each, and the ratio. Making the step is part of the
+cost (on a CPU the C step, built once per machine and kept in ``~/.cache/torchagent``; elsewhere
+each Ray task torch.compiles its own, helped by torch's on-disk cache).
 """
 from __future__ import annotations
 
