@@ -97,14 +97,17 @@ def build(dtype: torch.dtype) -> tuple[ctypes.CDLL | None, str]:
 
 
 def _cpu() -> str:
-    """The processor's name, so a library built with -march=native elsewhere is not reused."""
+    """The processor's name and instruction sets, so that a library built with -march=native on
+    another machine (a shared home directory on a cluster) is never loaded here."""
     try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith(("model name", "flags")):
-                return line
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+        seen = [next((line for line in lines if line.startswith(key)), "")
+                for key in ("model name", "flags", "Features", "CPU part")]  # x86's, then ARM's
+        if any(seen):
+            return "\n".join(seen)
     except OSError:
         pass
-    return platform.processor() or platform.machine()
+    return f"{platform.machine()} {platform.processor()}"
 
 
 class _States:
