@@ -33,9 +33,19 @@ def _sim(**kw):
     return replace(SimParams(), **kw)
 
 
-def test_rest_stays_exactly_at_rest(world64):
+@pytest.fixture(params=["eager", "native"])
+def roll(request, world64):
+    """``rollout`` with world64's eager torch step or its C step: the invariance tests run on both."""
+    if request.param == "eager":
+        return rollout
+    from torchagent.rollout import make_step
+    step = make_step(world64.model, world64.water, "heun", SimParams().dt, compile="native")
+    return lambda *args, **kw: rollout(*args, step_fn=step, **kw)
+
+
+def test_rest_stays_exactly_at_rest(world64, roll):
     m, w = world64.model, world64.water
-    tr = rollout(m, w, strokes_const(1, 2, 8, 0.0, 0.5), _start(m), _still())
+    tr = roll(m, w, strokes_const(1, 2, 8, 0.0, 0.5), _start(m), _still())
     assert torch.count_nonzero(tr.x) == 0 and torch.count_nonzero(tr.P) == 0 and torch.count_nonzero(tr.L) == 0
     assert (tr.q - tr.q[:, :1]).abs().max() < 1e-15  # only renormalisation rounding
 
@@ -69,28 +79,28 @@ def test_rigid_agent_loses_energy_relative_to_the_water(world64, direction):
     assert ke[-1] < 0.2 * ke[0]
 
 
-def test_galilean_invariance(world64):
+def test_galilean_invariance(world64, roll):
     m, w = world64.model, world64.water
     gen = torch.Generator().manual_seed(1)
     s = random_strokes(gen, 1, 2, 8)
     u = torch.tensor([[0.2, -0.1, 0.15]], dtype=F64)
-    rest = rollout(m, w, s, _start(m), _still())
+    rest = roll(m, w, s, _start(m), _still())
     st = _start(m)
-    moving = rollout(m, w, s, State(st.x, st.q, m.mass * u, st.L), Current.constant(u))
+    moving = roll(m, w, s, State(st.x, st.q, m.mass * u, st.L), Current.constant(u))
     shifted = moving.x - moving.time[None, :, None] * u[:, None]
     np.testing.assert_allclose(shifted.numpy(), rest.x.numpy(), atol=1e-10)
     np.testing.assert_allclose(moving.q.numpy(), rest.q.numpy(), atol=1e-10)
 
 
-def test_rotating_the_scene_rotates_the_result(world64):
+def test_rotating_the_scene_rotates_the_result(world64, roll):
     m, w = world64.model, world64.water
     gen = torch.Generator().manual_seed(2)
     s = random_strokes(gen, 1, 2, 8)
     cur = torch.tensor([[0.05, 0.1, -0.02]], dtype=F64)
-    base = rollout(m, w, s, _start(m), Current.constant(cur))
+    base = roll(m, w, s, _start(m), Current.constant(cur))
     rq = quat.normalize(torch.tensor([[0.3, -0.5, 0.7, 0.2]], dtype=F64))
     st = _start(m)
-    rot = rollout(m, w, s, State(st.x, quat.multiply(rq, st.q), st.P, st.L),
+    rot = roll(m, w, s, State(st.x, quat.multiply(rq, st.q), st.P, st.L),
                   Current.constant(quat.rotate(rq, cur)))
     R = quat.to_matrix(rq)[0]
     np.testing.assert_allclose(rot.x[0].numpy(), (base.x[0] @ R.T).numpy(), atol=1e-10)
@@ -117,7 +127,7 @@ def _mirror_permutation(model, M):
     return perm
 
 
-def test_mirrored_strokes_mirror_the_result(world64):
+def test_mirrored_strokes_mirror_the_result(world64, roll):
     m, w = world64.model, world64.water
     M = np.diag([1.0, -1.0, 1.0])  # the agent's xz plane is a symmetry plane
     perm = _mirror_permutation(m, M)
@@ -129,8 +139,8 @@ def test_mirrored_strokes_mirror_the_result(world64):
     ident = torch.tensor([[1.0, 0, 0, 0]], dtype=F64)
     zero = torch.zeros(1, 3, dtype=F64)
     st = State(zero, ident, zero, zero)
-    a = rollout(m, w, s, st, _still())
-    b = rollout(m, w, s_m, st, _still())
+    a = roll(m, w, s, st, _still())
+    b = roll(m, w, s_m, st, _still())
     Mt = torch.tensor(M)
     np.testing.assert_allclose(b.x[0].numpy(), (a.x[0] @ Mt).numpy(), atol=1e-10)
     Ra, Rb = quat.to_matrix(a.q[0]), quat.to_matrix(b.q[0])
@@ -138,10 +148,10 @@ def test_mirrored_strokes_mirror_the_result(world64):
     assert a.x[0, -1, 1].abs() > 1e-3  # the asymmetric stroke really moves sideways
 
 
-def test_symmetric_stroke_moves_along_the_axis_without_turning(world64):
+def test_symmetric_stroke_moves_along_the_axis_without_turning(world64, roll):
     m, w = world64.model, world64.water
     d = torch.tensor([0.0, 0.6, 0.8], dtype=F64)
-    tr = rollout(m, w, strokes_const(1, 2, 8, math.pi / 6, 0.28), _start(m, direction=d.tolist()), _still())
+    tr = roll(m, w, strokes_const(1, 2, 8, math.pi / 6, 0.28), _start(m, direction=d.tolist()), _still())
     axis = quat.rotate(tr.q[0], m.axis.expand(tr.q.shape[1], 3))
     np.testing.assert_allclose(axis.numpy(), d.expand_as(axis).numpy(), atol=1e-10)
     disp = tr.x[0, -1]
@@ -149,11 +159,11 @@ def test_symmetric_stroke_moves_along_the_axis_without_turning(world64):
     assert torch.linalg.cross(disp, d).norm() < 1e-10
 
 
-def test_fast_contraction_slow_recovery_moves_apex_first(world64):
+def test_fast_contraction_slow_recovery_moves_apex_first(world64, roll):
     m, w = world64.model, world64.water
     B = 3
     s = torch.stack([strokes_const(1, 2, 8, math.pi / 6, b)[0] for b in (0.2, 0.5, 0.8)])
-    tr = rollout(m, w, s, _start(m, B), _still(B))
+    tr = roll(m, w, s, _start(m, B), _still(B))
     fwd = tr.x[:, -1, 0]
     assert fwd[0] > 0.05
     assert fwd[0] > fwd[1] > fwd[2]  # the impulse scales like amplitude^2 / duration
