@@ -41,10 +41,28 @@ from .swim import swim
 ENGINES = ("local", "ray")
 
 
-def build_shard(spec: LibrarySpec, index: int, *, compile: bool | None = None,
+def step_kind(spec: LibrarySpec, compile: bool | str | None = None) -> bool | str:
+    """The step a build uses, as ``make_step``'s ``compile``: False (eager), ``"native"`` (the C
+    step: the spec's device is the CPU and a C compiler builds it here) or ``"torch"``. Chosen
+    once, where the build starts, and given to every shard (a Ray node that cannot make that
+    step fails with the reason), so that a library's entries all come from one step: the steps
+    differ in the last bits."""
+    use = spec.compile if compile is None else compile
+    if use is not True:
+        return use
+    from torchagent.native import build
+
+    probe = build_world(spec.scene(spec.cells()[0], 1.0))
+    if probe.model.device.type == "cpu" and build(probe.model.dtype)[0] is not None:
+        return "native"
+    return "torch"
+
+
+def build_shard(spec: LibrarySpec, index: int, *, compile: bool | str | None = None,
                 progress: Callable[[str, dict], None] | None = None) -> dict:
     """Swim shard ``index``'s cells with the search controller (told the true current) in one
-    batch; their entries and cell records as numpy arrays."""
+    batch; their entries and cell records as numpy arrays, and ``step``, the kind of step that
+    ran them. ``compile``: as :class:`SearchController`'s (default: the spec's)."""
     t_start = time.perf_counter()
     cells = spec.shards()[index]
     probe = build_world(spec.scene(cells[0], 1.0))
@@ -53,6 +71,7 @@ def build_shard(spec: LibrarySpec, index: int, *, compile: bool | None = None,
     use_compile = spec.compile if compile is None else compile
     full = search_batch(worlds[0].scene.optimizer, spec.shard_size)  # every shard compiles the same step
     controller = SearchController(worlds, compile=use_compile, progress=progress, batch=full)
+    ran = controller.step.kind
     result = swim(worlds, controller, tell_current=True, progress=progress)
     cycle_time = worlds[0].sim.dt * worlds[0].sim.steps_per_cycle
     model = worlds[0].model
@@ -81,6 +100,7 @@ def build_shard(spec: LibrarySpec, index: int, *, compile: bool | None = None,
         "cell_reached": np.array([bool(r["reached"]) for r in result.runs]),
         "cell_cycles": np.array([len(r["strokes"]) for r in result.runs], dtype=np.int64),
         "seconds": np.float64(time.perf_counter() - t_start),
+        "step": np.array(ran),
     })
     return out
 
@@ -89,25 +109,27 @@ def _shard_path(parts: Path, index: int) -> Path:
     return parts / f"shard-{index:05d}.npz"
 
 
-def _finished(parts: Path, spec: LibrarySpec, index: int, compile: bool | None = None) -> bool:
-    """A shard file that is there, loads, and was made by this spec (and the same compile
-    choice: compiled and eager steps differ in the last bits)."""
+KIND_OF = {False: "eager", "native": "native", "torch": "torch.compile"}  # step_kind -> the step's kind
+
+
+def _finished(parts: Path, spec: LibrarySpec, index: int, kind: bool | str) -> bool:
+    """A shard file that is there, loads, and was made by this spec with the step ``kind`` (of
+    :func:`step_kind`): the steps differ in the last bits. A shard from before the C step says
+    only whether it was compiled (with torch.compile)."""
     p = _shard_path(parts, index)
     if not p.is_file():
         return False
-    use_compile = spec.compile if compile is None else compile
     try:
         with np.load(p, allow_pickle=False) as d:
-            return (str(d["spec_digest"]) == spec.digest and int(d["shard"]) == index
-                    and bool(d["compiled"]) == use_compile)
+            made = str(d["step"]) if "step" in d.files else ("torch.compile" if bool(d["compiled"]) else "eager")
+            return str(d["spec_digest"]) == spec.digest and int(d["shard"]) == index and made == KIND_OF[kind]
     except Exception:  # noqa: BLE001 - an unreadable shard is simply made again
         return False
 
 
-def _save_shard(parts: Path, spec: LibrarySpec, index: int, fields: dict, compile: bool | None) -> None:
-    use_compile = spec.compile if compile is None else compile
+def _save_shard(parts: Path, spec: LibrarySpec, index: int, fields: dict) -> None:
     save_library(_shard_path(parts, index), fields | {"spec_digest": np.array(spec.digest), "shard": np.int64(index),
-                                                      "compiled": np.bool_(use_compile)})
+                                                      "compiled": np.bool_(str(fields["step"]) != "eager")})
 
 
 def _prepare_parts(out: Path, spec: LibrarySpec) -> Path:
@@ -137,28 +159,29 @@ def build_library(spec: LibrarySpec, out: str | Path, *, engine: str = "local", 
     t0 = time.perf_counter()
     parts = _prepare_parts(out, spec)
     shards = spec.shards()
-    todo = [i for i in range(len(shards)) if not _finished(parts, spec, i, compile)]
+    kind = step_kind(spec, compile)  # every shard runs this one
+    todo = [i for i in range(len(shards)) if not _finished(parts, spec, i, kind)]
     if progress:
         progress("build_start", {"shards": len(shards), "done": len(shards) - len(todo),
                                  "cells": sum(len(s) for s in shards),
                                  "done_cells": sum(len(s) for i, s in enumerate(shards) if i not in todo)})
 
     def saved(i: int, fields: dict) -> None:
-        _save_shard(parts, spec, i, fields, compile)
+        _save_shard(parts, spec, i, fields)
         if progress:
             progress("shard_done", {"shard": i, "cells": len(shards[i]), "entries": len(fields["penalty"])})
 
     interrupted = False
     if engine == "local":
         for i in todo:
-            saved(i, build_shard(spec, i, compile=compile, progress=progress))
+            saved(i, build_shard(spec, i, compile=kind, progress=progress))
             if stop() and i != todo[-1]:
                 interrupted = True
                 break
     else:
-        interrupted = _run_ray(spec, todo, saved, address=address, compile=compile, stop=stop,
+        interrupted = _run_ray(spec, todo, saved, address=address, compile=kind, stop=stop,
                                cpus_per_task=cpus_per_task)
-    done = sum(_finished(parts, spec, i, compile) for i in range(len(shards)))
+    done = sum(_finished(parts, spec, i, kind) for i in range(len(shards)))
     result = {"path": out, "done": done, "shards": len(shards), "interrupted": interrupted,
               "seconds": time.perf_counter() - t0}
     if done == len(shards):
@@ -227,7 +250,7 @@ def _run_ray(spec: LibrarySpec, todo: list[int], saved, *, address, compile, sto
     return False
 
 
-def _ray_shard(spec_text: str, source: str, index: int, compile: bool | None) -> dict:
+def _ray_shard(spec_text: str, source: str, index: int, compile: bool | str | None) -> dict:
     """A Ray task: rebuild the spec from its text (the agent is inline) and build one shard with
     torch limited to the CPUs Ray gave the task."""
     import ray

@@ -80,6 +80,21 @@ def test_swimming_with_the_search_controller_gives_the_golden_plan():
                                                      -0.00020325003424659371], atol=1e-5)
 
 
+def test_the_planner_searches_with_the_c_step_on_a_cpu_and_repeats_exactly():
+    """On a CPU with a C compiler ``plan``'s default is the C step from the first cycle on, the
+    GA's one-off initial population included (no compile to wait for, no padding), and a seed
+    repeats the run bit for bit."""
+    world = build_world(load_scene(SCENES / "straight.yaml", SHORT))
+    ctl = SearchController(world, compile="background")
+    assert ctl.step.kind == "native" and not ctl._eager_first and ctl._compiling is None
+    eager, calls = ctl.eager_step, []
+    ctl.eager_step = lambda *args: calls.append(1) or eager(*args)
+    run = swim(world, ctl, tell_current=True).runs[0]
+    assert calls == []
+    again = plan(world).runs[0]
+    assert np.array_equal(run["strokes"], again["strokes"]) and np.array_equal(run["position"], again["position"])
+
+
 def test_background_compile_searches_the_first_cycle_eagerly_then_waits_for_the_compiler(monkeypatch, tmp_path):
     """compile="background" where torch.compile it is (here: no C compiler for the C step): a
     compiling process is started for the search batch, the first cycle is searched by the eager
@@ -465,6 +480,27 @@ def test_ctrl_c_keeps_the_finished_shards(tmp_path):
     assert proc.returncode == 130, stderr[-2000:]
     assert "rerun the same command to continue" in stdout and "Traceback" not in stderr
     assert not out.exists() and 1 <= len(list((tmp_path / "lib.npz.parts").glob("shard-*.npz"))) < 4
+
+
+def test_a_shard_made_with_another_step_is_made_again(tmp_path):
+    """The steps differ in the last bits, so a library's entries all come from one: a build
+    resumes only the shards its own step made (a shard from before the C step says only whether
+    it was compiled), and names the step in each shard."""
+    from controllers.build import _finished, _save_shard, step_kind
+
+    spec = load_spec(_spec_file(tmp_path))
+    assert step_kind(spec) is False and step_kind(spec, True) in ("native", "torch")
+    parts = tmp_path / "parts"
+    parts.mkdir()
+    fields = build_shard(spec, 0)
+    assert str(fields["step"]) == "eager"
+    _save_shard(parts, spec, 0, fields)
+    assert _finished(parts, spec, 0, False) and not _finished(parts, spec, 0, "native")
+    old = {k: v for k, v in fields.items() if k != "step"}
+    save_library(parts / "shard-00000.npz", old | {"spec_digest": np.array(spec.digest), "shard": np.int64(0),
+                                                   "compiled": np.bool_(True)})
+    assert _finished(parts, spec, 0, "torch") and not _finished(parts, spec, 0, "native")
+    assert not _finished(parts, spec, 0, False)
 
 
 def test_shards_of_another_spec_are_never_mixed_in(tmp_path, capsys):

@@ -126,12 +126,77 @@ def test_the_c_library_is_built_once_and_kept(world64, tmp_path, monkeypatch):
 
 
 @pytest.mark.parametrize("resolution", [3, 5])
-def test_the_c_step_at_other_resolutions(world64, resolution):
+@pytest.mark.parametrize("dtype", [F64, torch.float32])
+def test_the_c_step_at_other_resolutions(world64, resolution, dtype):
     """E = 72 and 200 elements: the bases' last blocks are partial (native_step.c's combine)."""
-    m = AgentModel(world64.model.config, resolution=resolution, dtype=F64)
+    m = AgentModel(world64.model.config, resolution=resolution, dtype=dtype)
     w = make_water(m, world64.scene.water.density)
-    assert (9 * m.n_elements) % 16 != 0
+    width = native.build(dtype)[0].ta_block()
+    assert (9 * m.n_elements) % width != 0 and (3 * m.n_elements) % width != 0
     s, start, cur = _case(m, 3, torch.Generator().manual_seed(4))
     eager = rollout(m, w, s, start, cur, record=False).final()
     c = rollout(m, w, s, start, cur, record=False, step_fn=make_step(m, w, "heun", SimParams().dt, compile="native")).final()
-    assert float((c.x - eager.x).abs().max()) < 1e-12 and float((c.P - eager.P).abs().max()) < 1e-11
+    tol = 1e-12 if dtype == F64 else 2e-6
+    assert float((c.x - eager.x).abs().max()) < tol and float((c.P - eager.P).abs().max()) < 10 * tol
+
+
+def test_the_c_step_in_chunks_and_with_a_shared_current(world64):
+    m, w = world64.model, world64.water
+    s, start, _ = _case(m, 10, torch.Generator().manual_seed(6))
+    shared = Current(torch.tensor([0.0, 1.0], dtype=F64), torch.tensor([[[0.01, 0.0, 0.0], [0.0, 0.03, 0.0]]], dtype=F64))
+    step = make_step(m, w, "heun", SimParams().dt, compile="native")
+    whole = rollout(m, w, s, start, shared, step_fn=step)
+    chunked = rollout(m, w, s, start, shared, step_fn=step, chunk=4)  # 4 + 4 + 2 agents
+    assert torch.equal(whole.x, chunked.x) and torch.equal(whole.q, chunked.q)
+    eager = rollout(m, w, s, start, shared)
+    assert float((whole.x - eager.x).abs().max()) < 1e-12
+
+
+def test_the_c_step_refuses_shapes_it_would_read_past(world64):
+    from torchagent.deform import cycle_coefficients, geometry
+    m, w = world64.model, world64.water
+    step = make_step(m, w, "heun", SimParams().dt, compile="native")
+    s, start, _ = _case(m, 2, torch.Generator().manual_seed(1))
+    _, z, zd = cycle_coefficients(s[:, 0], torch.arange(7, dtype=F64) / 6, 0.2)
+    g = geometry(m, z[:, 0], zd[:, 0])
+    v0 = torch.zeros(2, 7, 3, dtype=F64)
+    states, _ = step(g, z[:, 1:], zd[:, 1:], v0, start.astuple())
+    assert len(states) == 6
+    with pytest.raises(ValueError, match=r"v0 of shape \[2, 7, 3\], got \[2, 6, 3\]"):
+        step(g, z[:, 1:], zd[:, 1:], v0[:, :6], start.astuple())
+    with pytest.raises(ValueError, match="zdot of shape"):
+        step(g, z[:, 1:], zd[:1, 1:], v0, start.astuple())
+    with pytest.raises(ValueError, match=r"y\[2\] of shape"):
+        step(g, z[:, 1:], zd[:, 1:], v0, (start.x, start.q, start.P[:1], start.L))
+
+
+def test_cc_may_carry_arguments(world64, tmp_path, monkeypatch):
+    import shutil
+    monkeypatch.setenv("TORCHAGENT_CACHE", str(tmp_path))
+    monkeypatch.setenv("CC", f"env {shutil.which('cc') or shutil.which('gcc')}")
+    lib, why = native.build(F64)
+    assert lib is not None, why
+
+
+@pytest.mark.parametrize("dtype,ulps", [(F64, 4), (torch.float32, 4)])
+def test_the_c_steps_atan2_is_within_a_few_units_in_the_last_place(dtype, ulps):
+    """native_step.c's vectorisable atan2 (octant reduction and odd series) against numpy's in
+    float64, over flows from every side: the octant edges at tan(pi/16), tan(3 pi/16), 1, the
+    axes and zero included."""
+    import ctypes
+    lib = native.build(dtype)[0]
+    gen = torch.Generator().manual_seed(0)
+    angle = torch.rand(200_000, generator=gen, dtype=F64) * (math.pi / 2)
+    edges = torch.tensor([0.0, math.pi / 16, 3 * math.pi / 16, math.pi / 4, 5 * math.pi / 16, math.pi / 2], dtype=F64)
+    angle = torch.cat([angle, edges, edges + 1e-9, (edges - 1e-9).clamp_min(0)])
+    size = torch.exp(torch.randn(angle.numel(), generator=gen, dtype=F64) * 5)
+    a, c = (size * torch.sin(angle)).to(dtype), (size * torch.cos(angle)).to(dtype)
+    a, c = torch.cat([a, torch.zeros(2, dtype=dtype)]), torch.cat([c, torch.tensor([0.0, 1.0], dtype=dtype)])
+    out = torch.empty_like(a)
+    lib.ta_abs_atan2(ctypes.c_int(a.numel()), ctypes.c_void_p(a.data_ptr()), ctypes.c_void_p(c.data_ptr()),
+                     ctypes.c_void_p(out.data_ptr()))
+    exact = np.arctan2(a.double().numpy(), c.double().numpy())  # of the inputs as given
+    ulp = np.spacing(np.abs(exact).astype(np.float64 if dtype == F64 else np.float32)).astype(np.float64)
+    err = np.abs(out.double().numpy() - exact) / np.maximum(ulp, np.finfo(np.float64).tiny)
+    assert out[-2] == 0 and out[-1] == 0  # no flow, and flow along the plate: theta = 0
+    assert err.max() <= ulps, err.max()

@@ -7,7 +7,7 @@ plane of the whole batch to memory and reads it back. Built in about a second (o
 and machine; the library is kept in a cache directory, see :func:`cache_dir`) and loaded with
 ctypes, whose calls release the GIL, so a batch is split over ``torch.get_num_threads()``
 threads. The tables are read at ``|theta|`` from a vectorised ``atan2`` (an octant reduction and
-an odd series, below the dtype's rounding), the same tables as the eager step's. The geometry's
+an odd series; within 4 units in the last place of ``atan2``), the same tables as the eager step's. The geometry's
 bases are kept by blocks of outputs with only the modes that move each block
 (:func:`block_basis`): a group swings only some patches, so three quarters of the paper
 agent's basis is zero and skipped.
@@ -21,6 +21,7 @@ import ctypes
 import hashlib
 import os
 import platform
+import shlex
 import shutil
 import subprocess
 import tempfile
@@ -42,58 +43,80 @@ MIN_PER_THREAD = 4  # agents a thread gets at least (below that one thread steps
 
 def cache_dir() -> Path:
     """Where built libraries are kept: ``$TORCHAGENT_CACHE``, else ``$XDG_CACHE_HOME/torchagent``
-    (``~/.cache/torchagent``)."""
+    (``~/.cache/torchagent``); where there is no home, the temporary directory's ``torchagent``."""
     if os.environ.get("TORCHAGENT_CACHE"):
         return Path(os.environ["TORCHAGENT_CACHE"])
-    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "torchagent"
+    try:
+        return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "torchagent"
+    except RuntimeError:  # no home directory to be found
+        return Path(tempfile.gettempdir()) / "torchagent"
 
 
-def _compiler() -> str | None:
-    return os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
+def _compiler() -> list[str] | None:
+    """The C compiler's command: ``$CC`` (which may carry arguments, e.g. ``ccache gcc``), else
+    ``cc``, ``gcc`` or ``clang`` on the PATH."""
+    if os.environ.get("CC"):
+        return shlex.split(os.environ["CC"])
+    found = shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
+    return [found] if found else None
 
 
 def build(dtype: torch.dtype) -> tuple[ctypes.CDLL | None, str]:
-    """``(library, "")`` for ``dtype``, built or found in :func:`cache_dir`, or ``(None, why)``."""
+    """``(library, "")`` for ``dtype``, built or found in :func:`cache_dir` (or, where that
+    cannot be written or loaded from, in the temporary directory), or ``(None, why)``."""
     if dtype not in REALS:
         return None, f"no C step for {dtype}"
     cc = _compiler()
-    if cc is None:
+    if not cc:
         return None, "no C compiler (cc, gcc or clang; or set CC)"
-    src = SOURCE.read_bytes()
+    try:
+        src = SOURCE.read_bytes()
+    except OSError as err:
+        return None, f"cannot read {SOURCE}: {err}"
     x86 = platform.machine().lower() in ("x86_64", "amd64")
     tuned = ["-march=native", "-mprefer-vector-width=512"] if x86 else ["-mcpu=native"]  # AVX-512's full width
     why = ""
+    places = [cache_dir(), Path(tempfile.gettempdir()) / f"torchagent-{os.getuid() if hasattr(os, 'getuid') else 0}"]
     for arch in (tuned, []):  # the machine's vector units, else the compiler's defaults
         flags = FLAGS + arch + [f"-DREAL={REALS[dtype]}"]
-        key = hashlib.sha256(b"\0".join([src, cc.encode(), " ".join(flags).encode(), _cpu().encode()])).hexdigest()[:16]
-        path = cache_dir() / f"native_step_{REALS[dtype]}_{key}.so"
-        if not path.exists():
-            try:
-                path.parent.mkdir(parents=True, exist_ok=True)
-                with tempfile.TemporaryDirectory(dir=path.parent) as tmp:
-                    out = Path(tmp) / path.name
-                    done = subprocess.run([cc, *flags, "-o", str(out), str(SOURCE), "-lm"],
-                                          capture_output=True, text=True, timeout=120)
-                    if done.returncode != 0:
-                        why = f"{cc} failed: {done.stderr.strip()[:300]}"
-                        continue
-                    os.replace(out, path)  # atomic: a concurrent build finds a whole file or none
-            except (OSError, subprocess.SubprocessError) as err:
-                why = f"could not build with {cc}: {err}"
-                continue
-        try:
-            lib = ctypes.CDLL(str(path))
-        except OSError as err:
-            why = f"could not load {path}: {err}"
-            continue
-        fn = lib.ta_steps
-        fn.restype = ctypes.c_int
-        P, I = ctypes.c_void_p, ctypes.c_int
-        fn.argtypes = ([I] * 4 + [ctypes.c_double] + [I] * 4 + [ctypes.c_double] * 3 + [P] * 3
-                       + [I, P, P, P] * 2 + [P] * 7)
-        lib.ta_block.restype = ctypes.c_int
-        return lib, ""
+        key = hashlib.sha256(b"\0".join([src, " ".join(cc).encode(), " ".join(flags).encode(),
+                                         _cpu().encode()])).hexdigest()[:16]
+        for place in places:
+            path = place / f"native_step_{REALS[dtype]}_{key}.so"
+            lib, why_here = _built(path, cc, flags)
+            if lib is not None:
+                return lib, ""
+            why = why_here
+            if why_here.startswith(f"{cc[0]} failed"):
+                break  # the compiler rejects these flags: another place will not help
     return None, why
+
+
+def _built(path: Path, cc: list[str], flags: list[str]) -> tuple[ctypes.CDLL | None, str]:
+    """The library at ``path``, compiled there first if it is not there yet."""
+    if not path.exists():
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryDirectory(dir=path.parent) as tmp:
+                out = Path(tmp) / path.name
+                done = subprocess.run([*cc, *flags, "-o", str(out), str(SOURCE), "-lm"],
+                                      capture_output=True, text=True, timeout=120)
+                if done.returncode != 0:
+                    return None, f"{cc[0]} failed: {done.stderr.strip()[:300]}"
+                os.replace(out, path)  # atomic: a concurrent build finds a whole file or none
+        except (OSError, subprocess.SubprocessError) as err:
+            return None, f"could not build {path} with {' '.join(cc)}: {err}"
+    try:
+        lib = ctypes.CDLL(str(path))
+    except OSError as err:  # e.g. a cache on a noexec mount
+        return None, f"could not load {path}: {err}"
+    fn = lib.ta_steps
+    fn.restype = ctypes.c_int
+    P, I = ctypes.c_void_p, ctypes.c_int
+    fn.argtypes = ([I] * 4 + [ctypes.c_double] + [I] * 4 + [ctypes.c_double] * 3 + [P] * 3
+                   + [I, P, P, P] * 2 + [P] * 7)
+    lib.ta_block.restype = ctypes.c_int
+    return lib, ""
 
 
 def _cpu() -> str:
@@ -145,6 +168,20 @@ def block_basis(basis: torch.Tensor, width: int) -> tuple[int, torch.Tensor, tor
     return blocks, start, mode.contiguous(), rows[moves].contiguous()
 
 
+def _check_shapes(B: int, nodes: int, K2: int, E: int, g: Geometry, z, zdot, v0, y) -> None:
+    """The C step reads what the shapes promise: anything else is an error here, not a read past
+    a buffer there."""
+    want = {"z": (z, (B, nodes, K2)), "zdot": (zdot, (B, nodes, K2)), "v0": (v0, (B, nodes + 1, 3)),
+            "g.centres": (g.centres, (B, 3, E)), "g.areas": (g.areas, (B, 3, E)), "g.area": (g.area, (B, E)),
+            "g.velocities": (g.velocities, (B, 3, E))}
+    want |= {f"y[{i}]": (t, (B, n)) for i, (t, n) in enumerate(zip(y, (3, 4, 3, 3)))}
+    for name, (t, shape) in want.items():
+        if tuple(t.shape) != shape:
+            raise ValueError(f"the C step needs {name} of shape {list(shape)}, got {list(t.shape)}")
+    if z.shape[1] == 0 or len(y) != 4:
+        raise ValueError("the C step needs at least one step and a state (x, q, P, L)")
+
+
 def native_step(model: AgentModel, water: Water, integrator: str, dt: float):
     """The C step with :func:`torchagent.rollout.make_step`'s interface, taking any number of
     steps per call (``unroll`` is None: the rollout gives it a whole cycle at once), or
@@ -175,6 +212,8 @@ def native_step(model: AgentModel, water: Water, integrator: str, dt: float):
 
     def step(g: Geometry, z: torch.Tensor, zdot: torch.Tensor, v0: torch.Tensor, y):
         B, U = z.shape[0], z.shape[1] // D
+        v0 = v0.expand(B, -1, -1) if v0.dim() == 3 and v0.shape[0] == 1 else v0  # a shared current
+        _check_shapes(B, U * D, K2, E, g, z, zdot, v0, y)
         g0 = torch.cat([g.centres, g.areas, g.area[:, None], g.velocities], 1).to(**opts).contiguous()
         z, zdot, v0 = (t.to(**opts).contiguous() for t in (z, zdot, v0))
         y0 = torch.cat(y, 1).to(**opts).contiguous()
@@ -188,6 +227,8 @@ def native_step(model: AgentModel, water: Water, integrator: str, dt: float):
             failed = kernel(0, B, *args)
         else:
             if not pool or pool[0][1] < parts - 1:
+                if pool:
+                    pool[0][0].shutdown(wait=False)
                 pool[:] = [(ThreadPoolExecutor(max_workers=parts - 1, thread_name_prefix="torchagent-step"), parts - 1)]
             jobs = [pool[0][0].submit(kernel, edges[i], edges[i + 1], *args) for i in range(1, parts)]
             failed = kernel(edges[0], edges[1], *args) + sum(j.result() for j in jobs)

@@ -99,9 +99,11 @@ static void geometry(const Model *m, const real *z, const real *zdot, real *rest
 }
 
 /* |theta| = atan2(a, c) for a, c >= 0, vectorisable: the octant's angle k pi/8 (k = 0, 1, 2 for
- * num / den in [0, 1]) plus atan of the rest, |t| <= tan(pi/16), by its odd series (t^21: below
- * double rounding; t^9: below float rounding). t = (r - tan(k pi/8)) / (1 + r tan(k pi/8)) with
- * r = num / den, written with one division. */
+ * num / den in [0, 1]) plus atan of the rest, |t| <= tan(pi/16), by its odd series (to t^21 in
+ * double, t^9 in float: the truncation is below half a unit in the last place). t = (r - tan(k pi/8))
+ * / (1 + r tan(k pi/8)) with r = num / den, written with one division. Within 4 units in the last
+ * place (tests/test_native.py; a review measured 3.5 in float, 3.1 in double over 2e7 inputs),
+ * from the rounded constants tan(pi/8), pi/8 and cancellation just above pi/16. */
 static inline real abs_atan2(real a, real c)
 {
     const int hi = a > c;
@@ -202,6 +204,12 @@ static void derivative(const Model *m, const real *g, const real *y, const real 
 static void axpy(const real *y, real h, const real *k, real *out)
 {
     for (int i = 0; i < 13; i++) out[i] = y[i] + h * k[i];
+}
+
+/* out[i] = |theta| of abs_atan2(a[i], c[i]) for i < n (a, c >= 0): for the tests. */
+void ta_abs_atan2(int n, const real *a, const real *c, real *out)
+{
+    for (int i = 0; i < n; i++) out[i] = abs_atan2(a[i], c[i]);
 }
 
 /* W, the block of the bases in numbers (native.py reads it) */
