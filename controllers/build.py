@@ -128,8 +128,7 @@ def _finished(parts: Path, spec: LibrarySpec, index: int, kind: bool | str) -> b
 
 
 def _save_shard(parts: Path, spec: LibrarySpec, index: int, fields: dict) -> None:
-    save_library(_shard_path(parts, index), fields | {"spec_digest": np.array(spec.digest), "shard": np.int64(index),
-                                                      "compiled": np.bool_(str(fields["step"]) != "eager")})
+    save_library(_shard_path(parts, index), fields | {"spec_digest": np.array(spec.digest), "shard": np.int64(index)})
 
 
 def _prepare_parts(out: Path, spec: LibrarySpec) -> Path:

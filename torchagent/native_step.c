@@ -33,7 +33,7 @@ typedef struct {
 } Basis;
 
 typedef struct {
-    int E, K2, R, facing_only;
+    int E, R, facing_only;
     real mass, half_rho, step, inv_step;
     real Iinv[9];                   /* I0^-1, row major */
     const real *rest;               /* [blocks * W] of the geometry's basis: 9E, zeros after */
@@ -228,7 +228,7 @@ int ta_steps(int b0, int b1, int U, int integrator, double dt,
              const real *g0, const real *z, const real *zdot, const real *v0, const real *y0,
              real *states, real *g_end)
 {
-    Model m = {E, K2, R, facing_only, (real)mass, (real)half_rho, (real)step, (real)(1.0 / step),
+    Model m = {E, R, facing_only, (real)mass, (real)half_rho, (real)step, (real)(1.0 / step),
                {0}, rest, {9 * E, g_blocks, g_start, g_mode, g_data}, {3 * E, c_blocks, c_start, c_mode, c_data},
                table};
     for (int i = 0; i < 9; i++) m.Iinv[i] = Iinv[i];
