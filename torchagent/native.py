@@ -114,7 +114,7 @@ def _built(path: Path, cc: list[str], flags: list[str]) -> tuple[ctypes.CDLL | N
     fn.restype = ctypes.c_int
     P, I = ctypes.c_void_p, ctypes.c_int
     fn.argtypes = ([I] * 4 + [ctypes.c_double] + [I] * 4 + [ctypes.c_double] * 3 + [P] * 3
-                   + [I, P, P, P] * 2 + [P] * 7)
+                   + [I, P, P, P] * 2 + [P] * 8)
     lib.ta_block.restype = ctypes.c_int
     return lib, ""
 
@@ -210,17 +210,21 @@ def native_step(model: AgentModel, water: Water, integrator: str, dt: float):
     fixed = (E, K2, R, int(water.facing_only), model.mass, 0.5 * water.density, coef.step)
     pool: list[tuple[ThreadPoolExecutor, int]] = []  # made at the first call that splits the batch
 
-    def step(g: Geometry, z: torch.Tensor, zdot: torch.Tensor, v0: torch.Tensor, y):
+    def step(g: Geometry, z: torch.Tensor, zdot: torch.Tensor, v0: torch.Tensor, y, scale=None):
         B, U = z.shape[0], z.shape[1] // D
         v0 = v0.expand(B, -1, -1) if v0.dim() == 3 and v0.shape[0] == 1 else v0  # a shared current
         _check_shapes(B, U * D, K2, E, g, z, zdot, v0, y)
         g0 = torch.cat([g.centres, g.areas, g.area[:, None], g.velocities], 1).to(**opts).contiguous()
         z, zdot, v0 = (t.to(**opts).contiguous() for t in (z, zdot, v0))
         y0 = torch.cat(y, 1).to(**opts).contiguous()
+        if scale is not None:
+            if tuple(scale.shape) != (B,):
+                raise ValueError(f"the C step needs scale of shape [{B}], got {list(scale.shape)}")
+            scale = scale.to(**opts).contiguous()
         states = torch.empty(B, U, 13, **opts)
         g_end = torch.empty(B, 10, E, **opts)
         args = (U, code, float(dt), *fixed, *ptrs, g0.data_ptr(), z.data_ptr(), zdot.data_ptr(), v0.data_ptr(),
-                y0.data_ptr(), states.data_ptr(), g_end.data_ptr())
+                y0.data_ptr(), None if scale is None else scale.data_ptr(), states.data_ptr(), g_end.data_ptr())
         parts = max(1, min(torch.get_num_threads(), B // MIN_PER_THREAD))
         edges = [B * i // parts for i in range(parts + 1)]
         if parts == 1:

@@ -35,6 +35,7 @@ typedef struct {
 typedef struct {
     int E, R, facing_only;
     real mass, half_rho, step, inv_step;
+    real scale;                     /* this agent's factor on all water forces (1: none) */
     real Iinv[9];                   /* I0^-1, row major */
     const real *rest;               /* [blocks * W] of the geometry's basis: 9E, zeros after */
     Basis basis;                    /* [K2, 9E]: centres and the two quad diagonals */
@@ -186,7 +187,8 @@ static void derivative(const Model *m, const real *g, const real *y, const real 
         Fx += gx; Fy += gy; Fz += gz; /* eq. (11) */
         Tx += cy[e] * gz - cz[e] * gy; Ty += cz[e] * gx - cx[e] * gz; Tz += cx[e] * gy - cy[e] * gx; /* eq. (12) */
     }
-    const real Fb[3] = {Fx, Fy, Fz}, Tb[3] = {Tx, Ty, Tz};
+    const real sc = m->scale; /* the force scale, on the sums (rollout.derivative's order) */
+    const real Fb[3] = {Fx * sc, Fy * sc, Fz * sc}, Tb[3] = {Tx * sc, Ty * sc, Tz * sc};
     real wo[3];
     for (int i = 0; i < 3; i++) {
         dy[i] = v[i];
@@ -218,7 +220,7 @@ int ta_block(void) { return W; }
 /* Steps agents [b0, b1) through U steps of integrator 0 euler, 1 heun, 2 rk4 (D nodes a step:
  * 1, 1, 2), as rollout.make_step's step: g0 [B, 10, E] the geometry at the first step's start,
  * z, zdot [B, U*D, K2] the modal coefficients at every later node, v0 [B, U*D+1, 3] the current
- * at every node, y0 [B, 13] the state; writes states [B, U, 13] (after every step, q normalised)
+ * at every node, y0 [B, 13] the state, scale [B] a factor on each agent's water forces (NULL: 1); writes states [B, U, 13] (after every step, q normalised)
  * and g_end [B, 10, E] (the geometry at the last node). Returns 0, or 1 if out of memory. */
 int ta_steps(int b0, int b1, int U, int integrator, double dt,
              int E, int K2, int R, int facing_only, double mass, double half_rho, double step,
@@ -226,9 +228,9 @@ int ta_steps(int b0, int b1, int U, int integrator, double dt,
              int g_blocks, const int *g_start, const int *g_mode, const real *g_data,
              int c_blocks, const int *c_start, const int *c_mode, const real *c_data,
              const real *g0, const real *z, const real *zdot, const real *v0, const real *y0,
-             real *states, real *g_end)
+             const real *scale, real *states, real *g_end)
 {
-    Model m = {E, R, facing_only, (real)mass, (real)half_rho, (real)step, (real)(1.0 / step),
+    Model m = {E, R, facing_only, (real)mass, (real)half_rho, (real)step, (real)(1.0 / step), (real)1,
                {0}, rest, {9 * E, g_blocks, g_start, g_mode, g_data}, {3 * E, c_blocks, c_start, c_mode, c_data},
                table};
     for (int i = 0; i < 9; i++) m.Iinv[i] = Iinv[i];
@@ -239,6 +241,7 @@ int ta_steps(int b0, int b1, int U, int integrator, double dt,
     if (!buf) return 1;
     const real h = (real)dt;
     for (int b = b0; b < b1; b++) {
+        m.scale = scale ? scale[b] : (real)1;
         real *gn[3] = {buf, buf + stride, buf + 2 * stride};
         memcpy(gn[0], g0 + (size_t)b * G, G * sizeof(real));
         inverse_areas(E, gn[0]);

@@ -112,8 +112,10 @@ class SimParams:
 
 
 def derivative(model: AgentModel, water: Water, geom: Geometry, y: State4, v0: torch.Tensor,
-               want_forces: bool = False, fused: bool = True):
-    """``dY/dt`` of eq. (4) with eq. (5) and the water forces. ``v0: [B, 3]`` world frame.
+               want_forces: bool = False, fused: bool = True, scale: torch.Tensor | None = None):
+    """``dY/dt`` of eq. (4) with eq. (5) and the water forces. ``v0: [B, 3]`` world frame;
+    ``scale: [B]`` a factor on each agent's water forces (None: 1; a believed density or table
+    error, MODEL.md section 8).
     ``fused``: force and torque as six sums of ``[B, E]`` planes (:func:`total_forces`, one loop
     per force pass when compiled), else the per-element forces stacked to ``[B, 3, E]`` and summed
     (:func:`sum_forces`), which compiles to faster code at small batches. Same numbers."""
@@ -128,12 +130,15 @@ def derivative(model: AgentModel, water: Water, geom: Geometry, y: State4, v0: t
     else:
         F_b, tau_b = sum_forces(element_forces(water, flow_b, omega_b, geom.centres, geom.areas, geom.area,
                                                geom.velocities), geom.centres)  # eq. (6)-(12)
+    if scale is not None:
+        F_b, tau_b = F_b * scale[:, None], tau_b * scale[:, None]
     F = (R @ F_b[..., None])[..., 0]
     tau = (R @ tau_b[..., None])[..., 0]
     omega = (R @ omega_b[..., None])[..., 0]
     dy = (v, 0.5 * quat.omega_times(omega, q), F, tau)  # eq. (4)
     if want_forces:  # per-element forces and element centres, [B, 3, E], world
         f = element_forces(water, flow_b, omega_b, geom.centres, geom.areas, geom.area, geom.velocities)
+        f = f if scale is None else f * scale[:, None, None]
         return dy, R @ f, R @ geom.centres + x[..., None]
     return dy
 
@@ -151,10 +156,11 @@ def make_step(model: AgentModel, water: Water, integrator: str, dt: float, compi
     compiler: a warning says why) torch.compile. The C step takes any number of steps per call
     (its ``unroll`` is None: :func:`rollout` gives it a whole cycle) and ignores ``unroll``.
 
-    ``step(g0, z, zdot, v0, y) -> (states, g_end)``: ``g0`` the geometry at the first step's
+    ``step(g0, z, zdot, v0, y, scale=None) -> (states, g_end)``: ``g0`` the geometry at the first step's
     start; ``z, zdot: [B, unroll*D, 2K]`` the stroke coefficients at every later node of those
     steps (node times are multiples of ``dt / D``, see :func:`step_nodes`); ``v0: [B,
-    unroll*D + 1, 3]`` the current at all their nodes; ``states`` the state after each step
+    unroll*D + 1, 3]`` the current at all their nodes; ``scale: [B]`` a factor on each agent's
+    water forces (None: 1); ``states`` the state after each step
     (``unroll`` of them). The geometry at the last step's end is returned so the next call
     starts from it. With ``compile`` the function goes through torch.compile; unrolling several
     steps into one compiled call removes most of the per-step overhead at small batches.
@@ -185,20 +191,21 @@ def make_step(model: AgentModel, water: Water, integrator: str, dt: float, compi
     if unroll > 1 and water.coefficients.cells is not None:
         water = replace(water, coefficients=replace(water.coefficients, cells=None))
 
-    def one(g0: Geometry, z: torch.Tensor, zdot: torch.Tensor, v0: torch.Tensor, y: State4):
+    def one(g0: Geometry, z: torch.Tensor, zdot: torch.Tensor, v0: torch.Tensor, y: State4, scale):
         geoms = [g0] + [geometry(model, z[:, m], zdot[:, m]) for m in range(z.shape[1])]
 
         def f(node: int, yy: State4) -> State4:
-            return derivative(model, water, geoms[node], yy, v0[:, node], fused=fused)
+            return derivative(model, water, geoms[node], yy, v0[:, node], fused=fused, scale=scale)
 
         fused = unroll == 1 or y[0].shape[0] >= FUSED_FROM  # decided when a graph is traced
         x, q, P, L = integ.step(f, y, dt)
         return (x, quat.normalize(q), P, L), geoms[-1]
 
-    def step(g: Geometry, z: torch.Tensor, zdot: torch.Tensor, v0: torch.Tensor, y: State4):
+    def step(g: Geometry, z: torch.Tensor, zdot: torch.Tensor, v0: torch.Tensor, y: State4, scale=None):
         states = []
         for u in range(unroll):
-            y, g = one(g, z[:, u * D:(u + 1) * D], zdot[:, u * D:(u + 1) * D], v0[:, u * D:(u + 1) * D + 1], y)
+            y, g = one(g, z[:, u * D:(u + 1) * D], zdot[:, u * D:(u + 1) * D], v0[:, u * D:(u + 1) * D + 1], y,
+                       scale)
             states.append(y)
         return states, g
 
@@ -313,7 +320,8 @@ CHUNK = 1024  # agents stepped together; larger batches run chunk by chunk (cach
 
 def rollout(model: AgentModel, water: Water, strokes: torch.Tensor, start: State, current: Current,
             *, sim: SimParams = SimParams(), record_forces: bool = False, t0: float = 0.0,
-            step_fn=None, chunk: int = CHUNK, record: bool = True) -> Trajectory:
+            step_fn=None, chunk: int = CHUNK, record: bool = True,
+            force_scale: torch.Tensor | None = None) -> Trajectory:
     """Simulate ``strokes: [B, C, K, 2]`` (a, b per actuated group per cycle) from ``start``.
 
     ``current`` gives every agent's water velocity over time (world frame); ``t0`` is the time
@@ -322,7 +330,8 @@ def rollout(model: AgentModel, water: Water, strokes: torch.Tensor, start: State
     Batches larger than ``chunk`` on the CPU are simulated ``chunk`` agents at a time (with the C
     step too: the cycle's stroke coefficients of 10,000 agents are 150 MB; in chunks x 1.1).
     With ``record=False`` only the start and the final sample are kept (T = 2), as an
-    optimiser needs.
+    optimiser needs. ``force_scale: [B]`` multiplies each agent's water forces (None: 1, bit for
+    bit as without it).
     """
     B = strokes.shape[0]
     if B > chunk and model.device.type == "cpu":
@@ -331,21 +340,24 @@ def rollout(model: AgentModel, water: Water, strokes: torch.Tensor, start: State
             sl = slice(i, i + chunk)
             cur = current if current.velocities.shape[0] == 1 else Current(current.times, current.velocities[sl])
             parts.append(rollout(model, water, strokes[sl], start[sl], cur, sim=sim, record_forces=record_forces,
-                                 t0=t0, step_fn=step_fn, chunk=chunk, record=record))
+                                 t0=t0, step_fn=step_fn, chunk=chunk, record=record,
+                                 force_scale=None if force_scale is None else force_scale[sl]))
         return Trajectory(parts[0].time, *(torch.cat([getattr(p, k) for p in parts], 0)
                                            for k in ("x", "q", "P", "L", "phi", "current")),
                           forces=torch.cat([p.forces for p in parts], 0) if record_forces else None,
                           elements=torch.cat([p.elements for p in parts], 0) if record_forces else None)
     return _rollout(model, water, strokes, start, current, sim=sim, record_forces=record_forces, t0=t0,
-                    step_fn=step_fn, record=record)
+                    step_fn=step_fn, record=record, scale=force_scale)
 
 
-def _rollout(model, water, strokes, start, current, *, sim, record_forces, t0, step_fn, record) -> Trajectory:
+def _rollout(model, water, strokes, start, current, *, sim, record_forces, t0, step_fn, record,
+             scale=None) -> Trajectory:
     B, C, K, _ = strokes.shape
     if K != model.n_groups:
         raise ValueError(f"strokes have {K} groups, the agent has {model.n_groups}")
     opts = dict(dtype=model.dtype, device=model.device)
     strokes = strokes.to(**opts)
+    scale = None if scale is None else scale.to(**opts).expand(B).contiguous()
     step = step_fn or make_step(model, water, sim.integrator, sim.dt)
     if record_forces:  # forces are sampled at every step's start: one step per call
         step = make_step(model, water, sim.integrator, sim.dt)
@@ -371,8 +383,9 @@ def _rollout(model, water, strokes, start, current, *, sim, record_forces, t0, s
             i = n * D
             v0 = v0_all[:, c * N * D + i: c * N * D + i + U * D + 1]  # the steps' nodes are consecutive
             if record_forces:
-                forces.append(derivative(model, water, g, y, v0[:, 0], True)[1:])
-            states, g = step(g, z[:, i + 1: i + U * D + 1], zdot[:, i + 1: i + U * D + 1], v0, y)
+                forces.append(derivative(model, water, g, y, v0[:, 0], True, scale=scale)[1:])
+            args = (g, z[:, i + 1: i + U * D + 1], zdot[:, i + 1: i + U * D + 1], v0, y)
+            states, g = step(*args) if scale is None else step(*args, scale)
             y = states[-1]
             if record:  # the C step's states come packed so already
                 rows.append(states.packed if hasattr(states, "packed") else
@@ -380,7 +393,7 @@ def _rollout(model, water, strokes, start, current, *, sim, record_forces, t0, s
             elif c == C - 1 and n == N - U:
                 rows.append(torch.cat(y, 1)[:, None])
     if record_forces:
-        forces.append(derivative(model, water, g, y, v0_all[:, -1], True)[1:])
+        forces.append(derivative(model, water, g, y, v0_all[:, -1], True, scale=scale)[1:])
     packed = torch.cat(rows, 1)
     x, q, P, L = (packed[..., a:b].contiguous() for a, b in ((0, 3), (3, 7), (7, 10), (10, 13)))
     time = t0 + torch.arange(T, **opts) * dt
