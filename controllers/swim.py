@@ -10,6 +10,15 @@ is within ``planner.end_distance`` body lengths of the path's end (or has passed
 ``planner.max_cycles``, when its controller has no strokes left, or, for all, when ``stop()``
 says so (Ctrl-C in the CLI). Several scenes that share an agent, water, sim and planner settings
 swim together, as one batch.
+
+**Truth and observation** (MODEL.md section 8). A scene describes what its controller believes;
+its ``truth`` section says how the real water and body differ, and the swim simulates that
+(:func:`~torchagent.scene.truth_world`). Its ``observation_noise`` section makes the state a
+controller is shown a noisy copy of the true one, drawn once per cycle start from the scene's
+own stream (:func:`~torchagent.observation.observe`); ``Observation.state``, its ``problem``
+and ``previous`` are then what was observed. The run file keeps the true trajectory and, with
+noise, adds the observed state at each cycle start (``observed_position``, ``_orientation``,
+``_velocity``, ``_spin``).
 """
 from __future__ import annotations
 
@@ -19,10 +28,11 @@ from typing import Callable, Protocol
 import torch
 
 from torchagent.config import ConfigError
+from torchagent.observation import noise_sd, observe, velocities
 from torchagent.path import CubicPath
 from torchagent.rollout import Current, State, rollout, make_step
 from torchagent.runfile import swim_fields
-from torchagent.scene import World
+from torchagent.scene import World, truth_world
 
 from .cycle import CycleProblem, Windows, closest_after, cycle_problem, penalty_of
 
@@ -154,31 +164,36 @@ def swim(worlds: list[World] | World, controller: Controller, *, tell_current: b
 class Swim:
     """The swim loop as an object, one :meth:`cycle` at a time (:func:`swim` runs it to the end;
     the live player runs it cycle by cycle and may change the water in between with
-    :meth:`set_current`)."""
+    :meth:`set_current`, or the sensors with :attr:`noisy`)."""
 
     def __init__(self, worlds: list[World] | World, controller: Controller, *, tell_current: bool = False,
                  progress: Callable[[str, dict], None] | None = None):
         worlds = [worlds] if isinstance(worlds, World) else list(worlds)
         check_together(worlds)
         self.worlds, self.controller, self.tell_current, self.progress = worlds, controller, tell_current, progress
-        w0 = worlds[0]
+        self.truths = [truth_world(w) for w in worlds]  # what is simulated
+        check_together(self.truths)
+        w0 = self.truths[0]
         self.model, self.water, self.sim, self.pcfg = w0.model, w0.water, w0.sim, w0.scene.planner
         self.max_cycles = self.pcfg.max_cycles
         S = len(worlds)
         opts = dict(dtype=self.model.dtype, device=self.model.device)
         self.path = CubicPath(torch.stack([w.path_tensor() for w in worlds]))
         self.windows = Windows.for_paths(self.path, self.model.body_length)
-        self.current = merged_current(worlds)
+        self.current = merged_current(self.truths)
         self.end = self.path.point(torch.ones(S, 1, **opts))[:, 0]
         self.end_tangent = self.path.tangent(torch.ones(S, 1, **opts))[:, 0]
         self.real_step = make_step(self.model, self.water, self.sim.integrator, self.sim.dt)
         self.cycle_time = self.sim.dt * self.sim.steps_per_cycle
         self.band = self.pcfg.return_band * self.model.body_length
-        self.state = State.cat([w.start(1) for w in worlds])
+        self.state = State.cat([w.start(1) for w in self.truths])
         self.u_prog = torch.zeros(S, **opts)
         self.logs = [_Log() for _ in range(S)]
         self.records: list[CycleRecord] = []
-        self.previous: dict[int, tuple[State, torch.Tensor, State, float]] = {}
+        self.previous: dict[int, tuple[State, torch.Tensor, float]] = {}  # observed start, strokes, t0
+        self.noise_sd = torch.stack([noise_sd(w.scene.observation_noise) for w in worlds])  # [S, 12]
+        self.noise_streams = [torch.Generator().manual_seed(w.scene.observation_noise.seed) for w in worlds]
+        self.noisy = True  # False: controllers see the true state (the live player's switch)
         self.active = list(range(S))
         self.n_cycles = 0
 
@@ -198,9 +213,11 @@ class Swim:
         sub_path, sub_windows = CubicPath(self.path.ctrl[idx]), self.windows[idx]
         sub_current = Current(self.current.times, self.current.velocities[idx])
         told = sub_current if self.tell_current else None
-        obs = Observation(list(active), cycle, t0, st, sub_path, self.u_prog[idx], sub_windows,
-                          cycle_problem(sub_path, st, self.u_prog[idx], sub_windows), told,
-                          _previous(self.previous, active))
+        true_problem = cycle_problem(sub_path, st, self.u_prog[idx], sub_windows)
+        seen = self._observe(st, active)
+        problem = true_problem if seen is st else cycle_problem(sub_path, seen, self.u_prog[idx], sub_windows)
+        obs = Observation(list(active), cycle, t0, seen, sub_path, self.u_prog[idx], sub_windows, problem, told,
+                          _previous(self.previous, active, seen))
         if self.progress:
             self.progress("cycle_start", {"cycle": cycle, "active": len(active)})
         choice = self.controller.choose(obs)
@@ -209,26 +226,33 @@ class Swim:
             if not keep:
                 self.active = []
                 return False
+            kept = torch.tensor(keep, device=model.device)
             obs, choice = _keep_rows(obs, choice, keep, told)
+            true_problem = _problem_rows(true_problem, kept)
             active = obs.rows
-            idx, st = torch.tensor(active, device=model.device), obs.state
+            idx, st = torch.tensor(active, device=model.device), st[kept]
             sub_current = Current(self.current.times, self.current.velocities[idx])
 
         strokes = choice.strokes.view(len(active), 1, model.n_groups, 2)
         traj = rollout(model, self.water, strokes, st, sub_current, sim=self.sim, t0=t0, step_fn=self.real_step)
         final = traj.final()
-        e_real = penalty_of(obs.problem, final, model.axis, self.pcfg.weights, 1, self.band)
+        e_real = penalty_of(true_problem, final, model.axis, self.pcfg.weights, 1, self.band)
         self.records.append(CycleRecord(obs, choice, e_real, final))
-        cp = closest_after(obs.problem, final.x)
+        cp = closest_after(true_problem, final.x)
+        seen_v, seen_w = velocities(model, obs.state)
         for j, s in enumerate(active):
             log = self.logs[s]
             log.strokes.append(strokes[j, 0].detach().cpu().double().numpy())
             log.penalty.append(float(e_real[j]))
-            for key, value in choice.record.items():
+            record = dict(choice.record)
+            if not self.worlds[s].scene.observation_noise.empty:
+                record |= {"observed_position": obs.state.x, "observed_orientation": obs.state.q,
+                           "observed_velocity": seen_v, "observed_spin": seen_w}
+            for key, value in record.items():
                 log.record.setdefault(key, []).append(value[j].detach().cpu().double().numpy())
             log.trajs.append({k: getattr(traj, k)[j].detach() for k in ("x", "q", "P", "L", "phi", "current")}
                              | {"time": traj.time})
-            self.previous[s] = (st[j:j + 1], strokes[j, 0], final[j:j + 1], t0)
+            self.previous[s] = (obs.state[j:j + 1], strokes[j, 0], t0)
         self.state = State(*(t.index_put((idx,), f) for t, f in zip(self.state.astuple(), final.astuple())))
         self.u_prog = self.u_prog.index_put((idx,), torch.maximum(self.u_prog[idx], cp.u))
         to_end = final.x - self.end[idx]
@@ -243,31 +267,43 @@ class Swim:
             self.progress("cycle_end", {"cycle": cycle, "active": len(self.active), "reached": done_now})
         return True
 
+    def _observe(self, st: State, active: list[int]) -> State:
+        """What the active scenes' controllers are shown of their true states ``st``: ``st``
+        itself where there is no noise (or :attr:`noisy` is off), else each row drawn from its
+        scene's own stream (so a scene's noise does not depend on what it is batched with)."""
+        if not self.noisy or all(self.worlds[s].scene.observation_noise.empty for s in active):
+            return st
+        rows = [observe(self.model, st[j:j + 1], self.noise_sd[s], self.noise_streams[s]) for j, s in enumerate(active)]
+        return State.cat(rows)
+
     def run_fields(self, s: int, interrupted: bool = False) -> dict | None:
         """Scene ``s``'s run-file fields so far (None before its first cycle)."""
         log = self.logs[s]
         if not log.trajs:
             return None
-        return swim_fields(self.worlds[s], log.trajs, log.strokes, log.penalty, log.record, reached=log.reached,
+        return swim_fields(self.truths[s], log.trajs, log.strokes, log.penalty, log.record, reached=log.reached,
                            interrupted=interrupted)
 
     def result(self, interrupted: bool = False) -> SwimResult:
         return SwimResult([self.run_fields(s, interrupted) for s in range(len(self.worlds))], self.records, interrupted)
 
 
-def _previous(previous: dict, active: list[int]) -> Motion | None:
+def _previous(previous: dict, active: list[int], seen: State) -> Motion | None:
+    """The last cycle as observed: its observed start, strokes, and ``seen`` (its observed end)."""
     if not all(s in previous for s in active):
         return None
     parts = [previous[s] for s in active]
-    return Motion(State.cat([p[0] for p in parts]), torch.stack([p[1] for p in parts]),
-                  State.cat([p[2] for p in parts]), parts[0][3])
+    return Motion(State.cat([p[0] for p in parts]), torch.stack([p[1] for p in parts]), seen, parts[0][2])
+
+
+def _problem_rows(pr: CycleProblem, k: torch.Tensor) -> CycleProblem:
+    return CycleProblem(CubicPath(pr.path.ctrl[k]), pr.x0[k], pr.p0[k], pr.pdot0[k], pr.u0[k], pr.windows[k])
 
 
 def _keep_rows(obs: Observation, choice: Choice, keep: list[int], told: Current | None):
     """The observation and choice of the rows ``keep`` only."""
     k = torch.tensor(keep, device=obs.state.x.device)
-    pr = obs.problem
-    problem = CycleProblem(CubicPath(pr.path.ctrl[k]), pr.x0[k], pr.p0[k], pr.pdot0[k], pr.u0[k], pr.windows[k])
+    problem = _problem_rows(obs.problem, k)
     prev = obs.previous
     if prev is not None:
         prev = Motion(prev.start[k], prev.strokes[k], prev.end[k], prev.t0)

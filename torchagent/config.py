@@ -180,6 +180,41 @@ class PlannerConfig:
 
 
 @dataclass(frozen=True)
+class TruthConfig:
+    """How the real water and body differ from what the scene (the controllers' belief) says
+    (MODEL.md section 8). ``None`` and 1.0 fields differ in nothing: an empty section swims as
+    no section, bit for bit."""
+
+    density: float | None = None  # kg/m^3, instead of water.density
+    drag_scale: float = 1.0  # factor on the agent's c_d table
+    lift_scale: float = 1.0  # factor on the agent's c_l table
+    agent: AgentConfig | None = None  # another agent file (same number of groups)
+    current: CurrentConfig | None = None  # as water.current
+
+    @property
+    def empty(self) -> bool:
+        return self == TruthConfig()
+
+
+@dataclass(frozen=True)
+class ObservationNoiseConfig:
+    """Standard deviations of the independent Gaussian noise on the state a controller is shown
+    at each cycle's start (per component, world axes): ``position`` (m), ``velocity`` (m/s),
+    ``heading`` (degrees: each component of a small rotation vector turning the orientation),
+    ``spin`` (rad/s, the angular velocity); ``seed`` of its own random stream."""
+
+    position: float = 0.0
+    velocity: float = 0.0
+    heading: float = 0.0
+    spin: float = 0.0
+    seed: int = 0
+
+    @property
+    def empty(self) -> bool:
+        return not (self.position or self.velocity or self.heading or self.spin)
+
+
+@dataclass(frozen=True)
 class SceneConfig:
     source: str
     text: str  # the scene as YAML, after overrides, stored in run files
@@ -191,6 +226,26 @@ class SceneConfig:
     planner: PlannerConfig
     seed: int = 0
     start: StartConfig = StartConfig()
+    truth: TruthConfig = TruthConfig()
+    observation_noise: ObservationNoiseConfig = ObservationNoiseConfig()
+
+
+def true_scene(scene: SceneConfig) -> SceneConfig:
+    """The scene as the real world is (its ``truth`` applied): what a swim simulates, and what a
+    controller told the truth (re-optimisation) believes. Keeps ``observation_noise``; the scene
+    itself when ``truth`` is empty."""
+    from dataclasses import replace
+
+    t = scene.truth
+    if t.empty:
+        return scene
+    agent = t.agent or scene.agent
+    if t.drag_scale != 1.0 or t.lift_scale != 1.0:
+        agent = replace(agent, drag=agent.drag * np.array([1.0, t.drag_scale]),
+                        lift=agent.lift * np.array([1.0, t.lift_scale]))
+    water = replace(scene.water, density=scene.water.density if t.density is None else t.density,
+                    current=scene.water.current if t.current is None else t.current)
+    return replace(scene, agent=agent, water=water, truth=TruthConfig())
 
 
 INTEGRATOR_NAMES = ("euler", "heun", "rk4")
@@ -457,16 +512,7 @@ def parse_scene(data: dict, source: str, base_dir: Path | str = ".") -> SceneCon
     top = _Section(data, source)
     text = yaml.safe_dump(data, sort_keys=False)
 
-    agent_raw = top.raw("agent", "agents/jellyfish.yaml")
-    if isinstance(agent_raw, str):
-        agent_path = Path(agent_raw) if Path(agent_raw).is_absolute() else base_dir / agent_raw
-        if not agent_path.is_file():
-            raise ConfigError(source, "agent", f"agent file {agent_path} not found")
-        agent = load_agent(agent_path)
-    elif isinstance(agent_raw, dict):
-        agent = parse_agent(agent_raw, source, "agent")
-    else:
-        raise ConfigError(source, "agent", "must be a path to an agent file or an inline mapping")
+    agent = _agent_ref(top.raw("agent", "agents/jellyfish.yaml"), source, "agent", base_dir)
 
     ws = top.section("water")
     water = WaterConfig(
@@ -512,8 +558,51 @@ def parse_scene(data: dict, source: str, base_dir: Path | str = ".") -> SceneCon
 
     start = _start(top.section("start"))
     seed = top.integer("seed", 0, lo=0, hi=2**63 - 1)
+    truth = _truth(top.section("truth"), agent, base_dir)
+    noise = _observation_noise(top.section("observation_noise"))
     top.finish()
-    return SceneConfig(source, text, agent, water, path, sim, optimizer, planner, seed, start)
+    return SceneConfig(source, text, agent, water, path, sim, optimizer, planner, seed, start, truth, noise)
+
+
+def _agent_ref(raw: Any, source: str, key: str, base_dir: Path) -> AgentConfig:
+    """An agent given as a file path (relative to the scene) or inline."""
+    if isinstance(raw, str):
+        agent_path = Path(raw) if Path(raw).is_absolute() else base_dir / raw
+        if not agent_path.is_file():
+            raise ConfigError(source, key, f"agent file {agent_path} not found")
+        return load_agent(agent_path)
+    if isinstance(raw, dict):
+        return parse_agent(raw, source, key)
+    raise ConfigError(source, key, "must be a path to an agent file or an inline mapping")
+
+
+def _truth(ts: _Section, agent: AgentConfig, base_dir: Path) -> TruthConfig:
+    """The ``truth`` section (TruthConfig)."""
+    density = ts.number("density", lo=0.0, lo_open=True) if ts.has("density") else None
+    drag = ts.number("drag_scale", 1.0, lo=0.0, lo_open=True, hi=100.0)
+    lift = ts.number("lift_scale", 1.0, lo=0.0, hi=100.0)
+    true_agent = None
+    if ts.has("agent"):
+        true_agent = _agent_ref(ts.raw("agent"), ts.source, ts.key("agent"), base_dir)
+        if len(true_agent.groups) != len(agent.groups):
+            ts.fail("agent", f"has {len(true_agent.groups)} groups, the scene's agent {len(agent.groups)}: "
+                             "the same strokes must drive both")
+    current = _current(ts) if ts.has("current") else None
+    ts.finish()
+    return TruthConfig(density, drag, lift, true_agent, current)
+
+
+def _observation_noise(ns: _Section) -> ObservationNoiseConfig:
+    """The ``observation_noise`` section (ObservationNoiseConfig)."""
+    cfg = ObservationNoiseConfig(
+        position=ns.number("position", 0.0, lo=0.0, hi=10.0),
+        velocity=ns.number("velocity", 0.0, lo=0.0, hi=10.0),
+        heading=ns.number("heading", 0.0, lo=0.0, hi=90.0),
+        spin=ns.number("spin", 0.0, lo=0.0, hi=10.0),
+        seed=ns.integer("seed", 0, lo=0, hi=2**63 - 1),
+    )
+    ns.finish()
+    return cfg
 
 
 def _start(st: _Section) -> StartConfig:

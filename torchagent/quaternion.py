@@ -67,3 +67,27 @@ def from_two_vectors(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
 def normalize(q: torch.Tensor) -> torch.Tensor:
     return q / q.norm(dim=-1, keepdim=True)
+
+
+def from_rotation_vector(r: torch.Tensor) -> torch.Tensor:
+    """The turn by ``|r|`` radians about ``r / |r|`` (the exponential map). ``[..., 3]`` -> ``[..., 4]``."""
+    angle = r.norm(dim=-1, keepdim=True)
+    half = 0.5 * angle
+    # sin(a/2)/a, with its series near 0 (no division by a zero angle)
+    k = torch.where(angle > 1e-4, torch.sin(half) / angle.clamp_min(1e-30), 0.5 - angle * angle / 48)
+    return torch.cat([torch.cos(half), r * k], dim=-1)
+
+
+def rotation_vector(q: torch.Tensor) -> torch.Tensor:
+    """The inverse of :func:`from_rotation_vector`, the shorter way round (angle <= pi). ``[..., 4]`` -> ``[..., 3]``."""
+    q = torch.where(q[..., :1] < 0, -q, q)  # q and -q are the same turn
+    v = q[..., 1:]
+    s = v.norm(dim=-1, keepdim=True)
+    angle = 2 * torch.atan2(s, q[..., :1])
+    k = torch.where(s > 1e-8, angle / s.clamp_min(1e-30), 2.0 / q[..., :1].clamp_min(1e-30))
+    return v * k
+
+
+def conjugate(q: torch.Tensor) -> torch.Tensor:
+    """The inverse turn of a unit quaternion. ``[..., 4]`` -> ``[..., 4]``."""
+    return torch.cat([q[..., :1], -q[..., 1:]], dim=-1)

@@ -9,7 +9,7 @@ import torch
 
 from . import quaternion as quat
 from .agent import AgentModel, coefficient_tables
-from .config import SceneConfig
+from .config import SceneConfig, true_scene
 from .rollout import Current, SimParams, State, start_state
 from .water import Coefficients, Water
 
@@ -85,6 +85,16 @@ def build_world(scene: SceneConfig, *, dtype: str | None = None, device: str | N
     cur = make_current(scene.water.current.times, scene.water.current.velocities, dtype=dt, device=dev)
     sim = SimParams.of(scene.sim)
     return World(scene, model, water, cur, sim)
+
+
+def truth_world(world: World) -> World:
+    """The world a swim simulates: ``world`` with its scene's ``truth`` applied
+    (:func:`~torchagent.config.true_scene`); ``world`` itself when the truth is empty."""
+    scene = true_scene(world.scene)
+    if scene is world.scene:
+        return world
+    name = next(n for n, d in DTYPES.items() if d == world.dtype)
+    return build_world(scene, dtype=name, device=str(world.device), like=world)
 
 
 def check_finite(world: World, traj) -> None:
