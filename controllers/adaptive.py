@@ -3,42 +3,59 @@ in water it senses for itself (the paper's future work, MODEL.md section 8).
 
 Every cycle, per agent:
 
-1. **sense** the current from the previous cycle (:mod:`controllers.sensing`; the first cycle
-   believes still water), unless ``know_current`` lets it read the truth the swim tells;
-2. compute the **context** in the believed water (:func:`controllers.context.context`) and find
-   the ``k`` nearest library entries, symmetric images included (:mod:`controllers.lookup`);
+1. **believe**: with ``estimator: filter`` (the default), fuse the observed state with what the
+   model predicts for the cycle just swum, and estimate the current and a force scale with
+   their covariances (:mod:`controllers.estimator`; the first cycle believes still water and
+   the observation); with ``estimator: last-cycle`` (before issue #20), sense the current alone
+   from the previous cycle's observed start and end, taken as exact (:mod:`controllers.sensing`).
+   ``know_current`` reads the current the swim tells instead (the filter still estimates the
+   state and the scale);
+2. compute the **context** of the believed state in the believed water
+   (:func:`controllers.context.context`) and find the ``k`` nearest library entries, symmetric
+   images included (:mod:`controllers.lookup`);
 3. **propose** the blend of their strokes (``blend``: ``idw`` or ``nearest``) and **verify**:
    simulate the proposal, the k neighbours' strokes and the nearest entry's runners-up
-   (``runners_up``) as one small batch from the current state in the believed water, and keep
-   the one with the lowest penalty (strokes from different local optima do not average well, so
-   the blend alone is not trusted). The penalty is eq. (13) plus ``spin_weight`` times the
-   squared spin (rad per cycle) the cycle leaves the body with: the library holds bodies that
-   turn slowly, and a choice that sets the body tumbling takes it where no entry helps;
+   (``runners_up``) as one small batch in the believed water, and keep the one with the lowest
+   penalty (strokes from different local optima do not average well, so the blend alone is not
+   trusted). The penalty is eq. (13) plus ``spin_weight`` times the squared spin (rad per cycle)
+   the cycle leaves the body with: the library holds bodies that turn slowly, and a choice that
+   sets the body tumbling takes it where no entry helps. With ``robust: m > 0`` (and the
+   filter) every candidate is simulated from ``1 + 2m`` draws of the belief (the mean and ``m``
+   antithetic pairs of start state, current and scale) and scored by the mean penalty;
 4. optionally **refine**: a short CMA-ES search with its mean at the choice and a small step,
-   ``refine`` rollouts in all.
+   ``refine`` rollouts in all (from the believed mean).
 
 ``Choice.record`` holds per cycle ``current_estimate [3]`` (m/s, world: what it believed when it
-chose), ``current_change`` (the estimate jumped by more than ``change_threshold``: a sudden
-change), ``rollouts`` and ``controller_ms`` (this agent's share of the time ``choose`` took for
-its batch, sensing included: the call's time divided by the number of agents).
+chose), ``current_change`` (a sudden change: the filter's innovation test, or the estimate jumped
+by more than ``change_threshold``), ``rollouts`` and ``controller_ms`` (this agent's share of
+the time ``choose`` took for its batch, sensing included: the call's time divided by the number
+of agents); with the filter also ``current_std [3]``, ``force_scale_estimate``,
+``force_scale_std``, ``innovation_nis`` and the believed state (``believed_position [3]``,
+``believed_orientation [4]``, ``believed_velocity [3]``, ``believed_spin [3]``, world axes).
 """
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 
 from torchagent.config import CMAESConfig, ConfigError, OptimizerConfig
+from torchagent.observation import velocities
+from torchagent.path import CubicPath
 from torchagent.rollout import Current, State, make_step, pick_unroll
 from torchagent.scene import World
 
 from .context import body_spin, context
+from .cycle import Windows, cycle_problem
+from .estimator import N as BELIEF_SIZE, Belief, BeliefConfig
 from .library import Library, load_library
 from .lookup import BLENDS, LibraryIndex
 from .search import cycle_evaluator, make_optimizer
 from .sensing import estimate_current
 from .swim import Choice, Observation, check_together
+
+ESTIMATORS = ("filter", "last-cycle")
 
 
 @dataclass(frozen=True)
@@ -54,6 +71,9 @@ class AdaptiveConfig:
     change_threshold: float = 0.01  # m/s: a larger jump of the estimate counts as a sudden change
     symmetries: bool = True  # fold the library out by the agent's symmetries
     know_current: bool = False  # read the true current (Observation.told) instead of sensing it
+    estimator: str = "filter"  # ESTIMATORS: the belief across cycles, or the last cycle alone (before #20)
+    robust: int = 1  # antithetic pairs of belief draws each candidate is verified from (0: the mean alone)
+    belief: BeliefConfig = BeliefConfig()
 
 
 class AdaptiveController:
@@ -68,6 +88,10 @@ class AdaptiveController:
             self.lib.check_world(w)
         if config.blend not in BLENDS:
             raise ConfigError("--blend", "", f"must be one of {', '.join(BLENDS)}, got {config.blend!r}")
+        if config.estimator not in ESTIMATORS:
+            raise ConfigError("--estimator", "", f"must be one of {', '.join(ESTIMATORS)}, got {config.estimator!r}")
+        if config.robust < 0:
+            raise ConfigError("--robust", "", f"must be >= 0, got {config.robust}")
         w0 = worlds[0]
         self.cfg, self.model, self.water, self.sim = config, w0.model, w0.water, w0.sim
         self.planner, self.bounds = w0.scene.planner, w0.scene.optimizer
@@ -79,9 +103,13 @@ class AdaptiveController:
         step = lambda batch: make_step(self.model, self.water, self.sim.integrator, self.sim.dt,  # noqa: E731
                                        compile=compile, unroll=pick_unroll(self.sim.steps_per_cycle, batch) if compile else 1)
         self.candidates = 1 + config.k + config.runners_up * self.lib["runners_up"].shape[1]
-        self.verify_step = step(n * self.candidates)
-        self.sense_step = step(n * 4)
+        self.filtered = config.estimator == "filter"
+        self.draws = 1 + 2 * config.robust if self.filtered else 1
+        self.verify_step = step(n * self.candidates * self.draws)
+        self.sense_step = step(n * (11 if self.filtered else 4))
         self.estimate = torch.zeros(n, 3, dtype=self.model.dtype, device=self.model.device)
+        sensors = torch.stack([config.belief.sensor_sd(w.scene.observation_noise) for w in worlds])
+        self.belief = Belief(self.model, self.water, self.sim, n, config.belief, sensors, step_fn=self.sense_step)
 
     def _believed(self, obs: Observation) -> tuple[torch.Tensor, torch.Tensor, int]:
         """The current each agent believes in at the cycle start ``[B, 3]``, whether it jumped, rollouts spent."""
@@ -110,13 +138,20 @@ class AdaptiveController:
         t_start = time.perf_counter()
         cfg, model = self.cfg, self.model
         B, K = len(obs.rows), model.n_groups
-        water, jumped, spent = self._believed(obs)
+        if self.filtered:
+            obs, water, jumped, spent, record = self._filter(obs)
+        else:
+            (water, jumped, spent), record = self._believed(obs), {}
         ctx = context(model, obs.state, obs.path, obs.problem.u0, water, cycle_time=self.cycle_time)
         idx, dist = self.index.query(ctx, cfg.k)
         neighbours = self.index.strokes[idx]  # [B, k, K, 2]
         proposal = BLENDS[cfg.blend](neighbours, dist)
         believed = Current(torch.zeros(1, dtype=water.dtype, device=water.device), water[:, None])
         evaluate = self._evaluator(obs, believed)
+        if cfg.verify and self.draws > 1:
+            evaluate_robust = self._robust_evaluator(obs)
+        else:
+            evaluate_robust = evaluate
         if cfg.verify:
             parts = [proposal[:, None], neighbours]  # [B, 1 + k, K, 2]
             if cfg.runners_up:
@@ -125,21 +160,82 @@ class AdaptiveController:
             cands = torch.cat(parts, 1)
             low, high = self._bounds()
             cands = torch.minimum(torch.maximum(cands.reshape(B, -1, 2 * K), low), high)
-            e = evaluate(cands)
+            e = evaluate_robust(cands)
             best = e.argmin(1)
             strokes = cands[torch.arange(B), best].view(B, K, 2)
             penalty = e[torch.arange(B), best]
-            spent += cands.shape[1]
+            spent += cands.shape[1] * self.draws
         else:
             strokes, penalty = proposal, torch.full((B,), float("nan"), dtype=proposal.dtype)
         if cfg.refine > 0:
             strokes, penalty, used = self._refine(obs, strokes, penalty, evaluate)
             spent += used
         ms = (time.perf_counter() - t_start) * 1000
-        return Choice(strokes, record={"current_estimate": water, "current_change": jumped.to(water.dtype),
+        return Choice(strokes, record={"current_estimate": water, "current_change": jumped.to(water.dtype), **record,
                                        "rollouts": torch.full((B,), float(spent)),
                                        "controller_ms": torch.full((B,), ms / B)},
                       info={"penalty": penalty, "neighbours": self.index.entry[idx], "distance": dist})
+
+    def _filter(self, obs: Observation):
+        """The belief at this cycle start (:mod:`controllers.estimator`): the observation in
+        ``obs`` replaced by the believed state (and its cycle problem); the believed current
+        ``[B, 3]``, whether a change was detected ``[B]``, rollouts spent, the record fields."""
+        rows = torch.tensor(obs.rows, device=self.model.device)
+        b = self.belief
+        spent = 0
+        if obs.cycle == 0 or obs.previous is None:  # a new swim: still water, the state as observed
+            b.reset(rows, obs.state)
+        else:
+            if self.cfg.know_current:
+                b.pin_current(rows, self._told(obs, obs.previous.t0))
+            predicted, F, spent = b.predict(rows, obs.previous.strokes.to(self.model.dtype), obs.previous.t0)
+            b.update(rows, predicted, F, obs.state)
+        if self.cfg.know_current:
+            b.pin_current(rows, self._told(obs, obs.t0))
+        state, water, scale, _ = b.rows(rows)
+        c_std, s_std = b.std(rows)
+        v, w = velocities(self.model, state)
+        problem = cycle_problem(obs.path, state, obs.progress, obs.windows)
+        obs = replace(obs, state=state, problem=problem)
+        record = {"current_std": c_std, "force_scale_estimate": scale, "force_scale_std": s_std,
+                  "innovation_nis": b.nis[rows], "believed_position": state.x, "believed_orientation": state.q,
+                  "believed_velocity": v, "believed_spin": w}
+        return obs, water, b.changed[rows], spent, record
+
+    def _told(self, obs: Observation, t: float) -> torch.Tensor:
+        if obs.told is None:
+            raise ValueError("know_current needs the swim to tell the current: swim(..., tell_current=True)")
+        return obs.told.at(torch.tensor([t], dtype=self.model.dtype, device=self.model.device))[:, 0]
+
+    def _robust_evaluator(self, obs: Observation):
+        """``evaluate(genes [B, n, 2K]) -> [B, n]``: the mean of each candidate's penalty (as
+        :meth:`_evaluator`'s) over ``1 + 2 robust`` draws of the belief (start state, current,
+        force scale); a draw whose rollout diverged makes the candidate's score inf."""
+        model, w = self.model, self.cfg.spin_weight
+        rows = torch.tensor(obs.rows, device=model.device)
+        B, m = len(obs.rows), self.cfg.robust
+        z = torch.stack([torch.randn(m, BELIEF_SIZE, generator=self.generators[r], dtype=torch.float64)
+                         for r in obs.rows])
+        states, currents, scales = self.belief.samples(rows, z)
+        n = self.draws
+        rep = lambda t: t.repeat_interleave(n, 0)  # noqa: E731
+        path = CubicPath(rep(obs.path.ctrl))
+        problem = cycle_problem(path, states, rep(obs.progress), Windows(rep(obs.windows.back), rep(obs.windows.ahead)))
+
+        def spin_cost(final: State) -> torch.Tensor:
+            spin = body_spin(model, final, cycle_time=self.cycle_time)
+            return w * (spin * spin).sum(-1)
+
+        inner = cycle_evaluator(model, self.water, self.sim, problem, states, Current.constant(currents), t0=obs.t0,
+                                step_fn=self.verify_step, weights=self.planner.weights,
+                                band=self.planner.return_band * model.body_length,
+                                end_cost=spin_cost if w else None, force_scale=scales)
+
+        def evaluate(genes: torch.Tensor) -> torch.Tensor:
+            e = inner(genes.repeat_interleave(n, 0)).view(B, n, -1)
+            return torch.where(torch.isfinite(e), e, torch.full_like(e, float("inf"))).mean(1)
+
+        return evaluate
 
     def _evaluator(self, obs: Observation, believed: Current):
         """``evaluate(genes [B, n, 2K]) -> [B, n]``: eq. (13) of every candidate's cycle from the
@@ -151,9 +247,11 @@ class AdaptiveController:
             spin = body_spin(model, final, cycle_time=self.cycle_time)
             return w * (spin * spin).sum(-1)
 
+        scale = self.belief.scale[torch.tensor(obs.rows, device=model.device)] if self.filtered else None
         return cycle_evaluator(model, self.water, self.sim, obs.problem, obs.state, believed, t0=obs.t0,
                                step_fn=self.verify_step, weights=self.planner.weights,
-                               band=self.planner.return_band * model.body_length, end_cost=spin_cost if w else None)
+                               band=self.planner.return_band * model.body_length, end_cost=spin_cost if w else None,
+                               force_scale=scale)
 
     def _bounds(self) -> tuple[torch.Tensor, torch.Tensor]:
         from .search import gene_bounds

@@ -9,13 +9,21 @@ hold). For every case, four methods swim the scene:
 (b) ``adaptive``: the adaptive controller, not told the current;
 (c) ``adaptive+refine``: the same with ``refine`` rollouts of a warm-started search per cycle;
 (d) ``reoptimize``: the search controller told the true current, every cycle (``reoptimize``
-    search settings).
+    search settings); where a case has a ``truth``, re-optimisation is told it: it searches in
+    the true water with the true body and sees the true state.
+
+A case may also say how the real world differs from the scene the controllers believe
+(``truth:``, as a scene's) and add noise to what they observe (``observation_noise:``, as a
+scene's); both are scene sections, so ``truth: {density: 1173}`` swims the adaptive
+controller, which believes the scene's 1020 kg/m^3, in water 15% denser.
 
 Cases whose scenes share their settings swim together, as one batch. ``DIR/table.md`` and ``DIR/table.json`` get,
 per case and method: reached, mean / max distance to the path (body lengths), cycles, rollouts
 and milliseconds per cycle (the controller's own time: search, lookup, sensing), the current
-estimate's error, and after a switch of the current, the cycles until the agent is back within
-0.1 body lengths. Every run is kept in ``DIR/runs/``.
+estimate's error (mean, m/s; relative after two cycles; the median relative error from cycle 4
+on), the force-scale estimate (median from cycle 6 on; the filter's), and after a switch of the
+current, the cycles until the agent is back within 0.1 body lengths. Every run is kept in
+``DIR/runs/``.
 """
 from __future__ import annotations
 
@@ -29,7 +37,7 @@ from typing import Callable
 import numpy as np
 import yaml
 
-from torchagent.config import _read_yaml, _Section, load_scene
+from torchagent.config import ObservationNoiseConfig, _read_yaml, _Section, load_scene, true_scene
 from torchagent.runfile import estimate_errors, save_run
 from torchagent.scene import build_world
 
@@ -42,7 +50,7 @@ from .swim import Choice, swim
 METHODS = ("replay", "adaptive", "adaptive+refine", "reoptimize")
 COLUMNS = ("case", "method", "held_out", "reached", "mean_distance_bl", "max_distance_bl", "cycles",
            "rollouts_per_cycle", "ms_per_cycle", "estimate_error_m_s", "estimate_error_cycle2",
-           "recovery_cycles")
+           "estimate_rel_error_c4", "force_scale_c6", "recovery_cycles")
 
 
 @dataclass(frozen=True)
@@ -51,6 +59,8 @@ class Case:
     scene: Path
     current: object  # as a scene's water.current
     held_out: bool
+    truth: object = None  # as a scene's truth section (None: none)
+    observation_noise: object = None  # as a scene's observation_noise section
 
 
 @dataclass(frozen=True)
@@ -84,7 +94,8 @@ def load_cases(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) ->
         scene_path = Path(scene) if Path(scene).is_absolute() else path.parent / scene
         if not scene_path.is_file():
             cs.fail("scene", f"scene file {scene_path} not found")
-        cases.append(Case(name, scene_path, cs.raw("current", [0.0, 0.0, 0.0]), cs.boolean("held_out", False)))
+        cases.append(Case(name, scene_path, cs.raw("current", [0.0, 0.0, 0.0]), cs.boolean("held_out", False),
+                          cs.raw("truth"), cs.raw("observation_noise")))
         cs.finish()
     settings = lambda key: tuple(_settings(top, key))  # noqa: E731
     out = Cases(str(path), tuple(cases), settings("plan"), settings("reoptimize"),
@@ -104,9 +115,20 @@ def _settings(top: _Section, key: str) -> list[str]:
 
 
 def case_scene(cases: Cases, case: Case, *, still: bool = False, extra: tuple[str, ...] = ()):
+    """The case's scene as its controllers believe it (with its ``truth`` and noise sections);
+    ``still``: in still water, no truth and no noise (the plan that is replayed)."""
+    flow = lambda v: yaml.safe_dump(v, default_flow_style=True).strip()  # noqa: E731
     current = [0.0, 0.0, 0.0] if still else copy.deepcopy(case.current)
-    over = list(cases.overrides) + list(extra) + [f"water.current={yaml.safe_dump(current, default_flow_style=True).strip()}"]
+    over = list(cases.overrides) + list(extra) + [f"water.current={flow(current)}"]
+    for key, value in (("truth", case.truth), ("observation_noise", case.observation_noise)):
+        if value is not None and not still:
+            over.append(f"{key}={flow(value)}")
     return load_scene(case.scene, over)
+
+
+def told_truth(scene):
+    """The scene of a controller told the truth: the true water and body, no noise."""
+    return replace(true_scene(scene), observation_noise=ObservationNoiseConfig())
 
 
 class Timed:
@@ -155,7 +177,9 @@ def _batches(cases: Cases) -> list[list[int]]:
     groups: dict[tuple, list[int]] = {}
     for n, case in enumerate(cases.cases):
         sc = case_scene(cases, case)
-        key = (sc.agent.checksum(), sc.sim, sc.water.density, sc.water.facing_only, sc.optimizer, sc.planner)
+        t = true_scene(sc)
+        key = (sc.agent.checksum(), sc.sim, sc.water.density, sc.water.facing_only, sc.optimizer, sc.planner,
+               t.agent.checksum(), t.water.density)
         groups.setdefault(key, []).append(n)
     return list(groups.values())
 
@@ -168,7 +192,7 @@ def _swim_method(cases: Cases, group: list[Case], method: str, library: Library,
         planned = swim(still, SearchController(still, compile=compile), tell_current=True).runs
         return swim(worlds, Timed(ReplayController([r["strokes"] for r in planned], dtype=worlds[0].dtype))).runs
     if method == "reoptimize":
-        re = [build_world(case_scene(cases, c, extra=cases.reoptimize_overrides)) for c in group]
+        re = [build_world(told_truth(case_scene(cases, c, extra=cases.reoptimize_overrides))) for c in group]
         return swim(re, Timed(SearchController(re, compile=compile)), tell_current=True).runs
     cfg = replace(adaptive, refine=cases.refine if method == "adaptive+refine" else 0)
     return swim(worlds, AdaptiveController(worlds, library, config=cfg, compile=compile)).runs
@@ -182,13 +206,18 @@ def row(case: Case, method: str, run: dict) -> dict:
          "mean_distance_bl": float(run["distance"].mean() / bl), "max_distance_bl": float(run["distance"].max() / bl),
          "cycles": int(len(run["strokes"])), "rollouts_per_cycle": float(np.mean(run["rollouts"])),
          "ms_per_cycle": float(np.median(run["controller_ms"][1:] if len(starts) > 1 else run["controller_ms"])),
-         "estimate_error_m_s": None, "estimate_error_cycle2": None, "recovery_cycles": None}
+         "estimate_error_m_s": None, "estimate_error_cycle2": None, "estimate_rel_error_c4": None,
+         "force_scale_c6": None, "recovery_cycles": None}
     if "current_estimate" in run and len(starts) > 1:
         err = estimate_errors(run)
         r["estimate_error_m_s"] = float(err[1:].mean())
         speed = np.linalg.norm(truth, axis=1)
         if len(err) > 2 and speed[2] > 1e-9:
             r["estimate_error_cycle2"] = float(err[2] / speed[2])  # relative, after two cycles in the water
+        if len(err) > 4:  # relative to the speed, or to 0.005 m/s in slow water (issue #20's tolerance)
+            r["estimate_rel_error_c4"] = float(np.median(err[4:] / np.maximum(speed[4:], 0.005)))
+    if "force_scale_estimate" in run and len(run["force_scale_estimate"]) > 6:
+        r["force_scale_c6"] = float(np.median(run["force_scale_estimate"][6:]))
     jumps = np.nonzero(np.linalg.norm(np.diff(truth, axis=0), axis=1) > 0.01)[0]
     if len(jumps):
         first = jumps[-1] + 1  # the first cycle that starts in the new water

@@ -48,13 +48,14 @@ def search_batch(cfg: OptimizerConfig, problems: int) -> int:
 
 def cycle_evaluator(model, water, sim, problem: CycleProblem, start: State, current: Current, *, t0: float = 0.0,
                     step_fn=None, weights=(0.3, 0.3, 0.1, 0.3), band: float = 0.0, eager_step=None,
-                    end_cost: Callable[[State], torch.Tensor] | None = None):
+                    end_cost: Callable[[State], torch.Tensor] | None = None, force_scale: torch.Tensor | None = None):
     """``evaluate(genes [S, n, 2K], one_off=False) -> penalty [S, n]``: every candidate's cycle as
     one batched rollout from its scene's ``start`` (rows of ``start``, ``current`` and ``problem``
     are scenes). A ``one_off`` batch (the GA's initial population) runs ``eager_step`` when
     ``step_fn`` is a torch.compile'd step (its ``kind``), so that a graph is made for the regular
     batch size only; the C step takes every batch. ``end_cost(final) -> [S*n]``,
-    if given, is added to eq. (13): a cost of the state each candidate's cycle ends in."""
+    if given, is added to eq. (13): a cost of the state each candidate's cycle ends in.
+    ``force_scale: [S]`` multiplies each scene's water forces (None: 1)."""
     K = model.n_groups
 
     def evaluate(genes: torch.Tensor, one_off: bool = False) -> torch.Tensor:
@@ -66,7 +67,9 @@ def cycle_evaluator(model, water, sim, problem: CycleProblem, start: State, curr
         # torch.compile makes a graph per batch size: a one-off batch runs eager (the C step takes any)
         fn = eager_step if (one_off and eager_step is not None and getattr(step_fn, "kind", "") == "torch.compile") \
             else step_fn
-        final = rollout(model, water, strokes, st, cur, sim=sim, t0=t0, step_fn=fn, record=False).final()
+        scale = None if force_scale is None else force_scale.repeat_interleave(n, 0)
+        final = rollout(model, water, strokes, st, cur, sim=sim, t0=t0, step_fn=fn, record=False,
+                        force_scale=scale).final()
         e = penalty_of(problem, final, model.axis, weights, n, band)
         return (e if end_cost is None else e + end_cost(final)).view(A, n)
 

@@ -217,7 +217,7 @@ def cmd_replay(args) -> int:
 def cmd_adapt(args) -> int:
     import numpy as np
 
-    from controllers.adaptive import AdaptiveConfig, AdaptiveController
+    from controllers.adaptive import AdaptiveController
     from controllers.library import load_library
     from controllers.swim import swim
     from .config import load_scene
@@ -228,8 +228,7 @@ def cmd_adapt(args) -> int:
     out = writable_file(args.output)
     world = build_world(scene, dtype=args.dtype, device=_device(args.device, scene))
     lib = load_library(args.library)
-    cfg = AdaptiveConfig(k=args.k, blend=args.blend, refine=args.refine, know_current=args.know_current,
-                         runners_up=not args.no_runners_up, spin_weight=args.spin_weight)
+    cfg = adaptive_config(args, k=args.k, blend=args.blend, refine=args.refine, know_current=args.know_current)
     controller = AdaptiveController(world, lib, config=cfg, compile=not args.no_compile)
     from tqdm import tqdm
 
@@ -279,9 +278,7 @@ def cmd_evaluate(args) -> int:
             bar.update(1)
 
     try:
-        from controllers.adaptive import AdaptiveConfig
-
-        adaptive = AdaptiveConfig(runners_up=not args.no_runners_up, spin_weight=args.spin_weight)
+        adaptive = adaptive_config(args)
         rows = run_cases(cases, lib, out, compile=not args.no_compile, methods=methods, progress=progress,
                          adaptive=adaptive)
         bar.update(bar.total - bar.n)
@@ -591,6 +588,21 @@ def _verify_args(p) -> None:
                    help="verify only the blend and the neighbours, not the nearest entry's runners-up")
     p.add_argument("--spin-weight", type=_nonneg_float, default=1.0,
                    help="verify by eq. (13) plus this times the squared spin (rad/cycle) a cycle leaves (default 1)")
+    p.add_argument("--estimator", default="filter", choices=["filter", "last-cycle"],
+                   help="filter: a Kalman filter of the state, the current and a force scale across cycles "
+                        "(default); last-cycle: the current alone from the last cycle, the observation taken "
+                        "as exact (before issue #20)")
+    p.add_argument("--robust", type=_nonneg, default=1,
+                   help="verify every candidate from 1 + 2N draws of the belief, scored by the mean "
+                        "(default 1; 0: from the believed mean alone)")
+
+
+def adaptive_config(args, **kw):
+    """The AdaptiveConfig of ``adapt`` / ``evaluate`` / ``play --live`` arguments."""
+    from controllers.adaptive import AdaptiveConfig
+
+    return AdaptiveConfig(runners_up=not args.no_runners_up, spin_weight=args.spin_weight,
+                          estimator=args.estimator, robust=args.robust, **kw)
 
 
 def _nonneg_float(text: str) -> float:

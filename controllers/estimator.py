@@ -1,0 +1,232 @@
+"""The adaptive controller's belief across cycles: its own state, the current and a force scale,
+each with a covariance (MODEL.md section 8, "The belief").
+
+An extended Kalman filter over one cycle at a time. The filter's vector has 16 numbers per agent:
+the body's state at the cycle start as a change of a reference state (``[dx, r, dv, dw]``,
+:mod:`torchagent.observation`), the constant current ``c`` (m/s, world) and the force scale
+``s`` (one factor on all water forces: a density or a coefficient table off by a factor).
+
+- **Predict** (:meth:`Belief.predict`): the cycle just swum, simulated from the believed start
+  with its strokes in the believed water, moves the mean; its Jacobian moves the covariance,
+  plus the process noise ``Q`` (the model's error per cycle and a random walk of ``c``, ``s``).
+  The Jacobian takes 11 rollouts, not 17: a shift of the start shifts the end by the same
+  (translation invariance, no rollout), and a start velocity ``u`` is a current ``-u`` seen from
+  a frame moving with ``u`` (Galilean invariance: ``J_v = boost - J_c``, no rollout); the
+  heading, the spin, the current and the scale take forward differences.
+- **Update** (:meth:`Belief.update`): the observed state at the new cycle start against the
+  prediction, with the sensors' noise ``R``. The normalised innovation squared, above
+  ``change_nis`` (chi-square, 12 degrees of freedom), means a sudden change: the current's and
+  the scale's covariance are re-opened to their priors and the update is made again, so a
+  switch is followed within a cycle or two.
+
+Where a cycle cannot tell the current from the scale (a body that barely moves), the
+Jacobian's columns are nearly parallel, the gain along that direction is small and the mean
+stays where it was: the covariance, not the mean, takes the doubt.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from torchagent.observation import TANGENT, difference, noise_sd, perturb
+from torchagent.rollout import Current, State, rollout
+
+N = TANGENT + 4  # state change, current, force scale
+CUR, SCALE = slice(TANGENT, TANGENT + 3), TANGENT + 3
+
+
+@dataclass(frozen=True)
+class BeliefConfig:
+    """The filter's settings. Standard deviations: ``sensor_*`` the floor of the sensors' noise
+    (added in quadrature to the scene's ``observation_noise``, which the controller believes);
+    ``process_*`` the model's error per cycle; ``current_prior`` (m/s per axis) and
+    ``scale_prior`` where a swim starts (and where a change re-opens them); ``current_walk`` and
+    ``scale_walk`` their drift per cycle; ``change_nis``: the innovation test's threshold."""
+
+    sensor_position: float = 0.001  # m
+    sensor_heading: float = 0.1  # degrees
+    sensor_velocity: float = 0.001  # m/s
+    sensor_spin: float = 0.002  # rad/s
+    process_position: float = 0.001  # m per cycle
+    process_heading: float = 0.2  # degrees per cycle
+    process_velocity: float = 0.0005  # m/s per cycle
+    process_spin: float = 0.002  # rad/s per cycle
+    current_prior: float = 0.03  # m/s
+    scale_prior: float = 0.15
+    current_walk: float = 0.002  # m/s per cycle
+    scale_walk: float = 0.005  # per cycle
+    change_nis: float = 40.0  # chi-square(12) exceeds 32.9 with probability 0.001
+
+    def sensor_sd(self, noise) -> torch.Tensor:
+        """The 12 sensor standard deviations believed: the scene's noise and the floor. -> ``[12]``."""
+        floor = torch.tensor([self.sensor_position] * 3 + [math.radians(self.sensor_heading)] * 3
+                             + [self.sensor_velocity] * 3 + [self.sensor_spin] * 3, dtype=torch.float64)
+        return (noise_sd(noise) ** 2 + floor ** 2).sqrt()
+
+    def process_var(self) -> torch.Tensor:
+        """Diagonal of ``Q`` per cycle. -> ``[16]``."""
+        sd = ([self.process_position] * 3 + [math.radians(self.process_heading)] * 3 + [self.process_velocity] * 3
+              + [self.process_spin] * 3 + [self.current_walk] * 3 + [self.scale_walk])
+        return torch.tensor(sd, dtype=torch.float64) ** 2
+
+    def prior_var(self) -> torch.Tensor:
+        """Diagonal of the parameters' prior covariance. -> ``[4]``."""
+        return torch.tensor([self.current_prior ** 2] * 3 + [self.scale_prior ** 2], dtype=torch.float64)
+
+
+# forward-difference steps: heading (rad), spin (rad/s), current (m/s), scale
+STEPS = (0.01, 0.01, 0.005, 0.02)
+
+
+class Belief:
+    """The belief of ``n`` agents (rows), kept between cycles by the adaptive controller.
+
+    ``state``: the believed state ``[n]`` at the latest cycle start; ``current: [n, 3]``;
+    ``scale: [n]``; ``cov: [n, 16, 16]`` float64 over ``[state change, current, scale]``;
+    ``nis: [n]`` the last normalised innovation squared; ``changed: [n]`` whether the last
+    update re-opened the covariance (a sudden change)."""
+
+    def __init__(self, model, water, sim, n: int, cfg: BeliefConfig, sensor_sd: torch.Tensor, *, step_fn=None):
+        self.model, self.water, self.sim, self.cfg, self.step_fn = model, water, sim, cfg, step_fn
+        opts = dict(dtype=model.dtype, device=model.device)
+        z = torch.zeros(n, 3, **opts)
+        self.state = State(z.clone(), torch.tensor([1.0, 0, 0, 0], **opts).repeat(n, 1), z.clone(), z.clone())
+        self.current = z.clone()
+        self.scale = torch.ones(n, **opts)
+        self.cov = torch.zeros(n, N, N, dtype=torch.float64)
+        self.nis = torch.zeros(n, dtype=torch.float64)
+        self.changed = torch.zeros(n, dtype=torch.bool)
+        self.R = torch.diag_embed(sensor_sd.to(torch.float64).expand(n, TANGENT) ** 2)  # [n, 12, 12]
+        self.Q = torch.diag(cfg.process_var())
+
+    def reset(self, rows: torch.Tensor, seen: State) -> None:
+        """A new swim for ``rows``: the state as observed (its covariance the sensors'), still
+        water and a scale of 1 with the priors' covariance."""
+        for t, s in zip(self.state.astuple(), seen.astuple()):
+            t[rows] = s.to(t)
+        self.current[rows] = 0.0
+        self.scale[rows] = 1.0
+        cov = torch.zeros(len(rows), N, N, dtype=torch.float64)
+        cov[:, :TANGENT, :TANGENT] = self.R[rows]
+        cov[:, TANGENT:, TANGENT:] = torch.diag(self.cfg.prior_var())
+        self.cov[rows] = cov
+        self.nis[rows] = 0.0
+        self.changed[rows] = False
+
+    def pin_current(self, rows: torch.Tensor, current: torch.Tensor) -> None:
+        """The current of ``rows`` is known: ``current [B, 3]``, no doubt left about it."""
+        self.current[rows] = current.to(self.current)
+        cov = self.cov[rows]
+        cov[:, CUR, :] = 0.0
+        cov[:, :, CUR] = 0.0
+        self.cov[rows] = cov
+
+    def rows(self, rows: torch.Tensor) -> tuple[State, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(state [B], current [B, 3], scale [B], cov [B, 16, 16])`` of ``rows``."""
+        return self.state[rows], self.current[rows], self.scale[rows], self.cov[rows]
+
+    def predict(self, rows: torch.Tensor, strokes: torch.Tensor, t0: float
+                ) -> tuple[State, torch.Tensor, torch.Tensor]:
+        """The cycle from the believed start of ``rows`` with ``strokes: [B, K, 2]`` (starting at
+        time ``t0``): ``(predicted end state [B], F [B, 16, 16], rollouts spent per agent)``."""
+        model, T = self.model, self.sim.dt * self.sim.steps_per_cycle
+        start, c, s, _ = self.rows(rows)
+        B = len(rows)
+        opts = dict(dtype=model.dtype, device=model.device)
+        h_r, h_w, h_c, h_s = STEPS
+        eye = torch.eye(3, **opts)
+        # rows of every run: nominal, 3 heading, 3 spin, 3 current, 1 scale (11 per agent)
+        d_state = torch.zeros(B, 11, TANGENT, **opts)
+        d_state[:, 1:4, 3:6] = h_r * eye
+        d_state[:, 4:7, 9:12] = h_w * eye
+        starts = perturb(model, State(*(t.repeat_interleave(11, 0) for t in start.astuple())),
+                         d_state.reshape(B * 11, TANGENT))
+        cur = c[:, None].repeat(1, 11, 1)
+        cur[:, 7:10] += h_c * eye
+        sc = s[:, None].repeat(1, 11)
+        sc[:, 10] += h_s
+        traj = rollout(model, self.water, strokes.repeat_interleave(11, 0)[:, None].to(**opts), starts,
+                       Current.constant(cur.reshape(B * 11, 3)), sim=self.sim, t0=t0, step_fn=self.step_fn,
+                       record=False, force_scale=sc.reshape(B * 11))
+        end = traj.final()
+        nominal = end[torch.arange(B, device=model.device) * 11]
+        diff = difference(model, end, State(*(t.repeat_interleave(11, 0) for t in nominal.astuple())))
+        diff = diff.view(B, 11, TANGENT).to(torch.float64)
+        J_r, J_w = diff[:, 1:4] / h_r, diff[:, 4:7] / h_w  # [B, 3 columns, 12]
+        J_c, J_s = diff[:, 7:10] / h_c, diff[:, 10:11] / h_s
+        boost = torch.zeros(B, 3, TANGENT, dtype=torch.float64)  # d end / d u of a frame moving with u
+        boost[:, :, 0:3] = T * torch.eye(3, dtype=torch.float64)
+        boost[:, :, 6:9] = torch.eye(3, dtype=torch.float64)
+        J_x = torch.zeros(B, 3, TANGENT, dtype=torch.float64)
+        J_x[:, :, 0:3] = torch.eye(3, dtype=torch.float64)  # translation invariance
+        J_v = boost - J_c  # Galilean invariance
+        cols = torch.cat([J_x, J_r, J_v, J_w, J_c, J_s], 1)  # [B, 16 columns, 12]
+        F = torch.eye(N, dtype=torch.float64).repeat(B, 1, 1)
+        F[:, :TANGENT, :] = cols.transpose(1, 2)
+        return nominal, F, 11
+
+    def update(self, rows: torch.Tensor, predicted: State, F: torch.Tensor, seen: State) -> None:
+        """Move the belief of ``rows`` to the new cycle start: the prediction ``predicted`` with
+        Jacobian ``F`` (from :meth:`predict`) fused with the observed ``seen``."""
+        _, c, s, cov = self.rows(rows)
+        y = difference(self.model, seen, predicted).to(torch.float64)  # innovation [B, 12]
+        R = self.R[rows]
+        prior = torch.diag(self.cfg.prior_var())
+        Ft = F.transpose(1, 2)
+        P_pred = F @ cov @ Ft + self.Q
+        delta, P_new, nis = _kalman(P_pred, y, R)
+        changed = nis > self.cfg.change_nis
+        if bool(changed.any()):  # a sudden change: re-open the parameters, update again
+            opened = cov.clone()
+            opened[:, TANGENT:, TANGENT:] = torch.maximum(opened[:, TANGENT:, TANGENT:], prior)
+            opened[:, TANGENT:, :TANGENT] = 0.0
+            opened[:, :TANGENT, TANGENT:] = 0.0
+            d2, P2, _ = _kalman(F @ opened @ Ft + self.Q, y, R)
+            delta = torch.where(changed[:, None], d2, delta)
+            P_new = torch.where(changed[:, None, None], P2, P_new)
+        new_state = perturb(self.model, predicted, delta[:, :TANGENT])
+        for t, v in zip(self.state.astuple(), new_state.astuple()):
+            t[rows] = v.to(t)
+        self.current[rows] = c + delta[:, CUR].to(c)
+        self.scale[rows] = (s + delta[:, SCALE].to(s)).clamp(0.2, 5.0)
+        self.cov[rows] = P_new
+        self.nis[rows] = nis
+        self.changed[rows] = changed
+
+    def std(self, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Standard deviations of the current ``[B, 3]`` and the scale ``[B]`` of ``rows``."""
+        d = torch.diagonal(self.cov[rows], dim1=1, dim2=2).clamp_min(0).sqrt()
+        return d[:, CUR], d[:, SCALE]
+
+    def samples(self, rows: torch.Tensor, z: torch.Tensor) -> tuple[State, torch.Tensor, torch.Tensor]:
+        """``1 + 2m`` draws per agent of ``rows`` from the belief: the mean, then ``m`` antithetic
+        pairs ``mean +- L z`` (``L L^T = cov``) for ``z: [B, m, 16]`` standard normal numbers.
+        -> ``(states [B*(1+2m)], currents [B*(1+2m), 3], scales [B*(1+2m)])``, rows grouped by agent."""
+        state, c, s, cov = self.rows(rows)
+        B, n = len(rows), 1 + 2 * z.shape[1]
+        eig, vec = torch.linalg.eigh(cov)  # a square root that a singular covariance does not break
+        L = vec * eig.clamp_min(0).sqrt()[:, None, :]
+        d = (L[:, None] @ z.to(torch.float64)[..., None])[..., 0]  # [B, m, 16]
+        d = torch.cat([torch.zeros(B, 1, N, dtype=torch.float64), d, -d], 1).to(c)  # [B, n, 16]
+        rep = State(*(t.repeat_interleave(n, 0) for t in state.astuple()))
+        states = perturb(self.model, rep, d[..., :TANGENT].reshape(B * n, TANGENT))
+        currents = (c[:, None] + d[..., CUR]).reshape(B * n, 3)
+        scales = (s[:, None] + d[..., SCALE]).clamp_min(0.05).reshape(B * n)
+        return states, currents, scales
+
+
+def _kalman(P: torch.Tensor, y: torch.Tensor, R: torch.Tensor):
+    """One measurement update of the first 12 numbers: ``(delta [B, 16], P_new [B, 16, 16],
+    nis [B])``, Joseph form."""
+    H = torch.zeros(TANGENT, N, dtype=P.dtype)
+    H[:, :TANGENT] = torch.eye(TANGENT, dtype=P.dtype)
+    S = P[:, :TANGENT, :TANGENT] + R
+    PHt = P[:, :, :TANGENT]
+    K = torch.linalg.solve(S, PHt.transpose(1, 2)).transpose(1, 2)  # P H^T S^-1 (S symmetric)
+    delta = (K @ y[..., None])[..., 0]
+    nis = (y[:, None] @ torch.linalg.solve(S, y[..., None]))[:, 0, 0]
+    IKH = torch.eye(N, dtype=P.dtype) - K @ H
+    P_new = IKH @ P @ IKH.transpose(1, 2) + K @ R @ K.transpose(1, 2)
+    return delta, 0.5 * (P_new + P_new.transpose(1, 2)), nis
