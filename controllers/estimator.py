@@ -77,7 +77,7 @@ class BeliefConfig:
 
 
 # forward-difference steps: heading (rad), spin (rad/s), current (m/s), scale
-STEPS = (0.01, 0.01, 0.005, 0.02)
+STEPS = (0.002, 0.002, 0.001, 0.005)
 
 
 class Belief:

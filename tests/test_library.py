@@ -710,13 +710,15 @@ def test_an_exact_library_context_returns_that_entrys_strokes(small_library):
 
 
 def test_sensing_converges_on_a_steady_current_in_a_closed_loop():
+    """The last-cycle sensing of before issue #20 (``estimator: last-cycle``)."""
     from controllers.adaptive import AdaptiveConfig, AdaptiveController
 
     lib = load_library(SHIPPED)
     truth = np.array([0.02, -0.03, 0.01])
     world = build_world(load_scene(SCENES / "straight.yaml", [f"water.current={truth.tolist()}",
                                                               "planner.max_cycles=4"]))
-    result = swim(world, AdaptiveController(world, lib, compile=False))
+    last_cycle = AdaptiveConfig(estimator="last-cycle")
+    result = swim(world, AdaptiveController(world, lib, config=last_cycle, compile=False))
     sensed = result.runs[0]
     est = sensed["current_estimate"]
     assert np.allclose(est[0], 0)  # the first cycle believes still water
@@ -726,9 +728,10 @@ def test_sensing_converges_on_a_steady_current_in_a_closed_loop():
     from dataclasses import replace
 
     last = result.records[-1].obs
-    sensing = AdaptiveController(world, lib, compile=False)
+    sensing = AdaptiveController(world, lib, config=last_cycle, compile=False)
     sensing.estimate[:] = torch.tensor(est[-1], dtype=sensing.estimate.dtype)
-    knowing = AdaptiveController(world, lib, config=AdaptiveConfig(know_current=True), compile=False)
+    knowing = AdaptiveController(world, lib, config=AdaptiveConfig(know_current=True, estimator="last-cycle"),
+                                 compile=False)
     told = replace(last, told=Current.constant(torch.tensor(truth, dtype=torch.float32)))
     a, b = sensing.choose(last), knowing.choose(told)
     np.testing.assert_allclose(a.record["current_estimate"].numpy(), b.record["current_estimate"].numpy(), atol=2e-4)
