@@ -407,6 +407,13 @@ def run_summary(run) -> dict:
 
         out["current_estimate_error_m_s"] = [float(e) for e in estimate_errors(run)]
         out["rollouts_per_cycle"] = float(np.mean(run["rollouts"])) if "rollouts" in run else None
+    scene = run.scene_dict() if "scene" in run else {}
+    if isinstance(scene, dict):
+        out["truth"] = {k: v for k, v in (scene.get("truth") or {}).items()}
+        out["observation_noise"] = {k: v for k, v in (scene.get("observation_noise") or {}).items()}
+    from .runfile import belief_errors
+
+    out.update(belief_errors(run))
     return out
 
 
@@ -427,6 +434,18 @@ def cmd_report(args) -> int:
     if "current_estimate_error_m_s" in s:
         print("  current estimate off by (m/s, per cycle; the first believes still water): "
               + " ".join(f"{e:.4f}" for e in s["current_estimate_error_m_s"]))
+    if s.get("truth"):
+        print("  the truth differed from the scene: " + ", ".join(f"{k} {v}" for k, v in s["truth"].items()))
+    if s.get("observation_noise"):
+        print("  observation noise (sd): " + ", ".join(f"{k} {v}" for k, v in s["observation_noise"].items()))
+    if "force_scale_estimate" in s:
+        f = s["force_scale_estimate"]
+        print(f"  force scale believed: {f[-1]:.3f} +- {s['force_scale_std'][-1]:.3f} at the last cycle; per cycle: "
+              + " ".join(f"{e:.3f}" for e in f))
+    for what in ("belief", "observation"):
+        if f"{what}_position_error_m" in s:
+            print(f"  {what} off the true state (rms over cycle starts): position {s[f'{what}_position_error_m']:.4f} m, "
+                  f"velocity {s[f'{what}_velocity_error_m_s']:.4f} m/s, heading {s[f'{what}_heading_error_deg']:.2f} deg")
     return 0
 
 
@@ -651,6 +670,10 @@ def _viz_commands(sub) -> None:
     from controllers.library import SHIPPED
 
     p.add_argument("--library", default=str(SHIPPED), help="with --live: the library (default: the shipped one)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="with --live: override a scene value, e.g. --set truth.density=1173 (repeatable)")
+    p.add_argument("--no-noise", action="store_true",
+                   help="with --live: start with the scene's observation noise off (key n switches it)")
     p.add_argument("--no-compile", action="store_true",
                    help="with --live: step the rollouts eagerly in torch (not the C step or torch.compile)")
     p.set_defaults(func=cmd_play)
@@ -726,12 +749,15 @@ def _play_live(args) -> int:
     from .viz.backend import has_display
     from .viz.live import LivePlayer
 
-    scene = load_scene(args.run)
+    scene = load_scene(args.run, args.overrides)
     world = build_world(scene)
     controller = AdaptiveController(world, load_library(args.library), compile=not args.no_compile)
     if not has_display():
         raise MissingExtra("play --live needs a display (none found: DISPLAY is unset)")
-    LivePlayer(world, controller, size=args.size, resolution=args.resolution).show()
+    player = LivePlayer(world, controller, size=args.size, resolution=args.resolution)
+    if args.no_noise:
+        player.toggle_noise()
+    player.show()
     return 0
 
 

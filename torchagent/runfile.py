@@ -118,6 +118,34 @@ def estimate_errors(run) -> np.ndarray:
     return np.linalg.norm(np.asarray(run["current_estimate"]) - truth, axis=1)
 
 
+def belief_errors(run) -> dict:
+    """How far the believed and the observed state at the cycle starts lay from the true one (rms
+    over cycles: position m, velocity m/s, heading degrees), and the force-scale estimates, for
+    the fields a run has (an adaptive run with the filter, a noisy one)."""
+    out: dict = {}
+    if "cycle_start" not in run:
+        return out
+    starts = np.asarray(run["cycle_start"])[:-1]
+    true_x, true_q = np.asarray(run["position"])[starts], np.asarray(run["orientation"])[starts]
+    mass = float(yaml.safe_load(str(run["agent"])).get("mass", 1.0)) if "agent" in run else 1.0
+    true_v = np.asarray(run["momentum"])[starts] / mass
+    rms = lambda d: float(np.sqrt(np.mean(np.sum(np.asarray(d) ** 2, axis=-1))))  # noqa: E731
+    for what in ("believed", "observed"):
+        if f"{what}_position" not in run:
+            continue
+        name = "belief" if what == "believed" else "observation"
+        n = len(run[f"{what}_position"])
+        q = np.asarray(run[f"{what}_orientation"])
+        dot = np.clip(np.abs(np.sum(q * true_q[:n], axis=-1)), 0.0, 1.0)
+        out[f"{name}_position_error_m"] = rms(np.asarray(run[f"{what}_position"]) - true_x[:n])
+        out[f"{name}_velocity_error_m_s"] = rms(np.asarray(run[f"{what}_velocity"]) - true_v[:n])
+        out[f"{name}_heading_error_deg"] = float(np.degrees(np.sqrt(np.mean((2 * np.arccos(dot)) ** 2))))
+    if "force_scale_estimate" in run:
+        out["force_scale_estimate"] = [float(v) for v in run["force_scale_estimate"]]
+        out["force_scale_std"] = [float(v) for v in run["force_scale_std"]]
+    return out
+
+
 def save_npz(path: str | Path, fields: dict, what: str = "run") -> Path:
     """Write ``fields`` (arrays, numbers or strings) to ``path`` atomically: a temporary file of
     this process beside it, then a rename, so a reader never sees half a file."""

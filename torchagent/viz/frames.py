@@ -41,6 +41,8 @@ class FrameInfo:
     distance: float | None
     current: tuple | None = None  # the true current at this frame (m/s)
     estimate: tuple | None = None  # the controller's belief in this cycle (adaptive runs)
+    estimate_std: tuple | None = None  # its standard deviation per axis (the filter's)
+    force_scale: tuple | None = None  # (estimate, standard deviation) of the force scale (the filter's)
 
     def text(self, speed: float | None = None) -> str:
         parts = [f"t = {self.time:6.2f} s", f"cycle {self.cycle}"]
@@ -50,7 +52,10 @@ class FrameInfo:
             parts.append(f"distance to path {self.distance:.3f} m")
         if self.estimate is not None:
             vec = lambda v: "(" + ", ".join(f"{c:+.3f}" for c in v) + ")"  # noqa: E731
-            parts.append(f"current {vec(self.current)} m/s, estimate {vec(self.estimate)}")
+            sd = "" if self.estimate_std is None else f" +- {vec(self.estimate_std)}"
+            parts.append(f"current {vec(self.current)} m/s, estimate {vec(self.estimate)}{sd}")
+        if self.force_scale is not None:
+            parts.append(f"force scale {self.force_scale[0]:.3f} +- {self.force_scale[1]:.3f}")
         if speed is not None:
             parts.append(f"speed x{speed:g}")
         return "\n".join(parts)
@@ -104,8 +109,12 @@ class Playback:
         cycle = min(frame // self.steps_per_cycle, max(len(self.run["strokes"]) - 1, 0))
         pen = float(self.run["penalty"][cycle]) if "penalty" in self.run and len(self.run["penalty"]) else None
         dist = float(self.run["distance"][frame]) if "distance" in self.run else None
-        est = tuple(self.run["current_estimate"][cycle]) if "current_estimate" in self.run else None
-        return FrameInfo(float(self.time[frame]), cycle + 1, pen, dist, tuple(self.current[frame]), est)
+        run = self.run
+        est = tuple(run["current_estimate"][cycle]) if "current_estimate" in run else None
+        std = tuple(run["current_std"][cycle]) if "current_std" in run else None
+        scale = ((float(run["force_scale_estimate"][cycle]), float(run["force_scale_std"][cycle]))
+                 if "force_scale_estimate" in run else None)
+        return FrameInfo(float(self.time[frame]), cycle + 1, pen, dist, tuple(self.current[frame]), est, std, scale)
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         pts = [self.position]

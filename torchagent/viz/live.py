@@ -4,8 +4,9 @@ The swim runs cycle by cycle (:class:`controllers.swim.Swim`) with the given con
 adaptive one from ``torchagent play --live``); whenever the frames of the last cycle have been
 shown, the next cycle is simulated in the water the sliders set (speed, azimuth and elevation of
 the current), so the controller meets the change from its next cycle on. The overlay shows the
-true current, the controller's estimate of it (``current_estimate``) and the distance to the path.
-Keys: ``space`` pause / go on, ``Right`` one cycle at once. Every control is a method, so the
+true current, the controller's estimate of it (``current_estimate``, with its standard deviation
+and the force scale where the filter runs) and the distance to the path. Keys: ``space`` pause /
+go on, ``Right`` one cycle at once, ``n`` the scene's observation noise off and on again. Every control is a method, so the
 tests drive it on an off-screen plotter.
 """
 from __future__ import annotations
@@ -54,6 +55,7 @@ class LivePlayer:
         }
         self.pl.add_key_event("space", self.toggle_play)
         self.pl.add_key_event("Right", self.next_cycle)
+        self.pl.add_key_event("n", self.toggle_noise)
         self.show_frame(0)
 
     # ------------------------------------------------------------------ the water the sliders set
@@ -112,6 +114,11 @@ class LivePlayer:
     def toggle_play(self) -> None:
         self.playing = not self.playing
 
+    def toggle_noise(self) -> None:
+        """The scene's observation noise on or off, from the next cycle on (key ``n``)."""
+        self.swim.noisy = not self.swim.noisy
+        self._overlay()
+
     def overlay_text(self) -> str:
         f = self.frame
         run = self.run
@@ -124,6 +131,11 @@ class LivePlayer:
                  "estimate     " + (vec(est) + " m/s" if est is not None else "(not sensed)"),
                  f"next cycle   {vec(self.current)} m/s",
                  f"distance to path {float(run['distance'][f]) / bl:.3f} body lengths"]
+        if "force_scale_estimate" in run:
+            lines.append(f"force scale  {float(run['force_scale_estimate'][cycle]):.3f} "
+                         f"+- {float(run['force_scale_std'][cycle]):.3f}")
+        if not self.world.scene.observation_noise.empty:
+            lines.append("sensors      " + ("noisy (n: exact)" if self.swim.noisy else "exact (n: noisy)"))
         if self.finished and f >= self.pb.n_frames - 1:
             lines.append("reached the end" if bool(run["reached"]) else "stopped: planner.max_cycles")
         return "\n".join(lines)
