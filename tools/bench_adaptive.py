@@ -4,9 +4,13 @@ and with the controller's default step (``native``: the C step on a CPU; ``torch
 elsewhere), in one run.
 
     python tools/bench_adaptive.py [--library LIB] [--batches 1 6 10] [--cycles 8] [--no-compile]
+        [--configs filter:1 filter:0 last-cycle:0]
 
 Every agent swims ``scenes/long_straight.yaml`` in a 3 cm/s side current with the adaptive
-controller (defaults: k = 5, runners-up, spin weight 1). The figure per batch is the median time
+controller (defaults: k = 5, runners-up, spin weight 1), for each ``--configs`` entry
+``ESTIMATOR:ROBUST`` side by side (``filter:1`` the default, ``last-cycle:0`` the controller
+before issue #20), in the scene's observation noise of issue #20 (position 1 cm, velocity
+3 mm/s, heading 2 degrees, spin 0.01 rad/s). The figure per batch is the median time
 of one ``choose`` call over the cycles after the first two (the first compiles, the second
 senses for the first time), and that divided by the batch (the time per agent). Lookup alone is
 the median of 200 ``LibraryIndex.query`` calls.
@@ -23,7 +27,7 @@ import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from controllers.adaptive import AdaptiveController  # noqa: E402
+from controllers.adaptive import AdaptiveConfig, AdaptiveController  # noqa: E402
 from controllers.library import SHIPPED, load_library  # noqa: E402
 from controllers.lookup import LibraryIndex  # noqa: E402
 from controllers.swim import swim  # noqa: E402
@@ -37,6 +41,8 @@ def main() -> None:
     ap.add_argument("--batches", type=int, nargs="+", default=[1, 6, 10])
     ap.add_argument("--cycles", type=int, default=8)
     ap.add_argument("--no-compile", action="store_true", help="eager only")
+    ap.add_argument("--configs", nargs="+", default=["filter:1", "filter:0", "last-cycle:0"],
+                    help="ESTIMATOR:ROBUST settings to time side by side")
     args = ap.parse_args()
     lib = load_library(args.library)
     print(f"{lib.source}: {lib.n_entries} entries; torch {torch.__version__}, {torch.get_num_threads()} threads")
@@ -51,19 +57,23 @@ def main() -> None:
             index.query(q, 5)
             times.append(time.perf_counter() - t)
         print(f"  batch {B:3d}: {statistics.median(times) * 1e3:7.2f} ms a query")
-    scene = load_scene(ROOT / "scenes" / "long_straight.yaml", ["water.current=[0, 0.03, 0]"])
-    print(f"choose (sensing + lookup + verification), median over cycles 3-{args.cycles}:")
-    for compile in ([False] if args.no_compile else [False, True]):
-        for B in args.batches:
-            worlds = [build_world(scene) for _ in range(B)]
-            ctrl = AdaptiveController(worlds, lib, compile=compile)
-            run = swim(worlds, ctrl, max_cycles=args.cycles).runs[0]
-            calls = [ms * B / 1e3 for ms in run["controller_ms"]]  # each agent's share is the call over B
-            med = statistics.median(calls[2:]) * 1e3
-            kind = ctrl.verify_step.kind if compile else "eager"
-            print(f"  {kind:13} batch {B:3d}: first call {calls[0]:7.1f} s, "
-                  f"then {med:7.1f} ms a call, {med / B:6.1f} ms an agent, "
-                  f"{ctrl.candidates * B + 8 * B} rollouts a call")
+    scene = load_scene(ROOT / "scenes" / "long_straight.yaml", [
+        "water.current=[0, 0.03, 0]", "observation_noise={position: 0.01, velocity: 0.003, heading: 2, spin: 0.01}"])
+    print(f"choose (belief + lookup + verification), median over cycles 3-{args.cycles}:")
+    for setting in args.configs:
+        estimator, robust = setting.split(":")
+        cfg = AdaptiveConfig(estimator=estimator, robust=int(robust))
+        for compile in ([False] if args.no_compile else [False, True]):
+            for B in args.batches:
+                worlds = [build_world(scene) for _ in range(B)]
+                ctrl = AdaptiveController(worlds, lib, config=cfg, compile=compile)
+                run = swim(worlds, ctrl, max_cycles=args.cycles).runs[0]
+                calls = [ms * B / 1e3 for ms in run["controller_ms"]]  # each agent's share is the call over B
+                med = statistics.median(calls[2:]) * 1e3
+                kind = ctrl.verify_step.kind if compile else "eager"
+                print(f"  {setting:13} {kind:13} batch {B:3d}: first call {calls[0]:7.1f} s, "
+                      f"then {med:7.1f} ms a call, {med / B:6.1f} ms an agent, "
+                      f"{run['rollouts'][-1]:.0f} rollouts an agent")
 
 
 if __name__ == "__main__":
