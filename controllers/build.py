@@ -28,6 +28,7 @@ import torch
 import yaml
 
 from torchagent.config import ConfigError, MissingExtra
+from torchagent.durable import write_text
 from torchagent.rollout import State
 from torchagent.runfile import agent_to_yaml
 from torchagent.scene import build_world
@@ -139,9 +140,7 @@ def _prepare_parts(out: Path, spec: LibrarySpec) -> Path:
                           "to start this build afresh")
     parts.mkdir(parents=True, exist_ok=True)
     if not stamp.is_file():
-        tmp = parts / ".spec.yaml.tmp"
-        tmp.write_text(spec.text)
-        os.replace(tmp, stamp)
+        write_text(stamp, spec.text)
     return parts
 
 

@@ -199,10 +199,12 @@ def row(case: Case, method: str, run: dict) -> dict:
 
 
 def write_tables(rows: list[dict], out: Path, cases: Cases, library: Library) -> None:
-    (out / "table.json").write_text(json.dumps({"cases": cases.source, "library": library.source, "rows": rows},
+    from torchagent.durable import write_text
+
+    write_text(out / "table.json", json.dumps({"cases": cases.source, "library": library.source, "rows": rows},
                                                indent=2))
     fmt = lambda v: "-" if v is None else ("yes" if v is True else "no" if v is False else  # noqa: E731
                                            f"{v:.3f}" if isinstance(v, float) else str(v))
     lines = ["| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
     lines += ["| " + " | ".join(fmt(r[c]) for c in COLUMNS) + " |" for r in rows]
-    (out / "table.md").write_text("\n".join(lines) + "\n")
+    write_text(out / "table.md", "\n".join(lines) + "\n")

@@ -1,12 +1,11 @@
 """Run files: one NumPy ``.npz`` per run, loadable with ``allow_pickle=False``.
 
 Every field is a plain array; text (the scene, the agent) is stored as a 0-d unicode array.
-The fields are listed in README.md ("Run files"). Writing goes through a temporary file and a
-rename, so an interrupted write never leaves half a run behind.
+The fields are listed in README.md ("Run files"). Writing is durable (:mod:`torchagent.durable`),
+so an interrupted write, a crash or a power cut never leaves half a run behind.
 """
 from __future__ import annotations
 
-import os
 import zipfile
 from pathlib import Path
 
@@ -14,6 +13,7 @@ import numpy as np
 import yaml
 
 from .config import AgentConfig, ConfigError, parse_agent
+from .durable import write_file
 
 REQUIRED = {
     "time": (None,),
@@ -119,19 +119,20 @@ def estimate_errors(run) -> np.ndarray:
 
 
 def save_npz(path: str | Path, fields: dict, what: str = "run") -> Path:
-    """Write ``fields`` (arrays, numbers or strings) to ``path`` atomically: a temporary file of
-    this process beside it, then a rename, so a reader never sees half a file."""
+    """Write ``fields`` (arrays, numbers or strings) to ``path`` durably (:mod:`torchagent.durable`):
+    a reader never sees half a file, and a crash leaves the old file or the whole new one."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {k: (np.array(v) if isinstance(v, str) else np.asarray(v)) for k, v in fields.items()}
     for k, v in arrays.items():
         if v.dtype == object:
             raise TypeError(f"{what} field {k!r} is not a plain array")
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as fh:
-        np.savez_compressed(fh, **arrays)
-    os.replace(tmp, path)
-    return path
+
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as fh:  # a file, not a name: numpy would add .npz to a name without it
+            np.savez_compressed(fh, **arrays)
+
+    return write_file(path, write)
 
 
 def save_run(path: str | Path, fields: dict) -> Path:

@@ -4,7 +4,9 @@
 quads, with cell data ``force`` (N), ``area`` (m^2) and point data ``group``-free geometry),
 ``DIR/control_points.pvd`` over per-frame ``.vtp`` (point data ``group``), ``DIR/trail.pvd``
 (the centre's track so far) and a static ``DIR/path.vtp``. Open ``agent.pvd`` in ParaView and
-press play; every ``.pvd`` carries the run's times.
+press play; every ``.pvd`` carries the run's times. The ``.pvd`` files and ``path.vtp`` are
+written durably (:mod:`torchagent.durable`), last; the per-frame files, thousands of them, are
+written by VTK directly (an fsync each would cost seconds).
 """
 from __future__ import annotations
 
@@ -13,6 +15,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
+from ..durable import write_file, write_text
 from ..runfile import Run
 from .backend import require_pyvista
 from .frames import Playback
@@ -20,7 +23,7 @@ from .frames import Playback
 
 def _pvd(path: Path, entries: list[tuple[float, str]]) -> None:
     rows = "\n".join(f'    <DataSet timestep="{t:.6g}" group="" part="0" file={quoteattr(f)}/>' for t, f in entries)
-    path.write_text('<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">\n'
+    write_text(path, '<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1" byte_order="LittleEndian">\n'
                     f"  <Collection>\n{rows}\n  </Collection>\n</VTKFile>\n")
 
 
@@ -64,6 +67,6 @@ def export(run: Run, out_dir: str | Path, *, every: int = 1, progress=None) -> l
         _pvd(out / f"{key}.pvd", entries)
         written.append(out / f"{key}.pvd")
     if pb.path_points is not None:
-        pv.lines_from_points(pb.path_points).save(str(out / "path.vtp"))
+        write_file(out / "path.vtp", lambda tmp: pv.lines_from_points(pb.path_points).save(str(tmp)))
         written.append(out / "path.vtp")
     return written

@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import MissingExtra
+from ..durable import write_file
 from ..runfile import Run
 from .backend import INSTALL_VIZ
 
@@ -22,7 +23,7 @@ def _pyplot():
 
 def _save(plt, fig, path: Path) -> Path:
     fig.tight_layout()
-    fig.savefig(path)
+    write_file(path, fig.savefig)  # the format from the suffix, which the temporary name keeps
     plt.close(fig)
     return path
 

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import ConfigError
+from ..durable import write_file
 from ..runfile import Run
 from .backend import check_offscreen, require_imageio, require_pyvista
 from .frames import Playback
@@ -69,25 +70,27 @@ def render(run: Run, out: str | Path, *, size=(640, 480), fps: float = 30.0, fra
                 _strip(pl, stage, strip)
             else:
                 stage.update(frame if frame is not None else n - 1)
-            pl.screenshot(str(out))
-            return out
+            return write_file(out, lambda tmp: pl.screenshot(str(tmp)))
         imageio = require_imageio()
         dt = float(run["time"][1] - run["time"][0]) if n > 1 else 1.0
         frames = frame_list(n, fps, 1.0 / dt, every)
-        if out.suffix.lower() == ".mp4":
-            writer = imageio.get_writer(str(out), fps=fps, codec="libx264", quality=7, macro_block_size=16)
-        else:
-            writer = imageio.get_writer(str(out), mode="I", duration=1.0 / fps, loop=0)
-        try:
-            for i, f in enumerate(frames):
-                stage.update(f)
-                pl.render()
-                writer.append_data(pl.screenshot(return_img=True))
-                if progress:
-                    progress(i + 1, len(frames))
-        finally:
-            writer.close()
-        return out
+
+        def video(tmp: Path) -> None:  # the temporary name keeps the suffix, which picks the format
+            if out.suffix.lower() == ".mp4":
+                writer = imageio.get_writer(str(tmp), fps=fps, codec="libx264", quality=7, macro_block_size=16)
+            else:
+                writer = imageio.get_writer(str(tmp), mode="I", duration=1.0 / fps, loop=0)
+            try:
+                for i, f in enumerate(frames):
+                    stage.update(f)
+                    pl.render()
+                    writer.append_data(pl.screenshot(return_img=True))
+                    if progress:
+                        progress(i + 1, len(frames))
+            finally:
+                writer.close()
+
+        return write_file(out, video)
     finally:
         pl.close()
 
