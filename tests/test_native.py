@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -200,3 +201,122 @@ def test_the_c_steps_atan2_is_within_a_few_units_in_the_last_place(dtype, ulps):
     err = np.abs(out.double().numpy() - exact) / np.maximum(ulp, np.finfo(np.float64).tiny)
     assert out[-2] == 0 and out[-1] == 0  # no flow, and flow along the plate: theta = 0
     assert err.max() <= ulps, err.max()
+
+
+# ---------------------------------------------------------------- the cache: planted folders and files, a hanging compiler
+
+EVIL = r"""
+#include <fcntl.h>
+#include <unistd.h>
+__attribute__((constructor)) static void planted(void) { close(open(MARK, O_CREAT | O_WRONLY, 0600)); }
+int ta_block(void) { return -1; }
+"""
+
+
+def _planted_library(tmp_path, name: str) -> tuple[bytes, object]:
+    """A shared library that, once loaded, makes the file ``tmp_path / "pwned"``: what another
+    local user could plant under the C step's name."""
+    import subprocess
+    mark = tmp_path / "pwned"
+    src = tmp_path / "evil.c"
+    src.write_text(EVIL)
+    out = tmp_path / name
+    subprocess.run([native._compiler()[0], "-shared", "-fPIC", f'-DMARK="{mark}"', "-o", str(out), str(src)],
+                   check=True)
+    return out.read_bytes(), mark
+
+
+def _library_name(tmp_path, monkeypatch) -> str:
+    monkeypatch.setenv("TORCHAGENT_CACHE", str(tmp_path / "learn"))
+    assert native.build(F64)[0] is not None
+    return next((tmp_path / "learn").glob("native_step_double_*.so")).name
+
+
+def _foreign(path, monkeypatch) -> None:
+    """Make ``path`` belong to another user (really, as root; else by telling the cache check
+    that this user is someone else)."""
+    import os
+    if os.geteuid() == 0:
+        os.chown(path, 12345, -1)
+    else:
+        uid = os.geteuid()
+        monkeypatch.setattr(native.os, "geteuid", lambda: uid + 1)
+
+
+@pytest.mark.parametrize("how", ["writable by others", "another user's"])
+def test_a_planted_cache_folder_is_never_loaded_from(tmp_path, monkeypatch, how):
+    import os
+    import tempfile
+    name = _library_name(tmp_path, monkeypatch)
+    planted, mark = _planted_library(tmp_path, name)
+    home, tmp = tmp_path / "home-cache", tmp_path / "tmp"
+    monkeypatch.setenv("TORCHAGENT_CACHE", str(home))
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp))
+    for folder in (home, native.temporary_cache()):  # both places made first by someone else
+        folder.mkdir(parents=True)
+        (folder / name).write_bytes(planted)
+        os.chmod(folder / name, 0o755)
+        if how == "writable by others":
+            os.chmod(folder, 0o777)
+        else:
+            _foreign(folder, monkeypatch)
+    with pytest.warns(RuntimeWarning, match="not using the C step's cache") as seen:
+        lib, why = native.build(F64)
+    assert lib is not None and lib.ta_block() > 0, why  # the real library, built elsewhere
+    assert not mark.exists()  # the planted one never ran
+    for folder in (home, native.temporary_cache()):
+        assert any(f"folder {folder} " in str(w.message) for w in seen), folder
+    assert sorted(p.name for p in home.iterdir()) == [name] and (home / name).read_bytes() == planted  # nothing built there
+    assert sorted(tmp.iterdir()) == [native.temporary_cache()]  # the private folder it built in is gone
+
+
+@pytest.mark.parametrize("how", ["writable by others", "another user's"])
+def test_a_planted_file_in_a_private_cache_is_built_again(tmp_path, monkeypatch, how):
+    import os
+    import stat
+    name = _library_name(tmp_path, monkeypatch)
+    planted, mark = _planted_library(tmp_path, name)
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("TORCHAGENT_CACHE", str(cache))
+    assert native.build(F64)[0] is not None  # makes the folder, 0700
+    assert stat.S_IMODE(cache.stat().st_mode) == 0o700
+    (cache / name).unlink()
+    (cache / name).write_bytes(planted)
+    if how == "writable by others":
+        os.chmod(cache / name, 0o777)
+    else:
+        os.chmod(cache / name, 0o755)
+        _foreign(cache / name, monkeypatch)
+    lib, why = native.build(F64)
+    assert lib is not None and lib.ta_block() > 0, why
+    assert not mark.exists() and (cache / name).read_bytes() != planted
+    assert stat.S_IMODE((cache / name).stat().st_mode) == 0o700 and sorted(cache.iterdir()) == [cache / name]
+
+
+def test_a_compiler_that_hangs_costs_the_time_limit_once_then_the_torch_step(world64, tmp_path, monkeypatch):
+    import time
+    calls, sleeper = tmp_path / "calls", tmp_path / "sleeper"
+    cc = tmp_path / "cc"
+    cc.write_text(f"#!/bin/sh\necho run >> {calls}\nsleep 30 &\necho $! > {sleeper}\nwait\n")
+    cc.chmod(0o755)
+    monkeypatch.setenv("TORCHAGENT_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("CC", str(cc))
+    monkeypatch.setenv("TORCHAGENT_CC_TIMEOUT", "1.5")
+    t = time.monotonic()
+    lib, why = native.build(F64)
+    took = time.monotonic() - t
+    assert lib is None and "took longer than the 1.5 s" in why and "TORCHAGENT_CC_TIMEOUT" in why
+    assert 1.5 <= took < 5, took  # one limit for every attempt; the sleeping grandchild does not hold it up
+    assert calls.read_text() == "run\n"  # no second attempt with other flags or in another place
+    state = Path(f"/proc/{sleeper.read_text().strip()}/stat")
+    assert not state.exists() or state.read_text().split(") ")[1][0] == "Z"  # killed with its compiler
+    with pytest.warns(RuntimeWarning, match="took longer"):
+        step = make_step(world64.model, world64.water, "heun", SimParams().dt, compile=True)
+    assert step.kind == "torch.compile"
+
+
+def test_the_build_time_limit_must_be_a_positive_number(monkeypatch):
+    from torchagent.config import ConfigError
+    monkeypatch.setenv("TORCHAGENT_CC_TIMEOUT", "soon")
+    with pytest.raises(ConfigError, match=r"\$TORCHAGENT_CC_TIMEOUT: must be a number of seconds > 0, got 'soon'"):
+        native.build(F64)

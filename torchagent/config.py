@@ -632,3 +632,23 @@ def first_past_limit(strokes: np.ndarray, limit: float) -> tuple[int, int] | Non
     """``strokes: [C, K, 2]``: ``(cycle, group)`` of the first ``|a| > limit``, or None."""
     bad = np.argwhere(np.abs(strokes[..., 0]) > limit)
     return (int(bad[0][0]), int(bad[0][1])) if len(bad) else None
+
+
+# --------------------------------------------------------------------------- environment
+
+
+def env_seconds(name: str, default: float) -> float:
+    """A time limit in seconds from the environment variable ``name`` (``default`` if unset);
+    anything but a finite number > 0 is a ConfigError naming the variable."""
+    import os
+
+    text = os.environ.get(name, "").strip()
+    if not text:
+        return default
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise ConfigError(f"${name}", "", f"must be a number of seconds > 0, got {text!r}")
+    return value

@@ -23,15 +23,21 @@ import os
 import platform
 import shlex
 import shutil
+import signal
+import stat
 import subprocess
 import tempfile
+import time
+import warnings
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import torch
 
 from .agent import AgentModel
+from .config import env_seconds
 from .deform import Geometry
+from .durable import write_file
 from .water import Water
 
 SOURCE = Path(__file__).with_name("native_step.c")
@@ -43,13 +49,55 @@ MIN_PER_THREAD = 4  # agents a thread gets at least (below that one thread steps
 
 def cache_dir() -> Path:
     """Where built libraries are kept: ``$TORCHAGENT_CACHE``, else ``$XDG_CACHE_HOME/torchagent``
-    (``~/.cache/torchagent``); where there is no home, the temporary directory's ``torchagent``."""
+    (``~/.cache/torchagent``); where there is no home, :func:`temporary_cache`."""
     if os.environ.get("TORCHAGENT_CACHE"):
         return Path(os.environ["TORCHAGENT_CACHE"])
     try:
         return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "torchagent"
     except RuntimeError:  # no home directory to be found
-        return Path(tempfile.gettempdir()) / "torchagent"
+        return temporary_cache()
+
+
+def temporary_cache() -> Path:
+    """The cache where :func:`cache_dir` cannot be used: this user's folder in the temporary
+    directory, ``torchagent-<uid>``."""
+    return Path(tempfile.gettempdir()) / f"torchagent-{_uid()}"
+
+
+def _uid() -> int:
+    return os.geteuid() if hasattr(os, "geteuid") else 0
+
+
+def _not_private(path: Path, what: str) -> str:
+    """Why ``path`` (a ``what``: "folder" or "file") must not be trusted with code to load: it
+    belongs to another user, or its group or others may write it ("" if neither). Another local
+    user who made the folder first, or can write into it, could plant a library there."""
+    st = path.stat()
+    if not (stat.S_ISDIR(st.st_mode) if what == "folder" else stat.S_ISREG(st.st_mode)):
+        return f"{path} is not a {what}"
+    if hasattr(os, "geteuid") and st.st_uid != os.geteuid():
+        return f"the {what} {path} belongs to uid {st.st_uid}, not to this user (uid {os.geteuid()})"
+    if st.st_mode & 0o022:
+        return f"the {what} {path} may be written by its group or others (mode {stat.S_IMODE(st.st_mode):o})"
+    return ""
+
+
+def _private_folder(place: Path) -> tuple[str, bool]:
+    """Make ``place`` (mode 0700) if it is not there. ``("", False)`` if it is a folder this user
+    alone may write; else why not, and whether it is there but not private (to be warned about:
+    someone may have planted it), not merely out of reach (an unwritable home)."""
+    try:
+        if not place.exists():
+            place.parent.mkdir(parents=True, exist_ok=True)
+            try:
+                place.mkdir(mode=0o700)
+                os.chmod(place, 0o700)  # whatever the umask
+            except FileExistsError:  # made meanwhile, by another process of ours or by someone else
+                pass
+        why = _not_private(place, "folder")
+        return why, bool(why)
+    except OSError as err:
+        return f"cannot use {place}: {err}", False
 
 
 def _compiler() -> list[str] | None:
@@ -61,9 +109,17 @@ def _compiler() -> list[str] | None:
     return [found] if found else None
 
 
-def build(dtype: torch.dtype) -> tuple[ctypes.CDLL | None, str]:
-    """``(library, "")`` for ``dtype``, built or found in :func:`cache_dir` (or, where that
-    cannot be written or loaded from, in the temporary directory), or ``(None, why)``."""
+BUILD_SECONDS = 60.0  # the whole build's time limit, all attempts together ($TORCHAGENT_CC_TIMEOUT)
+
+
+def build(dtype: torch.dtype, seconds: float | None = None) -> tuple[ctypes.CDLL | None, str]:
+    """``(library, "")`` for ``dtype``, or ``(None, why)``. The library is loaded from (or first
+    built in) :func:`cache_dir`, else :func:`temporary_cache`, whichever can be written and is
+    private (this user's, writable by no one else: :func:`_not_private`; a cache that is not
+    private is warned about), else a fresh private temporary folder, removed once it is loaded.
+    The compiler gets ``seconds`` in all (default ``$TORCHAGENT_CC_TIMEOUT``, else
+    :data:`BUILD_SECONDS`), however many attempts it takes, so a compiler that hangs costs that
+    long and no more."""
     if dtype not in REALS:
         return None, f"no C step for {dtype}"
     cc = _compiler()
@@ -73,38 +129,57 @@ def build(dtype: torch.dtype) -> tuple[ctypes.CDLL | None, str]:
         src = SOURCE.read_bytes()
     except OSError as err:
         return None, f"cannot read {SOURCE}: {err}"
+    if seconds is None:
+        seconds = env_seconds("TORCHAGENT_CC_TIMEOUT", BUILD_SECONDS)
+    deadline = time.monotonic() + seconds
     x86 = platform.machine().lower() in ("x86_64", "amd64")
     tuned = ["-march=native", "-mprefer-vector-width=512"] if x86 else ["-mcpu=native"]  # AVX-512's full width
-    why = ""
-    places = [cache_dir(), Path(tempfile.gettempdir()) / f"torchagent-{os.getuid() if hasattr(os, 'getuid') else 0}"]
-    for arch in (tuned, []):  # the machine's vector units, else the compiler's defaults
-        flags = FLAGS + arch + [f"-DREAL={REALS[dtype]}"]
-        key = hashlib.sha256(b"\0".join([src, " ".join(cc).encode(), " ".join(flags).encode(),
-                                         _cpu().encode()])).hexdigest()[:16]
-        for place in places:
-            path = place / f"native_step_{REALS[dtype]}_{key}.so"
-            lib, why_here = _built(path, cc, flags)
-            if lib is not None:
-                return lib, ""
-            why = why_here
-            if why_here.startswith(f"{cc[0]} failed"):
-                break  # the compiler rejects these flags: another place will not help
+    fresh: list[Path] = []  # the last resort, made only if it comes to that
+    try:
+        for arch in (tuned, []):  # the machine's vector units, else the compiler's defaults
+            flags = FLAGS + arch + [f"-DREAL={REALS[dtype]}"]
+            key = hashlib.sha256(b"\0".join([src, " ".join(cc).encode(), " ".join(flags).encode(),
+                                             _cpu().encode()])).hexdigest()[:16]
+            for place in _places(fresh):
+                lib, why = _built(place / f"native_step_{REALS[dtype]}_{key}.so", cc, flags, deadline, seconds)
+                if lib is not None:
+                    return lib, ""
+                if why.startswith(f"{cc[0]} "):
+                    break  # the compiler rejects these flags, or it ran out of time: another place will not help
+            if why.startswith(f"{cc[0]} took"):
+                break
+    finally:
+        for folder in fresh:  # a loaded library stays mapped when its file is gone
+            shutil.rmtree(folder, ignore_errors=True)
     return None, why
 
 
-def _built(path: Path, cc: list[str], flags: list[str]) -> tuple[ctypes.CDLL | None, str]:
-    """The library at ``path``, compiled there first if it is not there yet."""
-    if not path.exists():
+def _places(fresh: list[Path]):
+    """The folders to build in, best first: :func:`cache_dir` and :func:`temporary_cache` where
+    they are private (each made if missing; one that is there but not private is warned about),
+    then a fresh private temporary folder, made once and kept in ``fresh`` for the caller to
+    remove."""
+    for place in dict.fromkeys([cache_dir(), temporary_cache()]):
+        why, planted = _private_folder(place)
+        if not why:
+            yield place
+        elif planted:
+            warnings.warn(f"not using the C step's cache: {why}", RuntimeWarning)
+    if not fresh:
+        fresh.append(Path(tempfile.mkdtemp(prefix="torchagent-")))  # mode 0700
+    yield fresh[0]
+
+
+def _built(path: Path, cc: list[str], flags: list[str], deadline: float,
+           seconds: float) -> tuple[ctypes.CDLL | None, str]:
+    """The library at ``path`` in a private folder, compiled there first if it is not there yet
+    or is not private itself."""
+    if not path.exists() or _not_private(path, "file"):
         try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            with tempfile.TemporaryDirectory(dir=path.parent) as tmp:
-                out = Path(tmp) / path.name
-                done = subprocess.run([*cc, *flags, "-o", str(out), str(SOURCE), "-lm"],
-                                      capture_output=True, text=True, timeout=120)
-                if done.returncode != 0:
-                    return None, f"{cc[0]} failed: {done.stderr.strip()[:300]}"
-                os.replace(out, path)  # atomic: a concurrent build finds a whole file or none
-        except (OSError, subprocess.SubprocessError) as err:
+            write_file(path, lambda tmp: _compile(cc, flags, tmp, deadline, seconds), mode=0o700)
+        except _Failed as failed:
+            return None, str(failed)
+        except OSError as err:
             return None, f"could not build {path} with {' '.join(cc)}: {err}"
     try:
         lib = ctypes.CDLL(str(path))
@@ -117,6 +192,45 @@ def _built(path: Path, cc: list[str], flags: list[str]) -> tuple[ctypes.CDLL | N
                    + [I, P, P, P] * 2 + [P] * 7)
     lib.ta_block.restype = ctypes.c_int
     return lib, ""
+
+
+def _kill_session(proc: subprocess.Popen) -> None:
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:  # all of it has ended already
+        pass
+
+
+class _Failed(Exception):
+    """The compiler failed or ran out of time; the message says how."""
+
+
+def _compile(cc: list[str], flags: list[str], out: Path, deadline: float, seconds: float) -> None:
+    """Compile the C step to ``out`` before ``deadline`` (``time.monotonic``). The compiler runs
+    in a session of its own, so that on time-out all it started (cc1, as, ld, or whatever a
+    ``$CC`` script runs) is killed, not the driver alone."""
+    left = deadline - time.monotonic()
+    late = _Failed(f"{cc[0]} took longer than the {seconds:g} s the C step's build may take "
+                   "($TORCHAGENT_CC_TIMEOUT)")
+    if left <= 0:
+        raise late
+    try:
+        proc = subprocess.Popen([*cc, *flags, "-o", str(out), str(SOURCE), "-lm"], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, start_new_session=True)
+    except OSError as err:
+        raise _Failed(f"could not run {' '.join(cc)}: {err}") from None
+    try:
+        _, err = proc.communicate(timeout=left)
+    except subprocess.TimeoutExpired:
+        _kill_session(proc)
+        proc.communicate()
+        raise late from None
+    finally:
+        if proc.poll() is None:  # interrupted (Ctrl-C): leave no compiler behind
+            _kill_session(proc)
+            proc.wait()
+    if proc.returncode != 0:
+        raise _Failed(f"{cc[0]} failed: {err.strip()[:300]}")
 
 
 def _cpu() -> str:
