@@ -408,3 +408,100 @@ def test_fused_and_stacked_force_sums_agree(world64):
     for u, w in zip(a, b):
         torch.testing.assert_close(u, w, rtol=1e-12, atol=1e-12)
     assert float(a[2].abs().max()) > 1e-3  # the force is not trivially zero
+
+
+# ---------------------------------------------------------------- gradients through the torch step (MODEL.md section 4)
+
+
+def _small(world64, dtype=F64):
+    """The paper agent at resolution 2 (32 elements) and its water: a rollout fast enough to differentiate."""
+    m = AgentModel(world64.model.config, resolution=2, dtype=dtype)
+    return m, make_water(m, world64.scene.water.density)
+
+
+def _unguarded(monkeypatch):
+    """The torch step as it was before its gradients were guarded: plain sqrt and a division in
+    both branches of the lift's where."""
+    import torchagent.deform
+    import torchagent.water
+    monkeypatch.setattr(torchagent.water, "sqrt0", torch.sqrt)
+    monkeypatch.setattr(torchagent.deform, "sqrt0", torch.sqrt)
+    monkeypatch.setattr(torchagent.water, "divide_where", lambda keep, num, den: torch.where(keep, num / den, 0.0))
+
+
+def _bits(t: torch.Tensor) -> torch.Tensor:
+    return t.contiguous().view(torch.int64 if t.dtype == F64 else torch.int32)
+
+
+@pytest.mark.parametrize("dtype", [F64, torch.float32])
+def test_the_gradient_guards_change_no_forward_value(world64, monkeypatch, dtype):
+    from torchagent.deform import geometry
+    m = AgentModel(world64.model.config, dtype=dtype)
+    w = make_water(m, world64.scene.water.density)
+    gen = torch.Generator().manual_seed(11)
+    s = random_strokes(gen, 12, 2, m.n_groups).to(dtype)
+    start = start_state(m, torch.randn(12, 3, generator=gen, dtype=F64),
+                        torch.nn.functional.normalize(torch.randn(12, 3, generator=gen, dtype=F64), dim=1))
+    cur = Current.constant((0.05 * torch.randn(12, 3, generator=gen, dtype=F64)).to(dtype))
+    z = torch.zeros(3, 2 * m.n_groups, dtype=dtype)
+    g = geometry(m, z, z)
+    flow = torch.stack([torch.zeros(3), 0.05 * g.areas[0, :, 0] / g.area[0, 0], torch.tensor([0.02, -0.01, 0.03])]).to(dtype)
+
+    def values():
+        tr = rollout(m, w, s, start, cur)
+        f = element_forces(w, flow, torch.zeros_like(flow), g.centres, g.areas, g.area, g.velocities)
+        return [tr.x, tr.q, tr.P, tr.L, f]
+
+    guarded = values()
+    _unguarded(monkeypatch)
+    for a, b in zip(guarded, values()):
+        assert torch.equal(_bits(a), _bits(b))  # bit for bit, signed zeros included
+
+
+def test_a_short_rollout_has_the_gradient_that_finite_differences_give(world64):
+    m, w = _small(world64)
+    gen = torch.Generator().manual_seed(4)
+    strokes = random_strokes(gen, 1, 1, m.n_groups).requires_grad_(True)
+    current = torch.tensor([[0.03, 0.01, -0.02]], dtype=F64, requires_grad=True)
+    sim = _sim(steps_per_cycle=6, dt=0.2)
+    start = _start(m)
+
+    def final(strokes, current):
+        st = rollout(m, w, strokes, start, Current.constant(current), sim=sim, record=False).final()
+        return torch.cat(st.astuple(), 1)
+
+    assert torch.autograd.gradcheck(final, (strokes, current), eps=1e-6, atol=1e-7, rtol=1e-5)
+
+
+def test_gradients_are_finite_in_float32_where_the_flow_has_no_tangential_part_or_none(world64):
+    """Three plates in three flows: none (|v| = 0), along the normal (u_t = 0 exactly), in the
+    plane (theta = 0): every gradient finite (the plain sqrt and the lift's division gave NaN)."""
+    m, w = _small(world64, torch.float32)
+    f32 = dict(dtype=torch.float32)
+    n = torch.tensor([0.0, 0.0, 1.0], **f32)
+    flow = torch.stack([torch.zeros(3, **f32), 0.05 * n, torch.tensor([0.05, 0.0, 0.0], **f32)]).requires_grad_(True)
+    omega = torch.zeros(3, 3, **f32, requires_grad=True)
+    centres = torch.zeros(3, 3, 1, **f32, requires_grad=True)
+    areas = (0.5 * n).expand(3, 3).reshape(3, 3, 1).clone().requires_grad_(True)
+    area = torch.full((3, 1), 0.5, **f32, requires_grad=True)
+    velocities = torch.zeros(3, 3, 1, **f32, requires_grad=True)
+    inputs = (flow, omega, centres, areas, area, velocities)
+    f = element_forces(w, *inputs)
+    assert torch.count_nonzero(f[0]) == 0 and f[1, 2, 0] > 0 and f[2, 0, 0] > 0  # no force, face-on drag, edge-on drag
+    (f * torch.tensor([1.0, -2.0, 3.0], **f32)[:, None]).sum().backward()
+    assert all(torch.isfinite(t.grad).all() for t in inputs)
+    assert flow.grad[2, 0] > 0  # more edge-on flow, more drag
+
+
+def test_the_still_stroke_has_a_finite_gradient_in_float32(world64):
+    """From rest in still water a zero stroke keeps every relative flow exactly zero, at every
+    step: the gradient of where the body ends up is finite, and zero, as it must be: drag and lift
+    are quadratic in the flow, so a small stroke moves the body only to second order."""
+    m, w = _small(world64, torch.float32)
+    strokes = strokes_const(1, 1, m.n_groups, 0.0, 0.3, dtype=torch.float32).requires_grad_(True)
+    start = start_state(m, torch.zeros(1, 3), torch.tensor([[1.0, 0.0, 0.0]]))
+    st = rollout(m, w, strokes, start, Current.constant(torch.zeros(1, 3)), sim=_sim(steps_per_cycle=6, dt=0.2),
+                 record=False).final()
+    assert torch.count_nonzero(st.x) == 0  # it did not move
+    st.x[0, 0].backward()
+    assert torch.isfinite(strokes.grad).all() and torch.count_nonzero(strokes.grad) == 0

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import torch
 
 from .agent import AgentModel
+from .safe import sqrt0
 from .stroke import phi, phi_rate
 
 
@@ -58,7 +59,7 @@ def geometry(model: AgentModel, z: torch.Tensor, zdot: torch.Tensor) -> Geometry
     d1x, d1y, d1z = g[:, 3:6].unbind(1)
     d2x, d2y, d2z = g[:, 6:9].unbind(1)
     areas = 0.5 * torch.stack([d1y * d2z - d1z * d2y, d1z * d2x - d1x * d2z, d1x * d2y - d1y * d2x], dim=1)
-    area = torch.sqrt((areas * areas).sum(1))
+    area = sqrt0((areas * areas).sum(1))  # a zero-area element gets a finite gradient
     velocities = (zdot @ model.centre_basis).view(B, 3, E)
     return Geometry(centres, areas, area, velocities)
 

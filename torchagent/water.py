@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import torch
 
+from .safe import divide_where, sqrt0
+
 _TINY = 1e-30
 SELECT_ROWS = 64  # compiled steps select among at most this many cells instead of gathering
 _CELL = math.radians(5.0)  # the select path's cells are at most this wide (its atan series, below)
@@ -186,14 +188,14 @@ def _element_forces(water, flow, omega, centres, areas, area, velocities):
     uz = fz - vz - (ox * cy - oy * cx)
     un = (ux * ax + uy * ay + uz * az) / (area + _TINY)  # v_i . n_i
     uu = ux * ux + uy * uy + uz * uz  # |v_i|^2
-    ut = torch.sqrt((uu - un * un).clamp_min(0.0))  # |v_t|
+    ut = sqrt0((uu - un * un).clamp_min(0.0))  # |v_t| (sqrt0: a finite gradient at 0, the same values)
     cd, cl = water.coefficients.of_flow(un, ut)  # eq. (7) and the tables
-    speed = torch.sqrt(uu)
+    speed = sqrt0(uu)
     # eq. (8)-(10): D = 1/2 c_d rho s |v|^2 d with d = v/|v|;  L = 1/2 c_l rho s |v|^2 l with
     # l = (n - (d.n) d) / |d x n|, which gives s |v|^2 l = |v| (|v|^2 s n - (v.n) s v) / |v_t|.
     half_rho = 0.5 * water.density
     # near face-on flow (|d x n| -> 0) c_l -> 0 as fast as |v_t|; below 1e-6 the lift is dropped
-    lift_over = torch.where(ut > 1e-6 * speed, cl * speed / ut, 0.0)
+    lift_over = divide_where(ut > 1e-6 * speed, cl * speed, ut)  # never divides by the ut it drops
     k_u = half_rho * area * (cd * speed - lift_over * un)
     k_a = half_rho * lift_over * uu
     if water.facing_only:  # only elements whose outer face meets the flow feel it
