@@ -308,3 +308,39 @@ def test_a_crashing_gl_backend_becomes_a_clear_message(run_file, monkeypatch, ca
         assert "libosmesa6" in err and "crashed" in err and len(err.strip().splitlines()) == 1
     finally:
         backend.check_offscreen.cache_clear()
+
+
+def test_the_live_players_current_arrow_keeps_off_the_overlays_text():
+    """Pixels the arrow paints and pixels the text paints (each found by hiding it) do not meet."""
+    from controllers.adaptive import AdaptiveController
+    from controllers.library import SHIPPED, load_library
+    from torchagent.viz.live import LivePlayer
+
+    check_offscreen()
+    world = build_world(load_scene(SCENES / "paper_sharp.yaml"))
+    p = LivePlayer(world, AdaptiveController(world, load_library(SHIPPED)), off_screen=True, size=(640, 480),
+                   resolution=3)
+    try:
+        p.set_current(speed=0.05, azimuth=90.0, elevation=30.0)
+        p.next_cycle()
+        p.show_frame(90)  # in the second cycle, swum in that current
+
+        def shot():
+            p.pl.render()
+            return p.pl.screenshot(return_img=True).astype(int)
+
+        both = shot()
+        p.stage.arrow_actor.SetVisibility(False)
+        arrow = np.abs(both - shot()).sum(-1) > 0
+        p.stage.arrow_actor.SetVisibility(True)
+        p.pl.actors["overlay"].SetVisibility(False)
+        text = np.abs(both - shot()).sum(-1) > 0
+    finally:
+        p.pl.close()
+    assert arrow.sum() > 50 and text.sum() > 50
+    rows, cols = np.nonzero(text)
+    near_text = np.zeros_like(text)
+    near_text[max(rows.min() - 4, 0):rows.max() + 5, max(cols.min() - 4, 0):cols.max() + 5] = True  # its box, and a margin
+    assert not (arrow & near_text).any()
+    r, c = np.nonzero(arrow)
+    assert r.min() > 0 and c.max() < arrow.shape[1] - 1  # the whole arrow in the picture, not cut by its edge

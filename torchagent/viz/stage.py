@@ -46,7 +46,10 @@ class Stage:
         self.trail = pv.lines_from_points(np.repeat(pb.position[:1], 2, axis=0))
         self.trail_actor = self.pl.add_mesh(self.trail, color=TRAIL_COLOR, line_width=3, name="trail")
         lo, hi = pb.bounds()
-        self.arrow_base = np.array([lo[0], hi[1], hi[2]])
+        # the current's arrow is centred half a body length inside the corner of the bounds that
+        # the camera of fit_camera shows at the upper right: away from the overlay's text (upper
+        # left) and, pointing any way, inside the picture
+        self.arrow_centre = hi - 0.5 * pb.body_length
         self.arrow_scale = 0.6 * pb.body_length
         self.arrow_actor = None
         self._current_shown = None
@@ -92,7 +95,8 @@ class Stage:
                 self.pl.remove_actor("current")
                 self.arrow_actor = None
             return
-        arrow = self.pv.Arrow(start=self.arrow_base, direction=v / speed, scale=self.arrow_scale)
+        arrow = self.pv.Arrow(start=self.arrow_centre - 0.5 * self.arrow_scale * v / speed, direction=v / speed,
+                              scale=self.arrow_scale)
         self.arrow_actor = self.pl.add_mesh(arrow, color=CURRENT_COLOR, name="current")
 
     def _update_forces(self, frame: int) -> None:
