@@ -55,3 +55,57 @@ def test_every_command_is_covered():
     sub = next(a for a in parser._actions if a.dest == "command")
     names = set(sub.choices) - {"library"} | {"library build", "library info"}
     assert names <= {c.split(" --")[0] for c in COMMANDS}
+
+
+@pytest.fixture(scope="module")
+def a_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "run.npz"
+    assert main(["simulate", STRAIGHT, "--strokes", str(SCENES / "strokes" / "symmetric.yaml"), "-o", str(out)]) == 0
+    return str(out)
+
+
+def _under_a_file(run: str, blocker) -> dict:
+    """Every command that writes, with good input and its output under ``blocker``, a file."""
+    from controllers.library import SHIPPED
+
+    strokes, lib = str(SCENES / "strokes" / "symmetric.yaml"), str(SHIPPED)
+    o = str(blocker / "x.npz")
+    return {
+        "simulate": ["simulate", STRAIGHT, "--strokes", strokes, "-o", o],
+        "plan": ["plan", STRAIGHT, "-o", o],
+        "replay": ["replay", STRAIGHT, "--run", run, "-o", o],
+        "adapt": ["adapt", STRAIGHT, "-o", o],
+        "evaluate": ["evaluate", str(SCENES / "cases" / "adaptive.yaml"), "-o", str(blocker / "ev")],
+        "library build": ["library", "build", str(SCENES / "library" / "jellyfish.yaml"), "-o", o],
+        "library merge": ["library", "merge", lib, lib, "-o", o],
+        "render": ["render", run, "-o", str(blocker / "x.png")],
+        "export": ["export", run, "-o", str(blocker / "pv")],
+        "plot": ["plot", run, "-o", str(blocker / "pl")],
+    }
+
+
+WRITERS = ["simulate", "plan", "replay", "adapt", "evaluate", "library build", "library merge", "render", "export",
+           "plot"]
+
+
+@pytest.mark.parametrize("command", WRITERS)
+def test_an_output_under_a_file_gives_one_line_before_any_work(tmp_path, capsys, a_run, command):
+    blocker = tmp_path / "FILE"
+    blocker.write_text("a file, not a folder")
+    code = main(_under_a_file(a_run, blocker)[command])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert err.count("\n") == 1 and "Traceback" not in err and err.startswith(f"torchagent {command}: error: ")
+    assert f"{blocker} is a file, not a folder" in err
+    assert blocker.read_text() == "a file, not a folder"
+
+
+def test_every_command_that_writes_is_covered():
+    from torchagent.cli import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command")
+    writes = {name for name, p in sub.choices.items() if any(a.dest == "output" for a in p._actions)}
+    lib = next(a for a in sub.choices["library"]._actions if a.dest == "library_command")
+    writes |= {f"library {name}" for name, p in lib.choices.items() if any(a.dest == "output" for a in p._actions)}
+    assert writes == set(WRITERS)

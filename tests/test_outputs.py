@@ -130,3 +130,14 @@ def test_a_failed_durable_write_leaves_the_old_file_and_no_temporary_one(tmp_pat
     with pytest.raises(type(error)):
         durable.write_file(out, half)
     assert out.read_text() == "old" and sorted(tmp_path.iterdir()) == [out]
+
+
+def test_the_cycle_bar_closes_at_the_cycles_swum_when_the_end_comes_early(tmp_path, capsys):
+    import re
+    args = _plan_args(SCENES / "straight.yaml", out=tmp_path / "r.npz") + ["--set", "planner.max_cycles=40"]
+    args.remove("-q")
+    args.remove("--no-compile")  # the C step: quicker
+    assert main(args) == 0
+    cycles = len(load_run(tmp_path / "r.npz")["strokes"])
+    shown = [part for part in re.split(r"[\r\n]", capsys.readouterr().err) if part.startswith("cycles:")]
+    assert cycles < 40 and re.search(r"(\d+)/(\d+)", shown[-1]).groups() == (str(cycles), str(cycles)), shown[-1]

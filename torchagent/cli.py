@@ -24,10 +24,11 @@ def cmd_simulate(args) -> int:
     from .scene import build_world, simulate
 
     scene = load_scene(args.scene, args.overrides)
+    out = writable_file(args.output)
     world = build_world(scene, dtype=args.dtype, device=_device(args.device, scene))
     strokes = load_strokes(args.strokes, world.model.n_groups, amplitude_limit=scene.agent.amplitude_limit)
     fields = simulate(world, strokes, record_forces=args.forces)
-    out = save_run(args.output, fields)
+    save_run(out, fields)
     x = fields["position"]
     moved = float(((x[-1] - x[0]) ** 2).sum() ** 0.5)
     print(f"simulated {len(strokes)} cycles ({len(x) - 1} steps): moved {moved:.3f} m "
@@ -46,6 +47,9 @@ def writable_file(path: str | Path, what: str = "-o") -> Path:
     path = Path(path)
     if path.is_dir():
         raise ConfigError(path, "", f"is a folder; {what} wants a file name here")
+    blocker = next((p for p in path.parents if p.exists()), None)
+    if blocker is not None and not blocker.is_dir():
+        raise ConfigError(path, "", f"cannot be written: {blocker} is a file, not a folder")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, probe = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".probe")
@@ -101,10 +105,19 @@ def search_bars(quiet: bool, total_cycles: int | None, desc: str = "cycles"):
             bars["cycles"].set_postfix(active=info["active"])
 
     def close():
-        for bar in bars.values():
-            bar.close()
+        for name, bar in bars.items():
+            close_at_count(bar) if name == "cycles" else bar.close()
 
     return progress, close
+
+
+def close_at_count(bar) -> None:
+    """Close a tqdm bar at the count it reached: a swim that reaches the path's end in 16 of its
+    40 cycles ends at 16/16, not 16/40."""
+    if bar.total is not None and bar.n < bar.total:
+        bar.total = bar.n
+        bar.refresh()
+    bar.close()
 
 
 class StopOnSigint:
@@ -244,7 +257,7 @@ def cmd_adapt(args) -> int:
             result = swim(world, controller, tell_current=args.know_current, progress=progress, stop=stop,
                           after_cycle=checkpointer([out]))
         finally:
-            bar.close()
+            close_at_count(bar)
     run = result.runs[0]
     save_run(out, run)
     bl = run["body_length"]
@@ -318,7 +331,7 @@ def cmd_library_build(args) -> int:
         elif event == "cycle_end" and "cycles" in bars:
             bars["cycles"].update(1)
             if info["active"] == 0 or bars["cycles"].n >= spec_cycles:
-                bars.pop("cycles").close()
+                close_at_count(bars.pop("cycles"))
 
     spec_cycles = spec.probe_scene().planner.max_cycles
     when = "after this shard" if args.engine == "local" else "now (running Ray tasks are cancelled)"
@@ -727,6 +740,7 @@ def cmd_render(args) -> int:
     from .runfile import load_run
     from .viz.render import render
 
+    writable_file(args.output)
     run = load_run(args.run)
     if args.forces and "forces" not in run:
         from .config import ConfigError
@@ -744,6 +758,7 @@ def cmd_export(args) -> int:
     if args.every < 1:
         from .config import ConfigError
         raise ConfigError("--every", "", "must be >= 1")
+    writable_file(Path(args.output) / "agent.pvd", "-o DIR")
     files = export(load_run(args.run), args.output, every=args.every, progress=_bar("export"))
     print("wrote " + ", ".join(str(f) for f in files))
     return 0
@@ -753,6 +768,7 @@ def cmd_plot(args) -> int:
     from .runfile import load_run
     from .viz.plots import plot
 
+    writable_file(Path(args.output) / "penalty.png", "-o DIR")
     files = plot(load_run(args.run), args.output)
     print("wrote " + ", ".join(str(f) for f in files))
     return 0
