@@ -23,6 +23,7 @@ import yaml
 
 from torchagent.config import ConfigError, SceneConfig, _read_yaml, _Section, parse_scene
 from torchagent.runfile import agent_to_yaml
+from torchagent.shipped import DEFAULT_AGENT
 
 SHAPES = ("straight", "left", "right", "up", "down", "s_left", "s_up")
 _TURN = {"left": (0.0, 1.0, 0.0), "right": (0.0, -1.0, 0.0), "up": (0.0, 0.0, 1.0), "down": (0.0, 0.0, -1.0),
@@ -221,7 +222,7 @@ def parse_spec(data: dict, source: str, base_dir: str | Path = ".") -> LibrarySp
     from torchagent.config import load_agent
 
     top = _Section(data, source)
-    agent_raw = top.raw("agent", "../agents/jellyfish.yaml")
+    agent_raw = top.raw("agent", str(DEFAULT_AGENT))
     if isinstance(agent_raw, str):
         agent_path = Path(agent_raw) if Path(agent_raw).is_absolute() else Path(base_dir) / agent_raw
         if not agent_path.is_file():

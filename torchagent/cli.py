@@ -7,11 +7,13 @@ import json
 import sys
 from pathlib import Path
 
+from .shipped import resolve
+
 EXIT_BAD_INPUT = 2
 
 
 def _scene_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("scene", help="scene file (YAML), e.g. scenes/straight.yaml")
+    p.add_argument("scene", help="scene file (YAML) or a shipped scene's name, e.g. scenes/straight.yaml or straight")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scene value, YAML syntax (repeatable), e.g. --set water.current=[0.1,0,0]")
     p.add_argument("--device", default=None, help="torch device (cpu, cuda, cuda:1); default: the scene's sim.device")
@@ -23,10 +25,11 @@ def cmd_simulate(args) -> int:
     from .runfile import save_run
     from .scene import build_world, simulate
 
-    scene = load_scene(args.scene, args.overrides)
+    scene = load_scene(resolve(args.scene, "scene"), args.overrides)
     out = writable_file(args.output)
     world = build_world(scene, dtype=args.dtype, device=_device(args.device, scene))
-    strokes = load_strokes(args.strokes, world.model.n_groups, amplitude_limit=scene.agent.amplitude_limit)
+    strokes = load_strokes(resolve(args.strokes, "strokes"), world.model.n_groups,
+                           amplitude_limit=scene.agent.amplitude_limit)
     fields = simulate(world, strokes, record_forces=args.forces)
     save_run(out, fields)
     x = fields["position"]
@@ -157,7 +160,7 @@ def cmd_plan(args) -> int:
     from .scene import build_world
 
     overrides = list(args.overrides) + ([f"seed={args.seed}"] if args.seed is not None else [])
-    scenes = [load_scene(s, overrides) for s in args.scene]
+    scenes = [load_scene(resolve(s, "scene"), overrides) for s in args.scene]
     outputs = plan_outputs(args.output, scenes)
     worlds = [build_world(sc, dtype=args.dtype, device=_device(args.device, sc)) for sc in scenes]
     progress, close = search_bars(args.quiet, scenes[0].planner.max_cycles)
@@ -204,7 +207,7 @@ def cmd_replay(args) -> int:
     from .runfile import load_run, save_run
     from .scene import build_world
 
-    scene = load_scene(args.scene, args.overrides)
+    scene = load_scene(resolve(args.scene, "scene"), args.overrides)
     out = writable_file(args.output)
     world = build_world(scene, dtype=args.dtype, device=_device(args.device, scene))
     run = load_run(args.run)
@@ -237,7 +240,7 @@ def cmd_adapt(args) -> int:
     from .runfile import save_run
     from .scene import build_world
 
-    scene = load_scene(args.scene, args.overrides)
+    scene = load_scene(resolve(args.scene, "scene"), args.overrides)
     out = writable_file(args.output)
     world = build_world(scene, dtype=args.dtype, device=_device(args.device, scene))
     lib = load_library(args.library)
@@ -279,7 +282,7 @@ def cmd_evaluate(args) -> int:
     from controllers.evaluate import METHODS, load_cases, run_cases
     from controllers.library import load_library
 
-    cases = load_cases(args.cases, args.overrides)
+    cases = load_cases(resolve(args.cases, "cases"), args.overrides)
     lib = load_library(args.library)
     methods = tuple(args.methods or METHODS)
     out = Path(args.output)
@@ -311,7 +314,7 @@ def cmd_library_build(args) -> int:
     from controllers.build import build_library
     from controllers.sweep import load_spec
 
-    spec = load_spec(args.spec, args.overrides)
+    spec = load_spec(resolve(args.spec, "spec"), args.overrides)
     out = writable_file(args.output)
     bars: dict = {}
 
@@ -426,6 +429,26 @@ def run_summary(run) -> dict:
     return out
 
 
+def cmd_scenes(args) -> int:
+    from . import shipped
+
+    if args.copy:
+        writable_file(Path(args.copy) / shipped.files()[0], "--copy DIR")
+        copied = shipped.copy_to(args.copy)
+        print(f"copied {len(copied)} files to {args.copy}; e.g. torchagent plan "
+              f"{Path(args.copy) / 'paper_sharp.yaml'} -o r.npz")
+        return 0
+    print(f"shipped with torchagent, in {shipped.root()}; give a name wherever a file is asked for "
+          "(torchagent plan paper_sharp -o r.npz), or copy them to edit (torchagent scenes --copy DIR):")
+    for kind, what in shipped.WHAT.items():
+        found = shipped.names(kind)
+        print(f"{what}:")
+        width = max(map(len, found), default=0)
+        for name, path in found.items():
+            print(f"  {name:<{width}}  {shipped.summary(path)}".rstrip())
+    return 0
+
+
 def cmd_report(args) -> int:
     from .runfile import load_run
 
@@ -472,7 +495,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "strokes file (strokes: [[[a1, b1], ..., [aK, bK]], ...], one entry per cycle) "
                                    "and write a run file (.npz).")
     _scene_args(p)
-    p.add_argument("--strokes", required=True, help="strokes file (YAML)")
+    p.add_argument("--strokes", required=True, help="strokes file (YAML) or a shipped one's name, e.g. symmetric")
     p.add_argument("-o", "--output", required=True, help="run file to write (.npz)")
     p.add_argument("--forces", action="store_true", help="also store per-element forces (for playback glyphs)")
     p.set_defaults(func=cmd_simulate)
@@ -483,7 +506,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "population evaluated as one batched rollout; the best is simulated and the next "
                                    "cycle searched from there, until the path's end is reached or planner.max_cycles. "
                                    "Ctrl-C stops after the current cycle and saves what was planned.")
-    p.add_argument("scene", nargs="+", help="scene file(s); several are planned together in one batch")
+    p.add_argument("scene", nargs="+", help="scene file(s) or shipped scene names; several are planned together in one batch")
     p.add_argument("-o", "--output", required=True, help="run file (.npz), or a folder for several scenes")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scene value, YAML syntax (repeatable), e.g. --set optimizer.mgg.families=25")
@@ -529,7 +552,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="For every case of CASES (a scene and a current), swim (a) the still-water plan "
                                    "replayed, (b) the adaptive controller, (c) adaptive + refine, (d) the search told "
                                    "the true current; write DIR/table.md, DIR/table.json and the runs in DIR/runs.")
-    p.add_argument("cases", help="cases file (YAML), e.g. scenes/cases/adaptive.yaml")
+    p.add_argument("cases", help="cases file (YAML) or a shipped one's name, e.g. scenes/cases/adaptive.yaml or adaptive")
     p.add_argument("--library", default=str(SHIPPED), help=f"library file (default: the shipped {SHIPPED.name})")
     p.add_argument("-o", "--output", required=True, help="output folder")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
@@ -552,7 +575,7 @@ def build_parser() -> argparse.ArgumentParser:
                                     "search controller, one batch per shard, and store every cycle as an entry. "
                                     "Each finished shard is saved at once in OUT.parts/; rerunning the same command "
                                     "after a kill continues where it stopped. Ctrl-C stops after the current shard.")
-    p.add_argument("spec", help="build spec (YAML), e.g. scenes/library/jellyfish.yaml")
+    p.add_argument("spec", help="build spec (YAML) or a shipped one's name, e.g. scenes/library/jellyfish.yaml or jellyfish")
     p.add_argument("-o", "--output", required=True, help="library file to write (.npz)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a spec value, YAML syntax (repeatable), e.g. --set sweep.shard_size=8")
@@ -583,6 +606,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("run", help="run file (.npz)")
     p.add_argument("--json", action="store_true", help="print JSON for scripts")
     p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("scenes", help="list the shipped scenes, cases, library specs and strokes, or copy them",
+                       description="List what is shipped with torchagent: scenes, evaluation cases, library build "
+                                   "specs, strokes and agents. Any command takes a shipped name where it wants a file "
+                                   "(torchagent plan paper_sharp -o r.npz). --copy DIR copies them all, with the "
+                                   "folders they refer to each other by, to edit.")
+    p.add_argument("--copy", metavar="DIR", default=None, help="copy every shipped file into DIR (nothing is overwritten)")
+    p.set_defaults(func=cmd_scenes)
 
     _viz_commands(sub)
     return ap
@@ -727,7 +758,7 @@ def _play_live(args) -> int:
     from .viz.backend import has_display
     from .viz.live import LivePlayer
 
-    scene = load_scene(args.run)
+    scene = load_scene(resolve(args.run, "scene"))
     world = build_world(scene)
     controller = AdaptiveController(world, load_library(args.library), compile=not args.no_compile)
     if not has_display():

@@ -14,6 +14,8 @@ from typing import Any
 import numpy as np
 import yaml
 
+from .shipped import DEFAULT_AGENT
+
 
 class ConfigError(ValueError):
     """A bad scene, agent, strokes or run file. ``str(err)`` is one line: file, key, problem."""
@@ -457,7 +459,7 @@ def parse_scene(data: dict, source: str, base_dir: Path | str = ".") -> SceneCon
     top = _Section(data, source)
     text = yaml.safe_dump(data, sort_keys=False)
 
-    agent_raw = top.raw("agent", "agents/jellyfish.yaml")
+    agent_raw = top.raw("agent", str(DEFAULT_AGENT))
     if isinstance(agent_raw, str):
         agent_path = Path(agent_raw) if Path(agent_raw).is_absolute() else base_dir / agent_raw
         if not agent_path.is_file():
