@@ -13,7 +13,7 @@ if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
 fi
 if ! .venv/bin/python -c "import torch" 2>/dev/null; then
-  .venv/bin/pip install -q "torch==2.13.0" || .venv/bin/pip install -q "torch>=2.2"
+  .venv/bin/pip install -q "torch==2.13.0" || .venv/bin/pip install -q "torch>=2.13.0"
 fi
 .venv/bin/pip install -q -e ".[viz,test,cluster]"
 if ! ldconfig -p 2>/dev/null | grep -q libOSMesa; then
