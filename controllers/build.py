@@ -27,6 +27,7 @@ import numpy as np
 import torch
 import yaml
 
+import torchagent
 from torchagent.config import ConfigError, MissingExtra
 from torchagent.durable import write_text
 from torchagent.rollout import State
@@ -102,6 +103,7 @@ def build_shard(spec: LibrarySpec, index: int, *, compile: bool | str | None = N
         "cell_cycles": np.array([len(r["strokes"]) for r in result.runs], dtype=np.int64),
         "seconds": np.float64(time.perf_counter() - t_start),
         "step": np.array(ran),
+        "torchagent_version": np.array(torchagent.__version__),
     })
     return out
 
@@ -114,18 +116,33 @@ KIND_OF = {False: "eager", "native": "native", "torch": "torch.compile"}  # step
 
 
 def _finished(parts: Path, spec: LibrarySpec, index: int, kind: bool | str) -> bool:
-    """A shard file that is there, loads, and was made by this spec with the step ``kind`` (of
-    :func:`step_kind`): the steps differ in the last bits. A shard from before the C step says
-    only whether it was compiled (with torch.compile)."""
+    """Shard ``index`` is there and may be resumed (:func:`_shard_problem`)."""
+    return not _shard_problem(parts, spec, index, kind)
+
+
+def _shard_problem(parts: Path, spec: LibrarySpec, index: int, kind: bool | str) -> str:
+    """"" if shard ``index``'s file is there, loads, and was made by this spec, with the step
+    ``kind`` (of :func:`step_kind`), by this torchagent version; else why it is to be made (again):
+    the steps differ in the last bits, and so may two versions of the code. A shard from before
+    the C step says only whether it was compiled (with torch.compile); one from before shards
+    recorded the version cannot say which code made it, so it is made again too."""
     p = _shard_path(parts, index)
     if not p.is_file():
-        return False
+        return "missing"
     try:
         with np.load(p, allow_pickle=False) as d:
             made = str(d["step"]) if "step" in d.files else ("torch.compile" if bool(d["compiled"]) else "eager")
-            return str(d["spec_digest"]) == spec.digest and int(d["shard"]) == index and made == KIND_OF[kind]
+            version = str(d["torchagent_version"]) if "torchagent_version" in d.files else None
+            if str(d["spec_digest"]) != spec.digest or int(d["shard"]) != index:
+                return "made by another spec"
     except Exception:  # noqa: BLE001 - an unreadable shard is simply made again
-        return False
+        return "unreadable"
+    if made != KIND_OF[kind]:
+        return f"made with the {made} step, this build runs the {KIND_OF[kind]} step"
+    if version != torchagent.__version__:
+        return (f"made by torchagent {version}" if version else "made by a torchagent that recorded no version"
+                ) + f", this is {torchagent.__version__}"
+    return ""
 
 
 def _save_shard(parts: Path, spec: LibrarySpec, index: int, fields: dict) -> None:
@@ -158,13 +175,22 @@ def build_library(spec: LibrarySpec, out: str | Path, *, engine: str = "local", 
     parts = _prepare_parts(out, spec)
     shards = spec.shards()
     kind = step_kind(spec, compile)  # every shard runs this one
-    todo = [i for i in range(len(shards)) if not _finished(parts, spec, i, kind)]
+    problems = {i: _shard_problem(parts, spec, i, kind) for i in range(len(shards))}
+    todo = [i for i, why in problems.items() if why]
+    redo: dict[str, list[int]] = {}  # shard files there that are made again, by why
+    for i, why in problems.items():
+        if why and why != "missing":
+            redo.setdefault(why, []).append(i)
     if progress:
         progress("build_start", {"shards": len(shards), "done": len(shards) - len(todo),
                                  "cells": sum(len(s) for s in shards),
-                                 "done_cells": sum(len(s) for i, s in enumerate(shards) if i not in todo)})
+                                 "done_cells": sum(len(s) for i, s in enumerate(shards) if i not in todo),
+                                 "redo": redo})
 
     def saved(i: int, fields: dict) -> None:
+        if str(fields["torchagent_version"]) != torchagent.__version__:  # a Ray node that joined late
+            raise ConfigError(f"shard {i}", "", f"was made by torchagent {fields['torchagent_version']} on a Ray "
+                              f"node; this is {torchagent.__version__}: every node must run the same code")
         _save_shard(parts, spec, i, fields)
         if progress:
             progress("shard_done", {"shard": i, "cells": len(shards[i]), "entries": len(fields["penalty"])})
@@ -226,11 +252,11 @@ def _run_ray(spec: LibrarySpec, todo: list[int], saved, *, address, compile, sto
         raise MissingExtra("--engine ray needs Ray: pip install 'torchagent[cluster]'") from None
     started = not ray.is_initialized()
     if started:
-        ray.init(address=address, include_dashboard=False, log_to_driver=False,
-                 **({} if address else {"num_cpus": os.cpu_count()}))
-    task = ray.remote(num_cpus=cpus_per_task, max_retries=3, retry_exceptions=True)(_ray_shard)
-    pending = {task.remote(spec.text, spec.source, i, compile): i for i in todo}
+        ray.init(**ray_init_options(address))
     try:
+        _check_nodes(ray, spec, compile, cpus_per_task, "--address" if address else "--engine ray")
+        task = ray.remote(num_cpus=cpus_per_task, max_retries=3, retry_exceptions=True)(_ray_shard)
+        pending = {task.remote(spec.text, spec.source, i, compile): i for i in todo}
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
             for ref in ready:
@@ -246,6 +272,73 @@ def _run_ray(spec: LibrarySpec, todo: list[int], saved, *, address, compile, sto
         if started:
             ray.shutdown()
     return False
+
+
+def ray_init_options(address: str | None) -> dict:
+    """``ray.init``'s arguments: a local instance on this machine's CPUs, or the cluster at
+    ``address``, to which this torchagent (the ``torchagent`` and ``controllers`` packages, the C
+    step's source and the shipped library with them) travels in Ray's runtime environment, so
+    that its nodes run this code whatever they have installed."""
+    import controllers
+
+    opts: dict = {"address": address, "include_dashboard": False, "log_to_driver": False}
+    if address:
+        opts["runtime_env"] = {"py_modules": [torchagent, controllers]}
+    else:
+        opts["num_cpus"] = os.cpu_count()
+    return opts
+
+
+NODE_CHECK_SECONDS = 600.0  # for every node to set up the runtime environment and answer
+
+
+def node_facts(kind: bool | str, dtype: str) -> dict:
+    """What a node's shards depend on: its Python, torch and torchagent versions, and, where the
+    build runs the C step (``kind == "native"``), why this node cannot build it ("" if it can)."""
+    import platform
+
+    facts = {"python": ".".join(platform.python_version_tuple()[:2]), "torch": torch.__version__,
+             "torchagent": torchagent.__version__, "C step": ""}
+    if kind == "native":
+        from torchagent.native import build
+
+        facts["C step"] = build(getattr(torch, dtype))[1]
+    return facts
+
+
+def node_mismatch(head: dict, node: dict, name: str) -> str:
+    """"" if ``node``'s facts (:func:`node_facts`) let it build shards as this machine does, else
+    one line saying what differs."""
+    if node["C step"]:
+        return f"node {name} cannot build the C step this build runs ({node['C step']})"
+    for key in ("torchagent", "torch", "python"):
+        if node[key] != head[key]:
+            return f"node {name} runs {key} {node[key]}, this machine {head[key]}"
+    return ""
+
+
+def _check_nodes(ray, spec: LibrarySpec, kind: bool | str, cpus_per_task: int, where: str) -> None:
+    """One small task on every node that can take a shard: each must run this torchagent with
+    this torch and Python, and make the step the build runs; else ConfigError, one line."""
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+    dtype = spec.probe_scene().sim.dtype
+    head = node_facts(kind, dtype)
+    nodes = [n for n in ray.nodes() if n.get("Alive") and n.get("Resources", {}).get("CPU", 0) >= cpus_per_task]
+    probe = ray.remote(num_cpus=0, max_retries=0)(node_facts)
+    asks = {n["NodeManagerAddress"]: probe.options(scheduling_strategy=NodeAffinitySchedulingStrategy(
+        n["NodeID"], soft=False)).remote(kind, dtype) for n in nodes}
+    try:
+        answers = dict(zip(asks, ray.get(list(asks.values()), timeout=NODE_CHECK_SECONDS)))
+    except ray.exceptions.GetTimeoutError:
+        raise ConfigError(where, "", f"not every Ray node answered within {NODE_CHECK_SECONDS:g} s") from None
+    except ray.exceptions.RayError as err:  # e.g. a node that cannot import torch
+        raise ConfigError(where, "", f"a Ray node cannot run torchagent: {str(err).splitlines()[-1][:300]}") from None
+    for name, facts in answers.items():
+        why = node_mismatch(head, facts, name)
+        if why:
+            raise ConfigError(where, "", f"{why}: every node needs this Python, torch and a C compiler "
+                              "(README, 'Beyond one machine')")
 
 
 def _ray_shard(spec_text: str, source: str, index: int, compile: bool | str | None) -> dict:

@@ -503,6 +503,44 @@ def test_a_shard_made_with_another_step_is_made_again(tmp_path):
     assert not _finished(parts, spec, 0, False)
 
 
+def test_a_resumed_build_makes_again_the_shards_of_another_torchagent_version(tmp_path, capsys):
+    """And those of none (made before shards recorded it), saying so; the library is the one an
+    uninterrupted build makes."""
+    import torchagent
+    from controllers.build import _prepare_parts, _save_shard
+
+    spec_path = _spec_file(tmp_path, **{"sweep.sample": 2, "sweep.shard_size": 1, "sweep.compile": True})  # C step: quick
+    spec, out = load_spec(spec_path), tmp_path / "lib.npz"
+    fresh = [build_shard(spec, i) for i in range(2)]
+    assert all(str(f["torchagent_version"]) == torchagent.__version__ for f in fresh)
+    parts = _prepare_parts(out, spec)
+    _save_shard(parts, spec, 0, fresh[0] | {"torchagent_version": np.array("0.0.1")})
+    _save_shard(parts, spec, 1, {k: v for k, v in fresh[1].items() if k != "torchagent_version"})
+    code = main(["library", "build", str(spec_path), "-o", str(out), "-q"])
+    said = capsys.readouterr().out
+    assert code == 0
+    v = torchagent.__version__
+    assert f"1 shard in {out}.parts made by torchagent 0.0.1, this is {v}: building it again" in said
+    assert f"1 shard in {out}.parts made by a torchagent that recorded no version, this is {v}: building it again" in said
+    assert np.array_equal(load_library(out)["strokes"], np.concatenate([f["strokes"] for f in fresh]))
+
+
+def test_ray_nodes_get_this_code_and_are_checked_before_the_build():
+    import torchagent
+    import controllers
+    from controllers.build import node_facts, node_mismatch, ray_init_options
+
+    assert ray_init_options("ray://head:10001")["runtime_env"] == {"py_modules": [torchagent, controllers]}
+    assert "runtime_env" not in ray_init_options(None) and ray_init_options(None)["num_cpus"] >= 1
+    head = node_facts("native", "float32")
+    assert head["torchagent"] == torchagent.__version__ and head["C step"] == "" and head["torch"] == torch.__version__
+    assert node_mismatch(head, dict(head), "10.0.0.2") == ""
+    assert node_mismatch(head, head | {"torch": "2.12.0"}, "10.0.0.2") == \
+        f"node 10.0.0.2 runs torch 2.12.0, this machine {torch.__version__}"
+    assert node_mismatch(head, head | {"C step": "no C compiler (cc, gcc or clang; or set CC)"}, "n3").startswith(
+        "node n3 cannot build the C step this build runs (no C compiler")
+
+
 def test_shards_of_another_spec_are_never_mixed_in(tmp_path, capsys):
     spec_a = _spec_file(tmp_path)
     out = tmp_path / "lib.npz"

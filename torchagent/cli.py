@@ -325,6 +325,9 @@ def cmd_library_build(args) -> int:
             if info["done"]:
                 tqdm.write(f"resuming: {info['done']} of {info['shards']} shards already built")
                 bars["cells"].update(info["done_cells"])
+            for why, shards in info.get("redo", {}).items():
+                tqdm.write(f"{len(shards)} shard{'s' * (len(shards) > 1)} in {out}.parts {why}: building "
+                           f"{'them' if len(shards) > 1 else 'it'} again")
         elif event == "shard_done":
             bars["entries"] += info["entries"]
             bars["cells"].update(info["cells"])
