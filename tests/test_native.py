@@ -232,18 +232,18 @@ def _library_name(tmp_path, monkeypatch) -> str:
     return next((tmp_path / "learn").glob("native_step_double_*.so")).name
 
 
-def _foreign(path, monkeypatch) -> None:
-    """Make ``path`` belong to another user (really, as root; else by telling the cache check
-    that this user is someone else)."""
+def _foreign(path, monkeypatch, link: bool = False) -> None:
+    """Make ``path`` (or the ``link`` itself) belong to another user (really, as root; else by
+    telling the cache check that this user is someone else)."""
     import os
     if os.geteuid() == 0:
-        os.chown(path, 12345, -1)
+        (os.lchown if link else os.chown)(path, 12345, -1)
     else:
         uid = os.geteuid()
         monkeypatch.setattr(native.os, "geteuid", lambda: uid + 1)
 
 
-@pytest.mark.parametrize("how", ["writable by others", "another user's"])
+@pytest.mark.parametrize("how", ["writable by others", "another user's", "another user's link"])
 def test_a_planted_cache_folder_is_never_loaded_from(tmp_path, monkeypatch, how):
     import os
     import tempfile
@@ -253,13 +253,17 @@ def test_a_planted_cache_folder_is_never_loaded_from(tmp_path, monkeypatch, how)
     monkeypatch.setenv("TORCHAGENT_CACHE", str(home))
     monkeypatch.setattr(tempfile, "tempdir", str(tmp))
     for folder in (home, native.temporary_cache()):  # both places made first by someone else
-        folder.mkdir(parents=True)
-        (folder / name).write_bytes(planted)
-        os.chmod(folder / name, 0o755)
+        real = folder.with_name(folder.name + "-target") if how.endswith("link") else folder
+        real.mkdir(parents=True, mode=0o700)
+        (real / name).write_bytes(planted)
+        os.chmod(real / name, 0o755)
         if how == "writable by others":
             os.chmod(folder, 0o777)
-        else:
+        elif how == "another user's":
             _foreign(folder, monkeypatch)
+        else:  # a link to a private folder of this user's, made by another: it could lead anywhere
+            folder.symlink_to(real)
+            _foreign(folder, monkeypatch, link=True)
     with pytest.warns(RuntimeWarning, match="not using the C step's cache") as seen:
         lib, why = native.build(F64)
     assert lib is not None and lib.ta_block() > 0, why  # the real library, built elsewhere
@@ -267,7 +271,9 @@ def test_a_planted_cache_folder_is_never_loaded_from(tmp_path, monkeypatch, how)
     for folder in (home, native.temporary_cache()):
         assert any(f"folder {folder} " in str(w.message) for w in seen), folder
     assert sorted(p.name for p in home.iterdir()) == [name] and (home / name).read_bytes() == planted  # nothing built there
-    assert sorted(tmp.iterdir()) == [native.temporary_cache()]  # the private folder it built in is gone
+    assert {p for p in tmp.iterdir() if p.name.startswith("torchagent-")} <= {native.temporary_cache(),
+                                                                           tmp / f"{native.temporary_cache().name}-target"}
+    # the fresh private folder it built in is gone
 
 
 @pytest.mark.parametrize("how", ["writable by others", "another user's"])

@@ -71,7 +71,11 @@ def _uid() -> int:
 def _not_private(path: Path, what: str) -> str:
     """Why ``path`` (a ``what``: "folder" or "file") must not be trusted with code to load: it
     belongs to another user, or its group or others may write it ("" if neither). Another local
-    user who made the folder first, or can write into it, could plant a library there."""
+    user who made the folder first, or can write into it, could plant a library there; a link
+    another user made could lead anywhere."""
+    link = path.lstat()
+    if stat.S_ISLNK(link.st_mode) and hasattr(os, "geteuid") and link.st_uid != os.geteuid():
+        return f"the {what} {path} is a link made by uid {link.st_uid}, not by this user (uid {os.geteuid()})"
     st = path.stat()
     if not (stat.S_ISDIR(st.st_mode) if what == "folder" else stat.S_ISREG(st.st_mode)):
         return f"{path} is not a {what}"
