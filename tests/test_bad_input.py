@@ -30,11 +30,12 @@ def _bad(tmp_path):
         "render": ["render", str(tmp_path / "garbage.npz"), "-o", str(tmp_path / "x.png")],
         "export": ["export", str(tmp_path / "garbage.npz"), "-o", str(tmp_path / "pv")],
         "plot": ["plot", str(tmp_path / "missing.npz"), "-o", str(tmp_path / "pl")],
+        "scenes": ["scenes", "--copy", str(tmp_path / "garbage.npz")],
     }
 
 
 COMMANDS = ["simulate", "plan", "replay", "adapt", "evaluate", "library build", "library info", "report", "play",
-            "play --live", "render", "export", "plot"]
+            "play --live", "render", "export", "plot", "scenes"]
 
 
 @pytest.mark.parametrize("command", COMMANDS)
@@ -81,11 +82,12 @@ def _under_a_file(run: str, blocker) -> dict:
         "render": ["render", run, "-o", str(blocker / "x.png")],
         "export": ["export", run, "-o", str(blocker / "pv")],
         "plot": ["plot", run, "-o", str(blocker / "pl")],
+        "scenes": ["scenes", "--copy", str(blocker / "mine")],
     }
 
 
 WRITERS = ["simulate", "plan", "replay", "adapt", "evaluate", "library build", "library merge", "render", "export",
-           "plot"]
+           "plot", "scenes"]
 
 
 @pytest.mark.parametrize("command", WRITERS)
@@ -105,7 +107,7 @@ def test_every_command_that_writes_is_covered():
 
     parser = build_parser()
     sub = next(a for a in parser._actions if a.dest == "command")
-    writes = {name for name, p in sub.choices.items() if any(a.dest == "output" for a in p._actions)}
+    writes = {name for name, p in sub.choices.items() if any(a.dest in ("output", "copy") for a in p._actions)}
     lib = next(a for a in sub.choices["library"]._actions if a.dest == "library_command")
     writes |= {f"library {name}" for name, p in lib.choices.items() if any(a.dest == "output" for a in p._actions)}
     assert writes == set(WRITERS)
