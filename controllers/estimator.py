@@ -169,7 +169,14 @@ class Belief:
 
     def update(self, rows: torch.Tensor, predicted: State, F: torch.Tensor, seen: State) -> None:
         """Move the belief of ``rows`` to the new cycle start: the prediction ``predicted`` with
-        Jacobian ``F`` (from :meth:`predict`) fused with the observed ``seen``."""
+        Jacobian ``F`` (from :meth:`predict`) fused with the observed ``seen``. A row whose
+        prediction diverged (a non-finite rollout) starts again from what it sees, keeping its
+        current and scale with their covariance re-opened (``changed``)."""
+        lost = ~(torch.isfinite(F).flatten(1).all(1) & torch.cat(predicted.astuple(), 1).isfinite().all(1).cpu())
+        if bool(lost.any()):
+            F = torch.where(lost[:, None, None], torch.eye(N, dtype=F.dtype), F)
+            predicted = State(*(torch.where(lost.to(p.device)[:, None], q.to(p), p)
+                                for p, q in zip(predicted.astuple(), seen.astuple())))
         _, c, s, cov = self.rows(rows)
         y = difference(self.model, seen, predicted).to(torch.float64)  # innovation [B, 12]
         R = self.R[rows]
@@ -177,9 +184,10 @@ class Belief:
         Ft = F.transpose(1, 2)
         P_pred = F @ cov @ Ft + self.Q
         delta, P_new, nis = _kalman(P_pred, y, R)
-        changed = nis > self.cfg.change_nis
+        changed = (nis > self.cfg.change_nis) | lost
         if bool(changed.any()):  # a sudden change: re-open the parameters, update again
             opened = cov.clone()
+            opened[lost, :TANGENT, :TANGENT] = self.R[rows][lost]
             opened[:, TANGENT:, TANGENT:] = torch.maximum(opened[:, TANGENT:, TANGENT:], prior)
             opened[:, TANGENT:, :TANGENT] = 0.0
             opened[:, :TANGENT, TANGENT:] = 0.0

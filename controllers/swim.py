@@ -234,6 +234,10 @@ class Swim:
             sub_current = Current(self.current.times, self.current.velocities[idx])
 
         strokes = choice.strokes.view(len(active), 1, model.n_groups, 2)
+        if not bool(torch.isfinite(strokes).all()):
+            bad = [s for j, s in enumerate(active) if not bool(torch.isfinite(strokes[j]).all())]
+            raise ValueError(f"{type(self.controller).__name__} chose non-finite strokes for "
+                             f"{', '.join(self.worlds[s].scene.source for s in bad)} at cycle {cycle}")
         traj = rollout(model, self.water, strokes, st, sub_current, sim=self.sim, t0=t0, step_fn=self.real_step)
         final = traj.final()
         e_real = penalty_of(true_problem, final, model.axis, self.pcfg.weights, 1, self.band)
