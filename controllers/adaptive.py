@@ -43,11 +43,11 @@ import torch
 from torchagent.config import CMAESConfig, ConfigError, OptimizerConfig
 from torchagent.observation import velocities
 from torchagent.path import CubicPath
-from torchagent.rollout import Current, State, make_step, pick_unroll
+from torchagent.rollout import Current, State, make_step, pick_unroll, rollout
 from torchagent.scene import World
 
 from .context import body_spin, context
-from .cycle import Windows, cycle_problem
+from .cycle import Windows, cycle_problem, penalty_of, problem_rows
 from .estimator import N as BELIEF_SIZE, Belief, BeliefConfig
 from .library import Library, load_library
 from .lookup import BLENDS, LibraryIndex
@@ -210,30 +210,35 @@ class AdaptiveController:
     def _robust_evaluator(self, obs: Observation):
         """``evaluate(genes [B, n, 2K]) -> [B, n]``: the mean of each candidate's penalty (as
         :meth:`_evaluator`'s) over ``1 + 2 robust`` draws of the belief (start state, current,
-        force scale); a draw whose rollout diverged makes the candidate's score inf."""
-        model, w = self.model, self.cfg.spin_weight
+        force scale); a draw whose rollout diverged makes the candidate's score inf. Rows of the
+        batch run (agent, candidate, draw), so a candidate's stroke coefficients are made once."""
+        model, w, K = self.model, self.cfg.spin_weight, self.model.n_groups
         rows = torch.tensor(obs.rows, device=model.device)
-        B, m = len(obs.rows), self.cfg.robust
+        B, m, d = len(obs.rows), self.cfg.robust, self.draws
         z = torch.stack([torch.randn(m, BELIEF_SIZE, generator=self.generators[r], dtype=torch.float64)
                          for r in obs.rows])
-        states, currents, scales = self.belief.samples(rows, z)
-        n = self.draws
-        rep = lambda t: t.repeat_interleave(n, 0)  # noqa: E731
-        path = CubicPath(rep(obs.path.ctrl))
-        problem = cycle_problem(path, states, rep(obs.progress), Windows(rep(obs.windows.back), rep(obs.windows.ahead)))
-
-        def spin_cost(final: State) -> torch.Tensor:
-            spin = body_spin(model, final, cycle_time=self.cycle_time)
-            return w * (spin * spin).sum(-1)
-
-        inner = cycle_evaluator(model, self.water, self.sim, problem, states, Current.constant(currents), t0=obs.t0,
-                                step_fn=self.verify_step, weights=self.planner.weights,
-                                band=self.planner.return_band * model.body_length,
-                                end_cost=spin_cost if w else None, force_scale=scales)
+        states, currents, scales = self.belief.samples(rows, z)  # [B*d], agent-major
+        rep = lambda t: t.repeat_interleave(d, 0)  # noqa: E731
+        problem = cycle_problem(CubicPath(rep(obs.path.ctrl)), states, rep(obs.progress),
+                                Windows(rep(obs.windows.back), rep(obs.windows.ahead)))
+        band = self.planner.return_band * model.body_length
 
         def evaluate(genes: torch.Tensor) -> torch.Tensor:
-            e = inner(genes.repeat_interleave(n, 0)).view(B, n, -1)
-            return torch.where(torch.isfinite(e), e, torch.full_like(e, float("inf"))).mean(1)
+            n = genes.shape[1]
+            # row (b, j, k): agent b, candidate j, draw k; its draw's row in `states` is b * d + k
+            src = (torch.arange(B)[:, None, None] * d + torch.arange(d)[None, None, :]).expand(B, n, d).reshape(-1)
+            src = src.to(model.device)
+            start = State(*(t[src] for t in states.astuple()))
+            final = rollout(model, self.water, genes.reshape(B * n, 1, K, 2), start, Current.constant(currents[src]),
+                            sim=self.sim, t0=obs.t0, step_fn=self.verify_step, record=False,
+                            force_scale=scales[src], stroke_repeats=d).final()
+            pr = problem_rows(problem, src)
+            e = penalty_of(pr, final, model.axis, self.planner.weights, 1, band)
+            if w:
+                spin = body_spin(model, final, cycle_time=self.cycle_time)
+                e = e + w * (spin * spin).sum(-1)
+            e = e.view(B, n, d)
+            return torch.where(torch.isfinite(e), e, torch.full_like(e, float("inf"))).mean(2)
 
         return evaluate
 

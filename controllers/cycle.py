@@ -53,6 +53,11 @@ def cycle_problem(path: CubicPath, state: State, u_prog: torch.Tensor, windows: 
     return CycleProblem(path, state.x, cp.point, cp.tangent, cp.u, windows)
 
 
+def problem_rows(pr: CycleProblem, k: torch.Tensor) -> CycleProblem:
+    """The problem of rows ``k: [n]`` of ``pr`` (indices, repeats allowed)."""
+    return CycleProblem(CubicPath(pr.path.ctrl[k]), pr.x0[k], pr.p0[k], pr.pdot0[k], pr.u0[k], pr.windows[k])
+
+
 def closest_after(problem: CycleProblem, x: torch.Tensor, n: int = 1):
     """Closest path points to ``x: [S*n, 3]`` (rows grouped by scene), in each scene's window."""
     rep = lambda t: t.repeat_interleave(n, 0)

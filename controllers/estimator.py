@@ -147,9 +147,9 @@ class Belief:
         cur[:, 7:10] += h_c * eye
         sc = s[:, None].repeat(1, 11)
         sc[:, 10] += h_s
-        traj = rollout(model, self.water, strokes.repeat_interleave(11, 0)[:, None].to(**opts), starts,
-                       Current.constant(cur.reshape(B * 11, 3)), sim=self.sim, t0=t0, step_fn=self.step_fn,
-                       record=False, force_scale=sc.reshape(B * 11))
+        traj = rollout(model, self.water, strokes[:, None].to(**opts), starts, Current.constant(cur.reshape(B * 11, 3)),
+                       sim=self.sim, t0=t0, step_fn=self.step_fn, record=False, force_scale=sc.reshape(B * 11),
+                       stroke_repeats=11)
         end = traj.final()
         nominal = end[torch.arange(B, device=model.device) * 11]
         diff = difference(model, end, State(*(t.repeat_interleave(11, 0) for t in nominal.astuple())))

@@ -34,7 +34,7 @@ from torchagent.rollout import Current, State, rollout, make_step
 from torchagent.runfile import swim_fields
 from torchagent.scene import World, truth_world
 
-from .cycle import CycleProblem, Windows, closest_after, cycle_problem, penalty_of
+from .cycle import CycleProblem, Windows, closest_after, cycle_problem, penalty_of, problem_rows
 
 
 @dataclass(frozen=True)
@@ -228,7 +228,7 @@ class Swim:
                 return False
             kept = torch.tensor(keep, device=model.device)
             obs, choice = _keep_rows(obs, choice, keep, told)
-            true_problem = _problem_rows(true_problem, kept)
+            true_problem = problem_rows(true_problem, kept)
             active = obs.rows
             idx, st = torch.tensor(active, device=model.device), st[kept]
             sub_current = Current(self.current.times, self.current.velocities[idx])
@@ -300,14 +300,10 @@ def _previous(previous: dict, active: list[int], seen: State) -> Motion | None:
     return Motion(State.cat([p[0] for p in parts]), torch.stack([p[1] for p in parts]), seen, parts[0][2])
 
 
-def _problem_rows(pr: CycleProblem, k: torch.Tensor) -> CycleProblem:
-    return CycleProblem(CubicPath(pr.path.ctrl[k]), pr.x0[k], pr.p0[k], pr.pdot0[k], pr.u0[k], pr.windows[k])
-
-
 def _keep_rows(obs: Observation, choice: Choice, keep: list[int], told: Current | None):
     """The observation and choice of the rows ``keep`` only."""
     k = torch.tensor(keep, device=obs.state.x.device)
-    problem = _problem_rows(obs.problem, k)
+    problem = problem_rows(obs.problem, k)
     prev = obs.previous
     if prev is not None:
         prev = Motion(prev.start[k], prev.strokes[k], prev.end[k], prev.t0)

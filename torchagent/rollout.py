@@ -321,7 +321,7 @@ CHUNK = 1024  # agents stepped together; larger batches run chunk by chunk (cach
 def rollout(model: AgentModel, water: Water, strokes: torch.Tensor, start: State, current: Current,
             *, sim: SimParams = SimParams(), record_forces: bool = False, t0: float = 0.0,
             step_fn=None, chunk: int = CHUNK, record: bool = True,
-            force_scale: torch.Tensor | None = None) -> Trajectory:
+            force_scale: torch.Tensor | None = None, stroke_repeats: int = 1) -> Trajectory:
     """Simulate ``strokes: [B, C, K, 2]`` (a, b per actuated group per cycle) from ``start``.
 
     ``current`` gives every agent's water velocity over time (world frame); ``t0`` is the time
@@ -331,9 +331,13 @@ def rollout(model: AgentModel, water: Water, strokes: torch.Tensor, start: State
     step too: the cycle's stroke coefficients of 10,000 agents are 150 MB; in chunks x 1.1).
     With ``record=False`` only the start and the final sample are kept (T = 2), as an
     optimiser needs. ``force_scale: [B]`` multiplies each agent's water forces (None: 1, bit for
-    bit as without it).
+    bit as without it). ``stroke_repeats``: ``strokes`` holds one row for every ``stroke_repeats``
+    consecutive agents (as ``strokes.repeat_interleave(stroke_repeats, 0)`` would, with the same
+    numbers), so a cycle's stroke coefficients are computed once for them all.
     """
-    B = strokes.shape[0]
+    if stroke_repeats > 1 and strokes.shape[0] * stroke_repeats > chunk:
+        strokes, stroke_repeats = strokes.repeat_interleave(stroke_repeats, 0), 1
+    B = strokes.shape[0] * stroke_repeats
     if B > chunk and model.device.type == "cpu":
         parts = []
         for i in range(0, B, chunk):
@@ -347,12 +351,15 @@ def rollout(model: AgentModel, water: Water, strokes: torch.Tensor, start: State
                           forces=torch.cat([p.forces for p in parts], 0) if record_forces else None,
                           elements=torch.cat([p.elements for p in parts], 0) if record_forces else None)
     return _rollout(model, water, strokes, start, current, sim=sim, record_forces=record_forces, t0=t0,
-                    step_fn=step_fn, record=record, scale=force_scale)
+                    step_fn=step_fn, record=record, scale=force_scale, repeats=stroke_repeats)
 
 
 def _rollout(model, water, strokes, start, current, *, sim, record_forces, t0, step_fn, record,
-             scale=None) -> Trajectory:
-    B, C, K, _ = strokes.shape
+             scale=None, repeats: int = 1) -> Trajectory:
+    _, C, K, _ = strokes.shape
+    B = start.x.shape[0]
+    if strokes.shape[0] * repeats != B:
+        raise ValueError(f"{strokes.shape[0]} strokes x {repeats} repeats for {B} agents")
     if K != model.n_groups:
         raise ValueError(f"strokes have {K} groups, the agent has {model.n_groups}")
     opts = dict(dtype=model.dtype, device=model.device)
@@ -377,8 +384,11 @@ def _rollout(model, water, strokes, start, current, *, sim, record_forces, t0, s
     phis, forces = [], []
     for c in range(C):
         ang, z, zdot = cycle_coefficients(strokes[:, c], node_times, N * dt)  # deformation of the cycle
-        phis.append(ang[:, ::D][:, : N if c < C - 1 else N + 1])
         g = geometry(model, z[:, 0], zdot[:, 0])
+        if repeats > 1:  # the same numbers for every agent that repeats a row
+            ang, z, zdot = (t.repeat_interleave(repeats, 0) for t in (ang, z, zdot))
+            g = Geometry(*(t.repeat_interleave(repeats, 0) for t in (g.centres, g.areas, g.area, g.velocities)))
+        phis.append(ang[:, ::D][:, : N if c < C - 1 else N + 1])
         for n in range(0, N, U):
             i = n * D
             v0 = v0_all[:, c * N * D + i: c * N * D + i + U * D + 1]  # the steps' nodes are consecutive
