@@ -198,9 +198,9 @@ class AdaptiveController:
         problem = cycle_problem(obs.path, state, obs.progress, obs.windows)
         obs = replace(obs, state=state, problem=problem)
         record = {"current_std": c_std, "force_scale_estimate": scale, "force_scale_std": s_std,
-                  "innovation_nis": b.nis[rows], "believed_position": state.x, "believed_orientation": state.q,
+                  "innovation_nis": b.nis[rows.cpu()], "believed_position": state.x, "believed_orientation": state.q,
                   "believed_velocity": v, "believed_spin": w}
-        return obs, water, b.changed[rows], spent, record
+        return obs, water, b.changed[rows.cpu()], spent, record
 
     def _told(self, obs: Observation, t: float) -> torch.Tensor:
         if obs.told is None:

@@ -86,7 +86,9 @@ class Belief:
     ``state``: the believed state ``[n]`` at the latest cycle start; ``current: [n, 3]``;
     ``scale: [n]``; ``cov: [n, 16, 16]`` float64 over ``[state change, current, scale]``;
     ``nis: [n]`` the last normalised innovation squared; ``changed: [n]`` whether the last
-    update re-opened the covariance (a sudden change)."""
+    update re-opened the covariance (a sudden change). The covariance bookkeeping (16 x 16 per
+    agent) is float64 on the CPU whatever the model's device; the state, current and scale are
+    on the model's device and dtype."""
 
     def __init__(self, model, water, sim, n: int, cfg: BeliefConfig, sensor_sd: torch.Tensor, *, step_fn=None):
         self.model, self.water, self.sim, self.cfg, self.step_fn = model, water, sim, cfg, step_fn
@@ -98,6 +100,7 @@ class Belief:
         self.cov = torch.zeros(n, N, N, dtype=torch.float64)
         self.nis = torch.zeros(n, dtype=torch.float64)
         self.changed = torch.zeros(n, dtype=torch.bool)
+        self.pinned = torch.zeros(n, dtype=torch.bool)  # the current is told (pin_current)
         self.R = torch.diag_embed(sensor_sd.to(torch.float64).expand(n, TANGENT) ** 2)  # [n, 12, 12]
         self.Q = torch.diag(cfg.process_var())
 
@@ -108,24 +111,28 @@ class Belief:
             t[rows] = s.to(t)
         self.current[rows] = 0.0
         self.scale[rows] = 1.0
+        cr = rows.cpu()
         cov = torch.zeros(len(rows), N, N, dtype=torch.float64)
-        cov[:, :TANGENT, :TANGENT] = self.R[rows]
+        cov[:, :TANGENT, :TANGENT] = self.R[cr]
         cov[:, TANGENT:, TANGENT:] = torch.diag(self.cfg.prior_var())
-        self.cov[rows] = cov
-        self.nis[rows] = 0.0
-        self.changed[rows] = False
+        self.cov[cr] = cov
+        self.nis[cr] = 0.0
+        self.changed[cr] = False
+        self.pinned[cr] = False
 
     def pin_current(self, rows: torch.Tensor, current: torch.Tensor) -> None:
         """The current of ``rows`` is known: ``current [B, 3]``, no doubt left about it."""
         self.current[rows] = current.to(self.current)
-        cov = self.cov[rows]
+        cr = rows.cpu()
+        cov = self.cov[cr]
         cov[:, CUR, :] = 0.0
         cov[:, :, CUR] = 0.0
-        self.cov[rows] = cov
+        self.cov[cr] = cov
+        self.pinned[cr] = True
 
     def rows(self, rows: torch.Tensor) -> tuple[State, torch.Tensor, torch.Tensor, torch.Tensor]:
         """``(state [B], current [B, 3], scale [B], cov [B, 16, 16])`` of ``rows``."""
-        return self.state[rows], self.current[rows], self.scale[rows], self.cov[rows]
+        return self.state[rows], self.current[rows], self.scale[rows], self.cov[rows.cpu()]
 
     def predict(self, rows: torch.Tensor, strokes: torch.Tensor, t0: float
                 ) -> tuple[State, torch.Tensor, torch.Tensor]:
@@ -153,7 +160,7 @@ class Belief:
         end = traj.final()
         nominal = end[torch.arange(B, device=model.device) * 11]
         diff = difference(model, end, State(*(t.repeat_interleave(11, 0) for t in nominal.astuple())))
-        diff = diff.view(B, 11, TANGENT).to(torch.float64)
+        diff = diff.view(B, 11, TANGENT).to(dtype=torch.float64, device="cpu")
         J_r, J_w = diff[:, 1:4] / h_r, diff[:, 4:7] / h_w  # [B, 3 columns, 12]
         J_c, J_s = diff[:, 7:10] / h_c, diff[:, 10:11] / h_s
         boost = torch.zeros(B, 3, TANGENT, dtype=torch.float64)  # d end / d u of a frame moving with u
@@ -178,8 +185,9 @@ class Belief:
             predicted = State(*(torch.where(lost.to(p.device)[:, None], q.to(p), p)
                                 for p, q in zip(predicted.astuple(), seen.astuple())))
         _, c, s, cov = self.rows(rows)
-        y = difference(self.model, seen, predicted).to(torch.float64)  # innovation [B, 12]
-        R = self.R[rows]
+        cr = rows.cpu()
+        y = difference(self.model, seen, predicted).to(dtype=torch.float64, device="cpu")  # innovation [B, 12]
+        R = self.R[cr]
         prior = torch.diag(self.cfg.prior_var())
         Ft = F.transpose(1, 2)
         P_pred = F @ cov @ Ft + self.Q
@@ -187,10 +195,14 @@ class Belief:
         changed = (nis > self.cfg.change_nis) | lost
         if bool(changed.any()):  # a sudden change: re-open the parameters, update again
             opened = cov.clone()
-            opened[lost, :TANGENT, :TANGENT] = self.R[rows][lost]
-            opened[:, TANGENT:, TANGENT:] = torch.maximum(opened[:, TANGENT:, TANGENT:], prior)
+            opened[lost, :TANGENT, :TANGENT] = R[lost]
+            # the parameters' block back to (at least) the priors, uncorrelated: a valid covariance
+            var = torch.maximum(opened[:, TANGENT:, TANGENT:].diagonal(dim1=1, dim2=2), prior.diagonal())
+            opened[:, TANGENT:, TANGENT:] = torch.diag_embed(var)
             opened[:, TANGENT:, :TANGENT] = 0.0
             opened[:, :TANGENT, TANGENT:] = 0.0
+            pinned = self.pinned[cr]
+            opened[pinned[:, None, None] & _current_block()] = 0.0  # a told current stays told
             d2, P2, _ = _kalman(F @ opened @ Ft + self.Q, y, R)
             delta = torch.where(changed[:, None], d2, delta)
             P_new = torch.where(changed[:, None, None], P2, P_new)
@@ -199,13 +211,13 @@ class Belief:
             t[rows] = v.to(t)
         self.current[rows] = c + delta[:, CUR].to(c)
         self.scale[rows] = (s + delta[:, SCALE].to(s)).clamp(0.2, 5.0)
-        self.cov[rows] = P_new
-        self.nis[rows] = nis
-        self.changed[rows] = changed
+        self.cov[cr] = P_new
+        self.nis[cr] = nis
+        self.changed[cr] = changed
 
     def std(self, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Standard deviations of the current ``[B, 3]`` and the scale ``[B]`` of ``rows``."""
-        d = torch.diagonal(self.cov[rows], dim1=1, dim2=2).clamp_min(0).sqrt()
+        d = torch.diagonal(self.cov[rows.cpu()], dim1=1, dim2=2).clamp_min(0).sqrt().to(self.current.device)
         return d[:, CUR], d[:, SCALE]
 
     def samples(self, rows: torch.Tensor, z: torch.Tensor) -> tuple[State, torch.Tensor, torch.Tensor]:
@@ -217,12 +229,20 @@ class Belief:
         eig, vec = torch.linalg.eigh(cov)  # a square root that a singular covariance does not break
         L = vec * eig.clamp_min(0).sqrt()[:, None, :]
         d = (L[:, None] @ z.to(torch.float64)[..., None])[..., 0]  # [B, m, 16]
-        d = torch.cat([torch.zeros(B, 1, N, dtype=torch.float64), d, -d], 1).to(c)  # [B, n, 16]
+        d = torch.cat([torch.zeros(B, 1, N, dtype=torch.float64), d, -d], 1).to(c)  # [B, n, 16], on c's device
         rep = State(*(t.repeat_interleave(n, 0) for t in state.astuple()))
         states = perturb(self.model, rep, d[..., :TANGENT].reshape(B * n, TANGENT))
         currents = (c[:, None] + d[..., CUR]).reshape(B * n, 3)
         scales = (s[:, None] + d[..., SCALE]).clamp_min(0.05).reshape(B * n)
         return states, currents, scales
+
+
+def _current_block() -> torch.Tensor:
+    """``[16, 16]`` True on the current's rows and columns."""
+    m = torch.zeros(N, N, dtype=torch.bool)
+    m[CUR, :] = True
+    m[:, CUR] = True
+    return m
 
 
 def _kalman(P: torch.Tensor, y: torch.Tensor, R: torch.Tensor):

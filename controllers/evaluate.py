@@ -37,7 +37,7 @@ from typing import Callable
 import numpy as np
 import yaml
 
-from torchagent.config import ObservationNoiseConfig, _read_yaml, _Section, load_scene, true_scene
+from torchagent.config import ConfigError, ObservationNoiseConfig, _read_yaml, _Section, load_scene, true_scene
 from torchagent.runfile import estimate_errors, save_run
 from torchagent.scene import build_world
 
@@ -101,8 +101,14 @@ def load_cases(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) ->
     out = Cases(str(path), tuple(cases), settings("plan"), settings("reoptimize"),
                 top.integer("refine", 2005, lo=0), tuple(overrides))
     top.finish()
-    for case in out.cases:
-        case_scene(out, case)  # validates the scene with its current
+    for n, case in enumerate(out.cases):
+        try:
+            case_scene(out, case)  # validates the scene with its current, truth and noise
+        except ConfigError as err:
+            if err.source != str(case.scene) or not err.key.split(".")[0] in ("water", "truth", "observation_noise"):
+                raise
+            key = err.key if not err.key.startswith("water.current") else err.key[len("water."):]
+            raise ConfigError(path, f"cases[{n}].{key}", err.problem) from None
     return out
 
 
@@ -127,8 +133,12 @@ def case_scene(cases: Cases, case: Case, *, still: bool = False, extra: tuple[st
 
 
 def told_truth(scene):
-    """The scene of a controller told the truth: the true water and body, no noise."""
-    return replace(true_scene(scene), observation_noise=ObservationNoiseConfig())
+    """The scene of a controller told the truth: the true water and body, no noise. Its text
+    (kept in run files) says so in a comment and holds neither ``truth`` nor ``observation_noise``."""
+    data = yaml.safe_load(scene.text) or {}
+    told = {k: data.pop(k) for k in ("truth", "observation_noise") if k in data}
+    text = f"# told the truth: {json.dumps(told)}\n" + yaml.safe_dump(data, sort_keys=False)
+    return replace(true_scene(scene), observation_noise=ObservationNoiseConfig(), text=text)
 
 
 class Timed:

@@ -28,11 +28,11 @@ from typing import Callable, Protocol
 import torch
 
 from torchagent.config import ConfigError
-from torchagent.observation import noise_sd, observe, velocities
+from torchagent.observation import noise_sd, observe, velocities, world_inertia
 from torchagent.path import CubicPath
-from torchagent.rollout import Current, State, rollout, make_step
+from torchagent.rollout import Current, State, Trajectory, rollout, make_step
 from torchagent.runfile import swim_fields
-from torchagent.scene import World, truth_world
+from torchagent.scene import World, check_finite, truth_world
 
 from .cycle import CycleProblem, Windows, closest_after, cycle_problem, penalty_of, problem_rows
 
@@ -192,7 +192,8 @@ class Swim:
         self.records: list[CycleRecord] = []
         self.previous: dict[int, tuple[State, torch.Tensor, float]] = {}  # observed start, strokes, t0
         self.noise_sd = torch.stack([noise_sd(w.scene.observation_noise) for w in worlds])  # [S, 12]
-        self.noise_streams = [torch.Generator().manual_seed(w.scene.observation_noise.seed) for w in worlds]
+        self.noise_streams = [torch.Generator().manual_seed(_noise_seed(w.scene)) for w in worlds]
+        self.belief_model = worlds[0].model  # whose mass and inertia turn a sensed velocity into momenta
         self.noisy = True  # False: controllers see the true state (the live player's switch)
         self.active = list(range(S))
         self.n_cycles = 0
@@ -239,6 +240,10 @@ class Swim:
             raise ValueError(f"{type(self.controller).__name__} chose non-finite strokes for "
                              f"{', '.join(self.worlds[s].scene.source for s in bad)} at cycle {cycle}")
         traj = rollout(model, self.water, strokes, st, sub_current, sim=self.sim, t0=t0, step_fn=self.real_step)
+        ok = torch.isfinite(torch.cat([traj.x, traj.q, traj.P, traj.L], -1)).all()
+        for j, s in ([] if bool(ok) else enumerate(active)):  # a diverged truth is an error, never NaN in a run
+            check_finite(self.truths[s], Trajectory(traj.time, *(getattr(traj, k)[j:j + 1] for k in "xqPL"),
+                                                    traj.phi[j:j + 1], traj.current[j:j + 1]))
         final = traj.final()
         e_real = penalty_of(true_problem, final, model.axis, self.pcfg.weights, 1, self.band)
         self.records.append(CycleRecord(obs, choice, e_real, final))
@@ -275,10 +280,16 @@ class Swim:
         """What the active scenes' controllers are shown of their true states ``st``: ``st``
         itself where there is no noise (or :attr:`noisy` is off), else each row drawn from its
         scene's own stream (so a scene's noise does not depend on what it is batched with)."""
-        if not self.noisy or all(self.worlds[s].scene.observation_noise.empty for s in active):
+        if self.noisy and not all(self.worlds[s].scene.observation_noise.empty for s in active):
+            st = State.cat([observe(self.model, st[j:j + 1], self.noise_sd[s], self.noise_streams[s])
+                            for j, s in enumerate(active)])
+        b = self.belief_model
+        if b is self.model or (b.mass == self.model.mass and torch.equal(b.inertia, self.model.inertia)):
             return st
-        rows = [observe(self.model, st[j:j + 1], self.noise_sd[s], self.noise_streams[s]) for j, s in enumerate(active)]
-        return State.cat(rows)
+        # sensors read velocities: a controller of another believed body holds them as its momenta
+        v, w = velocities(self.model, st)
+        inertia, _ = world_inertia(b, st.q)
+        return State(st.x, st.q, b.mass * v, (inertia @ w[..., None])[..., 0])
 
     def run_fields(self, s: int, interrupted: bool = False) -> dict | None:
         """Scene ``s``'s run-file fields so far (None before its first cycle)."""
@@ -290,6 +301,13 @@ class Swim:
 
     def result(self, interrupted: bool = False) -> SwimResult:
         return SwimResult([self.run_fields(s, interrupted) for s in range(len(self.worlds))], self.records, interrupted)
+
+
+def _noise_seed(scene) -> int:
+    """The observation noise's stream: its own ``seed``, else the scene's (so scenes without one
+    do not share their noise)."""
+    seed = scene.observation_noise.seed
+    return scene.seed if seed is None else seed
 
 
 def _previous(previous: dict, active: list[int], seen: State) -> Motion | None:

@@ -13,7 +13,9 @@ from controllers.library import load_library
 from controllers.replay import ReplayController
 from controllers.swim import swim
 from torchagent.cli import main
-from torchagent.config import ObservationNoiseConfig, load_scene
+import yaml
+
+from torchagent.config import ConfigError, ObservationNoiseConfig, load_scene
 from torchagent.observation import TANGENT, difference, noise_sd, observe, perturb
 from torchagent.rollout import Current, State, rollout
 from torchagent.scene import build_world, truth_world
@@ -50,8 +52,6 @@ def test_the_swim_simulates_the_truth(world64):
     scenes = [load_scene(SCENES / "straight.yaml", ["sim.dtype=float64", *over])
               for over in (["truth={density: 1173, drag_scale: 1.2, current: [0, 0.03, 0]}"],
                            ["water.density=1173", "water.current=[0, 0.03, 0]"])]
-    scenes[1] = load_scene(SCENES / "straight.yaml", ["sim.dtype=float64", "water.density=1173",
-                                                      "water.current=[0, 0.03, 0]"])
     worlds = [build_world(s) for s in scenes]
     t = truth_world(worlds[0])
     assert t.water.density == 1173 and np.allclose(t.scene.agent.drag[:, 1], 1.2 * worlds[0].scene.agent.drag[:, 1])
@@ -207,5 +207,48 @@ def test_a_cases_file_takes_truth_and_noise(tmp_path):
     assert told.truth.empty and told.observation_noise.empty and told.agent.drag[-1, 1] == 1.2 * sc.agent.drag[-1, 1]
     assert case_scene(cases, by["side_drag_noise"], still=True).truth.empty
     (tmp_path / "c.yaml").write_text(f"cases: [{{scene: {SCENES / 'straight.yaml'}, truth: {{density: 0}}}}]\n")
-    with pytest.raises(Exception, match="truth.density"):
+    with pytest.raises(ConfigError, match=r"c.yaml: cases\[0\].truth.density: must be > 0"):
         load_cases(tmp_path / "c.yaml")
+    assert "truth" not in yaml.safe_load(told.text) and told.text.startswith("# told the truth")
+
+
+def test_a_true_body_of_another_mass_is_seen_in_velocities(lib, tmp_path):
+    """Sensors read velocities: a controller that believes 100 kg is shown the true velocity of
+    a 120 kg body, not its momentum over 100 kg."""
+    agent = yaml.safe_load((SCENES / "agents" / "jellyfish.yaml").read_text())
+    agent["mass"] = 120.0
+    (tmp_path / "heavy.yaml").write_text(yaml.safe_dump(agent))
+    scene = load_scene(SCENES / "straight.yaml", [f"truth.agent={tmp_path / 'heavy.yaml'}", "planner.max_cycles=2"])
+    world = build_world(scene)
+    run = swim(world, AdaptiveController(world, lib)).runs[0]
+    assert run["agent"] and yaml.safe_load(str(run["agent"]))["mass"] == 120.0  # the run holds the true body
+    true_v = run["momentum"][run["cycle_start"][1]] / 120.0
+    np.testing.assert_allclose(run["believed_velocity"][1], true_v, atol=2e-3)
+
+
+def test_a_diverged_prediction_restarts_the_belief_from_the_observation(world64):
+    b = Belief(world64.model, world64.water, world64.sim, 1, BeliefConfig(), torch.ones(12, dtype=torch.float64))
+    rows = torch.tensor([0])
+    seen = world64.start(1)
+    b.reset(rows, seen)
+    b.current[0] = torch.tensor([0.01, 0.0, 0.0], dtype=torch.float64)
+    nan = State(*(torch.full_like(t, float("nan")) for t in seen.astuple()))
+    b.update(rows, nan, torch.full((1, N, N), float("nan"), dtype=torch.float64), seen)
+    assert bool(b.changed[0]) and torch.isfinite(b.cov).all() and torch.isfinite(b.state.x).all()
+    np.testing.assert_allclose(b.state.x.numpy(), seen.x.numpy())
+    assert abs(float(b.current[0, 0]) - 0.01) < 1e-9
+
+
+def test_a_told_current_stays_told_through_a_change(world64):
+    b = Belief(world64.model, world64.water, world64.sim, 1, BeliefConfig(), torch.full((12,), 1e-4, dtype=torch.float64))
+    rows = torch.tensor([0])
+    seen = world64.start(1)
+    b.reset(rows, seen)
+    b.pin_current(rows, torch.tensor([[0.0, 0.02, 0.0]], dtype=torch.float64))
+    far = State(seen.x + 0.5, seen.q, seen.P, seen.L)  # a huge innovation: a change is detected
+    F = torch.eye(N, dtype=torch.float64)[None].clone()
+    F[0, :TANGENT, TANGENT:TANGENT + 3] = 1.0  # the current moves the state: it would take a gain
+    b.update(rows, seen, F, far)
+    assert bool(b.changed[0])
+    np.testing.assert_allclose(b.current[0].numpy(), [0.0, 0.02, 0.0], atol=1e-12)
+    assert torch.linalg.eigvalsh(b.cov[0]).min() > -1e-12  # still a covariance

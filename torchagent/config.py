@@ -209,7 +209,7 @@ class ObservationNoiseConfig:
     velocity: float = 0.0
     heading: float = 0.0
     spin: float = 0.0
-    seed: int = 0
+    seed: int | None = None  # None: the scene's seed
 
     @property
     def empty(self) -> bool:
@@ -518,7 +518,7 @@ def parse_scene(data: dict, source: str, base_dir: Path | str = ".") -> SceneCon
 
     ws = top.section("water")
     water = WaterConfig(
-        density=ws.number("density", 1020.0, lo=0.0, lo_open=True),
+        density=ws.number("density", 1020.0, lo=0.0, lo_open=True, hi=1e5),
         current=_current(ws),
         facing_only=ws.boolean("facing_only", False),
     )
@@ -580,7 +580,7 @@ def _agent_ref(raw: Any, source: str, key: str, base_dir: Path) -> AgentConfig:
 
 def _truth(ts: _Section, agent: AgentConfig, base_dir: Path) -> TruthConfig:
     """The ``truth`` section (TruthConfig)."""
-    density = ts.number("density", lo=0.0, lo_open=True) if ts.has("density") else None
+    density = ts.number("density", lo=0.0, lo_open=True, hi=1e5) if ts.has("density") else None
     drag = ts.number("drag_scale", 1.0, lo=0.0, lo_open=True, hi=100.0)
     lift = ts.number("lift_scale", 1.0, lo=0.0, hi=100.0)
     true_agent = None
@@ -599,9 +599,9 @@ def _observation_noise(ns: _Section) -> ObservationNoiseConfig:
     cfg = ObservationNoiseConfig(
         position=ns.number("position", 0.0, lo=0.0, hi=10.0),
         velocity=ns.number("velocity", 0.0, lo=0.0, hi=10.0),
-        heading=ns.number("heading", 0.0, lo=0.0, hi=90.0),
+        heading=ns.number("heading", 0.0, lo=0.0, hi=30.0),  # past that a rotation vector wraps round
         spin=ns.number("spin", 0.0, lo=0.0, hi=10.0),
-        seed=ns.integer("seed", 0, lo=0, hi=2**63 - 1),
+        seed=ns.integer("seed", 0, lo=0, hi=2**63 - 1) if ns.has("seed") else None,
     )
     ns.finish()
     return cfg

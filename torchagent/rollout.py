@@ -338,6 +338,8 @@ def rollout(model: AgentModel, water: Water, strokes: torch.Tensor, start: State
     if stroke_repeats > 1 and strokes.shape[0] * stroke_repeats > chunk:
         strokes, stroke_repeats = strokes.repeat_interleave(stroke_repeats, 0), 1
     B = strokes.shape[0] * stroke_repeats
+    if force_scale is not None:
+        force_scale = force_scale.expand(B)
     if B > chunk and model.device.type == "cpu":
         parts = []
         for i in range(0, B, chunk):
