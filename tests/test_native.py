@@ -326,3 +326,14 @@ def test_the_build_time_limit_must_be_a_positive_number(monkeypatch):
     monkeypatch.setenv("TORCHAGENT_CC_TIMEOUT", "soon")
     with pytest.raises(ConfigError, match=r"\$TORCHAGENT_CC_TIMEOUT: must be a number of seconds > 0, got 'soon'"):
         native.build(F64)
+
+
+def test_a_compiler_that_cannot_be_run_is_tried_once_in_one_place(tmp_path, monkeypatch):
+    import tempfile
+    monkeypatch.setenv("TORCHAGENT_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    lib, why = native.build(F64)
+    assert lib is None and why.startswith(f"could not run {tmp_path / 'no-such-cc'}")
+    assert list((tmp_path / "tmp").iterdir()) == []  # neither the temporary cache nor a fresh folder made for nothing

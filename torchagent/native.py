@@ -145,13 +145,14 @@ def build(dtype: torch.dtype, seconds: float | None = None) -> tuple[ctypes.CDLL
             key = hashlib.sha256(b"\0".join([src, " ".join(cc).encode(), " ".join(flags).encode(),
                                              _cpu().encode()])).hexdigest()[:16]
             for place in _places(fresh):
-                lib, why = _built(place / f"native_step_{REALS[dtype]}_{key}.so", cc, flags, deadline, seconds)
+                lib, why, fault = _built(place / f"native_step_{REALS[dtype]}_{key}.so", cc, flags, deadline,
+                                         seconds)
                 if lib is not None:
                     return lib, ""
-                if why.startswith(f"{cc[0]} "):
-                    break  # the compiler rejects these flags, or it ran out of time: another place will not help
-            if why.startswith(f"{cc[0]} took"):
-                break
+                if fault:
+                    break  # the compiler's: another place will not help
+            if fault in ("missing", "late"):
+                break  # nor will other flags
     finally:
         for folder in fresh:  # a loaded library stays mapped when its file is gone
             shutil.rmtree(folder, ignore_errors=True)
@@ -175,27 +176,28 @@ def _places(fresh: list[Path]):
 
 
 def _built(path: Path, cc: list[str], flags: list[str], deadline: float,
-           seconds: float) -> tuple[ctypes.CDLL | None, str]:
+           seconds: float) -> tuple[ctypes.CDLL | None, str, str]:
     """The library at ``path`` in a private folder, compiled there first if it is not there yet
-    or is not private itself."""
+    or is not private itself: ``(library, "", "")``, else ``(None, why, fault)`` with ``fault``
+    the compiler's (:class:`_Failed`'s) or "" (the place's: unwritable, noexec)."""
     if not path.exists() or _not_private(path, "file"):
         try:
             write_file(path, lambda tmp: _compile(cc, flags, tmp, deadline, seconds), mode=0o700)
         except _Failed as failed:
-            return None, str(failed)
+            return None, str(failed), failed.fault
         except OSError as err:
-            return None, f"could not build {path} with {' '.join(cc)}: {err}"
+            return None, f"could not build {path} with {' '.join(cc)}: {err}", ""
     try:
         lib = ctypes.CDLL(str(path))
     except OSError as err:  # e.g. a cache on a noexec mount
-        return None, f"could not load {path}: {err}"
+        return None, f"could not load {path}: {err}", ""
     fn = lib.ta_steps
     fn.restype = ctypes.c_int
     P, I = ctypes.c_void_p, ctypes.c_int
     fn.argtypes = ([I] * 4 + [ctypes.c_double] + [I] * 4 + [ctypes.c_double] * 3 + [P] * 3
                    + [I, P, P, P] * 2 + [P] * 7)
     lib.ta_block.restype = ctypes.c_int
-    return lib, ""
+    return lib, "", ""
 
 
 def _kill_session(proc: subprocess.Popen) -> None:
@@ -206,7 +208,12 @@ def _kill_session(proc: subprocess.Popen) -> None:
 
 
 class _Failed(Exception):
-    """The compiler failed or ran out of time; the message says how."""
+    """The compiler's fault, the message says which: it cannot be run ("missing"), ran out of time
+    ("late") or rejected the flags ("failed")."""
+
+    def __init__(self, message: str, fault: str):
+        super().__init__(message)
+        self.fault = fault
 
 
 def _compile(cc: list[str], flags: list[str], out: Path, deadline: float, seconds: float) -> None:
@@ -215,14 +222,14 @@ def _compile(cc: list[str], flags: list[str], out: Path, deadline: float, second
     ``$CC`` script runs) is killed, not the driver alone."""
     left = deadline - time.monotonic()
     late = _Failed(f"{cc[0]} took longer than the {seconds:g} s the C step's build may take "
-                   "($TORCHAGENT_CC_TIMEOUT)")
+                   "($TORCHAGENT_CC_TIMEOUT)", "late")
     if left <= 0:
         raise late
     try:
         proc = subprocess.Popen([*cc, *flags, "-o", str(out), str(SOURCE), "-lm"], stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True, start_new_session=True)
     except OSError as err:
-        raise _Failed(f"could not run {' '.join(cc)}: {err}") from None
+        raise _Failed(f"could not run {' '.join(cc)}: {err}", "missing") from None
     try:
         _, err = proc.communicate(timeout=left)
     except subprocess.TimeoutExpired:
@@ -234,7 +241,7 @@ def _compile(cc: list[str], flags: list[str], out: Path, deadline: float, second
             _kill_session(proc)
             proc.wait()
     if proc.returncode != 0:
-        raise _Failed(f"{cc[0]} failed: {err.strip()[:300]}")
+        raise _Failed(f"{cc[0]} failed: {err.strip()[:300]}", "failed")
 
 
 def _cpu() -> str:
