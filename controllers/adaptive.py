@@ -42,12 +42,11 @@ import torch
 
 from torchagent.config import CMAESConfig, ConfigError, OptimizerConfig
 from torchagent.observation import velocities
-from torchagent.path import CubicPath
 from torchagent.rollout import Current, State, make_step, pick_unroll, rollout
 from torchagent.scene import World
 
 from .context import body_spin, context
-from .cycle import Windows, cycle_problem, penalty_of, problem_rows
+from .cycle import penalty_of, problem_rows, shifted_problem
 from .estimator import N as BELIEF_SIZE, Belief, BeliefConfig
 from .library import Library, load_library
 from .lookup import BLENDS, LibraryIndex
@@ -195,8 +194,7 @@ class AdaptiveController:
         state, water, scale, _ = b.rows(rows)
         c_std, s_std = b.std(rows)
         v, w = velocities(self.model, state)
-        problem = cycle_problem(obs.path, state, obs.progress, obs.windows)
-        obs = replace(obs, state=state, problem=problem)
+        obs = replace(obs, state=state, problem=shifted_problem(obs.problem, state.x))
         record = {"current_std": c_std, "force_scale_estimate": scale, "force_scale_std": s_std,
                   "innovation_nis": b.nis[rows.cpu()], "believed_position": state.x, "believed_orientation": state.q,
                   "believed_velocity": v, "believed_spin": w}
@@ -218,9 +216,7 @@ class AdaptiveController:
         z = torch.stack([torch.randn(m, BELIEF_SIZE, generator=self.generators[r], dtype=torch.float64)
                          for r in obs.rows])
         states, currents, scales = self.belief.samples(rows, z)  # [B*d], agent-major
-        rep = lambda t: t.repeat_interleave(d, 0)  # noqa: E731
-        problem = cycle_problem(CubicPath(rep(obs.path.ctrl)), states, rep(obs.progress),
-                                Windows(rep(obs.windows.back), rep(obs.windows.ahead)))
+        problem = shifted_problem(obs.problem, states.x, torch.arange(B, device=model.device).repeat_interleave(d))
         band = self.planner.return_band * model.body_length
 
         def evaluate(genes: torch.Tensor) -> torch.Tensor:

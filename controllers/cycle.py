@@ -53,6 +53,19 @@ def cycle_problem(path: CubicPath, state: State, u_prog: torch.Tensor, windows: 
     return CycleProblem(path, state.x, cp.point, cp.tangent, cp.u, windows)
 
 
+def shifted_problem(pr: CycleProblem, x: torch.Tensor, rows: torch.Tensor | None = None) -> CycleProblem:
+    """The problem of rows ``rows`` of ``pr`` (all: None) with their starts moved to ``x: [n, 3]``
+    by a few millimetres or centimetres (a belief or a draw of it beside an observation): the
+    closest point slides along the tangent by the move's component along it, to first order
+    (off by ``curvature x move^2``, a tenth of a millimetre for a centimetre on a 1 m bend), in
+    place of a new closest-point search."""
+    pr = pr if rows is None else problem_rows(pr, rows)
+    speed = pr.pdot0.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    along = ((x - pr.x0) * pr.pdot0).sum(-1, keepdim=True) / speed  # metres along the tangent
+    u0 = (pr.u0 + along[:, 0] / speed[:, 0]).clamp(0.0, 1.0)
+    return CycleProblem(pr.path, x, pr.p0 + along * pr.pdot0 / speed, pr.pdot0, u0, pr.windows)
+
+
 def problem_rows(pr: CycleProblem, k: torch.Tensor) -> CycleProblem:
     """The problem of rows ``k: [n]`` of ``pr`` (indices, repeats allowed)."""
     return CycleProblem(CubicPath(pr.path.ctrl[k]), pr.x0[k], pr.p0[k], pr.pdot0[k], pr.u0[k], pr.windows[k])

@@ -41,6 +41,7 @@ def main() -> None:
     ap.add_argument("--batches", type=int, nargs="+", default=[1, 6, 10])
     ap.add_argument("--cycles", type=int, default=8)
     ap.add_argument("--no-compile", action="store_true", help="eager only")
+    ap.add_argument("--no-eager", action="store_true", help="the controller's default step only")
     ap.add_argument("--configs", nargs="+", default=["filter:1", "filter:0", "last-cycle:0"],
                     help="ESTIMATOR:ROBUST settings to time side by side")
     args = ap.parse_args()
@@ -63,7 +64,7 @@ def main() -> None:
     for setting in args.configs:
         estimator, robust = setting.split(":")
         cfg = AdaptiveConfig(estimator=estimator, robust=int(robust))
-        for compile in ([False] if args.no_compile else [False, True]):
+        for compile in ([False] if args.no_compile else [True] if args.no_eager else [False, True]):
             for B in args.batches:
                 worlds = [build_world(scene) for _ in range(B)]
                 ctrl = AdaptiveController(worlds, lib, config=cfg, compile=compile)
