@@ -205,7 +205,8 @@ def _swim_method(cases: Cases, group: list[Case], method: str, library: Library,
         re = [build_world(told_truth(case_scene(cases, c, extra=cases.reoptimize_overrides))) for c in group]
         return swim(re, Timed(SearchController(re, compile=compile)), tell_current=True).runs
     cfg = replace(adaptive, refine=cases.refine if method == "adaptive+refine" else 0)
-    return swim(worlds, AdaptiveController(worlds, library, config=cfg, compile=compile)).runs
+    return swim(worlds, AdaptiveController(worlds, library, config=cfg, compile=compile),
+                tell_current=cfg.know_current).runs
 
 
 def row(case: Case, method: str, run: dict) -> dict:
