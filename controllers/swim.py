@@ -18,7 +18,9 @@ controller is shown a noisy copy of the true one, drawn once per cycle start fro
 own stream (:func:`~torchagent.observation.observe`); ``Observation.state``, its ``problem``
 and ``previous`` are then what was observed. The run file keeps the true trajectory and, with
 noise, adds the observed state at each cycle start (``observed_position``, ``_orientation``,
-``_velocity``, ``_spin``).
+``_velocity``, ``_spin``). The progress along the path (``Observation.progress``, the window
+of the closest-point search) is kept from the true trajectory, as the end test needs: under
+noise it tells a controller a little of the truth (where along the path it is, not how far off).
 """
 from __future__ import annotations
 
