@@ -47,7 +47,7 @@ from torchagent.scene import World
 
 from .context import body_spin, context
 from .cycle import penalty_of, problem_rows, shifted_problem
-from .estimator import N as BELIEF_SIZE, Belief, BeliefConfig
+from .estimator import N as BELIEF_SIZE, RUNS, Belief, BeliefConfig
 from .library import Library, load_library
 from .lookup import BLENDS, LibraryIndex
 from .search import cycle_evaluator, make_optimizer
@@ -105,7 +105,7 @@ class AdaptiveController:
         self.filtered = config.estimator == "filter"
         self.draws = 1 + 2 * config.robust if self.filtered else 1
         self.verify_step = step(n * self.candidates * self.draws)
-        self.sense_step = step(n * (11 if self.filtered else 4))
+        self.sense_step = step(n * (RUNS if self.filtered else 4))
         self.estimate = torch.zeros(n, 3, dtype=self.model.dtype, device=self.model.device)
         sensors = torch.stack([config.belief.sensor_sd(w.scene.observation_noise) for w in worlds])
         self.belief = Belief(self.model, self.water, self.sim, n, config.belief, sensors, step_fn=self.sense_step)
@@ -210,7 +210,7 @@ class AdaptiveController:
         :meth:`_evaluator`'s) over ``1 + 2 robust`` draws of the belief (start state, current,
         force scale); a draw whose rollout diverged makes the candidate's score inf. Rows of the
         batch run (agent, candidate, draw), so a candidate's stroke coefficients are made once."""
-        model, w, K = self.model, self.cfg.spin_weight, self.model.n_groups
+        model, K = self.model, self.model.n_groups
         rows = torch.tensor(obs.rows, device=model.device)
         B, m, d = len(obs.rows), self.cfg.robust, self.draws
         z = torch.stack([torch.randn(m, BELIEF_SIZE, generator=self.generators[r], dtype=torch.float64)
@@ -228,12 +228,8 @@ class AdaptiveController:
             final = rollout(model, self.water, genes.reshape(B * n, 1, K, 2), start, Current.constant(currents[src]),
                             sim=self.sim, t0=obs.t0, step_fn=self.verify_step, record=False,
                             force_scale=scales[src], stroke_repeats=d).final()
-            pr = problem_rows(problem, src)
-            e = penalty_of(pr, final, model.axis, self.planner.weights, 1, band)
-            if w:
-                spin = body_spin(model, final, cycle_time=self.cycle_time)
-                e = e + w * (spin * spin).sum(-1)
-            e = e.view(B, n, d)
+            e = penalty_of(problem_rows(problem, src), final, model.axis, self.planner.weights, 1, band)
+            e = (e + self._spin_cost(final) if self.cfg.spin_weight else e).view(B, n, d)
             return torch.where(torch.isfinite(e), e, torch.full_like(e, float("inf"))).mean(2)
 
         return evaluate
@@ -242,17 +238,17 @@ class AdaptiveController:
         """``evaluate(genes [B, n, 2K]) -> [B, n]``: eq. (13) of every candidate's cycle from the
         current state in the believed water, plus ``spin_weight`` times the squared spin (rad per
         cycle) it leaves the body with."""
-        model, w = self.model, self.cfg.spin_weight
-
-        def spin_cost(final: State) -> torch.Tensor:
-            spin = body_spin(model, final, cycle_time=self.cycle_time)
-            return w * (spin * spin).sum(-1)
-
+        model = self.model
         scale = self.belief.scale[torch.tensor(obs.rows, device=model.device)] if self.filtered else None
         return cycle_evaluator(model, self.water, self.sim, obs.problem, obs.state, believed, t0=obs.t0,
                                step_fn=self.verify_step, weights=self.planner.weights,
-                               band=self.planner.return_band * model.body_length, end_cost=spin_cost if w else None,
-                               force_scale=scale)
+                               band=self.planner.return_band * model.body_length,
+                               end_cost=self._spin_cost if self.cfg.spin_weight else None, force_scale=scale)
+
+    def _spin_cost(self, final: State) -> torch.Tensor:
+        """``spin_weight`` times the squared spin (rad per cycle) cycles leave bodies with. ``[n]``."""
+        spin = body_spin(self.model, final, cycle_time=self.cycle_time)
+        return self.cfg.spin_weight * (spin * spin).sum(-1)
 
     def _bounds(self) -> tuple[torch.Tensor, torch.Tensor]:
         from .search import gene_bounds

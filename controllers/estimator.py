@@ -34,6 +34,7 @@ from torchagent.observation import TANGENT, difference, noise_sd, perturb
 from torchagent.rollout import Current, State, rollout
 
 N = TANGENT + 4  # state change, current, force scale
+RUNS = 11  # rollouts of a prediction per agent: nominal, 3 heading, 3 spin, 3 current, 1 scale
 CUR, SCALE = slice(TANGENT, TANGENT + 3), TANGENT + 3
 
 
@@ -134,8 +135,7 @@ class Belief:
         """``(state [B], current [B, 3], scale [B], cov [B, 16, 16])`` of ``rows``."""
         return self.state[rows], self.current[rows], self.scale[rows], self.cov[rows.cpu()]
 
-    def predict(self, rows: torch.Tensor, strokes: torch.Tensor, t0: float
-                ) -> tuple[State, torch.Tensor, torch.Tensor]:
+    def predict(self, rows: torch.Tensor, strokes: torch.Tensor, t0: float) -> tuple[State, torch.Tensor, int]:
         """The cycle from the believed start of ``rows`` with ``strokes: [B, K, 2]`` (starting at
         time ``t0``): ``(predicted end state [B], F [B, 16, 16], rollouts spent per agent)``."""
         model, T = self.model, self.sim.dt * self.sim.steps_per_cycle
@@ -144,23 +144,23 @@ class Belief:
         opts = dict(dtype=model.dtype, device=model.device)
         h_r, h_w, h_c, h_s = STEPS
         eye = torch.eye(3, **opts)
-        # rows of every run: nominal, 3 heading, 3 spin, 3 current, 1 scale (11 per agent)
-        d_state = torch.zeros(B, 11, TANGENT, **opts)
+        # RUNS per agent: nominal, 3 heading, 3 spin, 3 current, 1 scale
+        d_state = torch.zeros(B, RUNS, TANGENT, **opts)
         d_state[:, 1:4, 3:6] = h_r * eye
         d_state[:, 4:7, 9:12] = h_w * eye
-        starts = perturb(model, State(*(t.repeat_interleave(11, 0) for t in start.astuple())),
-                         d_state.reshape(B * 11, TANGENT))
-        cur = c[:, None].repeat(1, 11, 1)
+        starts = perturb(model, State(*(t.repeat_interleave(RUNS, 0) for t in start.astuple())),
+                         d_state.reshape(B * RUNS, TANGENT))
+        cur = c[:, None].repeat(1, RUNS, 1)
         cur[:, 7:10] += h_c * eye
-        sc = s[:, None].repeat(1, 11)
+        sc = s[:, None].repeat(1, RUNS)
         sc[:, 10] += h_s
-        traj = rollout(model, self.water, strokes[:, None].to(**opts), starts, Current.constant(cur.reshape(B * 11, 3)),
-                       sim=self.sim, t0=t0, step_fn=self.step_fn, record=False, force_scale=sc.reshape(B * 11),
-                       stroke_repeats=11)
+        traj = rollout(model, self.water, strokes[:, None].to(**opts), starts, Current.constant(cur.reshape(B * RUNS, 3)),
+                       sim=self.sim, t0=t0, step_fn=self.step_fn, record=False, force_scale=sc.reshape(B * RUNS),
+                       stroke_repeats=RUNS)
         end = traj.final()
-        nominal = end[torch.arange(B, device=model.device) * 11]
-        diff = difference(model, end, State(*(t.repeat_interleave(11, 0) for t in nominal.astuple())))
-        diff = diff.view(B, 11, TANGENT).to(dtype=torch.float64, device="cpu")
+        nominal = end[torch.arange(B, device=model.device) * RUNS]
+        diff = difference(model, end, State(*(t.repeat_interleave(RUNS, 0) for t in nominal.astuple())))
+        diff = diff.view(B, RUNS, TANGENT).to(dtype=torch.float64, device="cpu")
         J_r, J_w = diff[:, 1:4] / h_r, diff[:, 4:7] / h_w  # [B, 3 columns, 12]
         J_c, J_s = diff[:, 7:10] / h_c, diff[:, 10:11] / h_s
         boost = torch.zeros(B, 3, TANGENT, dtype=torch.float64)  # d end / d u of a frame moving with u
@@ -172,7 +172,7 @@ class Belief:
         cols = torch.cat([J_x, J_r, J_v, J_w, J_c, J_s], 1)  # [B, 16 columns, 12]
         F = torch.eye(N, dtype=torch.float64).repeat(B, 1, 1)
         F[:, :TANGENT, :] = cols.transpose(1, 2)
-        return nominal, F, 11
+        return nominal, F, RUNS
 
     def update(self, rows: torch.Tensor, predicted: State, F: torch.Tensor, seen: State) -> None:
         """Move the belief of ``rows`` to the new cycle start: the prediction ``predicted`` with

@@ -105,7 +105,7 @@ def load_cases(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) ->
         try:
             case_scene(out, case)  # validates the scene with its current, truth and noise
         except ConfigError as err:
-            if err.source != str(case.scene) or not err.key.split(".")[0] in ("water", "truth", "observation_noise"):
+            if err.source != str(case.scene) or err.key.split(".")[0] not in ("water", "truth", "observation_noise"):
                 raise
             key = err.key if not err.key.startswith("water.current") else err.key[len("water."):]
             raise ConfigError(path, f"cases[{n}].{key}", err.problem) from None

@@ -196,6 +196,8 @@ class Swim:
         self.noise_sd = torch.stack([noise_sd(w.scene.observation_noise) for w in worlds])  # [S, 12]
         self.noise_streams = [torch.Generator().manual_seed(_noise_seed(w.scene)) for w in worlds]
         self.belief_model = worlds[0].model  # whose mass and inertia turn a sensed velocity into momenta
+        b = self.belief_model
+        self.same_body = b is self.model or (b.mass == self.model.mass and torch.equal(b.inertia, self.model.inertia))
         self.noisy = True  # False: controllers see the true state (the live player's switch)
         self.active = list(range(S))
         self.n_cycles = 0
@@ -250,7 +252,7 @@ class Swim:
         e_real = penalty_of(true_problem, final, model.axis, self.pcfg.weights, 1, self.band)
         self.records.append(CycleRecord(obs, choice, e_real, final))
         cp = closest_after(true_problem, final.x)
-        seen_v, seen_w = velocities(model, obs.state)
+        seen_v, seen_w = velocities(self.belief_model, obs.state)  # obs.state holds the belief's momenta
         for j, s in enumerate(active):
             log = self.logs[s]
             log.strokes.append(strokes[j, 0].detach().cpu().double().numpy())
@@ -285,13 +287,12 @@ class Swim:
         if self.noisy and not all(self.worlds[s].scene.observation_noise.empty for s in active):
             st = State.cat([observe(self.model, st[j:j + 1], self.noise_sd[s], self.noise_streams[s])
                             for j, s in enumerate(active)])
-        b = self.belief_model
-        if b is self.model or (b.mass == self.model.mass and torch.equal(b.inertia, self.model.inertia)):
+        if self.same_body:
             return st
         # sensors read velocities: a controller of another believed body holds them as its momenta
         v, w = velocities(self.model, st)
-        inertia, _ = world_inertia(b, st.q)
-        return State(st.x, st.q, b.mass * v, (inertia @ w[..., None])[..., 0])
+        inertia, _ = world_inertia(self.belief_model, st.q)
+        return State(st.x, st.q, self.belief_model.mass * v, (inertia @ w[..., None])[..., 0])
 
     def run_fields(self, s: int, interrupted: bool = False) -> dict | None:
         """Scene ``s``'s run-file fields so far (None before its first cycle)."""

@@ -218,12 +218,14 @@ def test_a_true_body_of_another_mass_is_seen_in_velocities(lib, tmp_path):
     agent = yaml.safe_load((SCENES / "agents" / "jellyfish.yaml").read_text())
     agent["mass"] = 120.0
     (tmp_path / "heavy.yaml").write_text(yaml.safe_dump(agent))
-    scene = load_scene(SCENES / "straight.yaml", [f"truth.agent={tmp_path / 'heavy.yaml'}", "planner.max_cycles=2"])
+    scene = load_scene(SCENES / "straight.yaml", [f"truth.agent={tmp_path / 'heavy.yaml'}", "planner.max_cycles=2",
+                                                  "observation_noise={position: 0.0001}"])
     world = build_world(scene)
     run = swim(world, AdaptiveController(world, lib)).runs[0]
     assert run["agent"] and yaml.safe_load(str(run["agent"]))["mass"] == 120.0  # the run holds the true body
     true_v = run["momentum"][run["cycle_start"][1]] / 120.0
     np.testing.assert_allclose(run["believed_velocity"][1], true_v, atol=2e-3)
+    np.testing.assert_allclose(run["observed_velocity"][1], true_v, rtol=1e-5, atol=1e-7)  # no velocity noise
 
 
 def test_a_diverged_prediction_restarts_the_belief_from_the_observation(world64):
