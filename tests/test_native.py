@@ -312,7 +312,9 @@ def test_a_compiler_that_hangs_costs_the_time_limit_once_then_the_torch_step(wor
     lib, why = native.build(F64)
     took = time.monotonic() - t
     assert lib is None and "took longer than the 1.5 s" in why and "TORCHAGENT_CC_TIMEOUT" in why
-    assert 1.5 <= took < 5, took  # one limit for every attempt; the sleeping grandchild does not hold it up
+    # one attempt (the calls file below) and the 30 s grandchild does not hold it up; the bound is
+    # far from both 1.5 s and 30 s, so a loaded machine (5.6 s was seen) does not fail it
+    assert 1.5 <= took < 25, took
     assert calls.read_text() == "run\n"  # no second attempt with other flags or in another place
     state = Path(f"/proc/{sleeper.read_text().strip()}/stat")
     assert not state.exists() or state.read_text().split(") ")[1][0] == "Z"  # killed with its compiler
