@@ -22,7 +22,14 @@ Every cycle, per agent:
    sets the body tumbling takes it where no entry helps. With ``robust: m > 0`` (and the
    filter) every candidate is simulated from ``1 + 2m`` draws of the belief (the mean and ``m``
    antithetic pairs of start state, current and scale) and scored by the mean penalty;
-4. optionally **refine**: a short CMA-ES search with its mean at the choice and a small step,
+4. **escalate** where the library does not cover the situation (``fallback`` > 0, the
+   default): four ratios (:mod:`controllers.confidence`: the lookup distance, the verified
+   penalty, the distance to the path and the spin, each against the library's own spread) give
+   a shortfall, and a shortfall gives a warm-started CMA-ES from the believed mean (its mean at
+   the verified choice, step ``fallback_sigma``) of up to ``fallback`` rollouts, more the larger
+   the shortfall; its best replaces the choice where it is better. ``fallback: 0`` is the
+   controller without escalation, bit for bit;
+5. optionally **refine**: a short CMA-ES search with its mean at the choice and a small step,
    ``refine`` rollouts in all (from the believed mean).
 
 ``Choice.record`` holds per cycle ``current_estimate [3]`` (m/s, world: what it believed when it
@@ -31,7 +38,9 @@ by more than ``change_threshold``), ``rollouts`` and ``controller_ms`` (this age
 the time ``choose`` took for its batch, sensing included: the call's time divided by the number
 of agents); with the filter also ``current_std [3]``, ``force_scale_estimate``,
 ``force_scale_std``, ``innovation_nis`` and the believed state (``believed_position [3]``,
-``believed_orientation [4]``, ``believed_velocity [3]``, ``believed_spin [3]``, world axes).
+``believed_orientation [4]``, ``believed_velocity [3]``, ``believed_spin [3]``, world axes);
+with escalation (``fallback`` > 0) ``coverage_ratio [4]`` (the four ratios, ``SIGNALS`` order:
+above 1 is short), ``escalated`` (1 where it searched) and ``escalation_rollouts``.
 """
 from __future__ import annotations
 
@@ -45,16 +54,20 @@ from torchagent.observation import velocities
 from torchagent.rollout import Current, State, make_step, pick_unroll, rollout
 from torchagent.scene import World
 
-from .context import body_spin, context
+from .confidence import ConfidenceConfig, Reference, budget, ratios, shortfall
+from .context import block_slices, body_spin, context
 from .cycle import penalty_of, problem_rows, shifted_problem
 from .estimator import N as BELIEF_SIZE, RUNS, Belief, BeliefConfig
 from .library import Library, load_library
 from .lookup import BLENDS, LibraryIndex
 from .search import cycle_evaluator, make_optimizer
 from .sensing import estimate_current
-from .swim import Choice, Observation, check_together
+from .swim import Choice, Observation, check_together, observation_rows
 
 ESTIMATORS = ("filter", "last-cycle")
+FALLBACK = 1000  # the default cap on an escalated cycle's rollouts
+POPULATION = 20  # candidates per generation of the escalated search (as re-optimisation's CMA-ES, half)
+REFINE_POPULATION = 10  # and of the refine search, at most
 
 
 @dataclass(frozen=True)
@@ -73,6 +86,9 @@ class AdaptiveConfig:
     estimator: str = "filter"  # ESTIMATORS: the belief across cycles, or the last cycle alone (before #20)
     robust: int = 1  # antithetic pairs of belief draws each candidate is verified from (0: the mean alone)
     belief: BeliefConfig = BeliefConfig()
+    fallback: int = FALLBACK  # rollouts an escalated cycle may spend at most (0: never escalate)
+    fallback_sigma: float = 0.3  # the escalated search's first step, in the unit box (re-optimisation's)
+    confidence: ConfidenceConfig = ConfidenceConfig()
 
 
 class AdaptiveController:
@@ -91,12 +107,17 @@ class AdaptiveController:
             raise ConfigError("--estimator", "", f"must be one of {', '.join(ESTIMATORS)}, got {config.estimator!r}")
         if config.robust < 0:
             raise ConfigError("--robust", "", f"must be >= 0, got {config.robust}")
+        if config.fallback != 0 and config.fallback < POPULATION:
+            raise ConfigError("--fallback", "", f"must be 0 (never escalate) or at least {POPULATION} rollouts "
+                              f"(one generation of the search), got {config.fallback}")
         w0 = worlds[0]
         self.cfg, self.model, self.water, self.sim = config, w0.model, w0.water, w0.sim
         self.planner, self.bounds = w0.scene.planner, w0.scene.optimizer
         self.cycle_time = self.sim.dt * self.sim.steps_per_cycle
         self.index = LibraryIndex(self.lib, symmetries=config.symmetries, dtype=self.model.dtype,
                                   device=self.model.device)
+        self.reference = Reference.of(self.lib, self.index, config.confidence.quantile) if config.fallback else None
+        self.entry_penalty = torch.as_tensor(self.lib["penalty"], dtype=torch.float64, device=self.model.device)
         self.generators = [torch.Generator().manual_seed(w.scene.seed if seed is None else seed) for w in worlds]
         n = len(worlds)
         step = lambda batch: make_step(self.model, self.water, self.sim.integrator, self.sim.dt,  # noqa: E731
@@ -166,12 +187,17 @@ class AdaptiveController:
             spent += cands.shape[1] * self.draws
         else:
             strokes, penalty = proposal, torch.full((B,), float("nan"), dtype=proposal.dtype)
+        escalated = torch.zeros(B, dtype=torch.float64)
+        if cfg.fallback > 0:
+            strokes, penalty, escalation = self._escalate(obs, water, ctx, idx, dist, strokes, penalty)
+            record |= escalation
+            escalated = escalation["escalation_rollouts"]
         if cfg.refine > 0:
-            strokes, penalty, used = self._refine(obs, strokes, penalty, evaluate)
+            strokes, penalty, used = self._refine(obs, strokes, penalty, evaluate, cfg.refine, cfg.refine_sigma)
             spent += used
         ms = (time.perf_counter() - t_start) * 1000
         return Choice(strokes, record={"current_estimate": water, "current_change": jumped.to(water.dtype), **record,
-                                       "rollouts": torch.full((B,), float(spent)),
+                                       "rollouts": torch.full((B,), float(spent)) + escalated,
                                        "controller_ms": torch.full((B,), ms / B)},
                       info={"penalty": penalty, "neighbours": self.index.entry[idx], "distance": dist})
 
@@ -255,17 +281,47 @@ class AdaptiveController:
 
         return gene_bounds(self.bounds, self.model.n_groups, dtype=self.model.dtype, device=self.model.device)
 
-    def _refine(self, obs: Observation, strokes: torch.Tensor, penalty: torch.Tensor, evaluate):
-        """A CMA-ES of about ``refine`` rollouts (generations of up to 10 candidates), its mean at
-        ``strokes`` (whose ``penalty`` verify found; NaN without verify); the better of its best
-        and the start."""
+    def _escalate(self, obs: Observation, water: torch.Tensor, ctx: torch.Tensor, idx: torch.Tensor,
+                  dist: torch.Tensor, strokes: torch.Tensor, penalty: torch.Tensor):
+        """Where the library falls short (:mod:`controllers.confidence`), a warm-started search of
+        the budget the shortfall gives, from the believed mean; agents with the same budget search
+        as one batch. The strokes and penalties ``[B]`` after it and the record fields (with each
+        agent's ``escalation_rollouts``)."""
+        cfg, model = self.cfg, self.model
+        B = strokes.shape[0]
+        spin = ctx[:, block_slices()["spin"]].norm(dim=-1)
+        off = (obs.state.x - obs.problem.p0).norm(dim=-1) / model.body_length
+        r = ratios(cfg.confidence, self.reference, distance=dist[:, 0], penalty=penalty,
+                   entry_penalty=self.entry_penalty[self.index.entry[idx[:, 0]]], path_distance=off, spin=spin,
+                   current=water)
+        need = budget(shortfall(r), cfg.fallback, cfg.confidence, POPULATION).cpu()
+        spent = torch.zeros(B, dtype=torch.float64)
+        strokes, penalty = strokes.clone(), penalty.clone()
+        for n in sorted(set(need.tolist()) - {0}):
+            rows = torch.nonzero(need == n)[:, 0]
+            sub = observation_rows(obs, rows.tolist())
+            w = water[rows.to(water.device)]
+            believed = Current(torch.zeros(1, dtype=w.dtype, device=w.device), w[:, None])
+            # the verified penalty may be a mean over belief draws: the search compares at the mean
+            found, e, used = self._refine(sub, strokes[rows], torch.full((len(rows),), float("nan"), dtype=penalty.dtype),
+                                          self._evaluator(sub, believed), n, cfg.fallback_sigma,
+                                          POPULATION)
+            strokes[rows], penalty[rows], spent[rows] = found, e.to(penalty.dtype), float(used)
+        record = {"coverage_ratio": r, "escalated": (need > 0).to(torch.float64), "escalation_rollouts": spent}
+        return strokes, penalty, record
+
+    def _refine(self, obs: Observation, strokes: torch.Tensor, penalty: torch.Tensor, evaluate, rollouts: int,
+                sigma: float, population: int = REFINE_POPULATION):
+        """A CMA-ES of about ``rollouts`` rollouts (generations of up to ``population``
+        candidates), its mean at ``strokes`` (whose ``penalty`` verify found; NaN: evaluated
+        here first), step ``sigma``; the better of its best and the start, and the rollouts spent."""
         from .base import Streams
 
         B, K = strokes.shape[0], self.model.n_groups
-        pop = max(4, min(10, self.cfg.refine))
-        gens = max(1, self.cfg.refine // pop)
+        pop = max(4, min(population, rollouts))
+        gens = max(1, rollouts // pop)
         ocfg = OptimizerConfig(method="cmaes", bounds_a=self.bounds.bounds_a, bounds_b=self.bounds.bounds_b,
-                               cmaes=CMAESConfig(population=pop, generations=gens, sigma0=self.cfg.refine_sigma))
+                               cmaes=CMAESConfig(population=pop, generations=gens, sigma0=sigma))
         opt = make_optimizer(ocfg, K, B, Streams([self.generators[r] for r in obs.rows], B), dtype=self.model.dtype,
                              device=self.model.device, init=strokes.reshape(B, 1, 2 * K))
         known = bool(torch.isfinite(penalty).all())

@@ -49,7 +49,7 @@ from .swim import Choice, swim
 
 METHODS = ("replay", "adaptive", "adaptive+refine", "reoptimize")
 COLUMNS = ("case", "method", "held_out", "reached", "mean_distance_bl", "max_distance_bl", "cycles",
-           "rollouts_per_cycle", "ms_per_cycle", "estimate_error_m_s", "estimate_error_cycle2",
+           "rollouts_per_cycle", "ms_per_cycle", "escalated_share", "rollouts_not_escalated", "ms_not_escalated", "estimate_error_m_s", "estimate_error_cycle2",
            "estimate_rel_error_c4", "force_scale_c6", "recovery_cycles")
 
 
@@ -217,8 +217,16 @@ def row(case: Case, method: str, run: dict) -> dict:
          "mean_distance_bl": float(run["distance"].mean() / bl), "max_distance_bl": float(run["distance"].max() / bl),
          "cycles": int(len(run["strokes"])), "rollouts_per_cycle": float(np.mean(run["rollouts"])),
          "ms_per_cycle": float(np.median(run["controller_ms"][1:] if len(starts) > 1 else run["controller_ms"])),
+         "escalated_share": None, "rollouts_not_escalated": None, "ms_not_escalated": None,
          "estimate_error_m_s": None, "estimate_error_cycle2": None, "estimate_rel_error_c4": None,
          "force_scale_c6": None, "recovery_cycles": None}
+    if "escalated" in run:  # the adaptive controller's escalation (issue #16): the cycles it searched, and the rest
+        calm = run["escalated"] == 0
+        r["escalated_share"] = float(1.0 - calm.mean())
+        if calm.any():
+            r["rollouts_not_escalated"] = float(np.mean(run["rollouts"][calm]))
+            ms = run["controller_ms"][1:][calm[1:]] if calm[1:].any() else run["controller_ms"][calm]
+            r["ms_not_escalated"] = float(np.median(ms))
     if "current_estimate" in run and len(starts) > 1:
         err = estimate_errors(run)
         r["estimate_error_m_s"] = float(err[1:].mean())

@@ -232,7 +232,7 @@ class Swim:
                 self.active = []
                 return False
             kept = torch.tensor(keep, device=model.device)
-            obs, choice = _keep_rows(obs, choice, keep, told)
+            obs, choice = _keep_rows(obs, choice, keep)
             true_problem = problem_rows(true_problem, kept)
             active = obs.rows
             idx, st = torch.tensor(active, device=model.device), st[kept]
@@ -321,16 +321,23 @@ def _previous(previous: dict, active: list[int], seen: State) -> Motion | None:
     return Motion(State.cat([p[0] for p in parts]), torch.stack([p[1] for p in parts]), seen, parts[0][2])
 
 
-def _keep_rows(obs: Observation, choice: Choice, keep: list[int], told: Current | None):
-    """The observation and choice of the rows ``keep`` only."""
+def observation_rows(obs: Observation, keep: list[int]) -> Observation:
+    """The observation of its rows ``keep`` (positions in ``obs.rows``) only."""
     k = torch.tensor(keep, device=obs.state.x.device)
-    problem = problem_rows(obs.problem, k)
     prev = obs.previous
     if prev is not None:
         prev = Motion(prev.start[k], prev.strokes[k], prev.end[k], prev.t0)
-    obs = Observation([obs.rows[j] for j in keep], obs.cycle, obs.t0, obs.state[k], CubicPath(obs.path.ctrl[k]),
-                      obs.progress[k], obs.windows[k], problem,
-                      None if told is None else Current(told.times, told.velocities[k]), prev)
+    told = obs.told
+    if told is not None and told.velocities.shape[0] > 1:
+        told = Current(told.times, told.velocities[k])
+    return Observation([obs.rows[j] for j in keep], obs.cycle, obs.t0, obs.state[k], CubicPath(obs.path.ctrl[k]),
+                       obs.progress[k], obs.windows[k], problem_rows(obs.problem, k), told, prev)
+
+
+def _keep_rows(obs: Observation, choice: Choice, keep: list[int]):
+    """The observation and choice of the rows ``keep`` only."""
+    k = torch.tensor(keep, device=obs.state.x.device)
+    obs = observation_rows(obs, keep)
     choice = Choice(choice.strokes[k], {n: v[k] for n, v in choice.record.items()},
                     {n: v[k] for n, v in choice.info.items()}, None)
     return obs, choice

@@ -661,6 +661,13 @@ def _verify_args(p) -> None:
     p.add_argument("--robust", type=_nonneg, default=1,
                    help="verify every candidate from 1 + 2N draws of the belief, scored by the mean "
                         "(default 1; 0: from the believed mean alone)")
+    from controllers.adaptive import FALLBACK, POPULATION
+
+    p.add_argument("--fallback", type=_nonneg, default=FALLBACK, metavar="N",
+                   help="where the library does not cover the situation (lookup distance, verified penalty, "
+                        "distance to the path or spin past the library's own spread), escalate to a "
+                        f"warm-started search of up to N rollouts that cycle (default {FALLBACK}; 0: never; "
+                        f"else at least {POPULATION})")
 
 
 def adaptive_config(args, **kw):
@@ -668,7 +675,7 @@ def adaptive_config(args, **kw):
     from controllers.adaptive import AdaptiveConfig
 
     return AdaptiveConfig(runners_up=not args.no_runners_up, spin_weight=args.spin_weight,
-                          estimator=args.estimator, robust=args.robust, **kw)
+                          estimator=args.estimator, robust=args.robust, fallback=args.fallback, **kw)
 
 
 def _nonneg_float(text: str) -> float:

@@ -1,0 +1,104 @@
+"""How well a controller library covers a cycle's situation, and how much search to spend
+where it does not (MODEL.md section 8, "Confidence and escalation").
+
+Five ratios per agent and cycle (``SIGNALS``), each 1 at its threshold and larger the worse:
+
+- ``lookup``: the distance (z-scored context units) to the nearest library key, over the
+  library's own spread: the ``quantile`` of the distances from its entries to the nearest key of
+  *another cell* (a situation as new to the library as one of its own cells is to the rest);
+- ``penalty``: the score the verified choice is expected to get (eq. 13 plus the spin charge),
+  over ``penalty`` times the penalty the nearest entry achieved in its own search (where the
+  library knows the situation, its strokes do about as well here as they did there);
+- ``path``: the distance to the path at the cycle's start over ``path`` body lengths;
+- ``spin``: the body's spin at the cycle's start (rad per cycle) over the ``quantile`` of the
+  entries' spins;
+- ``current``: the believed current's speed over the fastest the library was built for (its
+  contexts see the water relative to the body, so a current beyond the sweep can look near).
+
+The shortfall is the largest ratio less 1 (0 where all are within their thresholds). A cycle
+with a shortfall escalates: a warm-started search whose budget grows linearly with the
+shortfall from a ``floor`` share of the cap to the whole cap at ``full`` (:func:`budget`).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from .context import block_slices
+from .library import Library
+from .lookup import LibraryIndex
+
+SIGNALS = ("lookup", "penalty", "path", "spin", "current")
+_SAMPLE = 2000  # entries whose leave-one-cell-out distance sets the lookup reference
+_CHUNK = 256
+
+
+@dataclass(frozen=True)
+class ConfidenceConfig:
+    quantile: float = 0.95  # of the library's own distances, penalties and spins: the thresholds
+    lookup: float = 1.0  # factor on the lookup threshold
+    penalty: float = 1.15  # the verified penalty over the nearest entry's own, at most
+    path: float = 0.1  # body lengths from the path at a cycle's start
+    spin: float = 1.0  # factor on the spin threshold
+    current: float = 0.8  # factor on the fastest current of the library
+    floor: float = 0.25  # share of the cap a shortfall just above 0 gets
+    full: float = 1.0  # the shortfall that gets the whole cap
+
+
+@dataclass(frozen=True)
+class Reference:
+    """The library's own scale of each signal (the thresholds before ``ConfidenceConfig``'s factors)."""
+
+    lookup: float  # z-scored context units
+    spin: float  # rad per cycle
+    current: float  # m/s
+
+    @staticmethod
+    def of(lib: Library, index: LibraryIndex, quantile: float) -> "Reference":
+        """The ``quantile`` of: each entry's distance to the nearest key of another cell (every
+        entry up to ``_SAMPLE``, else an even stride of them), the entries' penalties, and their
+        spins (the context's spin block): the lookup and spin thresholds before their factors."""
+        n = lib.n_entries
+        cell = torch.as_tensor(lib["cell"], device=index.keys.device)[index.entry]  # [N'] the cell of every key
+        pick = torch.arange(0, n, max(1, -(-n // _SAMPLE)), device=index.keys.device)
+        nearest = []
+        for part in pick.split(_CHUNK):  # the plain entries are the first n keys
+            d = torch.cdist(index.keys[part], index.keys, compute_mode="donot_use_mm_for_euclid_dist")
+            d = torch.where(cell[None, :] == cell[part][:, None], torch.full_like(d, float("inf")), d)
+            nearest.append(d.min(1).values)
+        near = torch.cat(nearest)
+        near = near[torch.isfinite(near)]
+        lookup = float(torch.quantile(near.double(), quantile)) if len(near) else float("inf")
+        spin = np.linalg.norm(lib["context"][:, block_slices()["spin"]], axis=1)
+        fastest = float(np.linalg.norm(lib["cell_current"], axis=1).max()) if lib.n_cells else 0.0
+        return Reference(lookup, float(np.quantile(spin, quantile)), fastest)
+
+
+def ratios(cfg: ConfidenceConfig, ref: Reference, *, distance: torch.Tensor, penalty: torch.Tensor,
+           entry_penalty: torch.Tensor, path_distance: torch.Tensor, spin: torch.Tensor,
+           current: torch.Tensor) -> torch.Tensor:
+    """The ratios ``[B, 5]`` (``SIGNALS`` order) of ``distance: [B]`` to the nearest key, the
+    verified ``penalty: [B]`` against the nearest entry's ``entry_penalty: [B]``,
+    ``path_distance: [B]`` (body lengths), ``spin: [B]`` (rad per cycle) and the believed
+    ``current: [B, 3]`` (m/s). An infinite penalty (every candidate diverged) is infinitely short; NaN (not
+    verified) is not measured (0)."""
+    pen = torch.nan_to_num(penalty, nan=0.0, posinf=float("inf"))
+    return torch.stack([distance / (cfg.lookup * ref.lookup), pen.to(entry_penalty) / (cfg.penalty * entry_penalty),
+                        path_distance / cfg.path, spin / (cfg.spin * ref.spin),
+                        current.norm(dim=-1) / max(cfg.current * ref.current, 1e-9)], 1).to(torch.float64)
+
+
+def shortfall(r: torch.Tensor) -> torch.Tensor:
+    """How far the worst ratio of ``r: [B, 5]`` is past its threshold ``[B]`` (0: covered)."""
+    return (r.max(1).values - 1.0).clamp_min(0.0)
+
+
+def budget(short: torch.Tensor, cap: int, cfg: ConfidenceConfig, population: int) -> torch.Tensor:
+    """Rollouts of the escalated search for shortfalls ``[B]``: 0 where covered, else
+    ``cap * (floor + (1 - floor) * min(1, shortfall / full))`` in whole generations of
+    ``population``, at least one generation and at most ``cap``. ``[B]`` int64."""
+    share = cfg.floor + (1.0 - cfg.floor) * (short / cfg.full).clamp(max=1.0)
+    gens = torch.floor(cap * share / population).clamp(min=1, max=max(1, cap // population))
+    return torch.where(short > 0, gens * population, torch.zeros_like(gens)).to(torch.int64)
