@@ -60,3 +60,13 @@ def quarter_circle(theta0: float, radius: float = 1.0) -> np.ndarray:
     tan0 = np.array([-math.sin(theta0), math.cos(theta0)])
     tan1 = np.array([-math.sin(t1), math.cos(t1)])
     return radius * np.stack([e0, e0 + k * tan0, e1 - k * tan1, e1])
+
+
+def split3(ctrl: np.ndarray, u: float) -> tuple[np.ndarray, np.ndarray]:
+    """De Casteljau subdivision of a cubic at ``u``: the control points ``[4, D]`` of its pieces
+    over ``[0, u]`` and ``[u, 1]``, each the exact sub-curve (reparametrised to ``[0, 1]``)."""
+    p = np.asarray(ctrl, dtype=np.float64)
+    a = (1 - u) * p[:-1] + u * p[1:]
+    b = (1 - u) * a[:-1] + u * a[1:]
+    c = (1 - u) * b[:-1] + u * b[1:]
+    return np.stack([p[0], a[0], b[0], c[0]]), np.stack([c[0], b[1], a[2], p[3]])

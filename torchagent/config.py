@@ -171,6 +171,10 @@ class StartConfig:
     velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m/s
     roll: float = 0.0  # degrees about the principal axis, after the heading is set
     spin: tuple[float, float, float] = (0.0, 0.0, 0.0)  # angular velocity, rad/s, world axes
+    # an exact state, as a swim or a run file holds it (a grown library's cells start so):
+    orientation: tuple[float, float, float, float] | None = None  # unit quaternion (w, x, y, z), instead of heading, roll
+    momentum: tuple[float, float, float] | None = None  # kg m/s, world axes, instead of velocity
+    angular_momentum: tuple[float, float, float] | None = None  # kg m^2/s, world axes, instead of spin
 
 
 @dataclass(frozen=True)
@@ -608,13 +612,22 @@ def _observation_noise(ns: _Section) -> ObservationNoiseConfig:
 
 
 def _start(st: _Section) -> StartConfig:
+    for exact, instead in (("orientation", "heading"), ("orientation", "roll"), ("momentum", "velocity"),
+                           ("angular_momentum", "spin")):
+        if st.has(exact) and st.has(instead):
+            st.fail(exact, f"sets what {st.key(instead)} sets: give one of them")
     position = tuple(st.array("position", (3,))) if st.has("position") else None
     heading = tuple(_unit(st.array("heading", (3,)), st, "heading")) if st.has("heading") else None
     velocity = tuple(st.array("velocity", (3,), [0.0, 0.0, 0.0]))
     roll = st.number("roll", 0.0, lo=-360.0, hi=360.0)
     spin = tuple(st.array("spin", (3,), [0.0, 0.0, 0.0]))
+    exact = {key: tuple(float(v) for v in st.array(key, (n,))) if st.has(key) else None
+             for key, n in (("orientation", 4), ("momentum", 3), ("angular_momentum", 3))}
+    q = exact["orientation"]
+    if q is not None and abs(float(np.linalg.norm(q)) - 1.0) > 1e-6:  # kept as given, bit for bit: not normalised
+        st.fail("orientation", f"must be a unit quaternion [w, x, y, z], got norm {float(np.linalg.norm(q)):.6g}")
     st.finish()
-    return StartConfig(position, heading, velocity, roll, spin)
+    return StartConfig(position, heading, velocity, roll, spin, **exact)
 
 
 def _current(ws: _Section) -> CurrentConfig:

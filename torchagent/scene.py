@@ -51,11 +51,18 @@ class World:
             axis = d / d.norm(dim=-1, keepdim=True)
             turn = quat.from_axis_angle(axis, torch.full((batch,), math.radians(st.roll), **opts))
             q = quat.normalize(quat.multiply(turn, q))
+        if st.orientation is not None:  # an exact state (a grown library's cells): taken as given
+            q = torch.tensor(st.orientation, **opts).expand(batch, 4)
         velocity = torch.tensor(st.velocity, **opts).expand(batch, 3)
         R = quat.to_matrix(q)  # L = R I0 R^T w for the world angular velocity w (eq. 5)
         spin = torch.tensor(st.spin, **opts).expand(batch, 3)
         L = (R @ (self.model.inertia @ (R.transpose(1, 2) @ spin[..., None])))[..., 0]
-        return State(state.x, q, self.model.mass * velocity, L)
+        P = self.model.mass * velocity
+        if st.momentum is not None:
+            P = torch.tensor(st.momentum, **opts).expand(batch, 3)
+        if st.angular_momentum is not None:
+            L = torch.tensor(st.angular_momentum, **opts).expand(batch, 3)
+        return State(state.x, q, P, L)
 
 
 def make_water(model: AgentModel, density: float, facing_only: bool = False) -> Water:
