@@ -31,6 +31,10 @@ ENTRY_FIELDS = {
 }
 CELL_FIELDS = {"cell_current": ("C", 3), "cell_path": ("C", 4, 3), "cell_shape": ("C",), "cell_curvature": ("C",),
                "cell_start": ("C",), "cell_seed": ("C",), "cell_reached": ("C",), "cell_cycles": ("C",)}
+# cell fields that libraries from before them lack, and the value they are read with there:
+# where a cell came from ("" built by a spec's sweep, "grow:<cases file>:<case>" grown from the
+# situations a swim of that case visited) and the time (s) of that swim it was collected at
+OPTIONAL_CELL_FIELDS = {"cell_origin": "", "cell_origin_time": 0.0}
 TEXT_FIELDS = ("format", "agent", "agent_checksum", "settings", "spec", "context_names", "built")
 SCALAR_FIELDS = ("version", "build_seconds", "body_length", "lookahead")
 
@@ -105,8 +109,12 @@ def load_library(path: str | Path) -> Library:
             raise ConfigError(path, key, "missing from the library")
         if key != "context_names":
             lib[key] = str(lib[key])
+    n_cells = len(lib["cell_seed"]) if "cell_seed" in lib else 0
+    for key, default in OPTIONAL_CELL_FIELDS.items():
+        if key not in lib:
+            lib[key] = np.full(n_cells, default)
     sizes: dict[str, int] = {}
-    for key, shape in {**ENTRY_FIELDS, **CELL_FIELDS}.items():
+    for key, shape in {**ENTRY_FIELDS, **CELL_FIELDS, **{k: ("C",) for k in OPTIONAL_CELL_FIELDS}}.items():
         if key not in lib:
             raise ConfigError(path, key, "missing from the library")
         arr = lib[key]
@@ -151,7 +159,8 @@ def merge_libraries(libs: list[Library]) -> dict:
             raise ConfigError(lib.source, "runners_up", f"keeps {lib['runners_up'].shape[1]} runners-up per entry, "
                               f"{first.source} {first['runners_up'].shape[1]}")
     offsets = np.cumsum([0] + [lib.n_cells for lib in libs[:-1]])
-    fields = {k: np.concatenate([lib[k] for lib in libs]) for k in (*ENTRY_FIELDS, *CELL_FIELDS) if k != "cell"}
+    fields = {k: np.concatenate([lib[k] for lib in libs]) for k in (*ENTRY_FIELDS, *CELL_FIELDS, *OPTIONAL_CELL_FIELDS)
+              if k != "cell"}
     fields["cell"] = np.concatenate([lib["cell"] + off for lib, off in zip(libs, offsets)])
     merged = [sp for lib in libs for sp in specs(lib)]
     fields.update({k: np.array(first[k]) for k in ("format", "agent", "agent_checksum", "settings", "context_names")})
@@ -171,10 +180,17 @@ def summary(lib: Library) -> dict:
     speed = np.linalg.norm(cur, axis=1)
     moving = cur[speed > 1e-12]
     dirs = {tuple(np.round(v / np.linalg.norm(v), 3)) for v in moving}
-    optimizers = [sp.get("optimizer", {}) for sp in specs(lib)]
+    built = [sp for sp in specs(lib) if not (isinstance(sp, dict) and "grow" in sp)]  # not the grows' records
+    optimizers = [sp.get("optimizer", {}) for sp in built]
     shapes = {}
     for s, k in zip(lib["cell_shape"], lib["cell_curvature"]):
         shapes.setdefault(str(s), set()).add(round(float(k), 4))
+    origin = lib["cell_origin"]
+    grown = origin != ""
+    by_case: dict[str, dict] = {}
+    for o in sorted(set(origin[grown].tolist())):
+        cells = np.nonzero(origin == o)[0]
+        by_case[o] = {"cells": int(len(cells)), "entries": int(np.isin(lib["cell"], cells).sum())}
     return {
         "file": lib.source,
         "format_version": int(lib["version"]),
@@ -195,6 +211,9 @@ def summary(lib: Library) -> dict:
         "settings": lib.settings(),
         "optimizer": optimizers[0] if all(o == optimizers[0] for o in optimizers) else optimizers,
         "merged_from": len(optimizers),
+        "grown_cells": int(grown.sum()),
+        "grown_entries": int(grown[lib["cell"]].sum()) if lib.n_entries else 0,
+        "grown_from": by_case,
         "built": lib["built"],
         "build_seconds": float(lib["build_seconds"]),
     }
