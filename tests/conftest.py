@@ -1,5 +1,8 @@
 from __future__ import annotations
 
+import signal
+import subprocess
+import time
 from pathlib import Path
 
 import numpy as np
@@ -34,3 +37,13 @@ def random_strokes(gen: torch.Generator, batch: int, cycles: int, K: int, dtype=
     a = (torch.rand(batch, cycles, K, generator=gen, dtype=dtype) * 2 - 1) * (np.pi / 6)
     b = 0.2 + 0.6 * torch.rand(batch, cycles, K, generator=gen, dtype=dtype)
     return torch.stack([a, b], -1)
+
+
+def kill_when_there(cmd: list[str], path: Path, timeout: float = 180.0) -> None:
+    """Run ``cmd`` (in the repository) and SIGKILL it as soon as ``path`` appears (or at ``timeout`` s)."""
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.time() + timeout
+    while time.time() < deadline and not path.exists():
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)

@@ -33,7 +33,7 @@ from torchagent.runfile import load_run, save_run
 from torchagent.scene import build_world
 from torchagent.symmetry import map_strokes
 
-from .conftest import ROOT, SCENES
+from .conftest import ROOT, SCENES, kill_when_there
 
 SHORT = ["path.control_points=[[0,0,0],[0.15,0,0],[0.3,0,0],[0.45,0,0]]", "planner.end_distance=0.2",
          "planner.max_cycles=3", "optimizer.mgg.generations=60", "optimizer.mgg.families=10",
@@ -236,6 +236,10 @@ def test_a_start_section_rolls_about_the_axis_and_spins():
     ("start.spin=[0, 1]", "start.spin: must be a 3 list of numbers"),
     ("start.roll=400", "start.roll: must be <= 360"),
     ("start.omega=[0, 0, 1]", "start.omega: unknown key"),
+    ("start={orientation: [1, 0, 0, 0.5]}", "start.orientation: must be a unit quaternion"),
+    ("start={orientation: [1, 0, 0, 0], heading: [1, 0, 0]}", "start.orientation: sets what start.heading sets"),
+    ("start={momentum: [0, 0, 0], velocity: [0, 0, 0]}", "start.momentum: sets what start.velocity sets"),
+    ("start={angular_momentum: [0, 0]}", "start.angular_momentum: must be a 3 list of numbers"),
     ("optimizer.families=3", "optimizer.families: belongs to a method's own section now: optimizer.mgg.families"),
     ("optimizer.cmaes.sigma0=0", "optimizer.cmaes.sigma0: must be > 0"),
     ("optimizer.cmaes.crossover_rate=0.5", "optimizer.cmaes.crossover_rate: unknown key"),
@@ -448,12 +452,7 @@ def test_a_killed_build_resumes_to_the_same_library(tmp_path, small_library):
     out = tmp_path / "lib.npz"
     parts = tmp_path / "lib.npz.parts"
     cmd = [sys.executable, "-m", "torchagent.cli", "library", "build", str(spec_path), "-o", str(out), "-q"]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    deadline = time.time() + 180
-    while time.time() < deadline and not (parts / "shard-00001.npz").exists():
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait(timeout=30)
+    kill_when_there(cmd, parts / "shard-00001.npz")
     assert not out.exists() and (parts / "shard-00000.npz").exists()
     kept = sorted(parts.glob("shard-*.npz"))
     for p in kept:  # whatever the kill interrupted, every file left there loads

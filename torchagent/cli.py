@@ -305,6 +305,20 @@ def cmd_evaluate(args) -> int:
     return 0
 
 
+def _stoppable(args, bars: dict, run):
+    """``run(stop)`` of a sharded job (``library build``, ``grow``) under Ctrl-C's stop, its progress
+    ``bars`` closed after."""
+    when = "after this shard" if args.engine == "local" else "now (running Ray tasks are cancelled)"
+    with StopOnSigint(f"Ctrl-C: stopping {when}; finished shards are kept, rerun the same command to continue "
+                      "(press again to abort at once)") as stop:
+        try:
+            return run(stop)
+        finally:
+            for bar in bars.values():
+                if hasattr(bar, "close"):
+                    bar.close()
+
+
 def cmd_library_build(args) -> int:
     from tqdm import tqdm
 
@@ -337,16 +351,9 @@ def cmd_library_build(args) -> int:
                 close_at_count(bars.pop("cycles"))
 
     spec_cycles = spec.probe_scene().planner.max_cycles
-    when = "after this shard" if args.engine == "local" else "now (running Ray tasks are cancelled)"
-    with StopOnSigint(f"Ctrl-C: stopping {when}; finished shards are kept, rerun the same command to continue "
-                      "(press again to abort at once)") as stop:
-        try:
-            result = build_library(spec, out, engine=args.engine, address=args.address,
-                                   compile=False if args.no_compile else None, progress=progress, stop=stop)
-        finally:
-            for bar in bars.values():
-                if hasattr(bar, "close"):
-                    bar.close()
+    result = _stoppable(args, bars, lambda stop: build_library(
+        spec, out, engine=args.engine, address=args.address, compile=False if args.no_compile else None,
+        progress=progress, stop=stop))
     if result["done"] < result["shards"]:
         print(f"interrupted: {result['done']} of {result['shards']} shards built and kept in {out}.parts; "
               "rerun the same command to continue")
@@ -356,6 +363,50 @@ def cmd_library_build(args) -> int:
     s = summary(load_library(out))
     print(f"wrote {out}: {s['entries']} entries from {s['cells']} cells in {result['seconds']:.0f} s "
           f"({s['build_seconds']:.0f} s of shard work in all)")
+    return 0
+
+
+def cmd_library_grow(args) -> int:
+    from tqdm import tqdm
+
+    from controllers.grow import grow_library, load_job
+
+    out = writable_file(args.output)
+    if Path(args.library).resolve() == out.resolve():
+        from .config import ConfigError
+        raise ConfigError(out, "", "is the library being grown; write the grown library to a new file")
+    job = load_job(args.library, args.cases, perturbations=args.perturbations, cycles=args.cycles, seed=args.seed,
+                   shard_size=args.shard_size)
+    bars: dict = {}
+
+    def progress(event, info):
+        if event in ("collect_start", "search_start"):
+            step = event.split("_")[0]
+            if step == "search" and "collect" in bars:
+                bars.pop("collect").close()
+            unit = "swim" if step == "collect" else "cell"
+            bars[step] = tqdm(total=info["cells"], desc="collect" if step == "collect" else "search", unit=unit,
+                              disable=args.quiet)
+            if info["done"]:
+                tqdm.write(f"resuming: {info['done']} of {info['shards']} {step} shards already done")
+                bars[step].update(info["done_cells"])
+            for why, shards in info.get("redo", {}).items():
+                tqdm.write(f"{len(shards)} {step} shard{'s' * (len(shards) > 1)} in {out}.parts {why}: making "
+                           f"{'them' if len(shards) > 1 else 'it'} again")
+        elif event == "shard_done":
+            bars[info["step"]].update(info["cells"])
+
+    result = _stoppable(args, bars, lambda stop: grow_library(
+        job, out, engine=args.engine, address=args.address, compile=False if args.no_compile else None,
+        progress=progress, stop=stop))
+    if result["done"] < result["shards"]:
+        print(f"interrupted: {result['done']} shards done and kept in {out}.parts; rerun the same command to continue")
+        return 130
+    from controllers.library import load_library, summary
+
+    s = summary(load_library(out))
+    print(f"wrote {out}: {s['entries']} entries from {s['cells']} cells, {s['grown_entries']} entries from "
+          f"{s['grown_cells']} cells grown in {result['seconds']:.0f} s")
     return 0
 
 
@@ -393,6 +444,10 @@ def cmd_library_info(args) -> int:
     print("  starts: " + ", ".join(f"{k} {v}" for k, v in s["starts"].items()))
     print("  settings: " + ", ".join(f"{k} {v}" for k, v in s["settings"].items()))
     print(f"  optimizer: {s['optimizer']}")
+    if s["grown_cells"]:
+        print(f"  grown: {s['grown_entries']} entries from {s['grown_cells']} cells, from "
+              + ", ".join(f"{o.split(':', 1)[1]} ({v['cells']} cells, {v['entries']} entries)"
+                          for o, v in s["grown_from"].items()))
     return 0
 
 
@@ -504,6 +559,17 @@ def _device(requested: str | None, scene) -> str:
     return dev
 
 
+def _shard_options(p) -> None:
+    """The options of a sharded library job (``library build``, ``library grow``)."""
+    p.add_argument("--engine", default="local", choices=["local", "ray"],
+                   help="local: shards one after another in this process (default); ray: one Ray task per shard")
+    p.add_argument("--address", default=None,
+                   help="Ray cluster address (default: start a local Ray instance on this machine's CPUs)")
+    p.add_argument("--no-compile", action="store_true",
+                   help="step the rollouts eagerly in torch (not the C step or torch.compile)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="torchagent", description="Soft Bezier swimmers that follow a path.")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
@@ -598,13 +664,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, help="library file to write (.npz)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a spec value, YAML syntax (repeatable), e.g. --set sweep.shard_size=8")
-    p.add_argument("--engine", default="local", choices=["local", "ray"],
-                   help="local: shards one after another in this process (default); ray: one Ray task per shard")
-    p.add_argument("--address", default=None,
-                   help="Ray cluster address (default: start a local Ray instance on this machine's CPUs)")
-    p.add_argument("--no-compile", action="store_true",
-                   help="step the search's rollouts eagerly in torch (not the C step or torch.compile)")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    _shard_options(p)
     p.set_defaults(func=cmd_library_build)
     p = lsub.add_parser("merge", help="join libraries built for the same agent and settings",
                         description="Write one library holding every entry and cell of the given libraries, e.g. "
@@ -613,6 +673,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("libraries", nargs="+", help="library files (.npz), two or more")
     p.add_argument("-o", "--output", required=True, help="library file to write (.npz)")
     p.set_defaults(func=cmd_library_merge)
+    p = lsub.add_parser("grow", help="grow a library from the situations its adaptive controller visits",
+                        description="Swim every case of CASES (and --perturbations seeded variants of each) with the "
+                                    "adaptive controller, collect the cycles where it escalated or began more than "
+                                    "0.1 BL off the path, search each as a new cell from exactly that state for "
+                                    "--cycles cycles (as 'library build' searches its cells) and write LIB with the "
+                                    "grown entries added. Finished shards are saved at once in OUT.parts/; rerunning "
+                                    "the same command after a kill continues where it stopped (README, 'Growing a "
+                                    "library'). Ctrl-C stops after the current shard.")
+    p.add_argument("library", help="library file (.npz) to grow")
+    p.add_argument("cases", help="cases file (YAML, as for evaluate): the swims to collect situations from")
+    p.add_argument("-o", "--output", required=True, help="library file to write (.npz)")
+    p.add_argument("--perturbations", type=int, default=2,
+                   help="seeded variants of each case: current and start perturbed (default 2)")
+    p.add_argument("--cycles", type=int, default=3, help="cycles searched per grown cell, each an entry (default 3)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the perturbations and the grown cells' searches")
+    p.add_argument("--shard-size", type=int, default=None,
+                   help="grown cells searched together as one batch (default: the library spec's shard_size)")
+    _shard_options(p)
+    p.set_defaults(func=cmd_library_grow)
     p = lsub.add_parser("info", help="what a library holds",
                         description="Entries, cells, currents and path shapes covered, settings, build time.")
     p.add_argument("library", help="library file (.npz)")
