@@ -200,7 +200,7 @@ def test_bad_grow_input_fails_with_one_line(small_library, cases_file, tmp_path,
     lib = small_library[1]
     other = _tampered(tmp_path, lib, agent_checksum=np.array("0123456789abcdef"))
     for args, message in (
-            ([str(lib), str(tmp_path / "none.yaml")], "cases file not found"),
+            ([str(lib), str(tmp_path / "none.yaml")], "none.yaml: no such file"),
             ([str(lib), str(cases_file), "--cycles", "0"], "--cycles: must be >= 1, got 0"),
             ([str(other), str(cases_file)], "agent_checksum: built for another agent"),
             ([str(lib), str(cases_file), "--perturbations", "-1"], "--perturbations: must be >= 0"),
@@ -211,3 +211,17 @@ def test_bad_grow_input_fails_with_one_line(small_library, cases_file, tmp_path,
         assert not (tmp_path / "out.npz").exists()
     code = main(["library", "grow", str(lib), str(cases_file), "-o", str(lib), "-q"])
     assert code == 2 and "is the library being grown" in capsys.readouterr().err
+
+
+def test_the_shipped_growth_cases_fit_the_shipped_library_and_are_not_evaluation_cases():
+    from controllers.evaluate import load_cases
+    from controllers.library import SHIPPED
+
+    job = load_job(SHIPPED, SCENES / "cases" / "grow.yaml")  # every case's scene fits the library
+    seen = {(case.scene.resolve(), str(case.current)) for name in ("adaptive", "adaptive_validation", "robust")
+            for case in load_cases(SCENES / "cases" / f"{name}.yaml").cases}
+    for case in job.cases.cases:
+        assert (case.scene.resolve(), str(case.current)) not in seen, case.name
+        speeds = [np.linalg.norm(v["velocity"] if isinstance(v, dict) else case.current)
+                  for v in (case.current if isinstance(case.current[0], dict) else [case.current])]
+        assert all(0.03 <= s <= 0.05 for s in speeds), case.name

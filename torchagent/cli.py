@@ -375,7 +375,7 @@ def cmd_library_grow(args) -> int:
     if Path(args.library).resolve() == out.resolve():
         from .config import ConfigError
         raise ConfigError(out, "", "is the library being grown; write the grown library to a new file")
-    job = load_job(args.library, args.cases, perturbations=args.perturbations, cycles=args.cycles, seed=args.seed,
+    job = load_job(args.library, resolve(args.cases, "cases"), perturbations=args.perturbations, cycles=args.cycles, seed=args.seed,
                    shard_size=args.shard_size)
     bars: dict = {}
 
@@ -682,7 +682,8 @@ def build_parser() -> argparse.ArgumentParser:
                                     "the same command after a kill continues where it stopped (README, 'Growing a "
                                     "library'). Ctrl-C stops after the current shard.")
     p.add_argument("library", help="library file (.npz) to grow")
-    p.add_argument("cases", help="cases file (YAML, as for evaluate): the swims to collect situations from")
+    p.add_argument("cases", help="cases file (YAML, as for evaluate) or a shipped one's name, e.g. grow: the swims "
+                                 "to collect situations from")
     p.add_argument("-o", "--output", required=True, help="library file to write (.npz)")
     p.add_argument("--perturbations", type=int, default=2,
                    help="seeded variants of each case: current and start perturbed (default 2)")
