@@ -92,8 +92,9 @@ class GrowJob:
 
 
 def load_job(library: str | Path, cases: str | Path, *, perturbations: int = 2, cycles: int = 3, seed: int = 0,
-             shard_size: int | None = None) -> GrowJob:
-    """Read and check a grow's inputs; bad ones raise ConfigError, one line naming the file and key."""
+             shard_size: int | None = None, overrides: list[str] | tuple[str, ...] = ()) -> GrowJob:
+    """Read and check a grow's inputs; bad ones raise ConfigError, one line naming the file and key.
+    ``overrides``: ``key=value`` for every case's scene (as ``evaluate --set``)."""
     if cycles < 1:
         raise ConfigError("--cycles", "", f"must be >= 1, got {cycles}")
     if perturbations < 0:
@@ -107,7 +108,7 @@ def load_job(library: str | Path, cases: str | Path, *, perturbations: int = 2, 
     if not built:
         raise ConfigError(lib.source, "spec", "holds no build spec whose settings the grown cells could be searched with")
     base = parse_spec(copy.deepcopy(built[0]), f"{lib.source} (spec)")
-    cs = load_cases(cases)
+    cs = load_cases(cases, overrides)
     for case in cs.cases:
         lib.check_world(build_world(case_scene(cs, case)))
     with open(library, "rb") as f:

@@ -116,6 +116,8 @@ def run_shards(todo: list[int], saved: Callable[[int, dict], None], *, engine: s
     Ray's object store once (e.g. a library every task needs)."""
     if engine not in ENGINES:
         raise ConfigError("--engine", "", f"must be one of {', '.join(ENGINES)}, got {engine!r}")
+    if not todo:
+        return False
     if engine == "local":
         for i in todo:
             saved(i, local(i))

@@ -157,7 +157,11 @@ def test_a_rerun_skips_the_finished_shards(small_library, cases_file, tmp_path, 
     assert grow_library(job, out, stop=lambda: True)["interrupted"]  # stopped after the first collection shard
     monkeypatch.setattr(grow, "collect_shard", lambda *a: calls.append(1) or collect_shard(*a))
     assert main(_args(small_library[1], cases_file, out)) == 0
-    assert "resuming: 1 of 2 collect shards already done" in capsys.readouterr().out and len(calls) == 1
+    said = capsys.readouterr().out
+    assert "resuming: 1 of 2 collect shards already done" in said and len(calls) == 1
+    lib, old = load_library(out), load_library(small_library[1])
+    assert (f"this grow added {lib.n_entries - old.n_entries} entries from {lib.n_cells - old.n_cells} cells"
+            in said)
 
 
 def test_grow_on_ray_gives_the_same_library(grown, small_library, cases_file, tmp_path):  # noqa: F811

@@ -24,14 +24,25 @@ from controllers.library import load_library  # noqa: E402
 from controllers.sweep import load_spec  # noqa: E402
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def sample_options(doc: str) -> argparse.ArgumentParser:
+    """The options of a benchmark on a sample of a spec's cells: ``--spec``, ``--cells``, ``--shard-size``."""
+    ap = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--spec", default=str(ROOT / "scenes" / "library" / "jellyfish.yaml"))
     ap.add_argument("--cells", type=int, default=8)
     ap.add_argument("--shard-size", type=int, default=4)
+    return ap
+
+
+def sample_spec(args):
+    """The spec of ``sample_options``' arguments: ``--cells`` of its cells, in shards of ``--shard-size``."""
+    return load_spec(args.spec, [f"sweep.sample={args.cells}", f"sweep.shard_size={args.shard_size}"])
+
+
+def main() -> None:
+    ap = sample_options(__doc__)
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args()
-    spec = load_spec(args.spec, [f"sweep.sample={args.cells}", f"sweep.shard_size={args.shard_size}"])
+    spec = sample_spec(args)
     print(f"{args.cells} cells of {args.spec}, shards of {args.shard_size}; optimizer "
           f"{spec.base.get('optimizer', {})}")
     print(f"{'engine':>14} {'wall s':>8} {'cycle searches':>15} {'searches/h':>11} {'entries/h':>10}")

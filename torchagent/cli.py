@@ -376,7 +376,7 @@ def cmd_library_grow(args) -> int:
         from .config import ConfigError
         raise ConfigError(out, "", "is the library being grown; write the grown library to a new file")
     job = load_job(args.library, resolve(args.cases, "cases"), perturbations=args.perturbations, cycles=args.cycles, seed=args.seed,
-                   shard_size=args.shard_size)
+                   shard_size=args.shard_size, overrides=args.overrides)
     bars: dict = {}
 
     def progress(event, info):
@@ -405,8 +405,8 @@ def cmd_library_grow(args) -> int:
     from controllers.library import load_library, summary
 
     s = summary(load_library(out))
-    print(f"wrote {out}: {s['entries']} entries from {s['cells']} cells, {s['grown_entries']} entries from "
-          f"{s['grown_cells']} cells grown in {result['seconds']:.0f} s")
+    print(f"wrote {out}: {s['entries']} entries from {s['cells']} cells; this grow added "
+          f"{s['entries'] - job.library.n_entries} entries from {result['cells']} cells in {result['seconds']:.0f} s")
     return 0
 
 
@@ -691,6 +691,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the perturbations and the grown cells' searches")
     p.add_argument("--shard-size", type=int, default=None,
                    help="grown cells searched together as one batch (default: the library spec's shard_size)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a value of every case's scene, YAML syntax (repeatable), e.g. "
+                        "--set planner.max_cycles=20")
     _shard_options(p)
     p.set_defaults(func=cmd_library_grow)
     p = lsub.add_parser("info", help="what a library holds",
