@@ -24,6 +24,8 @@ def _bad(tmp_path):
         "evaluate": ["evaluate", str(tmp_path / "cases.yaml"), "-o", str(tmp_path / "ev")],
         "library build": ["library", "build", str(tmp_path / "spec.yaml"), "-o", str(tmp_path / "l.npz")],
         "library info": ["library", "info", str(tmp_path / "missing.npz")],
+        "library grow": ["library", "grow", str(tmp_path / "garbage.npz"), str(SCENES / "cases" / "grow.yaml"),
+                         "-o", str(tmp_path / "l.npz")],
         "report": ["report", str(tmp_path / "garbage.npz")],
         "play": ["play", str(tmp_path / "missing.npz")],
         "play --live": ["play", "--live", str(tmp_path / "broken.yaml")],
@@ -34,8 +36,8 @@ def _bad(tmp_path):
     }
 
 
-COMMANDS = ["simulate", "plan", "replay", "adapt", "evaluate", "library build", "library info", "report", "play",
-            "play --live", "render", "export", "plot", "scenes"]
+COMMANDS = ["simulate", "plan", "replay", "adapt", "evaluate", "library build", "library info", "library grow", "report",
+            "play", "play --live", "render", "export", "plot", "scenes"]
 
 
 @pytest.mark.parametrize("command", COMMANDS)
@@ -54,7 +56,7 @@ def test_every_command_is_covered():
 
     parser = build_parser()
     sub = next(a for a in parser._actions if a.dest == "command")
-    names = set(sub.choices) - {"library"} | {"library build", "library info"}
+    names = set(sub.choices) - {"library"} | {"library build", "library info", "library grow"}
     assert names <= {c.split(" --")[0] for c in COMMANDS}
 
 
@@ -79,6 +81,7 @@ def _under_a_file(run: str, blocker) -> dict:
         "evaluate": ["evaluate", str(SCENES / "cases" / "adaptive.yaml"), "-o", str(blocker / "ev")],
         "library build": ["library", "build", str(SCENES / "library" / "jellyfish.yaml"), "-o", o],
         "library merge": ["library", "merge", lib, lib, "-o", o],
+        "library grow": ["library", "grow", lib, str(SCENES / "cases" / "grow.yaml"), "-o", o],
         "render": ["render", run, "-o", str(blocker / "x.png")],
         "export": ["export", run, "-o", str(blocker / "pv")],
         "plot": ["plot", run, "-o", str(blocker / "pl")],
@@ -86,8 +89,8 @@ def _under_a_file(run: str, blocker) -> dict:
     }
 
 
-WRITERS = ["simulate", "plan", "replay", "adapt", "evaluate", "library build", "library merge", "render", "export",
-           "plot", "scenes"]
+WRITERS = ["simulate", "plan", "replay", "adapt", "evaluate", "library build", "library merge", "library grow", "render",
+           "export", "plot", "scenes"]
 
 
 @pytest.mark.parametrize("command", WRITERS)
