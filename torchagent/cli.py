@@ -485,9 +485,10 @@ def run_summary(run) -> dict:
     if isinstance(scene, dict):
         out["truth"] = {k: v for k, v in (scene.get("truth") or {}).items()}
         out["observation_noise"] = {k: v for k, v in (scene.get("observation_noise") or {}).items()}
-    from .runfile import belief_errors
+    from .runfile import belief_errors, escalation_summary
 
     out.update(belief_errors(run))
+    out.update(escalation_summary(run))
     return out
 
 
@@ -536,6 +537,13 @@ def cmd_report(args) -> int:
         f = s["force_scale_estimate"]
         print(f"  force scale believed: {f[-1]:.3f} +- {s['force_scale_std'][-1]:.3f} at the last cycle; per cycle: "
               + " ".join(f"{e:.3f}" for e in f))
+    if "escalated_cycles" in s:
+        calm = s["rollouts_not_escalated"]
+        short = ", ".join(f"{k} {n}" for k, n in s["short_in"].items() if n)
+        print(f"  escalated in {s['escalated_cycles']} of {s['cycles']} cycles ({100 * s['escalated_share']:.0f}%"
+              + (f"; short in: {short}" if short else "") + f"), {s['escalation_rollouts_per_cycle']:.1f} rollouts "
+              f"a cycle searching; {s['rollouts_per_cycle']:.1f} a cycle in all"
+              + (f", {calm:.1f} in the cycles that did not escalate" if calm is not None else ""))
     for what in ("belief", "observation"):
         if f"{what}_position_error_m" in s:
             print(f"  {what} off the true state (rms over cycle starts): position {s[f'{what}_position_error_m']:.4f} m, "

@@ -118,6 +118,37 @@ def estimate_errors(run) -> np.ndarray:
     return np.linalg.norm(np.asarray(run["current_estimate"]) - truth, axis=1)
 
 
+COVERAGE_SIGNALS = ("lookup", "penalty", "path", "spin", "current")  # controllers.confidence.SIGNALS
+
+
+def escalation_summary(run) -> dict:
+    """How often an adaptive run escalated (issue #16): the share of cycles, the rollouts a
+    cycle in all and in the cycles that did not escalate, and per signal the cycles it was short
+    in (ratio above 1). Empty for runs without escalation fields."""
+    if "escalated" not in run:
+        return {}
+    esc = np.asarray(run["escalated"]) > 0
+    ratio = np.asarray(run["coverage_ratio"])
+    rollouts = np.asarray(run["rollouts"]) if "rollouts" in run else np.zeros(len(esc))
+    return {"escalated_cycles": int(esc.sum()), "escalated_share": float(esc.mean()) if len(esc) else 0.0,
+            "escalation_rollouts_per_cycle": float(np.mean(run["escalation_rollouts"])) if len(esc) else 0.0,
+            "rollouts_not_escalated": float(rollouts[~esc].mean()) if (~esc).any() else None,
+            "short_in": {name: int((ratio[:, k] > 1).sum()) for k, name in enumerate(COVERAGE_SIGNALS)}}
+
+
+def escalation_text(run, cycle: int) -> str | None:
+    """One line on cycle ``cycle``'s coverage (None without escalation fields): which signals fell
+    short and what the search spent, or the worst ratio where the library covered it."""
+    if "escalated" not in run or cycle >= len(run["escalated"]):
+        return None
+    ratio = np.asarray(run["coverage_ratio"][cycle])
+    if float(run["escalated"][cycle]) > 0:
+        short = ", ".join(f"{n} {r:.2f}" for n, r in zip(COVERAGE_SIGNALS, ratio) if r > 1)
+        return f"escalated ({short}): {int(run['escalation_rollouts'][cycle])} rollouts"
+    k = int(np.argmax(ratio))
+    return f"library covers it (worst: {COVERAGE_SIGNALS[k]} {ratio[k]:.2f} of 1)"
+
+
 def belief_errors(run) -> dict:
     """How far the believed and the observed state at the cycle starts lay from the true one (rms
     over cycles: position m, velocity m/s, heading degrees), and the force-scale estimates, for

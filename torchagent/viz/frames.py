@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 from ..agent import AgentModel
-from ..runfile import Run
+from ..runfile import Run, escalation_text
 
 
 def quat_matrix(q: np.ndarray) -> np.ndarray:
@@ -43,6 +43,7 @@ class FrameInfo:
     estimate: tuple | None = None  # the controller's belief in this cycle (adaptive runs)
     estimate_std: tuple | None = None  # its standard deviation per axis (the filter's)
     force_scale: tuple | None = None  # (estimate, standard deviation) of the force scale (the filter's)
+    coverage: str | None = None  # whether the library covered this cycle or the controller escalated
 
     def text(self, speed: float | None = None) -> str:
         parts = [f"t = {self.time:6.2f} s", f"cycle {self.cycle}"]
@@ -56,6 +57,8 @@ class FrameInfo:
             parts.append(f"current {vec(self.current)} m/s, estimate {vec(self.estimate)}{sd}")
         if self.force_scale is not None:
             parts.append(f"force scale {self.force_scale[0]:.3f} +- {self.force_scale[1]:.3f}")
+        if self.coverage is not None:
+            parts.append(self.coverage)
         if speed is not None:
             parts.append(f"speed x{speed:g}")
         return "\n".join(parts)
@@ -114,7 +117,8 @@ class Playback:
         std = tuple(run["current_std"][cycle]) if "current_std" in run else None
         scale = ((float(run["force_scale_estimate"][cycle]), float(run["force_scale_std"][cycle]))
                  if "force_scale_estimate" in run else None)
-        return FrameInfo(float(self.time[frame]), cycle + 1, pen, dist, tuple(self.current[frame]), est, std, scale)
+        return FrameInfo(float(self.time[frame]), cycle + 1, pen, dist, tuple(self.current[frame]), est, std, scale,
+                         escalation_text(run, cycle))
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         pts = [self.position]

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from ..rollout import Current
-from ..runfile import Run
+from ..runfile import Run, escalation_text
 from .backend import require_pyvista
 from .frames import Playback
 from .stage import Stage
@@ -134,6 +134,9 @@ class LivePlayer:
         if "force_scale_estimate" in run:
             lines.append(f"force scale  {float(run['force_scale_estimate'][cycle]):.3f} "
                          f"+- {float(run['force_scale_std'][cycle]):.3f}")
+        coverage = escalation_text(run, cycle)
+        if coverage is not None:
+            lines.append(coverage)
         if not self.world.scene.observation_noise.empty:
             lines.append("sensors      " + ("noisy (n: exact)" if self.swim.noisy else "exact (n: noisy)"))
         if self.finished and f >= self.pb.n_frames - 1:

@@ -1,0 +1,140 @@
+"""Coverage (issue #16): the adaptive controller's confidence and its escalation to a search."""
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from controllers.adaptive import POPULATION, AdaptiveConfig, AdaptiveController
+from controllers.confidence import SIGNALS, ConfidenceConfig, Reference, budget, ratios, shortfall
+from controllers.library import load_library
+from controllers.lookup import LibraryIndex
+from controllers.swim import swim
+from torchagent.cli import main
+from torchagent.config import load_scene
+from torchagent.runfile import escalation_summary, escalation_text
+from torchagent.scene import build_world
+
+from .conftest import ROOT, SCENES
+
+SHIPPED = ROOT / "controllers" / "libraries" / "jellyfish.npz"
+NEVER = ConfidenceConfig(lookup=math.inf, penalty=math.inf, path=math.inf, spin=math.inf, current=math.inf)
+
+
+@pytest.fixture(scope="module")
+def lib():
+    return load_library(SHIPPED)
+
+
+def _swim(lib, overrides, cycles, config=AdaptiveConfig(), tell=False):
+    world = build_world(load_scene(SCENES / "straight.yaml", list(overrides) + [f"planner.max_cycles={cycles}"]))
+    return swim(world, AdaptiveController(world, lib, config=config), tell_current=tell).runs[0]
+
+
+def test_a_situation_the_library_holds_does_not_escalate(lib):
+    # cell 0 of the shipped library: still water, a straight 3 BL path, on it at rest; its first entry
+    cell = 0
+    entry = int(np.nonzero((lib["cell"] == cell) & (lib["cycle"] == 0))[0][0])
+    assert np.linalg.norm(lib["cell_current"][cell]) == 0 and str(lib["cell_start"][cell]) == "on_path"
+    path = lib["cell_path"][cell].tolist()
+    run = _swim(lib, [f"path.control_points={path}", "water.current=[0, 0, 0]"], 1)
+    ratio = run["coverage_ratio"][0]
+    assert ratio[SIGNALS.index("lookup")] < 1e-3  # the very entry: the context matches
+    assert ratio[SIGNALS.index("path")] == 0 and ratio[SIGNALS.index("current")] == 0
+    assert ratio[SIGNALS.index("penalty")] < 1.0  # its own strokes do as well as they did in the build
+    assert run["escalated"][0] == 0 and run["escalation_rollouts"][0] == 0
+    assert float(lib["penalty"][entry]) < np.median(lib["penalty"])
+
+
+def test_a_current_twice_the_fastest_escalates_with_the_budget_the_rule_gives(lib):
+    fastest = float(np.linalg.norm(lib["cell_current"], axis=1).max())
+    cfg = AdaptiveConfig(know_current=True, fallback=200)
+    run = _swim(lib, [f"water.current=[0, {2 * fastest}, 0]"], 3, config=cfg, tell=True)
+    ratio = torch.tensor(run["coverage_ratio"])
+    assert torch.allclose(ratio[:, SIGNALS.index("current")], torch.full((3,), 2 / cfg.confidence.current,
+                                                                            dtype=ratio.dtype), rtol=1e-5)
+    want = budget(shortfall(ratio), cfg.fallback, cfg.confidence, POPULATION)
+    assert torch.all(want == cfg.fallback)  # short by more than `full`: the whole cap
+    assert np.all(run["escalated"] == 1)
+    # the search's generations plus one rollout that scores the verified choice at the believed mean
+    assert np.array_equal(run["escalation_rollouts"], want.numpy() + 1)
+    assert np.array_equal(run["rollouts"], 11 * (np.arange(3) > 0) + 27 + want.numpy() + 1)
+
+
+def test_the_budget_rule_grows_with_the_shortfall_in_whole_generations_up_to_the_cap():
+    cfg = ConfidenceConfig(floor=0.25, full=1.0)
+    got = budget(torch.tensor([0.0, 1e-6, 0.5, 1.0, 7.0], dtype=torch.float64), 1000, cfg, 20)
+    assert got.tolist() == [0, 240, 620, 1000, 1000]
+    assert budget(torch.tensor([0.01]), 30, cfg, 20).tolist() == [20]  # at least one generation
+    r = torch.tensor([[0.2, 0.9, 0.5, 0.1, 0.3], [0.2, 1.4, 2.0, 0.1, 0.3]], dtype=torch.float64)
+    assert shortfall(r).tolist() == pytest.approx([0.0, 1.0])
+
+
+def test_ratios_read_each_signal_against_its_threshold():
+    ref = Reference(lookup=2.0, spin=0.5, current=0.05)
+    cfg = ConfidenceConfig(penalty=1.2, path=0.1, current=0.8)
+    r = ratios(cfg, ref, distance=torch.tensor([1.0, 0.0]), penalty=torch.tensor([0.36, float("nan")]),
+               entry_penalty=torch.tensor([0.3, 0.3], dtype=torch.float64), path_distance=torch.tensor([0.05, 0.3]),
+               spin=torch.tensor([0.25, 1.0]), current=torch.tensor([[0.0, 0.02, 0.0], [0.04, 0.0, 0.0]]))
+    assert r[0].tolist() == pytest.approx([0.5, 1.0, 0.5, 0.5, 0.5])
+    assert r[1].tolist() == pytest.approx([0.0, 0.0, 3.0, 2.0, 1.0])  # NaN: not verified, not counted
+    inf = ratios(cfg, ref, distance=torch.zeros(1), penalty=torch.tensor([math.inf]),
+                 entry_penalty=torch.ones(1, dtype=torch.float64), path_distance=torch.zeros(1), spin=torch.zeros(1),
+                 current=torch.zeros(1, 3))
+    assert math.isinf(float(shortfall(inf)[0]))  # every candidate diverged: escalate
+
+
+def test_the_lookup_reference_leaves_the_entrys_own_cell_out(lib):
+    index = LibraryIndex(lib)
+    ref = Reference.of(lib, index, 0.95)
+    assert ref.lookup > 0  # an entry's own cell (and its mirror images) would give 0
+    assert ref.current == pytest.approx(0.055)
+
+
+def test_fallback_0_is_the_controller_without_escalation_bit_for_bit(lib):
+    over = ["water.current=[0, 0.03, 0]"]
+    off = _swim(lib, over, 3, config=AdaptiveConfig(fallback=0))
+    never = _swim(lib, over, 3, config=AdaptiveConfig(confidence=NEVER))
+    for key in ("position", "orientation", "momentum", "angular_momentum", "strokes", "rollouts"):
+        assert np.array_equal(off[key], never[key]), key
+    assert "escalated" not in off and "coverage_ratio" not in off
+    assert np.all(never["escalated"] == 0)
+    assert np.array_equal(off["rollouts"], [27, 38, 38])
+
+
+def test_an_escalated_cycle_swims_strokes_no_worse_than_the_verified_choice(lib):
+    over = ["water.current=[0, 0.03, 0]"]
+    always = replace(ConfidenceConfig(), path=1e-9)  # any distance from the path: escalate
+    plain = _swim(lib, over, 2, config=AdaptiveConfig(fallback=0, robust=0, know_current=True), tell=True)
+    searched = _swim(lib, over, 2, config=AdaptiveConfig(confidence=always, fallback=100, robust=0, know_current=True),
+                     tell=True)
+    assert searched["escalated"][1] == 1
+    # the same start (cycle 0 is on the path: not escalated), the same verified candidates; the
+    # search keeps the verified choice unless it finds a lower penalty
+    assert np.array_equal(plain["strokes"][0], searched["strokes"][0])
+    assert searched["penalty"][1] <= plain["penalty"][1] + 1e-4
+
+
+def test_report_and_the_overlay_say_why_a_cycle_escalated(lib, tmp_path, capsys):
+    out = tmp_path / "a.npz"
+    code = main(["adapt", str(SCENES / "straight.yaml"), "-o", str(out), "--set", "water.current=[0, 0.11, 0]",
+                 "--set", "planner.max_cycles=2", "--fallback", "40", "--know-current", "-q"])
+    assert code == 0
+    capsys.readouterr()
+    assert main(["report", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "escalated in 2 of 2 cycles (100%; short in: " in text and "current 2)" in text
+    from torchagent.runfile import load_run
+
+    run = load_run(out)
+    assert escalation_text(run, 1).startswith("escalated (") and "current 2.50" in escalation_text(run, 1)
+    assert escalation_summary(run)["escalated_share"] == 1.0
+
+
+def test_a_fallback_below_one_generation_is_refused_in_one_line(capsys):
+    code = main(["adapt", str(SCENES / "straight.yaml"), "-o", "/tmp/never.npz", "--fallback", "5", "-q"])
+    err = capsys.readouterr().err
+    assert code != 0 and "--fallback" in err and "at least" in err and "Traceback" not in err
