@@ -23,12 +23,13 @@ Every cycle, per agent:
    filter) every candidate is simulated from ``1 + 2m`` draws of the belief (the mean and ``m``
    antithetic pairs of start state, current and scale) and scored by the mean penalty;
 4. **escalate** where the library does not cover the situation (``fallback`` > 0, the
-   default): four ratios (:mod:`controllers.confidence`: the lookup distance, the verified
-   penalty, the distance to the path and the spin, each against the library's own spread) give
-   a shortfall, and a shortfall gives a warm-started CMA-ES from the believed mean (its mean at
-   the verified choice, step ``fallback_sigma``) of up to ``fallback`` rollouts, more the larger
-   the shortfall; its best replaces the choice where it is better. ``fallback: 0`` is the
-   controller without escalation, bit for bit;
+   default): five ratios (:mod:`controllers.confidence`: the lookup distance, the verified
+   penalty, the distance to the path, the spin and the current's speed, each against the
+   library's own spread) give a shortfall, and a shortfall gives a warm-started CMA-ES from the
+   believed mean (its mean at the verified choice, step ``fallback_sigma``, ``POPULATION``
+   candidates a generation) of up to ``fallback`` rollouts, more the larger the shortfall, plus
+   one that scores the verified choice at the believed mean; its best replaces the choice where
+   it is better. ``fallback: 0`` is the controller without escalation, bit for bit;
 5. optionally **refine**: a short CMA-ES search with its mean at the choice and a small step,
    ``refine`` rollouts in all (from the believed mean).
 
@@ -39,7 +40,7 @@ the time ``choose`` took for its batch, sensing included: the call's time divide
 of agents); with the filter also ``current_std [3]``, ``force_scale_estimate``,
 ``force_scale_std``, ``innovation_nis`` and the believed state (``believed_position [3]``,
 ``believed_orientation [4]``, ``believed_velocity [3]``, ``believed_spin [3]``, world axes);
-with escalation (``fallback`` > 0) ``coverage_ratio [4]`` (the four ratios, ``SIGNALS`` order:
+with escalation (``fallback`` > 0) ``coverage_ratio [5]`` (the five ratios, ``SIGNALS`` order:
 above 1 is short), ``escalated`` (1 where it searched) and ``escalation_rollouts``.
 """
 from __future__ import annotations
@@ -86,7 +87,7 @@ class AdaptiveConfig:
     estimator: str = "filter"  # ESTIMATORS: the belief across cycles, or the last cycle alone (before #20)
     robust: int = 1  # antithetic pairs of belief draws each candidate is verified from (0: the mean alone)
     belief: BeliefConfig = BeliefConfig()
-    fallback: int = FALLBACK  # rollouts an escalated cycle may spend at most (0: never escalate)
+    fallback: int = FALLBACK  # rollouts an escalated cycle's search may spend at most (0: never escalate)
     fallback_sigma: float = 0.3  # the escalated search's first step, in the unit box (re-optimisation's)
     confidence: ConfidenceConfig = ConfidenceConfig()
 
@@ -110,6 +111,9 @@ class AdaptiveController:
         if config.fallback != 0 and config.fallback < POPULATION:
             raise ConfigError("--fallback", "", f"must be 0 (never escalate) or at least {POPULATION} rollouts "
                               f"(one generation of the search), got {config.fallback}")
+        if not config.fallback_sigma > 0:
+            raise ConfigError("fallback_sigma", "", f"must be > 0, got {config.fallback_sigma}")
+        config.confidence.check()
         w0 = worlds[0]
         self.cfg, self.model, self.water, self.sim = config, w0.model, w0.water, w0.sim
         self.planner, self.bounds = w0.scene.planner, w0.scene.optimizer
@@ -186,7 +190,7 @@ class AdaptiveController:
             penalty = e[torch.arange(B), best]
             spent += cands.shape[1] * self.draws
         else:
-            strokes, penalty = proposal, torch.full((B,), float("nan"), dtype=proposal.dtype)
+            strokes, penalty = proposal, torch.full((B,), float("nan"), dtype=proposal.dtype, device=proposal.device)
         escalated = torch.zeros(B, dtype=torch.float64)
         if cfg.fallback > 0:
             strokes, penalty, escalation = self._escalate(obs, water, ctx, idx, dist, strokes, penalty)
@@ -285,8 +289,8 @@ class AdaptiveController:
                   dist: torch.Tensor, strokes: torch.Tensor, penalty: torch.Tensor):
         """Where the library falls short (:mod:`controllers.confidence`), a warm-started search of
         the budget the shortfall gives, from the believed mean; agents with the same budget search
-        as one batch. The strokes and penalties ``[B]`` after it and the record fields (with each
-        agent's ``escalation_rollouts``)."""
+        as one batch. The strokes ``[B, K, 2]`` and penalties ``[B]`` after it and the record
+        fields (with each agent's ``escalation_rollouts``)."""
         cfg, model = self.cfg, self.model
         B = strokes.shape[0]
         spin = ctx[:, block_slices()["spin"]].norm(dim=-1)

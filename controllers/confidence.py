@@ -21,6 +21,7 @@ shortfall from a ``floor`` share of the cap to the whole cap at ``full`` (:func:
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,7 +38,7 @@ _CHUNK = 256
 
 @dataclass(frozen=True)
 class ConfidenceConfig:
-    quantile: float = 0.95  # of the library's own distances, penalties and spins: the thresholds
+    quantile: float = 0.95  # of the library's own lookup distances and spins: their thresholds
     lookup: float = 1.0  # factor on the lookup threshold
     penalty: float = 1.15  # the verified penalty over the nearest entry's own, at most
     path: float = 0.1  # body lengths from the path at a cycle's start
@@ -45,6 +46,18 @@ class ConfidenceConfig:
     current: float = 0.8  # factor on the fastest current of the library
     floor: float = 0.25  # share of the cap a shortfall just above 0 gets
     full: float = 1.0  # the shortfall that gets the whole cap
+
+    def check(self) -> None:
+        """Raise ConfigError naming the first setting out of range."""
+        from torchagent.config import ConfigError
+
+        if not 0.0 < self.quantile <= 1.0:
+            raise ConfigError("confidence.quantile", "", f"must be in (0, 1], got {self.quantile}")
+        for name in ("lookup", "penalty", "path", "spin", "current", "full"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"confidence.{name}", "", f"must be > 0, got {getattr(self, name)}")
+        if not 0.0 <= self.floor <= 1.0:
+            raise ConfigError("confidence.floor", "", f"must be in [0, 1], got {self.floor}")
 
 
 @dataclass(frozen=True)
@@ -82,12 +95,21 @@ def ratios(cfg: ConfidenceConfig, ref: Reference, *, distance: torch.Tensor, pen
     """The ratios ``[B, 5]`` (``SIGNALS`` order) of ``distance: [B]`` to the nearest key, the
     verified ``penalty: [B]`` against the nearest entry's ``entry_penalty: [B]``,
     ``path_distance: [B]`` (body lengths), ``spin: [B]`` (rad per cycle) and the believed
-    ``current: [B, 3]`` (m/s). An infinite penalty (every candidate diverged) is infinitely short; NaN (not
-    verified) is not measured (0)."""
-    pen = torch.nan_to_num(penalty, nan=0.0, posinf=float("inf"))
-    return torch.stack([distance / (cfg.lookup * ref.lookup), pen.to(entry_penalty) / (cfg.penalty * entry_penalty),
-                        path_distance / cfg.path, spin / (cfg.spin * ref.spin),
-                        current.norm(dim=-1) / max(cfg.current * ref.current, 1e-9)], 1).to(torch.float64)
+    ``current: [B, 3]`` (m/s). An infinite penalty (every candidate diverged) is infinitely short;
+    a signal that cannot be measured (no verified penalty, a library of one cell or of still
+    water alone: its reference is not finite and positive) reads 0."""
+    pen = torch.nan_to_num(penalty, nan=0.0, posinf=float("inf")).to(torch.float64)
+    entry = entry_penalty.to(pen)
+    by_entry = torch.where(entry > 0, pen / (cfg.penalty * entry.clamp_min(1e-30)), torch.zeros_like(pen))
+    return torch.stack([_over(distance, cfg.lookup * ref.lookup), by_entry, _over(path_distance, cfg.path),
+                        _over(spin, cfg.spin * ref.spin), _over(current.norm(dim=-1), cfg.current * ref.current)],
+                       1).to(torch.float64)
+
+
+def _over(x: torch.Tensor, scale: float) -> torch.Tensor:
+    """``x / scale`` in float64, 0 where ``scale`` is not finite and positive (not measurable)."""
+    x = x.to(torch.float64)
+    return x / scale if math.isfinite(scale) and scale > 0 else torch.zeros_like(x)
 
 
 def shortfall(r: torch.Tensor) -> torch.Tensor:

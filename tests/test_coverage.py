@@ -105,17 +105,63 @@ def test_fallback_0_is_the_controller_without_escalation_bit_for_bit(lib):
     assert np.array_equal(off["rollouts"], [27, 38, 38])
 
 
-def test_an_escalated_cycle_swims_strokes_no_worse_than_the_verified_choice(lib):
-    over = ["water.current=[0, 0.03, 0]"]
-    always = replace(ConfidenceConfig(), path=1e-9)  # any distance from the path: escalate
-    plain = _swim(lib, over, 2, config=AdaptiveConfig(fallback=0, robust=0, know_current=True), tell=True)
-    searched = _swim(lib, over, 2, config=AdaptiveConfig(confidence=always, fallback=100, robust=0, know_current=True),
-                     tell=True)
-    assert searched["escalated"][1] == 1
-    # the same start (cycle 0 is on the path: not escalated), the same verified candidates; the
-    # search keeps the verified choice unless it finds a lower penalty
-    assert np.array_equal(plain["strokes"][0], searched["strokes"][0])
-    assert searched["penalty"][1] <= plain["penalty"][1] + 1e-4
+def test_an_escalated_cycle_searches_from_the_verified_choice_and_keeps_a_better_one(lib):
+    # the first cycle, told a current twice the library's fastest: both controllers see the same
+    # state and water and verify the same candidates; the escalated one then searches
+    over = [f"water.current=[0, {2 * 0.055}, 0]"]
+    plain = _swim_records(lib, over, AdaptiveConfig(fallback=0, robust=0, know_current=True))
+    searched = _swim_records(lib, over, AdaptiveConfig(fallback=100, robust=0, know_current=True))
+    assert searched.choice.record["escalated"][0] == 1
+    verified, found = float(plain.choice.info["penalty"][0]), float(searched.choice.info["penalty"][0])
+    assert found < verified - 1e-3  # the search found a lower penalty at the believed mean ...
+    assert not torch.equal(plain.choice.strokes, searched.choice.strokes)  # ... and swims it
+    assert float(searched.penalty[0]) < float(plain.penalty[0])  # the truth is the belief here: better swum too
+
+
+def _swim_records(lib, overrides, config):
+    world = build_world(load_scene(SCENES / "straight.yaml", list(overrides) + ["planner.max_cycles=1"]))
+    return swim(world, AdaptiveController(world, lib, config=config), tell_current=True).records[0]
+
+
+def test_agents_batched_with_different_budgets_escalate_as_each_would_alone(lib):
+    cfg = AdaptiveConfig(know_current=True, fallback=200)
+    currents = [0.0, 0.07, 0.11]
+    scenes = [load_scene(SCENES / "straight.yaml", [f"water.current=[0, {c}, 0]", "planner.max_cycles=2"])
+              for c in currents]
+    worlds = [build_world(sc) for sc in scenes]
+    together = swim(worlds, AdaptiveController(worlds, lib, config=cfg), tell_current=True).runs
+    spent = [r["escalation_rollouts"][0] for r in together]
+    assert spent[0] == 0 and 0 < spent[1] < spent[2]  # none, part of the cap, the whole cap (+1)
+    for world, run in zip(worlds, together):
+        alone = swim(world, AdaptiveController(world, lib, config=cfg), tell_current=True).runs[0]
+        for key in ("strokes", "escalation_rollouts", "rollouts"):
+            assert np.array_equal(alone[key], run[key]), key
+        assert np.allclose(alone["position"], run["position"], atol=1e-6)  # a batch of 3 rounds otherwise
+
+
+def test_a_signal_that_cannot_be_measured_reads_zero_and_never_hides_another():
+    ref = Reference(lookup=math.inf, spin=0.0, current=0.0)  # one cell, no spin, still water only
+    r = ratios(ConfidenceConfig(), ref, distance=torch.ones(1), penalty=torch.tensor([0.9]),
+               entry_penalty=torch.tensor([0.3], dtype=torch.float64), path_distance=torch.zeros(1),
+               spin=torch.ones(1), current=torch.ones(1, 3))
+    assert torch.isfinite(r).all() and r[0, SIGNALS.index("lookup")] == 0 and r[0, SIGNALS.index("current")] == 0
+    assert float(shortfall(r)[0]) == pytest.approx(0.9 / (1.15 * 0.3) - 1)  # the penalty still escalates
+
+
+@pytest.mark.parametrize("change, key", [({"quantile": 1.5}, "confidence.quantile"), ({"path": 0.0}, "confidence.path"),
+                                         ({"floor": 2.0}, "confidence.floor"), ({"full": -1.0}, "confidence.full")])
+def test_bad_confidence_settings_are_refused_naming_the_setting(lib, change, key):
+    from torchagent.config import ConfigError
+
+    world = build_world(load_scene(SCENES / "straight.yaml"))
+    with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+        AdaptiveController(world, lib, config=AdaptiveConfig(confidence=replace(ConfidenceConfig(), **change)))
+
+
+def test_escalation_without_verification_searches_from_the_blend(lib):
+    cfg = AdaptiveConfig(know_current=True, fallback=40, verify=False)
+    run = _swim(lib, [f"water.current=[0, {2 * 0.055}, 0]"], 1, config=cfg, tell=True)
+    assert run["escalated"][0] == 1 and np.isfinite(run["strokes"]).all()
 
 
 def test_report_and_the_overlay_say_why_a_cycle_escalated(lib, tmp_path, capsys):

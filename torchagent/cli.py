@@ -538,12 +538,16 @@ def cmd_report(args) -> int:
         print(f"  force scale believed: {f[-1]:.3f} +- {s['force_scale_std'][-1]:.3f} at the last cycle; per cycle: "
               + " ".join(f"{e:.3f}" for e in f))
     if "escalated_cycles" in s:
-        calm = s["rollouts_not_escalated"]
         short = ", ".join(f"{k} {n}" for k, n in s["short_in"].items() if n)
-        print(f"  escalated in {s['escalated_cycles']} of {s['cycles']} cycles ({100 * s['escalated_share']:.0f}%"
-              + (f"; short in: {short}" if short else "") + f"), {s['escalation_rollouts_per_cycle']:.1f} rollouts "
-              f"a cycle searching; {s['rollouts_per_cycle']:.1f} a cycle in all"
-              + (f", {calm:.1f} in the cycles that did not escalate" if calm is not None else ""))
+        parts = [f"escalated in {s['escalated_cycles']} of {s['cycles']} cycles ({100 * s['escalated_share']:.0f}%"
+                 + (f"; short in: {short})" if short else ")")]
+        if s["rollouts_per_escalated_cycle"] is not None:
+            parts.append(f"{s['rollouts_per_escalated_cycle']:.0f} rollouts searching per escalated cycle")
+        if s.get("rollouts_per_cycle") is not None:
+            parts.append(f"{s['rollouts_per_cycle']:.1f} rollouts a cycle in all")
+        if s["rollouts_not_escalated"] is not None:
+            parts.append(f"{s['rollouts_not_escalated']:.1f} in the cycles that did not escalate")
+        print("  " + ", ".join(parts))
     for what in ("belief", "observation"):
         if f"{what}_position_error_m" in s:
             print(f"  {what} off the true state (rms over cycle starts): position {s[f'{what}_position_error_m']:.4f} m, "
@@ -756,7 +760,7 @@ def _verify_args(p) -> None:
 
     p.add_argument("--fallback", type=_nonneg, default=FALLBACK, metavar="N",
                    help="where the library does not cover the situation (lookup distance, verified penalty, "
-                        "distance to the path or spin past the library's own spread), escalate to a "
+                        "distance to the path, spin or current speed past the library's own spread), escalate to a "
                         f"warm-started search of up to N rollouts that cycle (default {FALLBACK}; 0: never; "
                         f"else at least {POPULATION})")
 

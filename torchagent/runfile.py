@@ -122,17 +122,19 @@ COVERAGE_SIGNALS = ("lookup", "penalty", "path", "spin", "current")  # controlle
 
 
 def escalation_summary(run) -> dict:
-    """How often an adaptive run escalated (issue #16): the share of cycles, the rollouts a
-    cycle in all and in the cycles that did not escalate, and per signal the cycles it was short
-    in (ratio above 1). Empty for runs without escalation fields."""
-    if "escalated" not in run:
+    """How often an adaptive run escalated (issue #16): the cycles and their share, the search's
+    rollouts in an escalated cycle (mean), the rollouts of the cycles that did not escalate
+    (mean, everything included), and per signal the cycles it was short in (ratio above 1).
+    Empty for runs without escalation fields."""
+    if "escalated" not in run or "coverage_ratio" not in run:
         return {}
     esc = np.asarray(run["escalated"]) > 0
     ratio = np.asarray(run["coverage_ratio"])
-    rollouts = np.asarray(run["rollouts"]) if "rollouts" in run else np.zeros(len(esc))
+    spent = np.asarray(run["escalation_rollouts"]) if "escalation_rollouts" in run else np.zeros(len(esc))
+    rollouts = np.asarray(run["rollouts"]) if "rollouts" in run else None
     return {"escalated_cycles": int(esc.sum()), "escalated_share": float(esc.mean()) if len(esc) else 0.0,
-            "escalation_rollouts_per_cycle": float(np.mean(run["escalation_rollouts"])) if len(esc) else 0.0,
-            "rollouts_not_escalated": float(rollouts[~esc].mean()) if (~esc).any() else None,
+            "rollouts_per_escalated_cycle": float(spent[esc].mean()) if esc.any() else None,
+            "rollouts_not_escalated": float(rollouts[~esc].mean()) if rollouts is not None and (~esc).any() else None,
             "short_in": {name: int((ratio[:, k] > 1).sum()) for k, name in enumerate(COVERAGE_SIGNALS)}}
 
 
