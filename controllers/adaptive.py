@@ -120,7 +120,7 @@ class AdaptiveController:
         self.cycle_time = self.sim.dt * self.sim.steps_per_cycle
         self.index = LibraryIndex(self.lib, symmetries=config.symmetries, dtype=self.model.dtype,
                                   device=self.model.device)
-        self.reference = Reference.of(self.lib, self.index, config.confidence.quantile) if config.fallback else None
+        self.reference = self._reference() if config.fallback else None
         self.entry_penalty = torch.as_tensor(self.lib["penalty"], dtype=torch.float64, device=self.model.device)
         self.generators = [torch.Generator().manual_seed(w.scene.seed if seed is None else seed) for w in worlds]
         n = len(worlds)
@@ -134,6 +134,15 @@ class AdaptiveController:
         self.estimate = torch.zeros(n, 3, dtype=self.model.dtype, device=self.model.device)
         sensors = torch.stack([config.belief.sensor_sd(w.scene.observation_noise) for w in worlds])
         self.belief = Belief(self.model, self.water, self.sim, n, config.belief, sensors, step_fn=self.sense_step)
+
+    def _reference(self) -> Reference:
+        """The library's own spread (:class:`Reference`), computed once per loaded library and
+        kept with it (about a second and a half for the shipped one)."""
+        kept = vars(self.lib).setdefault("_references", {})
+        key = (self.cfg.confidence.quantile, self.cfg.symmetries, str(self.model.dtype), str(self.model.device))
+        if key not in kept:
+            kept[key] = Reference.of(self.lib, self.index, self.cfg.confidence.quantile)
+        return kept[key]
 
     def _believed(self, obs: Observation) -> tuple[torch.Tensor, torch.Tensor, int]:
         """The current each agent believes in at the cycle start ``[B, 3]``, whether it jumped, rollouts spent."""

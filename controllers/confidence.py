@@ -71,15 +71,16 @@ class Reference:
     @staticmethod
     def of(lib: Library, index: LibraryIndex, quantile: float) -> "Reference":
         """The ``quantile`` of: each entry's distance to the nearest key of another cell (every
-        entry up to ``_SAMPLE``, else an even stride of them), the entries' penalties, and their
+        entry up to ``_SAMPLE``, else an even stride of them; the cells grown from one case's
+        swims count as one, since they lie along one trajectory), the entries' penalties, and their
         spins (the context's spin block): the lookup and spin thresholds before their factors."""
         n = lib.n_entries
-        cell = torch.as_tensor(lib["cell"], device=index.keys.device)[index.entry]  # [N'] the cell of every key
+        cell = torch.as_tensor(_groups(lib)[lib["cell"]], device=index.keys.device)[index.entry]  # [N'] per key
         pick = torch.arange(0, n, max(1, -(-n // _SAMPLE)), device=index.keys.device)
         nearest = []
         for part in pick.split(_CHUNK):  # the plain entries are the first n keys
             d = torch.cdist(index.keys[part], index.keys, compute_mode="donot_use_mm_for_euclid_dist")
-            d = torch.where(cell[None, :] == cell[part][:, None], torch.full_like(d, float("inf")), d)
+            d.masked_fill_(cell[None, :] == cell[part][:, None], float("inf"))
             nearest.append(d.min(1).values)
         near = torch.cat(nearest)
         near = near[torch.isfinite(near)]
@@ -87,6 +88,14 @@ class Reference:
         spin = np.linalg.norm(lib["context"][:, block_slices()["spin"]], axis=1)
         fastest = float(np.linalg.norm(lib["cell_current"], axis=1).max()) if lib.n_cells else 0.0
         return Reference(lookup, float(np.quantile(spin, quantile)), fastest)
+
+
+def _groups(lib: Library) -> np.ndarray:
+    """Per cell ``[C]`` the group it is left out with: built cells alone, grown cells by the case
+    they came from (``cell_origin``)."""
+    origin = [str(o) for o in lib["cell_origin"]] if "cell_origin" in lib else [""] * lib.n_cells
+    names = {o: lib.n_cells + k for k, o in enumerate(sorted(set(origin) - {""}))}
+    return np.array([names[o] if o else c for c, o in enumerate(origin)], dtype=np.int64)
 
 
 def ratios(cfg: ConfidenceConfig, ref: Reference, *, distance: torch.Tensor, penalty: torch.Tensor,
