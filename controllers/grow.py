@@ -91,7 +91,7 @@ class GrowJob:
                 for n, case in enumerate(self.cases.cases)]
 
 
-def load_job(library: str | Path, cases: str | Path, *, perturbations: int = 2, cycles: int = 3, seed: int = 0,
+def load_job(library: str | Path, cases: str | Path, *, perturbations: int = 2, cycles: int = 4, seed: int = 0,
              shard_size: int | None = None, overrides: list[str] | tuple[str, ...] = ()) -> GrowJob:
     """Read and check a grow's inputs; bad ones raise ConfigError, one line naming the file and key.
     ``overrides``: ``key=value`` for every case's scene (as ``evaluate --set``)."""

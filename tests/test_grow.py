@@ -222,10 +222,10 @@ def test_the_shipped_growth_cases_fit_the_shipped_library_and_are_not_evaluation
     from controllers.library import SHIPPED
 
     job = load_job(SHIPPED, SCENES / "cases" / "grow.yaml")  # every case's scene fits the library
-    seen = {(case.scene.resolve(), str(case.current)) for name in ("adaptive", "adaptive_validation", "robust")
+    seen = {(case.scene.resolve(), str(case.current)) for name in ("adaptive", "adaptive_validation", "robust", "coverage")
             for case in load_cases(SCENES / "cases" / f"{name}.yaml").cases}
     for case in job.cases.cases:
         assert (case.scene.resolve(), str(case.current)) not in seen, case.name
         speeds = [np.linalg.norm(v["velocity"] if isinstance(v, dict) else case.current)
                   for v in (case.current if isinstance(case.current[0], dict) else [case.current])]
-        assert all(0.03 <= s <= 0.05 for s in speeds), case.name
+        assert all(0.03 <= s <= 0.065 for s in speeds), case.name

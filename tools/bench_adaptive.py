@@ -4,15 +4,17 @@ and with the controller's default step (``native``: the C step on a CPU; ``torch
 elsewhere), in one run.
 
     python tools/bench_adaptive.py [--library LIB] [--batches 1 6 10] [--cycles 8] [--no-compile]
-        [--configs filter:1 filter:0 last-cycle:0]
+        [--configs filter:1 filter:1:0 filter:0:0 last-cycle:0:0]
 
 Every agent swims ``scenes/long_straight.yaml`` in a 3 cm/s side current with the adaptive
 controller (defaults: k = 5, runners-up, spin weight 1), for each ``--configs`` entry
-``ESTIMATOR:ROBUST`` side by side (``filter:1`` the default, ``last-cycle:0`` the controller
-before issue #20), in the scene's observation noise of issue #20 (position 1 cm, velocity
+``ESTIMATOR:ROBUST[:FALLBACK]`` side by side (``filter:1`` the default, escalation on;
+``filter:1:0`` the same without escalation, the controller before issue #16; ``last-cycle:0:0``
+the controller before issue #20), in the scene's observation noise of issue #20 (position 1 cm, velocity
 3 mm/s, heading 2 degrees, spin 0.01 rad/s). The figure per batch is the median time
 of one ``choose`` call over the cycles after the first two (the first compiles, the second
-senses for the first time), and that divided by the batch (the time per agent). Lookup alone is
+senses for the first time) that did not escalate (issue #16: the time target counts those; the
+count of escalated cycles is printed), and that divided by the batch (the time per agent). Lookup alone is
 the median of 200 ``LibraryIndex.query`` calls.
 """
 from __future__ import annotations
@@ -42,8 +44,8 @@ def main() -> None:
     ap.add_argument("--cycles", type=int, default=8)
     ap.add_argument("--no-compile", action="store_true", help="eager only")
     ap.add_argument("--no-eager", action="store_true", help="the controller's default step only")
-    ap.add_argument("--configs", nargs="+", default=["filter:1", "filter:0", "last-cycle:0"],
-                    help="ESTIMATOR:ROBUST settings to time side by side")
+    ap.add_argument("--configs", nargs="+", default=["filter:1", "filter:1:0", "filter:0:0", "last-cycle:0:0"],
+                    help="ESTIMATOR:ROBUST[:FALLBACK] settings to time side by side")
     args = ap.parse_args()
     lib = load_library(args.library)
     print(f"{lib.source}: {lib.n_entries} entries; torch {torch.__version__}, {torch.get_num_threads()} threads")
@@ -62,19 +64,23 @@ def main() -> None:
         "water.current=[0, 0.03, 0]", "observation_noise={position: 0.01, velocity: 0.003, heading: 2, spin: 0.01}"])
     print(f"choose (belief + lookup + verification), median over cycles 3-{args.cycles}:")
     for setting in args.configs:
-        estimator, robust = setting.split(":")
-        cfg = AdaptiveConfig(estimator=estimator, robust=int(robust))
+        estimator, robust, *fallback = setting.split(":")
+        cfg = AdaptiveConfig(estimator=estimator, robust=int(robust),
+                             **({"fallback": int(fallback[0])} if fallback else {}))
         for compile in ([False] if args.no_compile else [True] if args.no_eager else [False, True]):
             for B in args.batches:
                 worlds = [build_world(scene) for _ in range(B)]
                 ctrl = AdaptiveController(worlds, lib, config=cfg, compile=compile)
                 run = swim(worlds, ctrl, max_cycles=args.cycles).runs[0]
                 calls = [ms * B / 1e3 for ms in run["controller_ms"]]  # each agent's share is the call over B
-                med = statistics.median(calls[2:]) * 1e3
+                escalated = run["escalated"] if "escalated" in run else [0] * len(calls)
+                calm = [c for c, e in zip(calls[2:], escalated[2:]) if e == 0] or calls[2:]
+                med = statistics.median(calm) * 1e3  # the cycles that did not escalate (issue #16)
+                rollouts = [r for r, e in zip(run["rollouts"], escalated) if e == 0] or list(run["rollouts"])
                 kind = ctrl.verify_step.kind if compile else "eager"
                 print(f"  {setting:13} {kind:13} batch {B:3d}: first call {calls[0]:7.1f} s, "
                       f"then {med:7.1f} ms a call, {med / B:6.1f} ms an agent, "
-                      f"{run['rollouts'][-1]:.0f} rollouts an agent")
+                      f"{rollouts[-1]:.0f} rollouts an agent; escalated {int(sum(escalated))} of {len(calls)} cycles")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """Cost per added entry: ``library grow`` against ``library build``, side by side.
 
-    python tools/bench_grow.py [--cells 8] [--shard-size 4] [--max-cycles 10] [--perturbations 1] [--cycles 3]
+    python tools/bench_grow.py [--cells 8] [--shard-size 4] [--max-cycles 10] [--perturbations 1] [--cycles 4]
                                [--cases straight_tail_down,gentle_outward,side_up,sharp_head_up] [--spec SPEC]
 
 Builds a sample of ``--cells`` cells of the spec (``sweep.sample``, the spec's own optimizer and
@@ -33,7 +33,7 @@ def main() -> None:
     ap.add_argument("--cases", default="straight_tail_down,gentle_outward,side_up,sharp_head_up")
     ap.add_argument("--max-cycles", type=int, default=10)
     ap.add_argument("--perturbations", type=int, default=1)
-    ap.add_argument("--cycles", type=int, default=3)
+    ap.add_argument("--cycles", type=int, default=4)
     args = ap.parse_args()
     spec = sample_spec(args)
     tmp = Path(tempfile.mkdtemp())

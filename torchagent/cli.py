@@ -699,7 +699,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, help="library file to write (.npz)")
     p.add_argument("--perturbations", type=int, default=2,
                    help="seeded variants of each case: current and start perturbed (default 2)")
-    p.add_argument("--cycles", type=int, default=3, help="cycles searched per grown cell, each an entry (default 3)")
+    p.add_argument("--cycles", type=int, default=4, help="cycles searched per grown cell, each an entry (default 4, as a built cell)")
     p.add_argument("--seed", type=int, default=0, help="seed of the perturbations and the grown cells' searches")
     p.add_argument("--shard-size", type=int, default=None,
                    help="grown cells searched together as one batch (default: the library spec's shard_size)")

@@ -1,5 +1,5 @@
 # Training cases for growing a library (torchagent library grow LIB scenes/cases/grow.yaml -o GROWN.npz): none of them is a case of adaptive.yaml, adaptive_validation.yaml or robust.yaml.
-# Currents of 0.03-0.05 m/s from directions those files do not use, on the shipped scenes' paths and two
+# Currents of 0.03-0.06 m/s from directions those files (and coverage.yaml) do not use, on the shipped scenes' paths and two
 # more shapes (s_bend, dive_turn); grow perturbs each further (--perturbations). Only what the cases
 # swim matters to grow: plan, reoptimize and refine are evaluate's, kept so the file also evaluates.
 plan:
@@ -20,3 +20,8 @@ cases:
   - {name: climb_head_down, scene: ../climb.yaml, current: [-0.025, 0.025, -0.02]}
   - {name: s_bend_oblique, scene: ../s_bend.yaml, current: [0.025, -0.02, 0.025]}
   - {name: dive_turn_head, scene: ../dive_turn.yaml, current: [-0.03, -0.03, 0.0]}
+  # faster than the library's fastest (0.055 m/s), in directions no other cases file uses
+  - {name: fast_side_down, scene: ../long_straight.yaml, current: [0.0, -0.045, -0.04]}
+  - {name: fast_head_up, scene: ../long_straight.yaml, current: [-0.04, 0.0, 0.045]}
+  - {name: fast_tail_side, scene: ../long_straight.yaml, current: [0.045, -0.04, 0.0]}
+  - {name: fast_gentle_up, scene: ../paper_gentle.yaml, current: [0.0, 0.04, 0.045]}
