@@ -123,7 +123,8 @@ def test_library_info_reports_what_was_grown(grown, capsys):
     n_entries = int((lib["cell_origin"][lib["cell"]] != "").sum())
     assert main(["library", "info", str(grown[1])]) == 0
     said = capsys.readouterr().out
-    assert f"grown: {n_entries} entries from {n_cells} cells, from {grown[0].cases.source}:side" in said
+    assert f"grown: {n_entries} entries from {n_cells} cells, from " in said
+    assert f"{grown[0].cases.source}:side (" in said
     assert main(["library", "info", str(grown[1]), "--json"]) == 0
     s = json.loads(capsys.readouterr().out)
     assert s["grown_cells"] == n_cells and s["grown_entries"] == n_entries and s["merged_from"] == 1
@@ -175,15 +176,20 @@ def test_escalated_cycles_are_collected(small_library, cases_file, monkeypatch):
     """Where the adaptive controller records that it escalated, those cycles are collected too,
     on the path or not."""
     import controllers.grow as grow
-    from controllers.adaptive import AdaptiveController
+    from controllers.adaptive import AdaptiveConfig, AdaptiveController
 
-    class Escalating(AdaptiveController):
+    class Plain(AdaptiveController):  # the controller without escalation: it records no `escalated`
+        def __init__(self, *args, config=None, **kw):
+            super().__init__(*args, config=AdaptiveConfig(fallback=0), **kw)
+
+    class Escalating(Plain):  # ... and one that says it escalated in cycle 1
         def choose(self, obs):
             choice = super().choose(obs)
             choice.record["escalated"] = torch.full((len(obs.rows),), float(obs.cycle == 1))
             return choice
 
     job = load_job(small_library[1], cases_file, perturbations=0)
+    monkeypatch.setattr(grow, "AdaptiveController", Plain)
     plain = collect_shard(job.library, job.groups()[0], False)
     monkeypatch.setattr(grow, "AdaptiveController", Escalating)
     marked = collect_shard(job.library, job.groups()[0], False)
