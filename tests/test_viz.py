@@ -344,3 +344,27 @@ def test_the_live_players_current_arrow_keeps_off_the_overlays_text():
     assert not (arrow & near_text).any()
     r, c = np.nonzero(arrow)
     assert r.min() > 0 and c.max() < arrow.shape[1] - 1  # the whole arrow in the picture, not cut by its edge
+
+
+def test_the_live_overlay_and_the_players_frame_text_say_whether_the_cycle_escalated():
+    from controllers.adaptive import AdaptiveConfig, AdaptiveController
+    from controllers.library import SHIPPED, load_library
+    from torchagent.viz.frames import Playback
+    from torchagent.viz.live import LivePlayer
+
+    check_offscreen()
+    world = build_world(load_scene(SCENES / "straight.yaml"))
+    cfg = AdaptiveConfig(fallback=40)
+    p = LivePlayer(world, AdaptiveController(world, load_library(SHIPPED), config=cfg), off_screen=True,
+                   size=(320, 240), resolution=3)
+    try:
+        p.set_current(speed=0.11, azimuth=90.0, elevation=0.0)  # twice the library's fastest
+        for _ in range(3):
+            p.next_cycle()
+        p.show_frame(150)  # in the third cycle: the second has sensed the current
+        text = p.overlay_text()
+        run = p.run
+    finally:
+        p.pl.close()
+    assert "escalated (" in text and "current 2." in text and "41 rollouts" in text
+    assert "escalated (" in Playback(run).info(150).text()
