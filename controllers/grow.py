@@ -47,7 +47,7 @@ from torchagent.config import ConfigError, SceneConfig, parse_scene
 from torchagent.path import CubicPath
 from torchagent.scene import build_world
 
-from .adaptive import AdaptiveConfig, AdaptiveController
+from .adaptive import FALLBACK, POPULATION, AdaptiveConfig, AdaptiveController
 from .build import search_cells, step_kind
 from .cycle import Windows
 from .evaluate import Cases, case_scene, load_cases
@@ -78,6 +78,7 @@ class GrowJob:
     shard_size: int
     base: LibrarySpec
     text: str
+    fallback: int = FALLBACK  # the collecting controller's escalation cap (AdaptiveConfig.fallback)
 
     @property
     def digest(self) -> str:
@@ -92,9 +93,14 @@ class GrowJob:
 
 
 def load_job(library: str | Path, cases: str | Path, *, perturbations: int = 2, cycles: int = 4, seed: int = 0,
-             shard_size: int | None = None, overrides: list[str] | tuple[str, ...] = ()) -> GrowJob:
+             shard_size: int | None = None, overrides: list[str] | tuple[str, ...] = (),
+             fallback: int = FALLBACK) -> GrowJob:
     """Read and check a grow's inputs; bad ones raise ConfigError, one line naming the file and key.
-    ``overrides``: ``key=value`` for every case's scene (as ``evaluate --set``)."""
+    ``overrides``: ``key=value`` for every case's scene (as ``evaluate --set``); ``fallback``: the
+    escalation cap of the adaptive controller that swims the cases (0: it never escalates, and
+    only the cycles off the band are collected)."""
+    if fallback != 0 and fallback < POPULATION:
+        raise ConfigError("--fallback", "", f"must be 0 (never escalate) or at least {POPULATION}, got {fallback}")
     if cycles < 1:
         raise ConfigError("--cycles", "", f"must be >= 1, got {cycles}")
     if perturbations < 0:
@@ -118,8 +124,10 @@ def load_job(library: str | Path, cases: str | Path, *, perturbations: int = 2, 
               "agents": {c.name: case_scene(cs, c).agent.checksum() for c in cs.cases},
               "perturbations": perturbations, "cycles": cycles, "seed": seed,
               "shard_size": base.shard_size if shard_size is None else shard_size}
+    if fallback != FALLBACK:  # (the default is not written, so that jobs from before the setting keep their digest)
+        record["fallback"] = fallback
     return GrowJob(lib, cs, perturbations, cycles, seed, record["shard_size"], base,
-                   yaml.safe_dump(record, sort_keys=True))
+                   yaml.safe_dump(record, sort_keys=True), fallback)
 
 
 def perturbed_scene(cases: Cases, case, n: int, k: int, seed: int, body_length: float) -> SceneConfig:
@@ -167,7 +175,7 @@ def _map_current(raw, f):
     return f(raw)
 
 
-def collect_shard(lib: Library, scenes: list[SceneConfig], compile: bool | str) -> dict:
+def collect_shard(lib: Library, scenes: list[SceneConfig], compile: bool | str, fallback: int = FALLBACK) -> dict:
     """Swim ``scenes`` (one batch) with the adaptive controller and keep the situations to grow
     from (module docstring), in scene then cycle order: ``position [n, 3]``, ``orientation [n,
     4]``, ``momentum [n, 3]``, ``angular_momentum [n, 3]`` (true, from the run), ``time [n]``,
@@ -176,8 +184,9 @@ def collect_shard(lib: Library, scenes: list[SceneConfig], compile: bool | str) 
     controller escalated)."""
     t_start = time.perf_counter()
     worlds = [build_world(sc) for sc in scenes]
-    controller = AdaptiveController(worlds, lib, config=AdaptiveConfig(), compile=compile)
-    result = swim(worlds, controller, tell_current=AdaptiveConfig().know_current)
+    config = AdaptiveConfig(fallback=fallback)
+    controller = AdaptiveController(worlds, lib, config=config, compile=compile)
+    result = swim(worlds, controller, tell_current=config.know_current)
     progress: dict[tuple[int, int], float] = {}
     for rec in result.records:
         for j, s in enumerate(rec.obs.rows):
@@ -268,8 +277,8 @@ def grow_library(job: GrowJob, out: str | Path, *, engine: str = "local", addres
 
     common = dict(path=out, seconds=0.0, cells=0)
     stopped, done = run("collect", len(groups), [len(g) for g in groups],
-                        lambda i: collect_shard(job.library, groups[i], kind),
-                        lambda i: (collect_shard, (groups[i], kind)), job.library)
+                        lambda i: collect_shard(job.library, groups[i], kind, job.fallback),
+                        lambda i: (collect_shard, (groups[i], kind, job.fallback)), job.library)
     if done < len(groups):
         return common | {"done": done, "shards": len(groups), "interrupted": stopped,
                          "seconds": time.perf_counter() - t0}

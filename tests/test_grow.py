@@ -41,14 +41,17 @@ def cases_file(tmp_path_factory):
 
 def _args(lib, cases, out):
     return ["library", "grow", str(lib), str(cases), "-o", str(out), "--perturbations", "1", "--cycles", "2",
-            "--shard-size", "1", "-q"]
+            "--shard-size", "1", "--fallback", str(FALLBACK), "-q"]
+
+
+FALLBACK = 40  # a small escalation cap for the collecting swims: the tests' grows stay quick
 
 
 @pytest.fixture(scope="module")
 def grown(small_library, cases_file, tmp_path_factory):  # noqa: F811
     _, lib = small_library
     out = tmp_path_factory.mktemp("grown") / "grown.npz"
-    job = load_job(lib, cases_file, perturbations=1, cycles=2, shard_size=1)
+    job = load_job(lib, cases_file, perturbations=1, cycles=2, shard_size=1, fallback=FALLBACK)
     result = grow_library(job, out)
     assert result["done"] == result["shards"] and not (out.parent / "grown.npz.parts").exists()
     return job, out
@@ -73,7 +76,7 @@ def test_the_grown_library_holds_the_library_and_cells_from_the_collected_states
         assert np.array_equal(lib[key][:old.n_cells], old[key])
     # the collected situations, made again: every grown cell's first entry starts from one, bit for bit
     groups = job.groups()
-    shards = [collect_shard(job.library, g, False) for g in groups]
+    shards = [collect_shard(job.library, g, False, job.fallback) for g in groups]
     origins = [f"grow:{job.cases.source}:{c.name}" for c, s in zip(job.cases.cases, shards) for _ in s["time"]]
     assert list(lib["cell_origin"][new]) == origins
     first = np.nonzero((lib["cycle"] == 0) & new[lib["cell"]])[0]
@@ -153,7 +156,7 @@ def test_a_rerun_skips_the_finished_shards(small_library, cases_file, tmp_path, 
     import controllers.grow as grow
 
     out = tmp_path / "g.npz"
-    job = load_job(small_library[1], cases_file, perturbations=1, cycles=2, shard_size=1)
+    job = load_job(small_library[1], cases_file, perturbations=1, cycles=2, shard_size=1, fallback=FALLBACK)
     calls = []
     assert grow_library(job, out, stop=lambda: True)["interrupted"]  # stopped after the first collection shard
     monkeypatch.setattr(grow, "collect_shard", lambda *a: calls.append(1) or collect_shard(*a))

@@ -376,7 +376,7 @@ def cmd_library_grow(args) -> int:
         from .config import ConfigError
         raise ConfigError(out, "", "is the library being grown; write the grown library to a new file")
     job = load_job(args.library, resolve(args.cases, "cases"), perturbations=args.perturbations, cycles=args.cycles, seed=args.seed,
-                   shard_size=args.shard_size, overrides=args.overrides)
+                   shard_size=args.shard_size, overrides=args.overrides, fallback=args.fallback)
     bars: dict = {}
 
     def progress(event, info):
@@ -703,6 +703,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the perturbations and the grown cells' searches")
     p.add_argument("--shard-size", type=int, default=None,
                    help="grown cells searched together as one batch (default: the library spec's shard_size)")
+    from controllers.adaptive import FALLBACK
+
+    p.add_argument("--fallback", type=_nonneg, default=FALLBACK, metavar="N",
+                   help=f"the escalation cap of the adaptive controller that swims the cases (default {FALLBACK}, as "
+                        "adapt's; 0: it never escalates and only the cycles off the band are collected)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a value of every case's scene, YAML syntax (repeatable), e.g. "
                         "--set planner.max_cycles=20")
