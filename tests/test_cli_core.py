@@ -323,3 +323,14 @@ def test_a_scene_without_an_agent_swims_the_shipped_default_agent(tmp_path):
     (tmp_path / "bare.yaml").write_text("path: {control_points: [[0,0,0],[1,0,0],[2,0,0],[3,0,0]]}\n")
     scene = load_scene(tmp_path / "bare.yaml")  # no agents/ folder beside it
     assert scene.agent.source == str(DEFAULT_AGENT) and DEFAULT_AGENT.is_file()
+
+
+def test_output_piped_into_a_reader_that_stops_ends_without_a_traceback():
+    import subprocess
+    import sys
+
+    # `true` reads nothing and exits: every line the command prints meets a closed pipe
+    lib = ROOT / "controllers" / "libraries" / "jellyfish.npz"
+    cmd = f"{sys.executable} -m torchagent.cli library info {lib} | true"
+    done = subprocess.run(["bash", "-c", cmd], capture_output=True, text=True, timeout=120)
+    assert "Traceback" not in done.stderr and "BrokenPipe" not in done.stderr, done.stderr

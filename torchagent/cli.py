@@ -971,6 +971,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"torchagent {args.command}: interrupted (what was finished is saved, as the command's "
               "--help says)", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the output piped into a reader that stopped (| head): nothing more to say
+        import os
+
+        try:
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
+        except (OSError, ValueError):  # stdout is not a real file (captured): nothing to silence
+            pass
+        return 141
 
 
 if __name__ == "__main__":
