@@ -1,4 +1,4 @@
-# Training cases for growing a library (torchagent library grow LIB scenes/cases/grow.yaml -o GROWN.npz): none of them is a case of adaptive.yaml, adaptive_validation.yaml or robust.yaml.
+# Training cases for growing a library (torchagent library grow LIB scenes/cases/grow.yaml -o GROWN.npz): none of them is a case of adaptive.yaml, adaptive_validation.yaml, robust.yaml or coverage.yaml.
 # Currents of 0.03-0.06 m/s from directions those files (and coverage.yaml) do not use, on the shipped scenes' paths and two
 # more shapes (s_bend, dive_turn); grow perturbs each further (--perturbations). Only what the cases
 # swim matters to grow: plan, reoptimize and refine are evaluate's, kept so the file also evaluates.
