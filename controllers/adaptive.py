@@ -179,8 +179,7 @@ class AdaptiveController:
         idx, dist = self.index.query(ctx, cfg.k)
         neighbours = self.index.strokes[idx]  # [B, k, K, 2]
         proposal = BLENDS[cfg.blend](neighbours, dist)
-        believed = Current(torch.zeros(1, dtype=water.dtype, device=water.device), water[:, None])
-        evaluate = self._evaluator(obs, believed)
+        evaluate = self._evaluator(obs, Current.constant(water))
         if cfg.verify and self.draws > 1:
             evaluate_robust = self._robust_evaluator(obs)
         else:
@@ -200,17 +199,17 @@ class AdaptiveController:
             spent += cands.shape[1] * self.draws
         else:
             strokes, penalty = proposal, torch.full((B,), float("nan"), dtype=proposal.dtype, device=proposal.device)
-        escalated = torch.zeros(B, dtype=torch.float64)
+        searched = torch.zeros(B, dtype=torch.float64)  # each agent's escalation rollouts
         if cfg.fallback > 0:
             strokes, penalty, escalation = self._escalate(obs, water, ctx, idx, dist, strokes, penalty)
             record |= escalation
-            escalated = escalation["escalation_rollouts"]
+            searched = escalation["escalation_rollouts"]
         if cfg.refine > 0:
             strokes, penalty, used = self._refine(obs, strokes, penalty, evaluate, cfg.refine, cfg.refine_sigma)
             spent += used
         ms = (time.perf_counter() - t_start) * 1000
         return Choice(strokes, record={"current_estimate": water, "current_change": jumped.to(water.dtype), **record,
-                                       "rollouts": torch.full((B,), float(spent)) + escalated,
+                                       "rollouts": torch.full((B,), float(spent)) + searched,
                                        "controller_ms": torch.full((B,), ms / B)},
                       info={"penalty": penalty, "neighbours": self.index.entry[idx], "distance": dist})
 
@@ -313,12 +312,11 @@ class AdaptiveController:
         for n in sorted(set(need.tolist()) - {0}):
             rows = torch.nonzero(need == n)[:, 0]
             sub = observation_rows(obs, rows.tolist())
-            w = water[rows.to(water.device)]
-            believed = Current(torch.zeros(1, dtype=w.dtype, device=w.device), w[:, None])
             # the verified penalty may be a mean over belief draws: the search compares at the mean
-            found, e, used = self._refine(sub, strokes[rows], torch.full((len(rows),), float("nan"), dtype=penalty.dtype),
-                                          self._evaluator(sub, believed), n, cfg.fallback_sigma,
-                                          POPULATION)
+            unknown = torch.full((len(rows),), float("nan"), dtype=penalty.dtype, device=penalty.device)
+            found, e, used = self._refine(sub, strokes[rows], unknown,
+                                          self._evaluator(sub, Current.constant(water[rows.to(water.device)])), n,
+                                          cfg.fallback_sigma, POPULATION)
             strokes[rows], penalty[rows], spent[rows] = found, e.to(penalty.dtype), float(used)
         record = {"coverage_ratio": r, "escalated": (need > 0).to(torch.float64), "escalation_rollouts": spent}
         return strokes, penalty, record

@@ -35,8 +35,8 @@ from torchagent.scene import build_world
 from .context import CONTEXT_NAMES, LOOKAHEAD, context
 from .library import FORMAT, VERSION, save_library, settings_of
 from .search import SearchController, search_batch
-from .shards import (ENGINES, KIND_OF, NODE_CHECK_SECONDS, check_version, node_facts, node_mismatch,  # noqa: F401
-                     plan_shards, prepare_parts, ray_init_options, run_shards, save_shard, shard_path, shard_problem)
+from .shards import (ENGINES, check_version, load_shard, plan_shards, prepare_parts, run_shards, save_shard,
+                     shard_problem)
 from .sweep import LibrarySpec, parse_spec
 from .swim import swim
 
@@ -118,23 +118,6 @@ def search_cells(worlds: list, cell_ids: list[int], *, batch: int, compile: bool
     return out, result
 
 
-def _shard_path(parts: Path, index: int) -> Path:
-    return shard_path(parts, index)
-
-
-def _finished(parts: Path, spec: LibrarySpec, index: int, kind: bool | str) -> bool:
-    """Shard ``index`` is there and may be resumed (:func:`controllers.shards.shard_problem`)."""
-    return not shard_problem(parts, spec.digest, index, kind)
-
-
-def _save_shard(parts: Path, spec: LibrarySpec, index: int, fields: dict) -> None:
-    save_shard(parts, spec.digest, index, fields)
-
-
-def _prepare_parts(out: Path, spec: LibrarySpec) -> Path:
-    return prepare_parts(out, spec.text)
-
-
 def build_library(spec: LibrarySpec, out: str | Path, *, engine: str = "local", address: str | None = None,
                   compile: bool | None = None, progress: Callable[[str, dict], None] | None = None,
                   stop: Callable[[], bool] = lambda: False, cpus_per_task: int = 1) -> dict:
@@ -146,7 +129,7 @@ def build_library(spec: LibrarySpec, out: str | Path, *, engine: str = "local", 
         raise ConfigError("--engine", "", f"must be one of {', '.join(ENGINES)}, got {engine!r}")
     out = Path(out)
     t0 = time.perf_counter()
-    parts = _prepare_parts(out, spec)
+    parts = prepare_parts(out, spec.text)
     shards = spec.shards()
     kind = step_kind(spec, compile)  # every shard runs this one
     todo, redo = plan_shards(parts, spec.digest, len(shards), kind)
@@ -158,7 +141,7 @@ def build_library(spec: LibrarySpec, out: str | Path, *, engine: str = "local", 
 
     def saved(i: int, fields: dict) -> None:
         check_version(f"shard {i}", fields)
-        _save_shard(parts, spec, i, fields)
+        save_shard(parts, spec.digest, i, fields)
         if progress:
             progress("shard_done", {"shard": i, "cells": len(shards[i]), "entries": len(fields["penalty"])})
 
@@ -166,7 +149,7 @@ def build_library(spec: LibrarySpec, out: str | Path, *, engine: str = "local", 
                              cpus_per_task=cpus_per_task, dtype=spec.probe_scene().sim.dtype,
                              local=lambda i: build_shard(spec, i, compile=kind, progress=progress),
                              remote=lambda i: (_ray_shard, (spec.text, spec.source, i, kind)))
-    done = sum(_finished(parts, spec, i, kind) for i in range(len(shards)))
+    done = sum(not shard_problem(parts, spec.digest, i, kind) for i in range(len(shards)))
     result = {"path": out, "done": done, "shards": len(shards), "interrupted": interrupted,
               "seconds": time.perf_counter() - t0}
     if done == len(shards):
@@ -177,10 +160,7 @@ def build_library(spec: LibrarySpec, out: str | Path, *, engine: str = "local", 
 
 def merge(spec: LibrarySpec, parts: Path, out: Path) -> Path:
     """Join the shard files, in shard order, into the library file."""
-    shards = []
-    for i in range(len(spec.shards())):
-        with np.load(_shard_path(parts, i), allow_pickle=False) as d:
-            shards.append({k: d[k] for k in d.files})
+    shards = [load_shard(parts, i) for i in range(len(spec.shards()))]
     cat = lambda key: np.concatenate([s[key] for s in shards])  # noqa: E731
     entries = ("context", "strokes", "runners_up", "runner_penalty", "penalty", "cell", "cycle", "time", "progress",
                "position", "orientation", "momentum", "angular_momentum", "water")

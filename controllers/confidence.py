@@ -72,8 +72,9 @@ class Reference:
     def of(lib: Library, index: LibraryIndex, quantile: float) -> "Reference":
         """The ``quantile`` of: each entry's distance to the nearest key of another cell (every
         entry up to ``_SAMPLE``, else an even stride of them; the cells grown from one case's
-        swims count as one, since they lie along one trajectory), the entries' penalties, and their
-        spins (the context's spin block): the lookup and spin thresholds before their factors."""
+        swims count as one, since they lie along one trajectory) and the entries' spins (the
+        context's spin block): the lookup and spin thresholds before their factors; and the
+        fastest current of the library's cells."""
         n = lib.n_entries
         cell = torch.as_tensor(_groups(lib)[lib["cell"]], device=index.keys.device)[index.entry]  # [N'] per key
         pick = torch.arange(0, n, max(1, -(-n // _SAMPLE)), device=index.keys.device)

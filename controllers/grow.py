@@ -194,15 +194,14 @@ def collect_shard(lib: Library, scenes: list[SceneConfig], compile: bool | str, 
     rows: dict[str, list] = {k: [] for k in SITUATION_FIELDS}
     for s, run in enumerate(result.runs):
         bl, starts = float(run["body_length"]), run["cycle_start"][:-1]
-        escalated = np.asarray(run["escalated"]).reshape(len(starts), -1)[:, 0] if "escalated" in run else None
+        escalated = np.asarray(run["escalated"]) if "escalated" in run else None  # [C], with escalation
         for c, step in enumerate(starts):
             up = escalated is not None and escalated[c] > 0
             if not (up or run["distance"][step] > BAND * bl):
                 continue
             rows["escalated"].append(int(up))
-            for key, field in (("position", "position"), ("orientation", "orientation"), ("momentum", "momentum"),
-                               ("angular_momentum", "angular_momentum"), ("time", "time"), ("current", "current")):
-                rows[key].append(np.asarray(run[field][step], dtype=np.float64))
+            for key in ("position", "orientation", "momentum", "angular_momentum", "time", "current"):
+                rows[key].append(np.asarray(run[key][step], dtype=np.float64))
             rows["progress"].append(progress[s, c])
             rows["path"].append(np.asarray(run["path"], dtype=np.float64))
             rows["member"].append(s)

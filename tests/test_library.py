@@ -485,7 +485,8 @@ def test_a_shard_made_with_another_step_is_made_again(tmp_path):
     """The steps differ in the last bits, so a library's entries all come from one: a build
     resumes only the shards its own step made (a shard from before the C step says only whether
     it was compiled), and names the step in each shard."""
-    from controllers.build import _finished, _save_shard, step_kind
+    from controllers.build import step_kind
+    from controllers.shards import save_shard, shard_problem
 
     spec = load_spec(_spec_file(tmp_path))
     assert step_kind(spec) is False and step_kind(spec, True) in ("native", "torch")
@@ -493,28 +494,28 @@ def test_a_shard_made_with_another_step_is_made_again(tmp_path):
     parts.mkdir()
     fields = build_shard(spec, 0)
     assert str(fields["step"]) == "eager"
-    _save_shard(parts, spec, 0, fields)
-    assert _finished(parts, spec, 0, False) and not _finished(parts, spec, 0, "native")
+    save_shard(parts, spec.digest, 0, fields)
+    assert not shard_problem(parts, spec.digest, 0, False) and shard_problem(parts, spec.digest, 0, "native")
     old = {k: v for k, v in fields.items() if k != "step"}
     save_library(parts / "shard-00000.npz", old | {"spec_digest": np.array(spec.digest), "shard": np.int64(0),
                                                    "compiled": np.bool_(True)})
-    assert _finished(parts, spec, 0, "torch") and not _finished(parts, spec, 0, "native")
-    assert not _finished(parts, spec, 0, False)
+    assert not shard_problem(parts, spec.digest, 0, "torch") and shard_problem(parts, spec.digest, 0, "native")
+    assert shard_problem(parts, spec.digest, 0, False)
 
 
 def test_a_resumed_build_makes_again_the_shards_of_another_torchagent_version(tmp_path, capsys):
     """And those of none (made before shards recorded it), saying so; the library is the one an
     uninterrupted build makes."""
     import torchagent
-    from controllers.build import _prepare_parts, _save_shard
+    from controllers.shards import prepare_parts, save_shard
 
     spec_path = _spec_file(tmp_path, **{"sweep.sample": 2, "sweep.shard_size": 1, "sweep.compile": True})  # C step: quick
     spec, out = load_spec(spec_path), tmp_path / "lib.npz"
     fresh = [build_shard(spec, i) for i in range(2)]
     assert all(str(f["torchagent_version"]) == torchagent.__version__ for f in fresh)
-    parts = _prepare_parts(out, spec)
-    _save_shard(parts, spec, 0, fresh[0] | {"torchagent_version": np.array("0.0.1")})
-    _save_shard(parts, spec, 1, {k: v for k, v in fresh[1].items() if k != "torchagent_version"})
+    parts = prepare_parts(out, spec.text)
+    save_shard(parts, spec.digest, 0, fresh[0] | {"torchagent_version": np.array("0.0.1")})
+    save_shard(parts, spec.digest, 1, {k: v for k, v in fresh[1].items() if k != "torchagent_version"})
     code = main(["library", "build", str(spec_path), "-o", str(out), "-q"])
     said = capsys.readouterr().out
     assert code == 0
@@ -527,7 +528,7 @@ def test_a_resumed_build_makes_again_the_shards_of_another_torchagent_version(tm
 def test_ray_nodes_get_this_code_and_are_checked_before_the_build():
     import torchagent
     import controllers
-    from controllers.build import node_facts, node_mismatch, ray_init_options
+    from controllers.shards import node_facts, node_mismatch, ray_init_options
 
     assert ray_init_options("ray://head:10001")["runtime_env"] == {"py_modules": [torchagent, controllers]}
     assert "runtime_env" not in ray_init_options(None) and ray_init_options(None)["num_cpus"] >= 1
