@@ -1,0 +1,105 @@
+"""The README and docs/: every relative link resolves (file and anchor), the README stays a short
+user's guide that holds the two quick-start commands CI and a new user run, and its Python
+example runs."""
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+import unicodedata
+from pathlib import Path
+
+import pytest
+
+from .conftest import ROOT
+
+README = ROOT / "README.md"
+PAGES = [README, *sorted((ROOT / "docs").glob("*.md"))]
+PLAN = "bash tools/setup.sh && .venv/bin/torchagent plan scenes/paper_sharp.yaml -o runs/sharp.npz"
+SUITE = "bash tools/setup.sh && .venv/bin/python -m pytest -q"
+LINK = re.compile(r"(?<!!)\[[^\]]*\]\(([^)\s]+)\)")
+FENCE = re.compile(r"^(```|~~~).*?^\1", re.S | re.M)
+
+
+def slug(heading: str) -> str:
+    """GitHub's anchor of a heading: lower case, inline code marks and punctuation dropped (but
+    ``-`` and ``_``), each space a ``-``."""
+    text = unicodedata.normalize("NFKC", heading).strip().lower()
+    return "".join(c for c in text if c.isalnum() or c in " -_").replace(" ", "-")
+
+
+def anchors(page: Path) -> set[str]:
+    """Every heading's anchor in ``page`` (a repeated heading gets ``-1``, ``-2``, ... as on GitHub)."""
+    seen: dict[str, int] = {}
+    out = set()
+    for line in FENCE.sub("", page.read_text()).splitlines():
+        m = re.match(r"#{1,6}\s+(.*?)\s*#*\s*$", line)
+        if m:
+            base = slug(m.group(1))
+            n = seen.get(base, 0)
+            seen[base] = n + 1
+            out.add(base if n == 0 else f"{base}-{n}")
+    return out
+
+
+def links(page: Path) -> list[str]:
+    """The targets of the page's Markdown links, outside code blocks and inline code."""
+    text = re.sub(r"`[^`\n]*`", "", FENCE.sub("", page.read_text()))
+    return LINK.findall(text)
+
+
+def test_the_slug_is_githubs():
+    assert slug("8. What the paper leaves for later, and how it is built here") == \
+        "8-what-the-paper-leaves-for-later-and-how-it-is-built-here"
+    assert slug("Live: play --live") == "live-play---live"
+    assert slug("4. Forces from the water (eq. 6-12)") == "4-forces-from-the-water-eq-6-12"
+
+
+def test_a_broken_link_is_found(tmp_path):
+    page = tmp_path / "p.md"
+    page.write_text("# Top\n[ok](#top) [gone](missing.md) [no anchor](#nowhere)\n```\n[in code](x.md)\n```\n")
+    assert links(page) == ["#top", "missing.md", "#nowhere"]
+    assert anchors(page) == {"top"}
+
+
+@pytest.mark.parametrize("page", PAGES, ids=lambda p: p.relative_to(ROOT).as_posix())
+def test_every_relative_link_resolves(page):
+    bad = []
+    for target in links(page):
+        if re.match(r"[a-z][a-z0-9+.-]*:", target):  # http:, https:, mailto:
+            continue
+        path, _, anchor = target.partition("#")
+        dest = (page.parent / path).resolve() if path else page
+        if not dest.exists():
+            bad.append(f"{target}: no file {dest}")
+        elif anchor and (dest.suffix != ".md" or anchor not in anchors(dest)):
+            bad.append(f"{target}: no heading #{anchor} in {dest.name}")
+    assert not bad, f"{page.name}: " + "; ".join(bad)
+
+
+def test_the_readme_is_a_short_guide_with_the_quick_start_commands():
+    text = README.read_text()
+    assert len(text.splitlines()) <= 250
+    blocks = re.findall(r"```bash\n(.*?)```", text, re.S)
+    assert [PLAN] in [b.strip().splitlines() for b in blocks], "the quick start's plan command, alone in its block"
+    assert [SUITE] in [b.strip().splitlines() for b in blocks], "the quick start's test command, alone in its block"
+    assert (ROOT / ".ci" / "run").read_text().strip().splitlines()[-1] == SUITE  # what CI runs
+
+
+def test_every_docs_page_is_linked_from_the_readme():
+    linked = {(README.parent / t.partition("#")[0]).resolve() for t in links(README)}
+    assert {p.resolve() for p in PAGES[1:]} <= linked
+    assert (ROOT / "MODEL.md").resolve() in linked
+
+
+def test_the_readmes_python_example_runs(tmp_path):
+    """From an empty folder, as a notebook would: shipped names only, no path into the clone."""
+    code = re.findall(r"```python\n(.*?)```", README.read_text(), re.S)
+    assert len(code) == 1
+    done = subprocess.run([sys.executable, "-c", code[0]], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=600, env=dict(os.environ, OMP_NUM_THREADS="1"))
+    assert done.returncode == 0, done.stderr[-3000:]
+    lines = done.stdout.splitlines()
+    assert lines[0].startswith("(3, 8, 2)") and lines[1] == "torch.Size([1000, 61, 3])"
+    assert abs(float(lines[2].strip("[]").split()[1]) - 0.03) < 0.003  # the sensed side current, m/s
