@@ -37,7 +37,8 @@ from typing import Callable
 import numpy as np
 import yaml
 
-from torchagent.config import ConfigError, ObservationNoiseConfig, _read_yaml, _Section, load_scene, true_scene
+from torchagent.config import ConfigError, ObservationNoiseConfig, load_scene, true_scene
+from torchagent.reading import Section, read_yaml
 from torchagent.runfile import estimate_errors, save_run
 from torchagent.scene import build_world
 
@@ -76,14 +77,14 @@ class Cases:
 def load_cases(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Cases:
     """Read and check a cases file; every case's scene is loaded once here so errors name it."""
     path = Path(path)
-    data = _read_yaml(path, "cases")
-    top = _Section(data, str(path))
+    data = read_yaml(path, "cases")
+    top = Section(data, str(path))
     raw = top.raw("cases")
     if not isinstance(raw, list) or not raw:
         top.fail("cases", "must be a non-empty list of {name, scene, current}")
     cases, names = [], set()
     for n, item in enumerate(raw):
-        cs = _Section(item, str(path), f"cases[{n}]")
+        cs = Section(item, str(path), f"cases[{n}]")
         name = str(cs.raw("name", f"case{n}"))
         if name in names or not name.replace("_", "").replace("-", "").isalnum():
             cs.fail("name", f"must be unique and plain (letters, digits, - and _), got {name!r}")
@@ -112,7 +113,7 @@ def load_cases(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) ->
     return out
 
 
-def _settings(top: _Section, key: str) -> list[str]:
+def _settings(top: Section, key: str) -> list[str]:
     """A section of scene values (e.g. ``optimizer: {...}``) as ``key=value`` overrides."""
     sec = top.raw(key, {})
     if not isinstance(sec, dict):

@@ -21,7 +21,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from torchagent.config import ConfigError, SceneConfig, _read_yaml, _Section, parse_scene
+from torchagent.config import ConfigError, SceneConfig, parse_scene
+from torchagent.reading import Section, read_yaml
 from torchagent.runfile import agent_to_yaml
 from torchagent.shipped import DEFAULT_AGENT
 
@@ -205,10 +206,10 @@ def directions(n: int) -> list[tuple[float, float, float]]:
 
 def load_spec(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> LibrarySpec:
     """Read and validate a build spec file (see the module docstring); ``key=value`` overrides."""
-    from torchagent.config import apply_override
+    from torchagent.reading import apply_override
 
     path = Path(path)
-    data = _read_yaml(path, "library spec")
+    data = read_yaml(path, "library spec")
     if not isinstance(data, dict):
         raise ConfigError(path, "", "a library spec must be a mapping")
     for item in overrides:
@@ -221,7 +222,7 @@ def parse_spec(data: dict, source: str, base_dir: str | Path = ".") -> LibrarySp
     and inlined, so that ``LibrarySpec.text`` alone rebuilds the spec anywhere."""
     from torchagent.config import load_agent
 
-    top = _Section(data, source)
+    top = Section(data, source)
     agent_raw = top.raw("agent", str(DEFAULT_AGENT))
     if isinstance(agent_raw, str):
         agent_path = Path(agent_raw) if Path(agent_raw).is_absolute() else Path(base_dir) / agent_raw
@@ -243,7 +244,7 @@ def parse_spec(data: dict, source: str, base_dir: str | Path = ".") -> LibrarySp
     return out
 
 
-def _sweep(sw: _Section, source: str) -> dict:
+def _sweep(sw: Section, source: str) -> dict:
     cur = sw.section("currents")
     speeds = cur.array("speeds", (None,), [0.025, 0.05])
     if np.any(speeds <= 0):

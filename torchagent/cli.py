@@ -12,12 +12,20 @@ from .shipped import resolve
 EXIT_BAD_INPUT = 2
 
 
+def _names(module: str, registry: str) -> list[str]:
+    """The names of a registry (a dict of name -> implementation, or a tuple of names): the one
+    list a ``choices=`` reads."""
+    import importlib
+
+    return list(getattr(importlib.import_module(module), registry))
+
+
 def _scene_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("scene", help="scene file (YAML) or a shipped scene's name, e.g. scenes/straight.yaml or straight")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scene value, YAML syntax (repeatable), e.g. --set water.current=[0.1,0,0]")
     p.add_argument("--device", default=None, help="torch device (cpu, cuda, cuda:1); default: the scene's sim.device")
-    p.add_argument("--dtype", default=None, choices=["float32", "float64"], help="default: the scene's sim.dtype")
+    p.add_argument("--dtype", default=None, choices=_names("torchagent.config", "DTYPES"), help="default: the scene's sim.dtype")
 
 
 def cmd_simulate(args) -> int:
@@ -573,7 +581,7 @@ def _device(requested: str | None, scene) -> str:
 
 def _shard_options(p) -> None:
     """The options of a sharded library job (``library build``, ``library grow``)."""
-    p.add_argument("--engine", default="local", choices=["local", "ray"],
+    p.add_argument("--engine", default="local", choices=_names("controllers.shards", "ENGINES"),
                    help="local: shards one after another in this process (default); ray: one Ray task per shard")
     p.add_argument("--address", default=None,
                    help="Ray cluster address (default: start a local Ray instance on this machine's CPUs)")
@@ -608,7 +616,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scene value, YAML syntax (repeatable), e.g. --set optimizer.mgg.families=25")
     p.add_argument("--device", default=None, help="torch device (cpu, cuda); default: the scene's sim.device")
-    p.add_argument("--dtype", default=None, choices=["float32", "float64"], help="default: the scene's sim.dtype")
+    p.add_argument("--dtype", default=None, choices=_names("torchagent.config", "DTYPES"), help="default: the scene's sim.dtype")
     p.add_argument("--seed", type=int, default=None, help="random seed (default: the scene's seed)")
     p.add_argument("--no-compile", action="store_true",
                    help="step the rollouts eagerly in torch (not the C step or torch.compile)")
@@ -638,7 +646,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--refine", type=_nonneg, default=0, help="rollouts of a warm-started search per cycle (default 0)")
     p.add_argument("--know-current", action="store_true", help="give the controller the true current")
     p.add_argument("--k", type=_positive, default=5, help="neighbours looked up and verified (default 5)")
-    p.add_argument("--blend", default="idw", choices=["idw", "nearest"], help="how neighbours are blended")
+    p.add_argument("--blend", default="idw", choices=_names("controllers.lookup", "BLENDS"), help="how neighbours are blended")
     _verify_args(p)
     p.add_argument("--no-compile", action="store_true",
                    help="step the verification rollouts eagerly in torch (not the C step or torch.compile)")
@@ -654,7 +662,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, help="output folder")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a value of every case's scene, e.g. --set planner.max_cycles=10")
-    p.add_argument("--methods", nargs="+", choices=["replay", "adaptive", "adaptive+refine", "reoptimize"],
+    p.add_argument("--methods", nargs="+", choices=_names("controllers.evaluate", "METHODS"),
                    help="only these methods (default: all four)")
     _verify_args(p)
     p.add_argument("--no-compile", action="store_true",
@@ -754,7 +762,7 @@ def _verify_args(p) -> None:
                    help="verify only the blend and the neighbours, not the nearest entry's runners-up")
     p.add_argument("--spin-weight", type=_nonneg_float, default=1.0,
                    help="verify by eq. (13) plus this times the squared spin (rad/cycle) a cycle leaves (default 1)")
-    p.add_argument("--estimator", default="filter", choices=["filter", "last-cycle"],
+    p.add_argument("--estimator", default="filter", choices=_names("controllers.adaptive", "ESTIMATORS"),
                    help="filter: a Kalman filter of the state, the current and a force scale across cycles "
                         "(default); last-cycle: the current alone from the last cycle, the observation taken "
                         "as exact (before issue #20)")

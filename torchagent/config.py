@@ -1,8 +1,11 @@
 """Scenes and agent files: frozen dataclasses read from YAML and validated in this one place.
 
-Every problem with a file is raised as :class:`ConfigError`, whose message names the file and
-the key (``scenes/x.yaml: water.density: must be > 0, got -1``); the CLI prints that one line
-and exits with status 2. Defaults are the paper's numbers (MODEL.md sections 5 and 7).
+Each setting's default and bounds are written once, on its dataclass field
+(:func:`~torchagent.reading.setting`); :func:`~torchagent.reading.parse_section` reads a section
+by them, and the few readers by hand below (an agent, the current, the path, the bounds) say what
+a field's type cannot. Every problem with a file is raised as :class:`ConfigError`, whose message
+names the file and the key (``scenes/x.yaml: water.density: must be > 0, got -1``); the CLI prints
+that one line and exits with status 2. Defaults are the paper's numbers (MODEL.md sections 5 and 7).
 """
 from __future__ import annotations
 
@@ -12,22 +15,77 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 import yaml
 
+from .integrators import INTEGRATORS
+from .reading import (ConfigError, Section, apply_override, array_of, default_of, parse_section, read_setting,
+                      read_yaml, setting)
 from .shipped import DEFAULT_AGENT
 
-
-class ConfigError(ValueError):
-    """A bad scene, agent, strokes or run file. ``str(err)`` is one line: file, key, problem."""
-
-    def __init__(self, source: str, key: str, problem: str):
-        self.source, self.key, self.problem = str(source), key, problem
-        where = f"{self.source}: {key}: " if key else f"{self.source}: "
-        super().__init__(where + problem)
 
 
 class MissingExtra(RuntimeError):
     """An optional part is missing: the ``viz`` extra is not installed, or no off-screen GL works."""
+
+
+DTYPES = {"float32": torch.float32, "float64": torch.float64}  # sim.dtype: the names and their torch dtypes
+# Past a quarter turn a group swings its control points through the body (MODEL.md section 2).
+DEFAULT_AMPLITUDE_LIMIT = math.pi / 2
+
+
+# --------------------------------------------------------------------------- readers a type cannot say
+
+
+def _current(sec: Section, name: str, default: "CurrentConfig | None" = None) -> "CurrentConfig":
+    """``water.current`` (or ``truth.current``): a velocity ``[3]``, or a schedule of ``{t, velocity}``."""
+    raw = sec.raw(name, None if default is None else list(default.velocities[0]))
+    key = sec.key(name)
+    if isinstance(raw, list) and raw and isinstance(raw[0], dict):
+        times, vels = [], []
+        for n, item in enumerate(raw):
+            s = Section(item, sec.source, f"{key}[{n}]")
+            times.append(s.number("t", lo=0.0))
+            vels.append(tuple(s.array("velocity", (3,))))
+            s.finish()
+        if any(b <= a for a, b in zip(times, times[1:])):
+            raise ConfigError(sec.source, key, "schedule times must increase")
+        return CurrentConfig(tuple(times), tuple(vels))
+    vel = array_of(raw, (3,), sec.source, key)
+    return CurrentConfig((0.0,), (tuple(vel),))
+
+
+def _vector(sec: Section, name: str, default: tuple | None) -> tuple:
+    """A 3-vector kept as the numpy scalars it is read as (as a start section always was)."""
+    return tuple(sec.array(name, (3,), None if default is None else list(default)))
+
+
+def _direction(sec: Section, name: str, default: tuple | None) -> tuple:
+    """A non-zero 3-vector, scaled to unit length."""
+    return tuple(_unit(sec.array(name, (3,), default), sec, name))
+
+
+def _unit(vec: np.ndarray, sec: Section, name: str) -> np.ndarray:
+    n = float(np.linalg.norm(vec))
+    if n < 1e-12:
+        sec.fail(name, "must be a non-zero vector")
+    return vec / n
+
+
+def _weights_problem(weights: tuple, earlier: dict) -> str:
+    w = np.asarray(weights)
+    return "must be >= 0 and not all zero" if np.any(w < 0) or w.sum() <= 0 else ""
+
+
+def _families_problem(families: int, earlier: dict) -> str:
+    population = earlier["population"]
+    return (f"each family takes two parents: needs 2 * families <= population ({population}), got {families}"
+            if 2 * families > population else "")
+
+
+def _quaternion_problem(q: tuple | None, earlier: dict) -> str:
+    norm = float(np.linalg.norm(q)) if q is not None else 1.0
+    return f"must be a unit quaternion [w, x, y, z], got norm {norm:.6g}" if abs(norm - 1.0) > 1e-6 else ""
 
 
 # --------------------------------------------------------------------------- dataclasses
@@ -54,7 +112,7 @@ class AgentConfig:
     groups: tuple[GroupConfig, ...]
     drag: np.ndarray  # [R, 2] (degrees in [0, 90], c_d), extended as an even function
     lift: np.ndarray  # [R, 2] (degrees in [0, 90], c_l), extended as an odd function
-    amplitude_limit: float = math.pi / 2  # rad: no stroke may have |a| past it
+    amplitude_limit: float = DEFAULT_AMPLITUDE_LIMIT  # rad: no stroke may have |a| past it
     symmetries: tuple = ()  # torchagent.symmetry.Symmetry: maps of the body onto itself (identity left out)
 
     def checksum(self) -> str:
@@ -89,8 +147,8 @@ class CurrentConfig:
 
 @dataclass(frozen=True)
 class WaterConfig:
-    density: float = 1020.0
-    current: CurrentConfig = CurrentConfig((0.0,), ((0.0, 0.0, 0.0),))
+    density: float = setting(1020.0, lo=0.0, lo_open=True, hi=1e5)  # kg/m^3
+    current: CurrentConfig = setting(CurrentConfig((0.0,), ((0.0, 0.0, 0.0),)), read=_current)
     facing_only: bool = False
 
 
@@ -98,11 +156,11 @@ class WaterConfig:
 class SimConfig:
     """The ``sim`` section. These defaults are the only ones: ``rollout.SimParams`` takes its own from them."""
 
-    dt: float = 0.0333
-    steps_per_cycle: int = 60
-    resolution: int = 4
-    integrator: str = "heun"
-    dtype: str = "float32"
+    dt: float = setting(0.0333, lo=0.0, lo_open=True, hi=1.0)  # s
+    steps_per_cycle: int = setting(60, lo=2, hi=100000)
+    resolution: int = setting(4, lo=1, hi=64)
+    integrator: str = setting("heun", choices=INTEGRATORS)
+    dtype: str = setting("float32", choices=DTYPES)
     device: str = "cpu"
 
 
@@ -113,14 +171,14 @@ class MGGConfig:
     ``lookahead`` rounds whose parents are disjoint from every earlier pending round's are
     evaluated together, which gives the same search as one round at a time, bit for bit."""
 
-    population: int = 50
-    children: int = 40
-    generations: int = 500
-    crossover_rate: float = 0.85
-    mutation_rate: float = 0.05
-    alpha: float = 0.1
-    families: int = 1
-    lookahead: int = 8  # rounds evaluated in one batch at most, the same search exactly (controllers/ga.py)
+    population: int = setting(50, lo=2)
+    children: int = setting(40, lo=1)
+    generations: int = setting(500, lo=1)
+    crossover_rate: float = setting(0.85, lo=0.0, hi=1.0)
+    mutation_rate: float = setting(0.05, lo=0.0, hi=1.0)
+    alpha: float = setting(0.1, lo=0.0, hi=10.0)
+    families: int = setting(1, lo=1, check=_families_problem)
+    lookahead: int = setting(8, lo=1, hi=64)  # rounds evaluated in one batch at most, the same search exactly (controllers/ga.py)
 
     @property
     def rollouts(self) -> int:
@@ -133,23 +191,24 @@ class CMAESConfig:
     in the unit box. The default budget (1,000 rollouts) reaches a lower penalty than the paper
     GA's 20,050 (README, ``tools/bench_optimizers.py``)."""
 
-    population: int = 40
-    generations: int = 25
-    sigma0: float = 0.3
+    population: int = setting(40, lo=4)
+    generations: int = setting(25, lo=1)
+    sigma0: float = setting(0.3, lo=0.0, lo_open=True, hi=1.0)
 
     @property
     def rollouts(self) -> int:
         return self.population * self.generations
 
 
-OPTIMIZER_SECTIONS = {"mgg": MGGConfig, "cmaes": CMAESConfig}
+OPTIMIZER_SECTIONS = {"mgg": MGGConfig, "cmaes": CMAESConfig}  # optimizer.method: its names and sections
 
 
 @dataclass(frozen=True)
 class OptimizerConfig:
-    """``method`` picks the optimiser; each has its own section (``mgg``, ``cmaes``)."""
+    """``method`` picks the optimiser; each has its own section (``mgg``, ``cmaes``). The bounds
+    are read from ``bounds: {a: [low, high], b: [low, high]}``."""
 
-    method: str = "mgg"
+    method: str = setting("mgg", choices=OPTIMIZER_SECTIONS)
     bounds_a: tuple[float, float] = (-math.pi / 6, math.pi / 6)
     bounds_b: tuple[float, float] = (0.2, 0.8)
     mgg: MGGConfig = MGGConfig()
@@ -166,23 +225,27 @@ class StartConfig:
     """Where a swim starts (MODEL.md section 7 by default: at rest at the path's start, principal
     axis along the start tangent). ``None`` fields take that default."""
 
-    position: tuple[float, float, float] | None = None
-    heading: tuple[float, float, float] | None = None  # principal-axis direction (unit)
-    velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m/s
-    roll: float = 0.0  # degrees about the principal axis, after the heading is set
-    spin: tuple[float, float, float] = (0.0, 0.0, 0.0)  # angular velocity, rad/s, world axes
+    position: tuple[float, float, float] | None = setting(None, read=_vector)
+    heading: tuple[float, float, float] | None = setting(None, read=_direction)  # principal-axis direction (unit)
+    velocity: tuple[float, float, float] = setting((0.0, 0.0, 0.0), read=_vector)  # m/s
+    roll: float = setting(0.0, lo=-360.0, hi=360.0)  # degrees about the principal axis, after the heading is set
+    spin: tuple[float, float, float] = setting((0.0, 0.0, 0.0), read=_vector)  # angular velocity, rad/s, world axes
     # an exact state, as a swim or a run file holds it (a grown library's cells start so):
-    orientation: tuple[float, float, float, float] | None = None  # unit quaternion (w, x, y, z), instead of heading, roll
+    orientation: tuple[float, float, float, float] | None = setting(None, check=_quaternion_problem)  # unit quaternion
+    # (w, x, y, z), kept as given, bit for bit (not normalised), instead of heading, roll
     momentum: tuple[float, float, float] | None = None  # kg m/s, world axes, instead of velocity
     angular_momentum: tuple[float, float, float] | None = None  # kg m^2/s, world axes, instead of spin
+
+    EXCLUSIVE = (("orientation", "heading"), ("orientation", "roll"), ("momentum", "velocity"),
+                 ("angular_momentum", "spin"))  # (exact, what it sets instead): give one of each pair
 
 
 @dataclass(frozen=True)
 class PlannerConfig:
-    weights: tuple[float, float, float, float] = (0.3, 0.3, 0.1, 0.3)
-    max_cycles: int = 40
-    end_distance: float = 0.5  # body lengths from the path's end that count as reached
-    return_band: float = 0.1  # body lengths: inside it the return-to-path direction fades to 0
+    weights: tuple[float, float, float, float] = setting((0.3, 0.3, 0.1, 0.3), check=_weights_problem)  # eq. (13)
+    max_cycles: int = setting(40, lo=1, hi=100000)
+    end_distance: float = setting(0.5, lo=0.0, lo_open=True)  # body lengths from the path's end that count as reached
+    return_band: float = setting(0.1, lo=0.0)  # body lengths: inside it the return-to-path direction fades to 0
 
 
 @dataclass(frozen=True)
@@ -191,11 +254,11 @@ class TruthConfig:
     (MODEL.md section 8). ``None`` and 1.0 fields differ in nothing: an empty section swims as
     no section, bit for bit."""
 
-    density: float | None = None  # kg/m^3, instead of water.density
-    drag_scale: float = 1.0  # factor on the agent's c_d table
-    lift_scale: float = 1.0  # factor on the agent's c_l table
+    density: float | None = setting(None, lo=0.0, lo_open=True, hi=1e5)  # kg/m^3, instead of water.density
+    drag_scale: float = setting(1.0, lo=0.0, lo_open=True, hi=100.0)  # factor on the agent's c_d table
+    lift_scale: float = setting(1.0, lo=0.0, hi=100.0)  # factor on the agent's c_l table
     agent: AgentConfig | None = None  # another agent file (same number of groups)
-    current: CurrentConfig | None = None  # as water.current
+    current: CurrentConfig | None = setting(None, read=_current)  # as water.current
 
     @property
     def empty(self) -> bool:
@@ -209,11 +272,11 @@ class ObservationNoiseConfig:
     ``heading`` (degrees: each component of a small rotation vector turning the orientation),
     ``spin`` (rad/s, the angular velocity); ``seed`` of its own random stream."""
 
-    position: float = 0.0
-    velocity: float = 0.0
-    heading: float = 0.0
-    spin: float = 0.0
-    seed: int | None = None  # None: the scene's seed
+    position: float = setting(0.0, lo=0.0, hi=10.0)
+    velocity: float = setting(0.0, lo=0.0, hi=10.0)
+    heading: float = setting(0.0, lo=0.0, hi=30.0)  # past that a rotation vector wraps round
+    spin: float = setting(0.0, lo=0.0, hi=10.0)
+    seed: int | None = setting(None, lo=0, hi=2**63 - 1)  # None: the scene's seed
 
     @property
     def empty(self) -> bool:
@@ -230,7 +293,7 @@ class SceneConfig:
     sim: SimConfig
     optimizer: OptimizerConfig
     planner: PlannerConfig
-    seed: int = 0
+    seed: int = setting(0, lo=0, hi=2**63 - 1)
     start: StartConfig = StartConfig()
     truth: TruthConfig = TruthConfig()
     observation_noise: ObservationNoiseConfig = ObservationNoiseConfig()
@@ -254,145 +317,17 @@ def true_scene(scene: SceneConfig) -> SceneConfig:
     return replace(scene, agent=agent, water=water, truth=TruthConfig())
 
 
-INTEGRATOR_NAMES = ("euler", "heun", "rk4")
-DTYPES = ("float32", "float64")
-
-
-# --------------------------------------------------------------------------- reading helpers
-
-
-class _Section:
-    """A mapping being read: typed getters that raise ConfigError naming file and key."""
-
-    def __init__(self, data: Any, source: str, prefix: str = ""):
-        self.source, self.prefix = source, prefix
-        if data is None:
-            data = {}
-        if not isinstance(data, dict):
-            raise ConfigError(source, prefix or "(top level)", f"must be a mapping, got {_kind(data)}")
-        self.data = data
-        self.used: set[str] = set()
-
-    def key(self, name: str) -> str:
-        return f"{self.prefix}.{name}" if self.prefix else name
-
-    def fail(self, name: str, problem: str):
-        raise ConfigError(self.source, self.key(name), problem)
-
-    def has(self, name: str) -> bool:
-        return name in self.data
-
-    def raw(self, name: str, default: Any = None) -> Any:
-        self.used.add(name)
-        return self.data.get(name, default)
-
-    def number(self, name: str, default: float | None = None, *, lo: float | None = None,
-               hi: float | None = None, lo_open: bool = False) -> float:
-        value = self.raw(name, default)
-        if value is None:
-            self.fail(name, "is required")
-        return _number(value, self.source, self.key(name), lo=lo, hi=hi, lo_open=lo_open)
-
-    def integer(self, name: str, default: int, *, lo: int | None = None, hi: int | None = None) -> int:
-        value = self.raw(name, default)
-        if isinstance(value, bool) or not isinstance(value, int):
-            self.fail(name, f"must be an integer, got {_kind(value)}")
-        if lo is not None and value < lo:
-            self.fail(name, f"must be >= {lo}, got {value}")
-        if hi is not None and value > hi:
-            self.fail(name, f"must be <= {hi}, got {value}")
-        return int(value)
-
-    def boolean(self, name: str, default: bool) -> bool:
-        value = self.raw(name, default)
-        if not isinstance(value, bool):
-            self.fail(name, f"must be true or false, got {_kind(value)}")
-        return value
-
-    def choice(self, name: str, default: str, choices: tuple[str, ...]) -> str:
-        value = self.raw(name, default)
-        if value not in choices:
-            self.fail(name, f"must be one of {', '.join(choices)}, got {value!r}")
-        return value
-
-    def array(self, name: str, shape: tuple[int | None, ...], default: Any = None) -> np.ndarray:
-        value = self.raw(name, default)
-        if value is None:
-            self.fail(name, "is required")
-        return _array(value, shape, self.source, self.key(name))
-
-    def section(self, name: str) -> "_Section":
-        return _Section(self.raw(name, {}), self.source, self.key(name))
-
-    def finish(self) -> None:
-        unknown = sorted(set(self.data) - self.used)
-        if unknown:
-            self.fail(str(unknown[0]), f"unknown key (known: {', '.join(sorted(self.used))})")
-
-
-def _kind(value: Any) -> str:
-    return f"{type(value).__name__} {value!r}" if not isinstance(value, (dict, list)) else type(value).__name__
-
-
-def _number(value: Any, source: str, key: str, *, lo=None, hi=None, lo_open=False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(source, key, f"must be a number, got {_kind(value)}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ConfigError(source, key, f"must be finite, got {value}")
-    if lo is not None and (value <= lo if lo_open else value < lo):
-        raise ConfigError(source, key, f"must be {'>' if lo_open else '>='} {lo:g}, got {value:g}")
-    if hi is not None and value > hi:
-        raise ConfigError(source, key, f"must be <= {hi:g}, got {value:g}")
-    return value
-
-
-def _array(value: Any, shape: tuple[int | None, ...], source: str, key: str) -> np.ndarray:
-    """A nested list of finite numbers of the given shape (None: any length)."""
-    want = "x".join("N" if s is None else str(s) for s in shape)
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ConfigError(source, key, f"must be a {want} list of numbers") from None
-    if arr.ndim != len(shape) or any(s is not None and a != s for a, s in zip(arr.shape, shape)):
-        raise ConfigError(source, key, f"must be a {want} list of numbers, got shape {list(arr.shape)}")
-    if isinstance(value, bool) or _has_bool(value):
-        raise ConfigError(source, key, "must hold numbers, not true/false")
-    if not np.all(np.isfinite(arr)):
-        raise ConfigError(source, key, "must hold finite numbers (no nan or inf)")
-    return arr
-
-
-def _has_bool(value: Any) -> bool:
-    if isinstance(value, bool):
-        return True
-    if isinstance(value, (list, tuple)):
-        return any(_has_bool(v) for v in value)
-    return False
-
-
-def _read_yaml(path: Path, what: str) -> Any:
-    if not path.is_file():
-        raise ConfigError(path, "", f"{what} file not found")
-    try:
-        return yaml.safe_load(path.read_text())
-    except yaml.YAMLError as err:
-        mark = getattr(err, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark is not None else ""
-        raise ConfigError(path, "", f"not valid YAML{where}: {getattr(err, 'problem', err)}") from None
-
-
 # --------------------------------------------------------------------------- agent files
 
 
 def load_agent(path: str | Path) -> AgentConfig:
     """Read and validate an agent file."""
     path = Path(path)
-    return parse_agent(_read_yaml(path, "agent"), str(path))
+    return parse_agent(read_yaml(path, "agent"), str(path))
 
 
 def parse_agent(data: Any, source: str, prefix: str = "") -> AgentConfig:
-    sec = _Section(data, source, prefix)
+    sec = Section(data, source, prefix)
     name = str(sec.raw("name", "agent"))
     mass = sec.number("mass", 100.0, lo=0.0, lo_open=True)
     axis = _unit(sec.array("axis", (3,), [0.0, 0.0, 1.0]), sec, "axis")
@@ -404,7 +339,7 @@ def parse_agent(data: Any, source: str, prefix: str = "") -> AgentConfig:
     if not isinstance(raw_groups, list) or not raw_groups:
         sec.fail("groups", "must be a non-empty list of actuated groups")
     for g, item in enumerate(raw_groups):
-        gs = _Section(item, source, sec.key(f"groups[{g}]"))
+        gs = Section(item, source, sec.key(f"groups[{g}]"))
         gaxis = _unit(gs.array("axis", (3,)), gs, "axis")
         pts = gs.raw("points")
         if not isinstance(pts, list) or not pts:
@@ -429,7 +364,7 @@ def parse_agent(data: Any, source: str, prefix: str = "") -> AgentConfig:
                        symmetries)
 
 
-def _symmetries(sec: _Section, patches: np.ndarray, groups: list, axis: np.ndarray) -> tuple:
+def _symmetries(sec: Section, patches: np.ndarray, groups: list, axis: np.ndarray) -> tuple:
     """``symmetries``: a list of 3x3 orthogonal body-frame matrices that map the control net and
     its groups onto themselves (see :mod:`torchagent.symmetry`)."""
     from .symmetry import find_symmetry
@@ -440,7 +375,7 @@ def _symmetries(sec: _Section, patches: np.ndarray, groups: list, axis: np.ndarr
     out = []
     for n, item in enumerate(raw):
         key = f"symmetries[{n}]"
-        T = _array(item, (3, 3), sec.source, sec.key(key))
+        T = array_of(item, (3, 3), sec.source, sec.key(key))
         try:
             out.append(find_symmetry(T, patches, groups, axis))
         except ValueError as err:
@@ -448,14 +383,7 @@ def _symmetries(sec: _Section, patches: np.ndarray, groups: list, axis: np.ndarr
     return tuple(out)
 
 
-def _unit(vec: np.ndarray, sec: _Section, name: str) -> np.ndarray:
-    n = float(np.linalg.norm(vec))
-    if n < 1e-12:
-        sec.fail(name, "must be a non-zero vector")
-    return vec / n
-
-
-def _table(sec: _Section, name: str, default: list, *, even: bool) -> np.ndarray:
+def _table(sec: Section, name: str, default: list, *, even: bool) -> np.ndarray:
     """A coefficient table: rows ``[theta_degrees, value]`` from 0 to 90 degrees (MODEL.md section 4)."""
     tab = sec.array(name, (None, 2), default)
     deg = tab[:, 0]
@@ -471,8 +399,6 @@ def _table(sec: _Section, name: str, default: list, *, even: bool) -> np.ndarray
 # c_d = 0.05 + 2 sin^2(theta), tabulated every 5 degrees; c_l peaks at 1.8 at 15 degrees.
 DEFAULT_DRAG = [[float(d), round(0.05 + 2.0 * math.sin(math.radians(d)) ** 2, 6)] for d in range(0, 91, 5)]
 DEFAULT_LIFT = [[0.0, 0.0], [15.0, 1.8], [90.0, 0.0]]
-# Past a quarter turn a group swings its control points through the body (MODEL.md section 2).
-DEFAULT_AMPLITUDE_LIMIT = math.pi / 2
 
 
 # --------------------------------------------------------------------------- scenes
@@ -481,7 +407,7 @@ DEFAULT_AMPLITUDE_LIMIT = math.pi / 2
 def load_scene(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> SceneConfig:
     """Read a scene file, apply ``key=value`` overrides (values in YAML syntax), validate."""
     path = Path(path)
-    data = _read_yaml(path, "scene")
+    data = read_yaml(path, "scene")
     if data is None:
         data = {}
     if not isinstance(data, dict):
@@ -491,83 +417,35 @@ def load_scene(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) ->
     return parse_scene(data, str(path), base_dir=path.parent)
 
 
-def apply_override(data: dict, item: str, source: str) -> None:
-    """Set ``a.b.c=value`` in a nested mapping, the value parsed as YAML."""
-    if "=" not in item:
-        raise ConfigError(source, item, "an override must look like key=value (e.g. water.density=1000)")
-    key, text = item.split("=", 1)
-    key = key.strip()
-    try:
-        value = yaml.safe_load(text)
-    except yaml.YAMLError:
-        raise ConfigError(source, key, f"override value {text!r} is not valid YAML") from None
-    node = data
-    parts = key.split(".")
-    for i, part in enumerate(parts[:-1]):
-        nxt = node.get(part)
-        if nxt is None:
-            nxt = node[part] = {}
-        if not isinstance(nxt, dict):
-            raise ConfigError(source, ".".join(parts[: i + 1]), "is not a section, cannot set a key inside it")
-        node = nxt
-    node[parts[-1]] = value
-
-
 def parse_scene(data: dict, source: str, base_dir: Path | str = ".") -> SceneConfig:
+    """A scene from its YAML mapping; an agent given as a path is read relative to ``base_dir``."""
     base_dir = Path(base_dir)
-    top = _Section(data, source)
+    top = Section(data, source)
     text = yaml.safe_dump(data, sort_keys=False)
-
     agent = _agent_ref(top.raw("agent", str(DEFAULT_AGENT)), source, "agent", base_dir)
-
-    ws = top.section("water")
-    water = WaterConfig(
-        density=ws.number("density", 1020.0, lo=0.0, lo_open=True, hi=1e5),
-        current=_current(ws),
-        facing_only=ws.boolean("facing_only", False),
-    )
-    ws.finish()
-
-    ps = top.section("path")
-    path = ps.array("control_points", (4, 3))
-    if np.linalg.norm(path[3] - path[0]) + np.linalg.norm(path[1] - path[0]) < 1e-9:
-        ps.fail("control_points", "the path has no length")
-    ps.finish()
-
-    ss = top.section("sim")
-    sim = SimConfig(
-        dt=ss.number("dt", 0.0333, lo=0.0, lo_open=True, hi=1.0),
-        steps_per_cycle=ss.integer("steps_per_cycle", 60, lo=2, hi=100000),
-        resolution=ss.integer("resolution", 4, lo=1, hi=64),
-        integrator=ss.choice("integrator", "heun", INTEGRATOR_NAMES),
-        dtype=ss.choice("dtype", "float32", DTYPES),
-        device=str(ss.raw("device", "cpu")),
-    )
-    ss.finish()
-
+    water = parse_section(WaterConfig, top.section("water"))
+    path = _path(top.section("path"))
+    sim = parse_section(SimConfig, top.section("sim"))
     optimizer = _optimizer(top.section("optimizer"))
     if max(abs(a) for a in optimizer.bounds_a) > agent.amplitude_limit:
         raise ConfigError(source, "optimizer.bounds.a", f"must lie within +-{agent.amplitude_limit:g} rad (the "
                           f"agent's amplitude_limit), got {list(optimizer.bounds_a)}")
-
-    pl = top.section("planner")
-    weights = pl.array("weights", (4,), [0.3, 0.3, 0.1, 0.3])
-    if np.any(weights < 0) or weights.sum() <= 0:
-        pl.fail("weights", "must be >= 0 and not all zero")
-    planner = PlannerConfig(
-        weights=tuple(float(w) for w in weights),
-        max_cycles=pl.integer("max_cycles", 40, lo=1, hi=100000),
-        end_distance=pl.number("end_distance", 0.5, lo=0.0, lo_open=True),
-        return_band=pl.number("return_band", 0.1, lo=0.0),
-    )
-    pl.finish()
-
+    planner = parse_section(PlannerConfig, top.section("planner"))
     start = _start(top.section("start"))
-    seed = top.integer("seed", 0, lo=0, hi=2**63 - 1)
+    seed = read_setting(SceneConfig, "seed", top)
     truth = _truth(top.section("truth"), agent, base_dir)
-    noise = _observation_noise(top.section("observation_noise"))
+    noise = parse_section(ObservationNoiseConfig, top.section("observation_noise"))
     top.finish()
     return SceneConfig(source, text, agent, water, path, sim, optimizer, planner, seed, start, truth, noise)
+
+
+def _path(ps: Section) -> np.ndarray:
+    """``path.control_points``: the cubic's four control points ``[4, 3]``."""
+    path = ps.array("control_points", (4, 3))
+    if np.linalg.norm(path[3] - path[0]) + np.linalg.norm(path[1] - path[0]) < 1e-9:
+        ps.fail("control_points", "the path has no length")
+    ps.finish()
+    return path
 
 
 def _agent_ref(raw: Any, source: str, key: str, base_dir: Path) -> AgentConfig:
@@ -582,129 +460,46 @@ def _agent_ref(raw: Any, source: str, key: str, base_dir: Path) -> AgentConfig:
     raise ConfigError(source, key, "must be a path to an agent file or an inline mapping")
 
 
-def _truth(ts: _Section, agent: AgentConfig, base_dir: Path) -> TruthConfig:
-    """The ``truth`` section (TruthConfig)."""
-    density = ts.number("density", lo=0.0, lo_open=True, hi=1e5) if ts.has("density") else None
-    drag = ts.number("drag_scale", 1.0, lo=0.0, lo_open=True, hi=100.0)
-    lift = ts.number("lift_scale", 1.0, lo=0.0, hi=100.0)
-    true_agent = None
-    if ts.has("agent"):
-        true_agent = _agent_ref(ts.raw("agent"), ts.source, ts.key("agent"), base_dir)
-        if len(true_agent.groups) != len(agent.groups):
-            ts.fail("agent", f"has {len(true_agent.groups)} groups, the scene's agent {len(agent.groups)}: "
-                             "the same strokes must drive both")
-    current = _current(ts) if ts.has("current") else None
-    ts.finish()
-    return TruthConfig(density, drag, lift, true_agent, current)
+def _truth(ts: Section, agent: AgentConfig, base_dir: Path) -> TruthConfig:
+    """The ``truth`` section (TruthConfig): its agent, if any, drives the same groups."""
+    def true_agent(sec: Section, name: str, default: None) -> AgentConfig:
+        other = _agent_ref(sec.raw(name), sec.source, sec.key(name), base_dir)
+        if len(other.groups) != len(agent.groups):
+            sec.fail(name, f"has {len(other.groups)} groups, the scene's agent {len(agent.groups)}: "
+                           "the same strokes must drive both")
+        return other
+
+    return parse_section(TruthConfig, ts, readers={"agent": true_agent})
 
 
-def _observation_noise(ns: _Section) -> ObservationNoiseConfig:
-    """The ``observation_noise`` section (ObservationNoiseConfig)."""
-    cfg = ObservationNoiseConfig(
-        position=ns.number("position", 0.0, lo=0.0, hi=10.0),
-        velocity=ns.number("velocity", 0.0, lo=0.0, hi=10.0),
-        heading=ns.number("heading", 0.0, lo=0.0, hi=30.0),  # past that a rotation vector wraps round
-        spin=ns.number("spin", 0.0, lo=0.0, hi=10.0),
-        seed=ns.integer("seed", 0, lo=0, hi=2**63 - 1) if ns.has("seed") else None,
-    )
-    ns.finish()
-    return cfg
-
-
-def _start(st: _Section) -> StartConfig:
-    for exact, instead in (("orientation", "heading"), ("orientation", "roll"), ("momentum", "velocity"),
-                           ("angular_momentum", "spin")):
+def _start(st: Section) -> StartConfig:
+    """The ``start`` section (StartConfig): an exact state's field or what it replaces, not both."""
+    for exact, instead in StartConfig.EXCLUSIVE:
         if st.has(exact) and st.has(instead):
             st.fail(exact, f"sets what {st.key(instead)} sets: give one of them")
-    position = tuple(st.array("position", (3,))) if st.has("position") else None
-    heading = tuple(_unit(st.array("heading", (3,)), st, "heading")) if st.has("heading") else None
-    velocity = tuple(st.array("velocity", (3,), [0.0, 0.0, 0.0]))
-    roll = st.number("roll", 0.0, lo=-360.0, hi=360.0)
-    spin = tuple(st.array("spin", (3,), [0.0, 0.0, 0.0]))
-    exact = {key: tuple(float(v) for v in st.array(key, (n,))) if st.has(key) else None
-             for key, n in (("orientation", 4), ("momentum", 3), ("angular_momentum", 3))}
-    q = exact["orientation"]
-    if q is not None and abs(float(np.linalg.norm(q)) - 1.0) > 1e-6:  # kept as given, bit for bit: not normalised
-        st.fail("orientation", f"must be a unit quaternion [w, x, y, z], got norm {float(np.linalg.norm(q)):.6g}")
-    st.finish()
-    return StartConfig(position, heading, velocity, roll, spin, **exact)
+    return parse_section(StartConfig, st)
 
 
-def _current(ws: _Section) -> CurrentConfig:
-    raw = ws.raw("current", [0.0, 0.0, 0.0])
-    key = ws.key("current")
-    if isinstance(raw, list) and raw and isinstance(raw[0], dict):
-        times, vels = [], []
-        for n, item in enumerate(raw):
-            s = _Section(item, ws.source, f"{key}[{n}]")
-            times.append(s.number("t", lo=0.0))
-            vels.append(tuple(s.array("velocity", (3,))))
-            s.finish()
-        if any(b <= a for a, b in zip(times, times[1:])):
-            raise ConfigError(ws.source, key, "schedule times must increase")
-        return CurrentConfig(tuple(times), tuple(vels))
-    vel = _array(raw, (3,), ws.source, key)
-    return CurrentConfig((0.0,), (tuple(vel),))
+# the GA's settings, once at the optimizer section's top level
+_MOVED_TO_MGG = tuple(f for f in MGGConfig.__dataclass_fields__)
 
 
-_MOVED_TO_MGG = ("population", "children", "generations", "crossover_rate", "mutation_rate", "alpha", "families",
-                 "lookahead")
-
-
-def _optimizer(os_: _Section) -> OptimizerConfig:
-    d = OptimizerConfig()
+def _optimizer(os_: Section) -> OptimizerConfig:
+    """The ``optimizer`` section: ``bounds: {a, b}`` (eq. 2 needs 0 < b < 1) and each method's own section."""
     for name in _MOVED_TO_MGG:
         if os_.has(name):
             os_.fail(name, f"belongs to a method's own section now: optimizer.mgg.{name} "
                            f"(or optimizer.cmaes.population / generations)")
     bounds = os_.section("bounds")
-    ba = bounds.array("a", (2,), list(d.bounds_a))
-    bb = bounds.array("b", (2,), list(d.bounds_b))
+    ba = bounds.array("a", (2,), list(default_of(OptimizerConfig, "bounds_a")))
+    bb = bounds.array("b", (2,), list(default_of(OptimizerConfig, "bounds_b")))
     if not ba[0] < ba[1]:
         bounds.fail("a", f"needs low < high, got {ba.tolist()}")
     if not (0.0 < bb[0] < bb[1] < 1.0):
         bounds.fail("b", f"needs 0 < low < high < 1 (eq. 2 needs 0 < b < 1), got {bb.tolist()}")
     bounds.finish()
-    cfg = OptimizerConfig(
-        method=os_.choice("method", d.method, tuple(OPTIMIZER_SECTIONS)),
-        bounds_a=(float(ba[0]), float(ba[1])),
-        bounds_b=(float(bb[0]), float(bb[1])),
-        mgg=_mgg(os_.section("mgg")),
-        cmaes=_cmaes(os_.section("cmaes")),
-    )
-    os_.finish()
-    return cfg
-
-
-def _mgg(ms: _Section) -> MGGConfig:
-    d = MGGConfig()
-    population = ms.integer("population", d.population, lo=2)
-    families = ms.integer("families", d.families, lo=1)
-    if 2 * families > population:
-        ms.fail("families", f"each family takes two parents: needs 2 * families <= population ({population}), got {families}")
-    cfg = MGGConfig(
-        population=population,
-        children=ms.integer("children", d.children, lo=1),
-        generations=ms.integer("generations", d.generations, lo=1),
-        crossover_rate=ms.number("crossover_rate", d.crossover_rate, lo=0.0, hi=1.0),
-        mutation_rate=ms.number("mutation_rate", d.mutation_rate, lo=0.0, hi=1.0),
-        alpha=ms.number("alpha", d.alpha, lo=0.0, hi=10.0),
-        families=families,
-        lookahead=ms.integer("lookahead", d.lookahead, lo=1, hi=64),
-    )
-    ms.finish()
-    return cfg
-
-
-def _cmaes(cs: _Section) -> CMAESConfig:
-    d = CMAESConfig()
-    cfg = CMAESConfig(
-        population=cs.integer("population", d.population, lo=4),
-        generations=cs.integer("generations", d.generations, lo=1),
-        sigma0=cs.number("sigma0", d.sigma0, lo=0.0, lo_open=True, hi=1.0),
-    )
-    cs.finish()
-    return cfg
+    return parse_section(OptimizerConfig, os_, given={"bounds_a": (float(ba[0]), float(ba[1])),
+                                                     "bounds_b": (float(bb[0]), float(bb[1]))})
 
 
 # --------------------------------------------------------------------------- strokes files
@@ -714,8 +509,8 @@ def load_strokes(path: str | Path, groups: int, *, amplitude_limit: float = DEFA
     """A strokes file ``strokes: [[[a1, b1], ..., [aK, bK]], ...]`` -> ``[C, K, 2]``; every
     ``|a|`` at most ``amplitude_limit`` (rad, the agent's), every ``b`` in (0, 1)."""
     path = Path(path)
-    data = _read_yaml(path, "strokes")
-    sec = _Section(data, str(path))
+    data = read_yaml(path, "strokes")
+    sec = Section(data, str(path))
     arr = sec.array("strokes", (None, groups, 2))
     if len(arr) == 0:
         sec.fail("strokes", "needs at least one cycle")

@@ -9,11 +9,9 @@ import torch
 
 from . import quaternion as quat
 from .agent import AgentModel, coefficient_tables
-from .config import SceneConfig, true_scene
+from .config import DTYPES, SceneConfig, true_scene
 from .rollout import Current, SimParams, State, start_state
 from .water import Coefficients, Water
-
-DTYPES = {"float32": torch.float32, "float64": torch.float64}
 
 
 @dataclass(frozen=True)
