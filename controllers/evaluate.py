@@ -38,6 +38,7 @@ import numpy as np
 import yaml
 
 from torchagent.config import ConfigError, ObservationNoiseConfig, load_scene, true_scene
+from torchagent.agree import batch_key
 from torchagent.reading import Section, read_yaml
 from torchagent.runfile import estimate_errors, save_run
 from torchagent.scene import build_world
@@ -184,14 +185,10 @@ def run_cases(cases: Cases, library: Library, out: str | Path, *, compile: bool 
 
 
 def _batches(cases: Cases) -> list[list[int]]:
-    """Indices of the cases whose scenes can swim together (same agent, water, sim, optimizer, planner)."""
+    """Indices of the cases whose scenes can swim together (:func:`torchagent.agree.batch_key`)."""
     groups: dict[tuple, list[int]] = {}
     for n, case in enumerate(cases.cases):
-        sc = case_scene(cases, case)
-        t = true_scene(sc)
-        key = (sc.agent.checksum(), sc.sim, sc.water.density, sc.water.facing_only, sc.optimizer, sc.planner,
-               t.agent.checksum(), t.water.density)
-        groups.setdefault(key, []).append(n)
+        groups.setdefault(batch_key(case_scene(cases, case)), []).append(n)
     return list(groups.values())
 
 

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from torchagent.agree import check_library, library_settings
 from torchagent.config import AgentConfig, ConfigError, parse_agent
 from torchagent.runfile import save_npz
 
@@ -40,11 +41,9 @@ SCALAR_FIELDS = ("version", "build_seconds", "body_length", "lookahead")
 
 
 def settings_of(scene) -> dict:
-    """The settings a library's entries hold for: what changes a cycle's outcome or its penalty."""
-    s, w, p = scene.sim, scene.water, scene.planner
-    return {"dt": s.dt, "steps_per_cycle": s.steps_per_cycle, "resolution": s.resolution, "integrator": s.integrator,
-            "density": w.density, "facing_only": w.facing_only, "weights": list(p.weights),
-            "return_band": p.return_band}
+    """The settings a library's entries hold for: what changes a cycle's outcome or its penalty
+    (:func:`torchagent.agree.library_settings`)."""
+    return library_settings(scene)
 
 
 def save_library(path: str | Path, fields: dict) -> Path:
@@ -72,16 +71,9 @@ class Library(dict):
         return yaml.safe_load(self["settings"])
 
     def check_world(self, world) -> None:
-        """Raise ConfigError unless the library was built for this world's agent and settings."""
-        mine = world.scene.agent.checksum()
-        if mine != self["agent_checksum"]:
-            raise ConfigError(self.source, "agent_checksum", f"built for another agent ({self['agent_checksum']}); "
-                              f"{world.scene.source} swims {world.scene.agent.source} ({mine})")
-        want = settings_of(world.scene)
-        for key, value in self.settings().items():
-            if want.get(key) != value:
-                raise ConfigError(self.source, f"settings.{key}", f"built for {value!r}, "
-                                  f"{world.scene.source} has {want.get(key)!r}")
+        """Raise ConfigError unless the library was built for this world's agent and settings
+        (:func:`torchagent.agree.check_library`)."""
+        check_library(self.source, self.settings(), str(self["agent_checksum"]), world.scene)
 
 
 def load_library(path: str | Path) -> Library:

@@ -29,7 +29,7 @@ from typing import Callable, Protocol
 
 import torch
 
-from torchagent.config import ConfigError
+from torchagent.agree import check_batch
 from torchagent.observation import noise_sd, observe, velocities, world_inertia
 from torchagent.path import CubicPath
 from torchagent.rollout import Current, State, Trajectory, rollout, make_step
@@ -120,17 +120,9 @@ class _Log:
 
 
 def check_together(worlds: list[World]) -> None:
-    """Scenes swum in one batch must share the agent, water, sim and planner settings."""
-    w0 = worlds[0]
-    for w in worlds[1:]:
-        for key, a, b in (("agent", w.scene.agent.checksum(), w0.scene.agent.checksum()), ("sim", w.sim, w0.sim),
-                          ("sim.resolution", w.model.resolution, w0.model.resolution),
-                          ("water", (w.water.density, w.water.facing_only), (w0.water.density, w0.water.facing_only)),
-                          ("optimizer", w.scene.optimizer, w0.scene.optimizer),
-                          ("planner", w.scene.planner, w0.scene.planner)):
-            if a != b:
-                raise ConfigError(w.scene.source, key, f"differs from {w0.scene.source}: scenes swum together "
-                                  "must share the agent, water, sim, optimizer and planner settings")
+    """Scenes swum in one batch must share the agent, water, sim, optimizer and planner settings
+    (:func:`torchagent.agree.check_batch`)."""
+    check_batch(worlds)
 
 
 def merged_current(worlds: list[World]) -> Current:

@@ -70,7 +70,7 @@ def test_scenes_that_cannot_share_a_batch_fail_with_one_line(tmp_path, capsys):
                                          .replace("dt: 0.0333", "dt: 0.02"))
     code = main(_plan_args(fine, tmp_path / "other.yaml", out=tmp_path / "runs2"))
     err = capsys.readouterr().err
-    assert code == 2 and "other.yaml: sim: differs from" in err and len(err.strip().splitlines()) == 1
+    assert code == 2 and "other.yaml: sim.dt: differs from" in err and len(err.strip().splitlines()) == 1
 
 
 def test_a_killed_plan_keeps_every_finished_cycle(tmp_path):

@@ -9,6 +9,7 @@ import torch
 
 from . import quaternion as quat
 from .agent import AgentModel, coefficient_tables
+from .agree import same_world
 from .config import DTYPES, SceneConfig, true_scene
 from .rollout import Current, SimParams, State, start_state
 from .water import Coefficients, Water
@@ -78,13 +79,11 @@ def make_current(times, velocities, *, dtype=torch.float64, device="cpu") -> Cur
 def build_world(scene: SceneConfig, *, dtype: str | None = None, device: str | None = None,
                 like: World | None = None) -> World:
     """The scene ready to simulate. ``like``: a world whose agent model and water are reused when
-    they are the same (same agent, resolution, dtype, device, density), as for the many cells of
-    a library build."""
+    they are the same (:func:`torchagent.agree.same_world`: same agent, resolution, dtype, device,
+    density), as for the many cells of a library build."""
     dt = DTYPES[dtype or scene.sim.dtype]
     dev = device or scene.sim.device
-    same = (like is not None and like.scene.agent.checksum() == scene.agent.checksum()
-            and like.model.resolution == scene.sim.resolution and like.dtype == dt and str(like.device) == str(dev)
-            and like.scene.water.density == scene.water.density and like.scene.water.facing_only == scene.water.facing_only)
+    same = like is not None and same_world(scene, dtype or scene.sim.dtype, str(dev), like)
     model = like.model if same else AgentModel(scene.agent, resolution=scene.sim.resolution, dtype=dt, device=dev)
     water = like.water if same else make_water(model, scene.water.density, scene.water.facing_only)
     cur = make_current(scene.water.current.times, scene.water.current.velocities, dtype=dt, device=dev)
