@@ -22,7 +22,7 @@ import numpy as np
 import yaml
 
 from torchagent.config import ConfigError, SceneConfig, parse_scene
-from torchagent.reading import Section, read_yaml
+from torchagent.reading import Section, parse_section, read_yaml, setting
 from torchagent.runfile import agent_to_yaml
 from torchagent.shipped import DEFAULT_AGENT
 
@@ -54,12 +54,18 @@ class CruiseStarts:
     backwards: at a cycle's start, after the recovery stroke, a cruising jellyfish drifts back)
     plus up to ``drift`` m/s across it, turning at up to ``spin`` rad/s about a random axis."""
 
-    count: int
-    offset: float
-    heading: float
-    speed: tuple[float, float]
-    drift: float
-    spin: float
+    count: int = setting(1, lo=0, hi=1000)
+    offset: float = setting(0.15, lo=0.0, hi=10.0)  # BL
+    heading: float = setting(15.0, lo=0.0, hi=180.0)  # degrees
+    speed: tuple[float, float] = setting((-0.05, -0.01), check=lambda v, earlier: _speed_range_problem(v))  # m/s
+    drift: float = setting(0.02, lo=0.0, hi=10.0)  # m/s
+    spin: float = setting(0.025, lo=0.0, hi=100.0)  # rad/s
+
+
+def _speed_range_problem(speed: tuple[float, float]) -> str:
+    if speed[1] < speed[0]:
+        return f"must be [low, high] with low <= high, got {list(speed)}"
+    return "must lie within +-10 m/s" if max(abs(s) for s in speed) > 10 else ""
 
 
 @dataclass(frozen=True)
@@ -278,17 +284,7 @@ def _sweep(sw: Section, source: str) -> dict:
     on_path = st.boolean("on_path", True)
     cruise = None
     if st.has("cruise"):
-        cs = st.section("cruise")
-        speed = cs.array("speed", (2,), [-0.05, -0.01])
-        if speed[1] < speed[0]:
-            cs.fail("speed", f"must be [low, high] with low <= high, got {speed.tolist()}")
-        if np.any(np.abs(speed) > 10):
-            cs.fail("speed", "must lie within +-10 m/s")
-        cruise = CruiseStarts(count=cs.integer("count", 1, lo=0, hi=1000), offset=cs.number("offset", 0.15, lo=0.0, hi=10.0),
-                              heading=cs.number("heading", 15.0, lo=0.0, hi=180.0),
-                              speed=(float(speed[0]), float(speed[1])), drift=cs.number("drift", 0.02, lo=0.0, hi=10.0),
-                              spin=cs.number("spin", 0.025, lo=0.0, hi=100.0))
-        cs.finish()
+        cruise = parse_section(CruiseStarts, st.section("cruise"))
     n_starts = on_path + perturbed + (cruise.count if cruise else 0)
     if n_starts == 0:
         st.fail("on_path", "no starts: on_path is false and there are no perturbed or cruise starts")
