@@ -112,7 +112,8 @@ class AgentConfig:
     groups: tuple[GroupConfig, ...]
     drag: np.ndarray  # [R, 2] (degrees in [0, 90], c_d), extended as an even function
     lift: np.ndarray  # [R, 2] (degrees in [0, 90], c_l), extended as an odd function
-    amplitude_limit: float = DEFAULT_AMPLITUDE_LIMIT  # rad: no stroke may have |a| past it
+    amplitude_limit: float = setting(DEFAULT_AMPLITUDE_LIMIT, lo=0.0, lo_open=True, hi=math.pi)  # rad: no stroke
+    # may have |a| past it
     symmetries: tuple = ()  # torchagent.symmetry.Symmetry: maps of the body onto itself (identity left out)
 
     def checksum(self) -> str:
@@ -357,7 +358,7 @@ def parse_agent(data: Any, source: str, prefix: str = "") -> AgentConfig:
         gs.finish()
     drag = _table(sec, "drag", DEFAULT_DRAG, even=True)
     lift = _table(sec, "lift", DEFAULT_LIFT, even=False)
-    limit = sec.number("amplitude_limit", DEFAULT_AMPLITUDE_LIMIT, lo=0.0, lo_open=True, hi=math.pi)
+    limit = read_setting(AgentConfig, "amplitude_limit", sec)
     symmetries = _symmetries(sec, patches, groups, axis)
     sec.finish()
     return AgentConfig(source, name, mass, tuple(float(v) for v in axis), patches, tuple(groups), drag, lift, limit,

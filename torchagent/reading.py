@@ -13,6 +13,7 @@ a wrong type, a value out of range, an unknown key (``scenes/x.yaml: water.denst
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import types
 import typing
@@ -178,29 +179,33 @@ def parse_section(cls: type, sec: Section, *, given: dict | None = None,
     """``cls`` (a dataclass) from ``sec``: every field read in order (:func:`read_field`) but
     those ``given``; ``readers[name](section, name, default)`` reads a field instead. Unknown
     keys are errors; the section is finished."""
-    hints = typing.get_type_hints(cls)
+    hints = _hints(cls)
     values = dict(given or {})
     for f in dataclasses.fields(cls):
-        if f.name in values:
-            continue
-        values[f.name] = read_field(sec, f, hints[f.name], values, (readers or {}).get(f.name))
-        problem = f.metadata.get("check", lambda v, e: "")(values[f.name], values)
-        if problem:
-            sec.fail(f.name, problem)
+        if f.name not in values:
+            values[f.name] = read_field(sec, f, hints[f.name], values, (readers or {}).get(f.name))
     sec.finish()
     return cls(**values)
 
 
 def read_field(sec: Section, f: dataclasses.Field, hint: Any, earlier: dict, reader: Callable | None = None) -> Any:
-    """One field of a section by its type and :func:`setting` metadata; a field that defaults to
-    None is None when its key is absent."""
+    """One field of a section by its type and :func:`setting` metadata (its ``check`` run on the
+    value); a field that defaults to None is None when its key is absent."""
     meta, name, default = f.metadata, f.name, f.default
     if default is None and not sec.has(name):
         sec.used.add(name)
         return None
     if default is dataclasses.MISSING:  # required: the getters say so
         default = None
-    reader = reader or meta.get("read")
+    value = _read_by_type(sec, f, hint, default, reader or meta.get("read"))
+    problem = meta["check"](value, earlier) if "check" in meta else ""
+    if problem:
+        sec.fail(name, problem)
+    return value
+
+
+def _read_by_type(sec: Section, f: dataclasses.Field, hint: Any, default: Any, reader: Callable | None) -> Any:
+    meta, name = f.metadata, f.name
     if reader is not None:
         return reader(sec, name, default)
     kind = _strip_none(hint)
@@ -222,6 +227,12 @@ def read_field(sec: Section, f: dataclasses.Field, hint: Any, earlier: dict, rea
     raise TypeError(f"{name}: no reader for a field of type {hint!r}")
 
 
+@functools.cache
+def _hints(cls: type) -> dict[str, Any]:
+    """A dataclass's field types, resolved once."""
+    return typing.get_type_hints(cls)
+
+
 def _strip_none(hint: Any) -> Any:
     """``X | None`` -> ``X``."""
     if typing.get_origin(hint) in (typing.Union, types.UnionType):
@@ -233,7 +244,7 @@ def _strip_none(hint: Any) -> Any:
 def read_setting(cls: type, name: str, sec: Section) -> Any:
     """One field ``name`` of the dataclass ``cls`` from ``sec`` (a section holding more than ``cls``)."""
     f = next(f for f in dataclasses.fields(cls) if f.name == name)
-    return read_field(sec, f, typing.get_type_hints(cls)[name], {})
+    return read_field(sec, f, _hints(cls)[name], {})
 
 
 def default_of(cls: type, name: str) -> Any:
