@@ -32,12 +32,17 @@ def _digest(value) -> str:
     return "sha256:" + hashlib.sha256(json.dumps(value, sort_keys=True).encode()).hexdigest()
 
 
-def canon(obj, big: bool = False):
-    """``obj`` as JSON-able data that keeps every type and every bit."""
+def canon(obj, big: bool = False, known: dict | None = None):
+    """``obj`` as JSON-able data that keeps every type and every bit. ``known``: the fields each
+    dataclass had when the fixture was written; a field added since is left out while it holds
+    its default (a new setting changes no old file's parse), kept when it does not."""
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        out = {"@": type(obj).__name__}
-        out.update({f.name: canon(getattr(obj, f.name)) for f in dataclasses.fields(obj)})
-        return {"@digest": _digest(out)} if type(obj).__name__ == "AgentConfig" and not big else out
+        name = type(obj).__name__
+        out = {"@": name}
+        out.update({f.name: canon(getattr(obj, f.name), known=known) for f in dataclasses.fields(obj)
+                    if known is None or name not in known or f.name in known[name]
+                    or getattr(obj, f.name) is not f.default and getattr(obj, f.name) != f.default})
+        return {"@digest": _digest(out)} if name == "AgentConfig" and not big else out
     if isinstance(obj, np.ndarray):
         return {"@": "ndarray", "dtype": str(obj.dtype), "shape": list(obj.shape),
                 "data": [repr(v) for v in obj.ravel().tolist()]}
@@ -46,15 +51,15 @@ def canon(obj, big: bool = False):
     if isinstance(obj, (int, float, np.integer, np.floating)):
         return f"{type(obj).__name__}:{obj!r}"
     if isinstance(obj, Path):
-        return {"@": "Path", "path": canon(str(obj))}
+        return {"@": "Path", "path": canon(str(obj), known=known)}
     if isinstance(obj, str):
         text = obj.replace(str(ROOT), "<root>")
         return text if len(text) <= 200 else "sha256:" + hashlib.sha256(text.encode()).hexdigest()
     if isinstance(obj, (tuple, list)):
-        items = [canon(v) for v in obj]
+        items = [canon(v, known=known) for v in obj]
         return {"@tuple": items} if isinstance(obj, tuple) else items
     if isinstance(obj, dict):
-        return {"@dict": [[canon(k), canon(v)] for k, v in obj.items()]}
+        return {"@dict": [[canon(k, known=known), canon(v, known=known)] for k, v in obj.items()]}
     raise TypeError(f"no canonical form for {type(obj).__name__}")
 
 
@@ -62,39 +67,42 @@ def _rel(path: Path) -> str:
     return str(path.relative_to(ROOT))
 
 
-def snapshot() -> dict:
+def snapshot(known: dict | None = None) -> dict:
     """Every shipped scene, agent, strokes, build spec and cases file (and the shipped
-    libraries' agents), parsed as the code parses them now."""
+    libraries' agents), parsed as the code parses them now (``known``: see :func:`canon`)."""
+    import functools
+
     from controllers.evaluate import case_scene, load_cases
     from controllers.library import load_library
     from controllers.sweep import load_spec
     from torchagent.config import load_agent, load_scene, load_strokes
 
+    c = functools.partial(canon, known=known)
     out: dict = {}
     for path in sorted(SCENES.glob("*.yaml")):
-        out[_rel(path)] = canon(load_scene(path))
+        out[_rel(path)] = c(load_scene(path))
         for n, over in enumerate(OVERRIDES.get(path.name, ())):
-            out[f"{_rel(path)} --set #{n}"] = canon(load_scene(path, over))
+            out[f"{_rel(path)} --set #{n}"] = c(load_scene(path, over))
     for path in sorted((SCENES / "agents").glob("*.yaml")):
-        out[_rel(path)] = canon(load_agent(path), big=True)
+        out[_rel(path)] = c(load_agent(path), big=True)
     groups = len(load_agent(SCENES / "agents" / "jellyfish.yaml").groups)
     for path in sorted((SCENES / "strokes").glob("*.yaml")):
-        out[_rel(path)] = canon(load_strokes(path, groups))
+        out[_rel(path)] = c(load_strokes(path, groups))
     for path in sorted((SCENES / "library").glob("*.yaml")):
         spec = load_spec(path)
         cells = spec.cells()
-        firsts = [next(c for c in cells if c.start == kind) for kind in ("on_path", "perturbed", "cruise")
-                  if any(c.start == kind for c in cells)]
-        out[_rel(path)] = {"spec": canon(spec), "cells": _digest(canon(cells)), "probe": canon(spec.probe_scene()),
-                           "scenes": [canon(spec.scene(c, 0.4)) for c in firsts + [cells[-1]]]}
+        firsts = [next(x for x in cells if x.start == kind) for kind in ("on_path", "perturbed", "cruise")
+                  if any(x.start == kind for x in cells)]
+        out[_rel(path)] = {"spec": c(spec), "cells": _digest(c(cells)), "probe": c(spec.probe_scene()),
+                           "scenes": [c(spec.scene(cell, 0.4)) for cell in firsts + [cells[-1]]]}
     for path in sorted((SCENES / "cases").glob("*.yaml")):
         cases = load_cases(path)
-        out[_rel(path)] = {"cases": canon(cases),
-                           "scenes": [canon(case_scene(cases, c)) for c in cases.cases],
-                           "still": [canon(case_scene(cases, c, still=True, extra=cases.plan_overrides))
-                                     for c in cases.cases[:2]]}
+        out[_rel(path)] = {"cases": c(cases),
+                           "scenes": [c(case_scene(cases, case)) for case in cases.cases],
+                           "still": [c(case_scene(cases, case, still=True, extra=cases.plan_overrides))
+                                     for case in cases.cases[:2]]}
     for path in sorted((ROOT / "controllers" / "libraries").glob("*.npz")):
-        out[f"{_rel(path)} (agent)"] = canon(load_library(path).agent_config())
+        out[f"{_rel(path)} (agent)"] = c(load_library(path).agent_config())
     return out
 
 
@@ -114,7 +122,19 @@ def digests(snap: dict) -> dict:
     return {name: parts(value, "", 2) for name, value in snap.items()}
 
 
+def schema() -> dict:
+    """The fields of every dataclass a parse gives, by class name (what the fixture knew)."""
+    from controllers.evaluate import Case, Cases
+    from controllers.sweep import Cell, CruiseStarts, LibrarySpec
+    from torchagent import config
+    from torchagent.symmetry import Symmetry
+
+    classes = [v for v in vars(config).values() if dataclasses.is_dataclass(v) and v.__module__ == config.__name__]
+    classes += [Case, Cases, Cell, CruiseStarts, LibrarySpec, Symmetry]
+    return {cls.__name__: [f.name for f in dataclasses.fields(cls)] for cls in classes}
+
+
 if __name__ == "__main__":
-    snap = digests(snapshot())
+    snap = digests(snapshot()) | {"@schema": schema()}
     sys.stdout.write("{\n" + ",\n".join(f"{json.dumps(k)}: {json.dumps(snap[k], sort_keys=True)}" for k in sorted(snap))
                      + "\n}\n")
