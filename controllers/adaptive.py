@@ -52,7 +52,7 @@ import torch
 
 from torchagent.config import CMAESConfig, ConfigError, OptimizerConfig
 from torchagent.observation import velocities
-from torchagent.rollout import Current, State, make_step, pick_unroll, rollout
+from torchagent.rollout import Current, State, rollout, step_for
 from torchagent.scene import World
 
 from .confidence import ConfidenceConfig, Reference, budget, ratios, shortfall
@@ -96,7 +96,7 @@ class AdaptiveController:
     """See the module docstring. ``library``: a :class:`Library` or its path (str or Path)."""
 
     def __init__(self, worlds: list[World] | World, library: Library | str, *, config: AdaptiveConfig = AdaptiveConfig(),
-                 compile: bool = True, seed: int | None = None):
+                 backend: str | None = None, seed: int | None = None):
         worlds = [worlds] if isinstance(worlds, World) else list(worlds)
         check_together(worlds)
         self.lib = library if isinstance(library, Library) else load_library(library)
@@ -124,8 +124,8 @@ class AdaptiveController:
         self.entry_penalty = torch.as_tensor(self.lib["penalty"], dtype=torch.float64, device=self.model.device)
         self.generators = [torch.Generator().manual_seed(w.scene.seed if seed is None else seed) for w in worlds]
         n = len(worlds)
-        step = lambda batch: make_step(self.model, self.water, self.sim.integrator, self.sim.dt,  # noqa: E731
-                                       compile=compile, unroll=pick_unroll(self.sim.steps_per_cycle, batch) if compile else 1)
+        backend = backend or w0.scene.sim.backend
+        step = lambda batch: step_for(self.model, self.water, self.sim, backend, batch)  # noqa: E731
         self.candidates = 1 + config.k + config.runners_up * self.lib["runners_up"].shape[1]
         self.filtered = config.estimator == "filter"
         self.draws = 1 + 2 * config.robust if self.filtered else 1
@@ -326,7 +326,7 @@ class AdaptiveController:
         """A CMA-ES of about ``rollouts`` rollouts (generations of up to ``population``
         candidates), its mean at ``strokes`` (whose ``penalty`` verify found; NaN: evaluated
         here first), step ``sigma``; the better of its best and the start, and the rollouts spent."""
-        from .base import Streams
+        from .base import Streams, minimize
 
         B, K = strokes.shape[0], self.model.n_groups
         pop = max(4, min(population, rollouts))
@@ -337,9 +337,7 @@ class AdaptiveController:
                              device=self.model.device, init=strokes.reshape(B, 1, 2 * K))
         known = bool(torch.isfinite(penalty).all())
         start = penalty if known else evaluate(strokes.reshape(B, 1, 2 * K))[:, 0]
-        while not opt.done:
-            x = opt.ask()
-            opt.tell(x, evaluate(x))
+        minimize(opt, evaluate)
         better = opt.best_penalty < start
         chosen = torch.where(better[:, None], opt.best_x, strokes.reshape(B, 2 * K)).view(B, K, 2)
         return chosen, torch.minimum(opt.best_penalty, start), opt.evaluations // B + (0 if known else 1)

@@ -94,10 +94,12 @@ class Optimizer:
         return self.asks >= self.budget
 
     @property
-    def one_off(self) -> bool:
-        """True while the pending ask is a one-off batch (the GA's initial population), which a
-        caller should not compile a step for."""
-        return False
+    def width(self) -> int | None:
+        """Candidates a problem that the pending ask's kind holds at most (an ask of that kind may
+        hold fewer), or None where the pending ask is made once (the GA's initial population):
+        what a step made for one batch size pads to or runs eagerly
+        (:meth:`torchagent.backends.EagerStep.batch`). Here: None."""
+        return None
 
     @property
     def runners_up(self) -> tuple[torch.Tensor, torch.Tensor]:
@@ -150,12 +152,21 @@ class Optimizer:
         raise NotImplementedError
 
 
-def minimize(opt: Optimizer, evaluate: Callable[[torch.Tensor], torch.Tensor],
-             progress: Callable[[Optimizer], None] | None = None) -> Optimizer:
-    """Run ``opt`` to its budget. ``evaluate: [S, n, G] -> [S, n]``."""
+def minimize(opt: Optimizer, evaluate: Callable[..., torch.Tensor],
+             progress: Callable[[Optimizer], None] | None = None, step=None) -> Optimizer:
+    """Run ``opt`` to its budget: the one loop every optimiser runs. ``evaluate(x [S, n, G]) ->
+    [S, n]``; with a rollout ``step`` (a :mod:`torchagent.backends` step) ``evaluate(x, step)``,
+    given each ask as that step takes it (:meth:`~torchagent.backends.EagerStep.batch`: padded,
+    or with another step) and the step to run it with, of whose penalties the ask's are kept.
+    ``progress(opt)`` after every tell."""
     while not opt.done:
         x = opt.ask()
-        opt.tell(x, evaluate(x))
+        if step is None:
+            penalty = evaluate(x)
+        else:
+            batch, run = step.batch(x, opt.width)
+            penalty = evaluate(batch, run)[:, :x.shape[1]]
+        opt.tell(x, penalty)
         if progress is not None:
             progress(opt)
     return opt

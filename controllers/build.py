@@ -28,7 +28,8 @@ import yaml
 
 import torchagent
 from torchagent.config import ConfigError
-from torchagent.rollout import State
+from torchagent.backends import check_backend
+from torchagent.rollout import State, resolve_backend
 from torchagent.runfile import agent_to_yaml
 from torchagent.scene import build_world
 
@@ -41,35 +42,32 @@ from .sweep import LibrarySpec, parse_spec
 from .swim import swim
 
 
-def step_kind(spec: LibrarySpec, compile: bool | str | None = None) -> bool | str:
-    """The step a build uses, as ``make_step``'s ``compile``: False (eager), ``"native"`` (the C
-    step: the spec's device is the CPU and a C compiler builds it here) or ``"torch"``. Chosen
-    once, where the build starts, and given to every shard (a Ray node that cannot make that
-    step fails with the reason), so that a library's entries all come from one step: the steps
-    differ in the last bits."""
-    use = spec.compile if compile is None else compile
-    if use is not True:
-        return use
-    from torchagent.native import build
-
+def build_backend(spec: LibrarySpec, backend: str | None = None) -> str:
+    """The step backend a build uses, ``"eager"``, ``"native"`` or ``"compiled"``: ``backend``,
+    else the spec's (``sweep.compile: false`` is eager, else its scene's ``sim.backend``), with
+    ``auto`` resolved here (the C step where the spec's device is the CPU and a C compiler builds
+    it). Chosen once, where the build starts, and given to every shard (a Ray node that cannot
+    make that step fails with the reason), so that a library's entries all come from one step:
+    the steps differ in the last bits."""
+    use = backend or (spec.probe_scene().sim.backend if spec.compile else "eager")
+    if use != "auto":
+        return check_backend(use)
     probe = build_world(spec.scene(spec.cells()[0], 1.0))
-    if probe.model.device.type == "cpu" and build(probe.model.dtype)[0] is not None:
-        return "native"
-    return "torch"
+    return resolve_backend(use, probe.model, probe.sim.integrator)
 
 
-def build_shard(spec: LibrarySpec, index: int, *, compile: bool | str | None = None,
+def build_shard(spec: LibrarySpec, index: int, *, backend: str | None = None,
                 progress: Callable[[str, dict], None] | None = None) -> dict:
     """Swim shard ``index``'s cells with the search controller (told the true current) in one
     batch; their entries and cell records as numpy arrays, and ``step``, the kind of step that
-    ran them. ``compile``: as :class:`SearchController`'s (default: the spec's)."""
+    ran them. ``backend``: as :class:`SearchController`'s (default: the spec's, :func:`build_backend`)."""
     t_start = time.perf_counter()
     cells = spec.shards()[index]
     probe = build_world(spec.scene(cells[0], 1.0))
     bl = probe.model.body_length
     worlds = [build_world(spec.scene(c, bl), like=probe) for c in cells]
     out, result = search_cells(worlds, [c.index for c in cells], batch=spec.shard_size,
-                               compile=spec.compile if compile is None else compile, progress=progress)
+                               backend=backend or build_backend(spec), progress=progress)
     out.update({
         "cell_index": np.array([c.index for c in cells], dtype=np.int64),
         "cell_current": np.array([c.current for c in cells], dtype=np.float64),
@@ -83,15 +81,15 @@ def build_shard(spec: LibrarySpec, index: int, *, compile: bool | str | None = N
     return out
 
 
-def search_cells(worlds: list, cell_ids: list[int], *, batch: int, compile: bool | str,
+def search_cells(worlds: list, cell_ids: list[int], *, batch: int, backend: str,
                  progress: Callable[[str, dict], None] | None = None, max_cycles: int | None = None):
     """Swim the cells ``worlds`` (numbered ``cell_ids``) with the search controller told the
     true current, as one batch (its step compiled for ``batch`` cells, so every shard of a job
     makes the same step), every cycle an entry: the entry fields (N rows) with ``cell_reached``
     and ``cell_cycles`` (C), ``step`` and ``torchagent_version``; and the swim's result."""
     full = search_batch(worlds[0].scene.optimizer, batch)
-    controller = SearchController(worlds, compile=compile, progress=progress, batch=full)
-    ran = controller.step.kind
+    controller = SearchController(worlds, backend=backend, progress=progress, batch=full)
+    ran = controller.step.made_with
     result = swim(worlds, controller, tell_current=True, progress=progress, max_cycles=max_cycles)
     cycle_time = worlds[0].sim.dt * worlds[0].sim.steps_per_cycle
     model = worlds[0].model
@@ -119,7 +117,7 @@ def search_cells(worlds: list, cell_ids: list[int], *, batch: int, compile: bool
 
 
 def build_library(spec: LibrarySpec, out: str | Path, *, engine: str = "local", address: str | None = None,
-                  compile: bool | None = None, progress: Callable[[str, dict], None] | None = None,
+                  backend: str | None = None, progress: Callable[[str, dict], None] | None = None,
                   stop: Callable[[], bool] = lambda: False, cpus_per_task: int = 1) -> dict:
     """Build (or finish building) ``spec``'s library into ``out``. ``progress(event, info)`` gets
     ``"build_start"`` (``shards``, ``done``, ``cells``), ``"shard_done"`` (``shard``, ``cells``,
@@ -131,7 +129,7 @@ def build_library(spec: LibrarySpec, out: str | Path, *, engine: str = "local", 
     t0 = time.perf_counter()
     parts = prepare_parts(out, spec.text)
     shards = spec.shards()
-    kind = step_kind(spec, compile)  # every shard runs this one
+    kind = build_backend(spec, backend)  # every shard runs this one
     todo, redo = plan_shards(parts, spec.digest, len(shards), kind)
     if progress:
         progress("build_start", {"shards": len(shards), "done": len(shards) - len(todo),
@@ -147,7 +145,7 @@ def build_library(spec: LibrarySpec, out: str | Path, *, engine: str = "local", 
 
     interrupted = run_shards(todo, saved, engine=engine, address=address, kind=kind, stop=stop,
                              cpus_per_task=cpus_per_task, dtype=spec.probe_scene().sim.dtype,
-                             local=lambda i: build_shard(spec, i, compile=kind, progress=progress),
+                             local=lambda i: build_shard(spec, i, backend=kind, progress=progress),
                              remote=lambda i: (_ray_shard, (spec.text, spec.source, i, kind)))
     done = sum(not shard_problem(parts, spec.digest, i, kind) for i in range(len(shards)))
     result = {"path": out, "done": done, "shards": len(shards), "interrupted": interrupted,
@@ -185,6 +183,6 @@ def merge(spec: LibrarySpec, parts: Path, out: Path) -> Path:
     return save_library(out, fields)
 
 
-def _ray_shard(_shared, spec_text: str, source: str, index: int, compile: bool | str | None) -> dict:
+def _ray_shard(_shared, spec_text: str, source: str, index: int, backend: str | None) -> dict:
     """A Ray task: rebuild the spec from its text (the agent is inline) and build one shard."""
-    return build_shard(parse_spec(yaml.safe_load(spec_text), source), index, compile=compile)
+    return build_shard(parse_spec(yaml.safe_load(spec_text), source), index, backend=backend)

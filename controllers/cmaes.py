@@ -56,6 +56,11 @@ class CMAES(Optimizer):
         return cls(low, high, problems, generator=generator, population=cfg.population,
                    generations=cfg.generations, sigma0=cfg.sigma0, init=init, keep=keep)
 
+    @property
+    def width(self) -> int:
+        """Every ask is one generation of lambda candidates."""
+        return self.lam
+
     def _ask(self) -> torch.Tensor:
         S, n = self.S, self.G
         evals, evecs = torch.linalg.eigh(self.C)

@@ -160,12 +160,13 @@ class Timed:
         return Choice(choice.strokes, rec, choice.info, choice.exhausted)
 
 
-def run_cases(cases: Cases, library: Library, out: str | Path, *, compile: bool = True,
+def run_cases(cases: Cases, library: Library, out: str | Path, *, backend: str | None = None,
               methods: tuple[str, ...] = METHODS, progress: Callable[[str], None] | None = None,
               adaptive: AdaptiveConfig = AdaptiveConfig()) -> list[dict]:
     """Swim every case with every method; write the runs and both tables; return the rows.
     Cases whose scenes share their settings swim together, as one batch. ``adaptive``: the
-    adaptive controller's settings (its ``refine`` is the cases file's for adaptive+refine, 0 else)."""
+    adaptive controller's settings (its ``refine`` is the cases file's for adaptive+refine, 0 else).
+    ``backend``: the step backend of every swim (None: each scene's ``sim.backend``)."""
     out = Path(out)
     (out / "runs").mkdir(parents=True, exist_ok=True)
     runs: dict[tuple[str, int], dict] = {}
@@ -173,7 +174,7 @@ def run_cases(cases: Cases, library: Library, out: str | Path, *, compile: bool 
         if progress:
             progress(method)
         for group in _batches(cases):
-            for n, run in zip(group, _swim_method(cases, [cases.cases[n] for n in group], method, library, compile,
+            for n, run in zip(group, _swim_method(cases, [cases.cases[n] for n in group], method, library, backend,
                                                             adaptive)):
                 runs[method, n] = run
                 save_run(out / "runs" / f"{cases.cases[n].name}_{method.replace('+', '_')}.npz", run)
@@ -194,18 +195,18 @@ def _batches(cases: Cases) -> list[list[int]]:
     return list(groups.values())
 
 
-def _swim_method(cases: Cases, group: list[Case], method: str, library: Library, compile: bool,
+def _swim_method(cases: Cases, group: list[Case], method: str, library: Library, backend: str | None,
                  adaptive: AdaptiveConfig) -> list[dict]:
     worlds = [build_world(case_scene(cases, c)) for c in group]
     if method == "replay":
         still = [build_world(case_scene(cases, c, still=True, extra=cases.plan_overrides)) for c in group]
-        planned = swim(still, SearchController(still, compile=compile), tell_current=True).runs
+        planned = swim(still, SearchController(still, backend=backend), tell_current=True).runs
         return swim(worlds, Timed(ReplayController([r["strokes"] for r in planned], dtype=worlds[0].dtype))).runs
     if method == "reoptimize":
         re = [build_world(told_truth(case_scene(cases, c, extra=cases.reoptimize_overrides))) for c in group]
-        return swim(re, Timed(SearchController(re, compile=compile)), tell_current=True).runs
+        return swim(re, Timed(SearchController(re, backend=backend)), tell_current=True).runs
     cfg = replace(adaptive, refine=cases.refine if method == "adaptive+refine" else 0)
-    return swim(worlds, AdaptiveController(worlds, library, config=cfg, compile=compile),
+    return swim(worlds, AdaptiveController(worlds, library, config=cfg, backend=backend),
                 tell_current=cfg.know_current).runs
 
 

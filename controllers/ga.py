@@ -16,8 +16,8 @@ and roulette draws) is drawn from the stream in the round's order and never depe
 penalty, so the rounds to come are known in advance up to their parents' genes. A round whose
 parents are disjoint from those of every earlier round not yet told reads population slots that
 no pending round will write: it can be evaluated now, in the same batch. With ``lookahead`` > 1
-each ask holds up to that many such rounds (padded to a fixed batch, so one compiled step serves
-every ask) and ``tell`` applies them in order: the population, best, archive and history after
+each ask holds up to that many such rounds (``width`` candidates at most, so that a step made for
+one batch size can pad every ask to it) and ``tell`` applies them in order: the population, best, archive and history after
 every round are those of the one-round-at-a-time search, bit for bit (tests/test_optimizers.py).
 With one family per round (the paper's GA) about 7.4 of 8 slots are filled on average.
 """
@@ -91,7 +91,6 @@ class MGG(Optimizer):
         self.pc, self.pm, self.alpha = crossover_rate, mutation_rate, alpha
         self.rounds = math.ceil(generations / families)
         self.W = in_flight(population, families, lookahead, problems)
-        self.fixed_batch = True  # pad every regular ask to W rounds (one compiled step); False for an eager one
         self.budget = 1 + self.rounds
         self.init_retries = init_retries
         self.pop: torch.Tensor | None = None  # [S, P, G]
@@ -118,8 +117,10 @@ class MGG(Optimizer):
                    lookahead=cfg.lookahead)
 
     @property
-    def one_off(self) -> bool:
-        return self._mode == "init"  # the pending ask (re)draws the initial population
+    def width(self) -> int | None:
+        """W rounds of F families of C children; None while the pending ask (re)draws the initial
+        population, which is made once."""
+        return None if self._mode == "init" else self.W * self.F * self.C
 
     # -------------------------------------------------------------------- ask
     def ask(self) -> torch.Tensor:
@@ -199,9 +200,7 @@ class MGG(Optimizer):
             rd.kids = self._children(rd)
         self._asked = ready
         self._parents = ready[0].parents
-        x = torch.cat([rd.kids for rd in ready], 1)
-        pad = (self.W - len(ready)) * self.F * self.C if self.fixed_batch else 0
-        return torch.cat([x, x[:, :1].expand(-1, pad, -1)], 1) if pad else x  # padded with the first child
+        return torch.cat([rd.kids for rd in ready], 1)
 
     # -------------------------------------------------------------------- tell
     def tell(self, x: torch.Tensor, penalty: torch.Tensor) -> None:

@@ -48,7 +48,7 @@ from torchagent.path import CubicPath
 from torchagent.scene import build_world
 
 from .adaptive import FALLBACK, POPULATION, AdaptiveConfig, AdaptiveController
-from .build import search_cells, step_kind
+from .build import build_backend, search_cells
 from .cycle import Windows
 from .evaluate import Cases, case_scene, load_cases
 from .library import ENTRY_FIELDS, Library, load_library, merge_libraries, save_library, specs
@@ -175,7 +175,7 @@ def _map_current(raw, f):
     return f(raw)
 
 
-def collect_shard(lib: Library, scenes: list[SceneConfig], compile: bool | str, fallback: int = FALLBACK) -> dict:
+def collect_shard(lib: Library, scenes: list[SceneConfig], backend: str, fallback: int = FALLBACK) -> dict:
     """Swim ``scenes`` (one batch) with the adaptive controller and keep the situations to grow
     from (module docstring), in scene then cycle order: ``position [n, 3]``, ``orientation [n,
     4]``, ``momentum [n, 3]``, ``angular_momentum [n, 3]`` (true, from the run), ``time [n]``,
@@ -185,7 +185,7 @@ def collect_shard(lib: Library, scenes: list[SceneConfig], compile: bool | str, 
     t_start = time.perf_counter()
     worlds = [build_world(sc) for sc in scenes]
     config = AdaptiveConfig(fallback=fallback)
-    controller = AdaptiveController(worlds, lib, config=config, compile=compile)
+    controller = AdaptiveController(worlds, lib, config=config, backend=backend)
     result = swim(worlds, controller, tell_current=config.know_current)
     progress: dict[tuple[int, int], float] = {}
     for rec in result.records:
@@ -210,8 +210,7 @@ def collect_shard(lib: Library, scenes: list[SceneConfig], compile: bool | str, 
               "path": (4, 3)}
     out = {k: np.array(v, dtype=np.int64 if k in ("member", "cycle", "escalated") else np.float64).reshape(-1, *shapes.get(k, ()))
            for k, v in rows.items()}
-    kind = getattr(controller.verify_step, "kind", "eager")
-    return out | {"step": np.array(kind), "torchagent_version": np.array(torchagent.__version__),
+    return out | {"step": np.array(controller.verify_step.made_with), "torchagent_version": np.array(torchagent.__version__),
                   "seconds": np.float64(time.perf_counter() - t_start)}
 
 
@@ -232,18 +231,18 @@ def cell_scene(base: LibrarySpec, situation: dict, seed: int, body_length: float
 
 
 def search_shard(_shared, scenes: list[SceneConfig], cell_ids: list[int], batch: int, cycles: int,
-                 compile: bool | str) -> dict:
+                 backend: str) -> dict:
     """Search the grown cells ``scenes`` (numbered ``cell_ids``) for ``cycles`` cycles each, as
     ``library build`` searches a shard; their entries and ``cell_reached``, ``cell_cycles``."""
     t_start = time.perf_counter()
     probe = build_world(scenes[0])
     worlds = [probe] + [build_world(sc, like=probe) for sc in scenes[1:]]
-    out, _ = search_cells(worlds, cell_ids, batch=batch, compile=compile, max_cycles=cycles)
+    out, _ = search_cells(worlds, cell_ids, batch=batch, backend=backend, max_cycles=cycles)
     return out | {"seconds": np.float64(time.perf_counter() - t_start)}
 
 
 def grow_library(job: GrowJob, out: str | Path, *, engine: str = "local", address: str | None = None,
-                 compile: bool | None = None, progress: Callable[[str, dict], None] | None = None,
+                 backend: str | None = None, progress: Callable[[str, dict], None] | None = None,
                  stop: Callable[[], bool] = lambda: False, cpus_per_task: int = 1) -> dict:
     """Grow (or finish growing) ``job``'s library into ``out``. ``progress(event, info)`` gets
     ``"collect_start"`` (``shards``, ``done``), ``"search_start"`` (``shards``, ``done``,
@@ -253,7 +252,7 @@ def grow_library(job: GrowJob, out: str | Path, *, engine: str = "local", addres
     out = Path(out)
     t0 = time.perf_counter()
     parts = prepare_parts(out, job.text)
-    kind = step_kind(job.base, compile)
+    kind = build_backend(job.base, backend)
     dtype = job.base.probe_scene().sim.dtype
     groups = job.groups()
 

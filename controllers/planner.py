@@ -22,17 +22,19 @@ class PlanResult:
     records: list[CycleRecord] | None = None
 
 
-def plan(worlds: list[World] | World, *, seed: int | None = None, compile: bool | str = "background",
-         progress: Callable[[str, dict], None] | None = None, stop: Callable[[], bool] = lambda: False,
+def plan(worlds: list[World] | World, *, seed: int | None = None, backend: str | None = None,
+         background: bool = True, progress: Callable[[str, dict], None] | None = None, stop: Callable[[], bool] = lambda: False,
          after_cycle=None) -> PlanResult:
     """Plan every scene of ``worlds`` cycle by cycle, all their searches in one batch.
 
-    ``compile`` torch.compiles the search's rollout step (about 4 x faster than eager):
-    ``"background"`` while the first cycle is searched with the eager step, True before the first
-    search, False not at all (see :class:`~controllers.search.SearchController`). ``progress(event, info)`` gets the swim's ``"cycle_start"`` and
+    ``backend``: the search's step backend (None: the scenes' ``sim.backend``, by default
+    ``auto``: the C step on a CPU with a C compiler, else torch.compile, about 4 x faster than
+    eager); a compiled step compiles while the first cycle is searched with the eager step where
+    ``background``, else before the first search (see :class:`~controllers.search.SearchController`).
+    ``progress(event, info)`` gets the swim's ``"cycle_start"`` and
     ``"cycle_end"`` and the search's ``"search_start"`` and ``"search"`` events; ``after_cycle(swim)``
     is called after every cycle (see :func:`controllers.swim.swim`).
     """
-    controller = SearchController(worlds, seed=seed, compile=compile, progress=progress)
+    controller = SearchController(worlds, seed=seed, backend=backend, background=background, progress=progress)
     result = swim(worlds, controller, tell_current=True, progress=progress, stop=stop, after_cycle=after_cycle)
     return PlanResult(result.runs, result.interrupted, result.records)

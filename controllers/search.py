@@ -5,16 +5,15 @@ the water they are told. It is the only controller that may be told the true cur
 """
 from __future__ import annotations
 
-import subprocess
 from typing import Callable
 
 import torch
 
 from torchagent.config import OptimizerConfig
-from torchagent.rollout import Current, State, compile_in_background, make_step, pick_unroll, rollout
+from torchagent.rollout import Current, State, compile_in_background, rollout, step_for
 from torchagent.scene import World
 
-from .base import Optimizer, Streams
+from .base import Optimizer, Streams, minimize
 from .cmaes import CMAES
 from .cycle import CycleProblem, penalty_of
 from .ga import MGG, in_flight
@@ -47,28 +46,24 @@ def search_batch(cfg: OptimizerConfig, problems: int) -> int:
 
 
 def cycle_evaluator(model, water, sim, problem: CycleProblem, start: State, current: Current, *, t0: float = 0.0,
-                    step_fn=None, weights=(0.3, 0.3, 0.1, 0.3), band: float = 0.0, eager_step=None,
+                    step_fn=None, weights=(0.3, 0.3, 0.1, 0.3), band: float = 0.0,
                     end_cost: Callable[[State], torch.Tensor] | None = None, force_scale: torch.Tensor | None = None):
-    """``evaluate(genes [S, n, 2K], one_off=False) -> penalty [S, n]``: every candidate's cycle as
+    """``evaluate(genes [S, n, 2K], step=None) -> penalty [S, n]``: every candidate's cycle as
     one batched rollout from its scene's ``start`` (rows of ``start``, ``current`` and ``problem``
-    are scenes). A ``one_off`` batch (the GA's initial population) runs ``eager_step`` when
-    ``step_fn`` is a torch.compile'd step (its ``kind``), so that a graph is made for the regular
-    batch size only; the C step takes every batch. ``end_cost(final) -> [S*n]``,
+    are scenes), with ``step`` (None: ``step_fn``; :func:`~controllers.base.minimize` gives each
+    ask the step that takes it). ``end_cost(final) -> [S*n]``,
     if given, is added to eq. (13): a cost of the state each candidate's cycle ends in.
     ``force_scale: [S]`` multiplies each scene's water forces (None: 1)."""
     K = model.n_groups
 
-    def evaluate(genes: torch.Tensor, one_off: bool = False) -> torch.Tensor:
+    def evaluate(genes: torch.Tensor, step=None) -> torch.Tensor:
         A, n, _ = genes.shape
         strokes = genes.reshape(A * n, 1, K, 2)
         st = State(*(t.repeat_interleave(n, 0) for t in start.astuple()))
         cur = Current(current.times, current.velocities.repeat_interleave(n, 0)) \
             if current.velocities.shape[0] > 1 else current
-        # torch.compile makes a graph per batch size: a one-off batch runs eager (the C step takes any)
-        fn = eager_step if (one_off and eager_step is not None and getattr(step_fn, "kind", "") == "torch.compile") \
-            else step_fn
         scale = None if force_scale is None else force_scale.repeat_interleave(n, 0)
-        final = rollout(model, water, strokes, st, cur, sim=sim, t0=t0, step_fn=fn, record=False,
+        final = rollout(model, water, strokes, st, cur, sim=sim, t0=t0, step_fn=step or step_fn, record=False,
                         force_scale=scale).final()
         e = penalty_of(problem, final, model.axis, weights, n, band)
         return (e if end_cost is None else e + end_cost(final)).view(A, n)
@@ -89,18 +84,14 @@ class SearchController:
     ``batch``: the search batch to make a compiled step for (default: these worlds' own), so that
     callers with batches of several sizes (a library build's last, smaller shard) compile one kind.
 
-    ``compile``: as :func:`~torchagent.rollout.make_step`'s (True: the C step on the CPU, built
-    in about a second, else torch.compile at the first search, which waits for it; ``"torch"``,
-    ``"native"``: that one), or ``"background"``: as True, but where that is torch.compile it
-    compiles in another process while the first cycle's search runs with the eager step
-    (:func:`~torchagent.rollout.compile_in_background`), and every later cycle runs compiled
-    (the second waits for that process, then compiles from its cache), so the first result comes
-    without waiting for the compiler and a seed still repeats a run exactly (the switch is always
-    at cycle 2); False runs eager throughout.
+    ``backend``: the step backend (:mod:`torchagent.backends`; None: the scenes' ``sim.backend``).
+    ``background``: where that is the compiled step, it compiles in another process while the
+    first cycle's search runs with the eager step, and every later cycle runs compiled
+    (:meth:`~torchagent.backends.CompiledStep.in_background`).
     """
 
-    def __init__(self, worlds: list[World] | World, *, seed: int | None = None, compile: bool | str = True,
-                 optimizer: OptimizerConfig | None = None,
+    def __init__(self, worlds: list[World] | World, *, seed: int | None = None, backend: str | None = None,
+                 background: bool = False, optimizer: OptimizerConfig | None = None,
                  init: Callable[[Observation], torch.Tensor | None] | None = None,
                  progress: Callable[[str, dict], None] | None = None, keep: int = 4, batch: int | None = None):
         worlds = [worlds] if isinstance(worlds, World) else list(worlds)
@@ -112,34 +103,16 @@ class SearchController:
         self.generators = [torch.Generator().manual_seed(w.scene.seed if seed is None else seed) for w in worlds]
         self.init, self.progress, self.keep = init, progress, keep
         batch = batch or search_batch(self.cfg, len(worlds))
-        unroll = pick_unroll(self.sim.steps_per_cycle, batch) if compile else 1
-        self.step = make_step(self.model, self.water, self.sim.integrator, self.sim.dt,
-                              compile=True if compile == "background" else compile, unroll=unroll)
-        self.eager_step = make_step(self.model, self.water, self.sim.integrator, self.sim.dt)
-        self._compiling = None  # the background compile, until a search has waited for it
-        # the first search runs eager beside the compiler; the C step (the CPU's) is built already
-        self._eager_first = compile == "background" and self.step.kind == "torch.compile"
-        if self._eager_first:
-            self._compiling = compile_in_background(self.model, self.water, batch, unroll, sim=self.sim)
+        self.step = step_for(self.model, self.water, self.sim, backend or w0.scene.sim.backend, batch)
+        if background:
+            self.step.in_background(lambda: compile_in_background(self.model, self.water, batch, self.step.unroll,
+                                                                  sim=self.sim))
 
     def choose(self, obs: Observation) -> Choice:
         if obs.told is None:
             raise ValueError("the search controller searches in the water it is told: swim(..., tell_current=True)")
-        step, threads = self.step, torch.get_num_threads()
-        if self._eager_first:
-            self._eager_first = False
-            step = self.eager_step
-            torch.set_num_threads(1)  # beside the compiling process: more threads would spin against it
-        elif self._compiling is not None:
-            try:
-                self._compiling.wait(timeout=900)  # then compile here, from its cache if it finished
-            except subprocess.TimeoutExpired:
-                self._compiling.kill()
-            self._compiling = None
-        try:
+        with self.step.search() as step:
             return self._search(obs, step)
-        finally:
-            torch.set_num_threads(threads)
 
     def _search(self, obs: Observation, step) -> Choice:
         model, B, K = self.model, len(obs.rows), self.model.n_groups
@@ -149,17 +122,12 @@ class SearchController:
                              keep=self.keep)
         if self.progress:
             self.progress("search_start", {"cycle": obs.cycle, "budget": opt.budget})
-        if isinstance(opt, MGG):
-            opt.fixed_batch = getattr(step, "kind", "") == "torch.compile"  # one graph for every ask; no gain elsewhere
         evaluate = cycle_evaluator(model, self.water, self.sim, obs.problem, obs.state, obs.told, t0=obs.t0,
                                    step_fn=step, weights=self.planner.weights,
-                                   band=self.planner.return_band * model.body_length, eager_step=self.eager_step)
-        while not opt.done:
-            genes = opt.ask()
-            opt.tell(genes, evaluate(genes, one_off=opt.one_off))
-            if self.progress:
-                self.progress("search", {"cycle": obs.cycle, "best": opt.best_penalty, "asks": opt.asks,
-                                         "budget": opt.budget})
+                                   band=self.planner.return_band * model.body_length)
+        told = None if self.progress is None else lambda o: self.progress(
+            "search", {"cycle": obs.cycle, "best": o.best_penalty, "asks": o.asks, "budget": o.budget})
+        minimize(opt, evaluate, told, step=step)
         runners, runner_penalty = opt.runners_up
         return Choice(opt.best_x.view(B, K, 2), record={"history": torch.stack(opt.history, 1)},
                       info={"penalty": opt.best_penalty, "runners_up": runners.view(B, -1, K, 2),

@@ -20,13 +20,13 @@ import numpy as np
 import torch
 
 import torchagent
+from torchagent.backends import BACKENDS
 from torchagent.config import ConfigError, MissingExtra
 from torchagent.durable import write_text
 
 from .library import save_library
 
 ENGINES = ("local", "ray")
-KIND_OF = {False: "eager", "native": "native", "torch": "torch.compile"}  # step_kind -> the step's kind
 NODE_CHECK_SECONDS = 600.0  # for every node to set up the runtime environment and answer
 
 
@@ -39,9 +39,10 @@ def shard_path(parts: Path, index: int, prefix: str = "shard") -> Path:
     return parts / f"{prefix}-{index:05d}.npz"
 
 
-def shard_problem(parts: Path, job_digest: str, index: int, kind: bool | str, prefix: str = "shard") -> str:
+def shard_problem(parts: Path, job_digest: str, index: int, kind: str, prefix: str = "shard") -> str:
     """"" if shard ``index``'s file is there, loads, and was made by the job of ``job_digest``,
-    with the step ``kind`` (``False``, ``"native"`` or ``"torch"``), by this torchagent version;
+    with the step backend ``kind`` (``"eager"``, ``"native"`` or ``"compiled"``, whose files
+    record ``made_with``: :data:`torchagent.backends.BACKENDS`), by this torchagent version;
     else why it is to be made (again): the steps differ in the last bits, and so may two versions
     of the code. A shard from before the C step says only whether it was compiled (with
     torch.compile); one from before shards recorded the version cannot say which code made it,
@@ -57,8 +58,8 @@ def shard_problem(parts: Path, job_digest: str, index: int, kind: bool | str, pr
                 return "made by another spec"
     except Exception:  # noqa: BLE001 - an unreadable shard is simply made again
         return "unreadable"
-    if made != KIND_OF[kind]:
-        return f"made with the {made} step, this build runs the {KIND_OF[kind]} step"
+    if made != BACKENDS[kind].made_with:
+        return f"made with the {made} step, this build runs the {BACKENDS[kind].made_with} step"
     if version != torchagent.__version__:
         return (f"made by torchagent {version}" if version else "made by a torchagent that recorded no version"
                 ) + f", this is {torchagent.__version__}"
@@ -88,7 +89,7 @@ def prepare_parts(out: Path, text: str) -> Path:
     return parts
 
 
-def plan_shards(parts: Path, job_digest: str, n: int, kind: bool | str, prefix: str = "shard"
+def plan_shards(parts: Path, job_digest: str, n: int, kind: str, prefix: str = "shard"
                 ) -> tuple[list[int], dict[str, list[int]]]:
     """The shards of ``n`` to make, and those there that are made again, by why."""
     problems = {i: shard_problem(parts, job_digest, i, kind, prefix) for i in range(n)}
@@ -108,7 +109,7 @@ def check_version(name: str, fields: dict) -> None:
 
 def run_shards(todo: list[int], saved: Callable[[int, dict], None], *, engine: str,
                local: Callable[[int], dict], remote: Callable[[int], tuple], shared=None,
-               address: str | None = None, kind: bool | str = False, dtype: str = "float32",
+               address: str | None = None, kind: str = "eager", dtype: str = "float32",
                stop: Callable[[], bool] = lambda: False, cpus_per_task: int = 1) -> bool:
     """Make the shards ``todo``, ``saved(i, fields)`` each as it is done; True if ``stop()``
     ended it early. ``local(i)``: shard ``i`` in this process; ``remote(i) -> (fn, args)``: a
@@ -186,7 +187,7 @@ def ray_init_options(address: str | None) -> dict:
     return opts
 
 
-def node_facts(kind: bool | str, dtype: str) -> dict:
+def node_facts(kind: str, dtype: str) -> dict:
     """What a node's shards depend on: its Python, torch and torchagent versions, and, where the
     build runs the C step (``kind == "native"``), why this node cannot build it ("" if it can)."""
     import platform
@@ -211,7 +212,7 @@ def node_mismatch(head: dict, node: dict, name: str) -> str:
     return ""
 
 
-def check_nodes(ray, kind: bool | str, dtype: str, cpus_per_task: int, where: str) -> None:
+def check_nodes(ray, kind: str, dtype: str, cpus_per_task: int, where: str) -> None:
     """One small task on every node that can take a shard: each must run this torchagent with
     this torch and Python, and make the step the job runs; else ConfigError, one line."""
     from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy

@@ -39,7 +39,7 @@ def roll(request, world64):
     if request.param == "eager":
         return rollout
     from torchagent.rollout import make_step
-    step = make_step(world64.model, world64.water, "heun", SimParams().dt, compile="native")
+    step = make_step(world64.model, world64.water, "heun", SimParams().dt, backend="native")
     return lambda *args, **kw: rollout(*args, step_fn=step, **kw)
 
 
@@ -315,7 +315,7 @@ def test_unrolled_and_compiled_steps_match_the_eager_step(world64):
     assert torch.equal(unrolled.x, base.x) and torch.equal(unrolled.q, base.q)
     from torch._dynamo.utils import counters
     graphs, breaks = counters["stats"]["unique_graphs"], sum(counters["graph_break"].values())
-    step = make_step(m, w, "heun", 0.0333, compile="torch", unroll=5)
+    step = make_step(m, w, "heun", 0.0333, backend="compiled", unroll=5)
     compiled = rollout(m, w, s, st, cur, step_fn=step, record=False)
     assert step.failures == [], f"torch.compile fell back to eager: {step.failures}"
     assert counters["stats"]["unique_graphs"] > graphs  # a graph really was compiled

@@ -116,7 +116,7 @@ def test_a_grown_library_loads_indexes_and_swims(grown, cases_file):
     lib.check_world(world)
     index = LibraryIndex(lib)
     assert len(index) == lib.n_entries * 8  # folded out by the jellyfish's 7 symmetries
-    run = swim(world, AdaptiveController(world, lib, compile=False)).runs[0]
+    run = swim(world, AdaptiveController(world, lib, backend="eager")).runs[0]
     assert len(run["strokes"]) == 1 and np.all(np.isfinite(run["position"]))
 
 

@@ -68,7 +68,7 @@ def _spec_file(tmp_path: Path, **changes) -> Path:
 
 def test_swimming_with_the_search_controller_gives_the_golden_plan():
     # recorded with the planner before the controller seam existed (same seed, same settings)
-    run = plan(build_world(load_scene(SCENES / "straight.yaml", SHORT)), compile=False).runs[0]
+    run = plan(build_world(load_scene(SCENES / "straight.yaml", SHORT)), backend="eager").runs[0]
     golden_first = [[0.38943013548851013, 0.3904199004173279], [0.3967284560203552, 0.43326863646507263],
                     [0.23060660064220428, 0.48109355568885803], [0.41259002685546875, 0.2791730761528015],
                     [0.11797302961349487, 0.3895561099052429], [-0.46433237195014954, 0.45865947008132935],
@@ -85,18 +85,21 @@ def test_the_planner_searches_with_the_c_step_on_a_cpu_and_repeats_exactly():
     GA's one-off initial population included (no compile to wait for, no padding), and a seed
     repeats the run bit for bit."""
     world = build_world(load_scene(SCENES / "straight.yaml", SHORT))
-    ctl = SearchController(world, compile="background")
-    assert ctl.step.kind == "native" and not ctl._eager_first and ctl._compiling is None
-    eager, calls = ctl.eager_step, []
-    ctl.eager_step = lambda *args: calls.append(1) or eager(*args)
+    started = []
+    ctl = SearchController(world, background=True)
+    ctl.step.in_background(lambda: started.append(1))
+    assert ctl.step.made_with == "native" and started == []  # nothing to compile
+    genes = torch.zeros(1, world.scene.optimizer.mgg.population, 2 * world.model.n_groups)
+    for width in (None, 320):  # the one-off initial population and a regular ask: as they come, this step
+        batch, ran = ctl.step.batch(genes, width)
+        assert batch is genes and ran is ctl.step
     run = swim(world, ctl, tell_current=True).runs[0]
-    assert calls == []
     again = plan(world).runs[0]
     assert np.array_equal(run["strokes"], again["strokes"]) and np.array_equal(run["position"], again["position"])
 
 
 def test_background_compile_searches_the_first_cycle_eagerly_then_waits_for_the_compiler(monkeypatch, tmp_path):
-    """compile="background" where torch.compile it is (here: no C compiler for the C step): a
+    """background=True where the step is torch.compile's (here: no C compiler for the C step): a
     compiling process is started for the search batch, the first cycle is searched by the eager
     step on one thread (beside that process), the second waits for the process and uses the
     controller's compiled step. The compiler is faked here (it takes most of a minute): a
@@ -117,8 +120,8 @@ def test_background_compile_searches_the_first_cycle_eagerly_then_waits_for_the_
                         lambda model, water, batch, unroll, sim: events.append(("started", batch, unroll)) or Started())
     world = build_world(load_scene(SCENES / "straight.yaml", SHORT + ["planner.max_cycles=2"]))
     with pytest.warns(RuntimeWarning, match="C step cannot be had"):
-        ctl = SearchController(world, compile="background")
-    assert ctl.step.kind == "torch.compile"
+        ctl = SearchController(world, background=True)
+    assert ctl.step.made_with == "torch.compile"
     batch = search_batch(world.scene.optimizer, 1)
     assert events == [("started", batch, pick_unroll(world.sim.steps_per_cycle, batch))]
 
@@ -126,11 +129,11 @@ def test_background_compile_searches_the_first_cycle_eagerly_then_waits_for_the_
         def run(*args):
             events.append((name, torch.get_num_threads()))
             return step(*args)
-        run.kind = "torch.compile" if name == "compiled" else "eager"
         return run
 
-    eager = ctl.eager_step
-    ctl.eager_step, ctl.step = counting(eager, "eager"), counting(eager, "compiled")
+    from torchagent.backends import EagerStep
+    eager = ctl.step.eager
+    ctl.step.eager, ctl.step.compiled, ctl.step.unroll = EagerStep(counting(eager, "eager")), counting(eager, "compiled"), 1
     threads = torch.get_num_threads()
     run = swim(world, ctl, tell_current=True).runs[0]
     assert torch.get_num_threads() == threads
@@ -138,7 +141,7 @@ def test_background_compile_searches_the_first_cycle_eagerly_then_waits_for_the_
     assert {e for e in events[1:joined] if e != "joined"} == {("eager", 1)}  # cycle 1: eager, one thread
     assert {e[0] for e in events[joined + 1:]} == {"compiled", "eager"}  # cycle 2: compiled (and the one-off batch)
     assert ("compiled", threads) in events[joined + 1:]
-    alone = plan(world, compile=False).runs[0]  # the same numbers: every step here is the eager one
+    alone = plan(world, backend="eager").runs[0]  # the same numbers: every step here is the eager one
     assert np.array_equal(run["strokes"], alone["strokes"]) and np.array_equal(run["position"], alone["position"])
 
 
@@ -156,7 +159,7 @@ def test_the_background_compile_process_fills_the_compile_cache(tmp_path, monkey
 
 def test_replaying_a_plan_reproduces_its_trajectory_exactly():
     world = build_world(load_scene(SCENES / "straight.yaml", SHORT))
-    planned = plan(world, compile=False).runs[0]
+    planned = plan(world, backend="eager").runs[0]
     again = swim(world, ReplayController(planned["strokes"]), max_cycles=10).runs[0]
     assert len(again["strokes"]) == len(planned["strokes"])  # the replay stops when its strokes are used up
     for key in ("position", "orientation", "momentum", "angular_momentum", "phi", "distance"):
@@ -166,7 +169,7 @@ def test_replaying_a_plan_reproduces_its_trajectory_exactly():
 
 def test_replay_cli_drifts_in_a_current_the_plan_did_not_know(tmp_path, capsys):
     world = build_world(load_scene(SCENES / "straight.yaml", SHORT))
-    run_path = save_run(tmp_path / "still.npz", plan(world, compile=False).runs[0])
+    run_path = save_run(tmp_path / "still.npz", plan(world, backend="eager").runs[0])
     out = tmp_path / "side.npz"
     code = main(["replay", str(SCENES / "straight.yaml"), "--run", str(run_path), "-o", str(out),
                  "--set", "water.current=[0,0.05,0]"] + sum((["--set", s] for s in SHORT), []))
@@ -180,7 +183,7 @@ def test_replay_cli_drifts_in_a_current_the_plan_did_not_know(tmp_path, capsys):
 def test_the_search_controller_must_be_told_the_current():
     world = build_world(load_scene(SCENES / "straight.yaml", SHORT))
     with pytest.raises(ValueError, match="tell_current"):
-        swim(world, SearchController(world, compile=False), max_cycles=1)
+        swim(world, SearchController(world, backend="eager"), max_cycles=1)
 
 
 def test_the_controller_sees_the_previous_cycle_as_it_happened():
@@ -485,22 +488,23 @@ def test_a_shard_made_with_another_step_is_made_again(tmp_path):
     """The steps differ in the last bits, so a library's entries all come from one: a build
     resumes only the shards its own step made (a shard from before the C step says only whether
     it was compiled), and names the step in each shard."""
-    from controllers.build import step_kind
+    from controllers.build import build_backend
     from controllers.shards import save_shard, shard_problem
 
     spec = load_spec(_spec_file(tmp_path))
-    assert step_kind(spec) is False and step_kind(spec, True) in ("native", "torch")
+    assert build_backend(spec) == "eager" and build_backend(spec, "auto") == "native"
+    assert build_backend(spec, "compiled") == "compiled"
     parts = tmp_path / "parts"
     parts.mkdir()
     fields = build_shard(spec, 0)
     assert str(fields["step"]) == "eager"
     save_shard(parts, spec.digest, 0, fields)
-    assert not shard_problem(parts, spec.digest, 0, False) and shard_problem(parts, spec.digest, 0, "native")
+    assert not shard_problem(parts, spec.digest, 0, "eager") and shard_problem(parts, spec.digest, 0, "native")
     old = {k: v for k, v in fields.items() if k != "step"}
     save_library(parts / "shard-00000.npz", old | {"spec_digest": np.array(spec.digest), "shard": np.int64(0),
                                                    "compiled": np.bool_(True)})
-    assert not shard_problem(parts, spec.digest, 0, "torch") and shard_problem(parts, spec.digest, 0, "native")
-    assert shard_problem(parts, spec.digest, 0, False)
+    assert not shard_problem(parts, spec.digest, 0, "compiled") and shard_problem(parts, spec.digest, 0, "native")
+    assert shard_problem(parts, spec.digest, 0, "eager") == "made with the torch.compile step, this build runs the eager step"
 
 
 def test_a_resumed_build_makes_again_the_shards_of_another_torchagent_version(tmp_path, capsys):
@@ -756,7 +760,7 @@ def test_sensing_converges_on_a_steady_current_in_a_closed_loop():
     world = build_world(load_scene(SCENES / "straight.yaml", [f"water.current={truth.tolist()}",
                                                               "planner.max_cycles=4"]))
     last_cycle = AdaptiveConfig(estimator="last-cycle")
-    result = swim(world, AdaptiveController(world, lib, config=last_cycle, compile=False))
+    result = swim(world, AdaptiveController(world, lib, config=last_cycle, backend="eager"))
     sensed = result.runs[0]
     est = sensed["current_estimate"]
     assert np.allclose(est[0], 0)  # the first cycle believes still water
@@ -766,10 +770,10 @@ def test_sensing_converges_on_a_steady_current_in_a_closed_loop():
     from dataclasses import replace
 
     last = result.records[-1].obs
-    sensing = AdaptiveController(world, lib, config=last_cycle, compile=False)
+    sensing = AdaptiveController(world, lib, config=last_cycle, backend="eager")
     sensing.estimate[:] = torch.tensor(est[-1], dtype=sensing.estimate.dtype)
     knowing = AdaptiveController(world, lib, config=AdaptiveConfig(know_current=True, estimator="last-cycle"),
-                                 compile=False)
+                                 backend="eager")
     told = replace(last, told=Current.constant(torch.tensor(truth, dtype=torch.float32)))
     a, b = sensing.choose(last), knowing.choose(told)
     np.testing.assert_allclose(a.record["current_estimate"].numpy(), b.record["current_estimate"].numpy(), atol=2e-4)
@@ -781,7 +785,7 @@ def test_the_adaptive_controller_follows_a_straight_path_in_a_current_the_librar
 
     lib = load_library(SHIPPED)
     world = build_world(load_scene(SCENES / "straight.yaml", ["water.current=[0, 0.03, 0]"]))
-    run = swim(world, AdaptiveController(world, lib, compile=False)).runs[0]
+    run = swim(world, AdaptiveController(world, lib, backend="eager")).runs[0]
     bl = run["body_length"]
     assert run["reached"] and run["distance"].max() < 0.25 * bl and run["distance"].mean() < 0.1 * bl
     # the filter's 11 and 9 candidates from 3 draws of the belief: issue #20's budget is 50
@@ -794,7 +798,7 @@ def test_verification_charges_the_spin_a_cycle_leaves_and_only_that():
     world = build_world(load_scene(SCENES / "straight.yaml", ["planner.max_cycles=1"]), dtype="float64")
     obs = swim(world, ReplayController(np.zeros((1, 8, 2)) + [0.3, 0.3])).records[0].obs  # at rest, on the path
     believed = Current.constant(torch.zeros(1, 3, dtype=torch.float64))
-    plain, charged = (AdaptiveController(world, SHIPPED, config=AdaptiveConfig(spin_weight=w), compile=False)
+    plain, charged = (AdaptiveController(world, SHIPPED, config=AdaptiveConfig(spin_weight=w), backend="eager")
                       for w in (0.0, 2.0))
     symmetric = torch.tensor([0.4, 0.3] * 8, dtype=torch.float64)
     one_sided = torch.tensor([0.4, 0.3] + [0.0, 0.3] * 7, dtype=torch.float64)  # group 0 alone
@@ -845,7 +849,7 @@ def test_live_playback_reacts_to_the_current_slider(small_library):
     world = build_world(load_scene(SCENES / "straight.yaml"))
 
     def player():
-        return LivePlayer(world, AdaptiveController(world, lib, compile=False), off_screen=True, size=(320, 240),
+        return LivePlayer(world, AdaptiveController(world, lib, backend="eager"), off_screen=True, size=(320, 240),
                           resolution=3, frames_per_tick=20)
 
     calm, windy = player(), player()

@@ -38,8 +38,8 @@ def test_the_c_step_is_the_eager_step_in_float64(world64, integrator, facing_onl
     w = make_water(m, world64.scene.water.density, facing_only=facing_only)
     sim = replace(SimParams(), integrator=integrator)
     s, start, cur = _case(m, 7, torch.Generator().manual_seed(3))
-    step = make_step(m, w, integrator, sim.dt, compile="native")
-    assert step.kind == "native"
+    step = make_step(m, w, integrator, sim.dt, backend="native")
+    assert step.made_with == "native"
     eager = rollout(m, w, s, start, cur, sim=sim)
     c = rollout(m, w, s, start, cur, sim=sim, step_fn=step)
     assert c.x.shape == eager.x.shape  # every step recorded
@@ -55,7 +55,7 @@ def test_the_c_step_follows_the_eager_step_in_float32(straight_scene):
     m, w = world.model, world.water
     s, start, cur = _case(m, 6, torch.Generator().manual_seed(5))
     eager = rollout(m, w, s, start, cur, record=False).final()
-    c = rollout(m, w, s, start, cur, record=False, step_fn=make_step(m, w, "heun", SimParams().dt, compile="native")).final()
+    c = rollout(m, w, s, start, cur, record=False, step_fn=make_step(m, w, "heun", SimParams().dt, backend="native")).final()
     np.testing.assert_allclose(c.x.numpy(), eager.x.numpy(), atol=2e-6)
     np.testing.assert_allclose(c.P.numpy(), eager.P.numpy(), atol=2e-5 * float(eager.P.abs().max()))
 
@@ -64,7 +64,7 @@ def test_the_c_step_keeps_rest_exactly_at_rest(world64):
     m, w = world64.model, world64.water
     start = start_state(m, torch.zeros(2, 3, dtype=F64), torch.tensor([[1.0, 0, 0], [0, 0.6, 0.8]], dtype=F64))
     tr = rollout(m, w, strokes_const(2, 2, m.n_groups, 0.0, 0.5), start, Current.constant(torch.zeros(2, 3, dtype=F64)),
-                 step_fn=make_step(m, w, "heun", SimParams().dt, compile="native"))
+                 step_fn=make_step(m, w, "heun", SimParams().dt, backend="native"))
     assert torch.count_nonzero(tr.x - start.x[:, None]) == 0 and torch.count_nonzero(tr.P) == 0
     assert torch.count_nonzero(tr.L) == 0
 
@@ -72,7 +72,7 @@ def test_the_c_step_keeps_rest_exactly_at_rest(world64):
 def test_the_c_step_gives_the_same_bits_on_any_number_of_threads(world64):
     m, w = world64.model, world64.water
     s, start, cur = _case(m, 12, torch.Generator().manual_seed(8))
-    step = make_step(m, w, "heun", SimParams().dt, compile="native")
+    step = make_step(m, w, "heun", SimParams().dt, backend="native")
     threads = torch.get_num_threads()
     try:
         torch.set_num_threads(1)
@@ -91,7 +91,7 @@ def test_a_nan_stroke_gives_a_nan_agent_and_leaves_the_others_alone(world64):
     m, w = world64.model, world64.water
     s, start, cur = _case(m, 3, torch.Generator().manual_seed(2))
     s[1, 0, 0, 0] = math.nan
-    step = make_step(m, w, "heun", SimParams().dt, compile="native")
+    step = make_step(m, w, "heun", SimParams().dt, backend="native")
     final = rollout(m, w, s, start, cur, step_fn=step, record=False).final()
     assert torch.isnan(final.x[1]).all() and torch.isfinite(final.x[[0, 2]]).all()
     ok = rollout(m, w, s[[0, 2]], start[[0, 2]], Current(cur.times, cur.velocities[[0, 2]]), step_fn=step,
@@ -99,19 +99,29 @@ def test_a_nan_stroke_gives_a_nan_agent_and_leaves_the_others_alone(world64):
     assert torch.equal(ok.x, final.x[[0, 2]])
 
 
-def test_without_a_c_compiler_the_compiled_step_is_torch_compile(world64, tmp_path, monkeypatch):
+def test_auto_is_the_c_step_where_it_builds(world64):
+    from torchagent.rollout import resolve_backend
+    m, w = world64.model, world64.water
+    assert resolve_backend("auto", m, "heun") == "native"
+    assert make_step(m, w, "heun", SimParams().dt, backend="auto", unroll=5).unroll is None  # a whole cycle a call
+    assert resolve_backend("eager", m, "heun") == "eager"
+
+
+def test_without_a_c_compiler_the_auto_step_is_torch_compile(world64, tmp_path, monkeypatch):
+    from torchagent.rollout import resolve_backend
     m, w = world64.model, world64.water
     monkeypatch.setenv("TORCHAGENT_CACHE", str(tmp_path))
     monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
     lib, why = native.build(F64)
     assert lib is None and "no-such-cc" in why
+    assert resolve_backend("auto", m, "heun") == "compiled"
     with pytest.warns(RuntimeWarning, match="C step cannot be had"):
-        step = make_step(m, w, "heun", SimParams().dt, compile=True, unroll=5)
-    assert step.kind == "torch.compile" and step.unroll == 5
+        step = make_step(m, w, "heun", SimParams().dt, backend="auto", unroll=5)
+    assert step.made_with == "torch.compile" and step.unroll == 5
     with pytest.raises(RuntimeError, match="C step cannot be had"):
-        make_step(m, w, "heun", SimParams().dt, compile="native")
-    with pytest.raises(ValueError, match="compile must be"):
-        make_step(m, w, "heun", SimParams().dt, compile="fast")
+        make_step(m, w, "heun", SimParams().dt, backend="native")
+    with pytest.raises(ValueError, match="backend must be one of auto, native, compiled, eager, got 'fast'"):
+        make_step(m, w, "heun", SimParams().dt, backend="fast")
 
 
 def test_the_c_library_is_built_once_and_kept(world64, tmp_path, monkeypatch):
@@ -136,7 +146,7 @@ def test_the_c_step_at_other_resolutions(world64, resolution, dtype):
     assert (9 * m.n_elements) % width != 0 and (3 * m.n_elements) % width != 0
     s, start, cur = _case(m, 3, torch.Generator().manual_seed(4))
     eager = rollout(m, w, s, start, cur, record=False).final()
-    c = rollout(m, w, s, start, cur, record=False, step_fn=make_step(m, w, "heun", SimParams().dt, compile="native")).final()
+    c = rollout(m, w, s, start, cur, record=False, step_fn=make_step(m, w, "heun", SimParams().dt, backend="native")).final()
     tol = 1e-12 if dtype == F64 else 2e-6
     assert float((c.x - eager.x).abs().max()) < tol and float((c.P - eager.P).abs().max()) < 10 * tol
 
@@ -145,7 +155,7 @@ def test_the_c_step_in_chunks_and_with_a_shared_current(world64):
     m, w = world64.model, world64.water
     s, start, _ = _case(m, 10, torch.Generator().manual_seed(6))
     shared = Current(torch.tensor([0.0, 1.0], dtype=F64), torch.tensor([[[0.01, 0.0, 0.0], [0.0, 0.03, 0.0]]], dtype=F64))
-    step = make_step(m, w, "heun", SimParams().dt, compile="native")
+    step = make_step(m, w, "heun", SimParams().dt, backend="native")
     whole = rollout(m, w, s, start, shared, step_fn=step)
     chunked = rollout(m, w, s, start, shared, step_fn=step, chunk=4)  # 4 + 4 + 2 agents
     assert torch.equal(whole.x, chunked.x) and torch.equal(whole.q, chunked.q)
@@ -156,7 +166,7 @@ def test_the_c_step_in_chunks_and_with_a_shared_current(world64):
 def test_the_c_step_refuses_shapes_it_would_read_past(world64):
     from torchagent.deform import cycle_coefficients, geometry
     m, w = world64.model, world64.water
-    step = make_step(m, w, "heun", SimParams().dt, compile="native")
+    step = make_step(m, w, "heun", SimParams().dt, backend="native")
     s, start, _ = _case(m, 2, torch.Generator().manual_seed(1))
     _, z, zd = cycle_coefficients(s[:, 0], torch.arange(7, dtype=F64) / 6, 0.2)
     g = geometry(m, z[:, 0], zd[:, 0])
@@ -319,8 +329,8 @@ def test_a_compiler_that_hangs_costs_the_time_limit_once_then_the_torch_step(wor
     state = Path(f"/proc/{sleeper.read_text().strip()}/stat")
     assert not state.exists() or state.read_text().split(") ")[1][0] == "Z"  # killed with its compiler
     with pytest.warns(RuntimeWarning, match="took longer"):
-        step = make_step(world64.model, world64.water, "heun", SimParams().dt, compile=True)
-    assert step.kind == "torch.compile"
+        step = make_step(world64.model, world64.water, "heun", SimParams().dt, backend="auto")
+    assert step.made_with == "torch.compile"
 
 
 def test_the_build_time_limit_must_be_a_positive_number(monkeypatch):

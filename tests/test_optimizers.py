@@ -250,29 +250,38 @@ def test_every_optimizer_name_has_one_config_section_and_one_class():
 def test_mgg_lookahead_is_the_one_round_search_exactly(problems, families, lookahead, per_problem):
     """Rounds evaluated ahead, several to a batch, give the same search as one round per ask:
     population, best, archive, history and evaluations equal bit for bit, in fewer asks; a batch
-    with room for more rounds than were ready is padded and the padding's penalties are unused."""
+    with room for more rounds than were ready is padded by a step made for one batch size (the
+    compiled step), the padding's penalties unused, and the initial population runs on its eager
+    step; a step that takes any batch gets every ask as it is."""
+    from torchagent.backends import CompiledStep, EagerStep
     low, high = _bounds(5)
+    eager = EagerStep(None)  # the steps' batch rules only: minimize hands the step to evaluate, which runs none
+    fixed = CompiledStep(None, 1, eager=eager)
 
-    def run(la, fixed_batch=True):
+    def run(la, step=fixed):
         gens = [torch.Generator().manual_seed(11 + s) for s in range(problems)] if per_problem else \
             torch.Generator().manual_seed(11)
         opt = MGG(low, high, problems, generator=gens, population=24, children=6, generations=90, families=families,
                   lookahead=la)
-        opt.fixed_batch = fixed_batch
-        sizes, asks = set(), 0
-        while not opt.done:
-            x = opt.ask()
-            asks += 1
+        sizes, asks = set(), [0]
+
+        def evaluate(x, ran):
+            asks[0] += 1
             e = torch.sin(3 * x).sum(-1) + (x ** 2).sum(-1)
-            if not opt.one_off:
+            if opt.width is None:
+                assert ran is eager and x.shape[1] == 24  # the initial population: eagerly, as it is
+            else:
+                assert ran is step
                 sizes.add(x.shape[1])
                 e = torch.where(x[..., 0] > 0.8, torch.full_like(e, float("nan")), e)  # some "diverge"
-            opt.tell(x, e)
-        return opt, asks, sizes
+            return e
+
+        minimize(opt, evaluate, step=step)
+        return opt, asks[0], sizes
 
     one, asks1, sizes1 = run(1)
     ahead, asks8, sizes8 = run(lookahead)
-    unpadded, _, sizes_free = run(lookahead, fixed_batch=False)
+    unpadded, _, sizes_free = run(lookahead, eager)
     assert torch.equal(unpadded.population[0], one.population[0]) and len(sizes_free) > 1
     for a, b in zip(one.population + (one.best_x, one.best_penalty) + one.runners_up,
                     ahead.population + (ahead.best_x, ahead.best_penalty) + ahead.runners_up):

@@ -55,8 +55,8 @@ def test_two_scenes_of_the_same_name_are_refused(tmp_path, capsys):
 def test_each_scene_is_searched_with_its_own_seed():
     a = build_world(load_scene(SCENES / "straight.yaml", TINY + ["seed=5"]))
     b = build_world(load_scene(SCENES / "straight.yaml", TINY + ["seed=6", "water.current=[0, 0.01, 0]"]))
-    together = plan([a, b], compile=False).runs
-    alone = [plan(w, compile=False).runs[0] for w in (a, b)]
+    together = plan([a, b], backend="eager").runs
+    alone = [plan(w, backend="eager").runs[0] for w in (a, b)]
     for t, s in zip(together, alone):  # the batch is shared, the draws are not
         np.testing.assert_allclose(t["strokes"], s["strokes"], atol=1e-5)
     assert not np.allclose(together[0]["strokes"], together[1]["strokes"])

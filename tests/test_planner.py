@@ -30,7 +30,7 @@ def _world(name="straight", extra=()):
 
 @pytest.fixture(scope="module")
 def straight_plan():
-    return plan(_world(), compile=False).runs[0]
+    return plan(_world(), backend="eager").runs[0]
 
 
 def test_planner_follows_a_straight_path_in_still_water(straight_plan):
@@ -46,24 +46,24 @@ def test_planner_follows_a_straight_path_in_still_water(straight_plan):
 
 
 def test_a_seed_repeats_a_plan_bit_for_bit(straight_plan):
-    again = plan(_world(), compile=False).runs[0]
+    again = plan(_world(), backend="eager").runs[0]
     assert np.array_equal(again["strokes"], straight_plan["strokes"])
     assert np.array_equal(again["position"], straight_plan["position"])
-    other = plan(_world(extra=["seed=99"]), compile=False).runs[0]
+    other = plan(_world(extra=["seed=99"]), backend="eager").runs[0]
     assert not np.array_equal(other["strokes"][0], straight_plan["strokes"][0])
 
 
 def test_several_scenes_plan_in_one_batch():
     a = _world("straight")
     b = build_world(load_scene(SCENES / "straight.yaml", SHORT + ["water.current=[0, 0.01, 0]"]))
-    runs = plan([a, b], compile=False).runs
+    runs = plan([a, b], backend="eager").runs
     assert len(runs) == 2 and all(r["reached"] for r in runs)
     assert runs[1]["current"][0, 1] == pytest.approx(0.01)
     assert not np.array_equal(runs[0]["position"], runs[1]["position"])
 
 
 def test_stop_ends_after_the_current_cycle():
-    res = plan(_world(extra=["planner.max_cycles=5"]), compile=False, stop=lambda: True)
+    res = plan(_world(extra=["planner.max_cycles=5"]), backend="eager", stop=lambda: True)
     assert res.interrupted and len(res.runs[0]["strokes"]) == 1 and bool(res.runs[0]["interrupted"])
 
 

@@ -13,7 +13,8 @@ import torch
 from torchagent import quaternion as quat
 from torchagent.deform import Geometry
 from torchagent.integrators import get_integrator
-from torchagent.rollout import _compiled_or_eager, step_nodes
+from torchagent.backends import CompiledStep, EagerStep
+from torchagent.rollout import step_nodes
 from torchagent.water import _TINY
 
 
@@ -87,8 +88,9 @@ def _derivative(model, water, geom, y, v0):
     return (v, 0.5 * quat.omega_times(omega, q), F, tau)
 
 
-def make_baseline_step(model, water, integrator: str, dt: float, compile: bool = False, unroll: int = 1):
-    """The old ``make_step``: same call signature and contract as today's."""
+def make_baseline_step(model, water, integrator: str, dt: float, backend: str = "eager", unroll: int = 1):
+    """The old ``make_step``: same call signature and contract as today's (``backend``: eager or
+    compiled)."""
     integ = get_integrator(integrator)
     D, _ = step_nodes(integrator)
 
@@ -108,7 +110,6 @@ def make_baseline_step(model, water, integrator: str, dt: float, compile: bool =
             states.append(y)
         return states, g
 
-    fn = _compiled_or_eager(step) if compile else step
-    fn.unroll = unroll
-    fn.kind = "torch.compile" if compile else "eager"  # as make_step's: a search then runs one-off batches eager
-    return fn
+    if backend == "eager":
+        return EagerStep(step, unroll)
+    return CompiledStep(step, unroll, eager=make_baseline_step(model, water, integrator, dt))

@@ -67,17 +67,17 @@ def main() -> None:
         estimator, robust, *fallback = setting.split(":")
         cfg = AdaptiveConfig(estimator=estimator, robust=int(robust),
                              **({"fallback": int(fallback[0])} if fallback else {}))
-        for compile in ([False] if args.no_compile else [True] if args.no_eager else [False, True]):
+        for backend in (["eager"] if args.no_compile else ["auto"] if args.no_eager else ["eager", "auto"]):
             for B in args.batches:
                 worlds = [build_world(scene) for _ in range(B)]
-                ctrl = AdaptiveController(worlds, lib, config=cfg, compile=compile)
+                ctrl = AdaptiveController(worlds, lib, config=cfg, backend=backend)
                 run = swim(worlds, ctrl, max_cycles=args.cycles).runs[0]
                 calls = [ms * B / 1e3 for ms in run["controller_ms"]]  # each agent's share is the call over B
                 escalated = run["escalated"] if "escalated" in run else [0] * len(calls)
                 calm = [c for c, e in zip(calls[2:], escalated[2:]) if e == 0] or calls[2:]
                 med = statistics.median(calm) * 1e3  # the cycles that did not escalate (issue #16)
                 rollouts = [r for r, e in zip(run["rollouts"], escalated) if e == 0] or list(run["rollouts"])
-                kind = ctrl.verify_step.kind if compile else "eager"
+                kind = ctrl.verify_step.made_with
                 print(f"  {setting:13} {kind:13} batch {B:3d}: first call {calls[0]:7.1f} s, "
                       f"then {med:7.1f} ms a call, {med / B:6.1f} ms an agent, "
                       f"{rollouts[-1]:.0f} rollouts an agent; escalated {int(sum(escalated))} of {len(calls)} cycles")

@@ -26,7 +26,7 @@ from controllers.search import cycle_evaluator, make_optimizer  # noqa: E402
 from torchagent import quaternion as quat  # noqa: E402
 from torchagent.config import load_scene  # noqa: E402
 from torchagent.path import CubicPath  # noqa: E402
-from torchagent.rollout import State, make_step, pick_unroll  # noqa: E402
+from torchagent.rollout import State, step_for  # noqa: E402
 from torchagent.scene import build_world  # noqa: E402
 
 
@@ -51,7 +51,7 @@ def run(world, st, method: str, seeds: int, families: int, step):
     evaluate = cycle_evaluator(m, world.water, sim, prob, S, world.current, step_fn=step,
                                weights=scene.planner.weights, band=scene.planner.return_band * m.body_length)
     curve = []  # (evaluations per seed, best [seeds])
-    minimize(opt, evaluate, progress=lambda o: curve.append((o.evaluations // seeds, o.best_penalty.clone())))
+    minimize(opt, evaluate, progress=lambda o: curve.append((o.evaluations // seeds, o.best_penalty.clone())), step=step)
     return curve
 
 
@@ -71,8 +71,7 @@ def main() -> None:
     budgets = [1000, 2000, 5000, 10000, 20050]
     for name, turn in (("straight", 0.0), ("paper_sharp", 30.0)):
         world, st = problem(name, turn)
-        step = make_step(world.model, world.water, world.sim.integrator, world.sim.dt, compile=True,
-                         unroll=pick_unroll(world.sim.steps_per_cycle, args.seeds * args.families * 40))
+        step = step_for(world.model, world.water, world.sim, world.scene.sim.backend, args.seeds * args.families * 40)
         print(f"\n{name}{f', turned {turn:g} deg off the tangent' if turn else ''}: best / median / worst of "
               f"{args.seeds} seeds' best penalty")
         print(f"{'rollouts':>9} " + " ".join(f"{m:>26}" for m in ("mgg", "cmaes")))

@@ -106,19 +106,19 @@ def main() -> None:
         for B in args.batches:
             s = _strokes(B, m.dtype, args.device)
             st = world.start(B)
-            modes = ([("eager", False)] + ([] if args.no_compile else
-                                           ([] if args.no_baseline else [("baseline", True)]) + [("compiled", "torch")])
+            modes = ([("eager", "eager")] + ([] if args.no_compile else
+                                             ([] if args.no_baseline else [("baseline", "compiled")]) + [("compiled", "compiled")])
                      + ([] if args.no_native or args.device != "cpu" else [("native", "native")]))
             base_rate = None
             for mode, comp in modes:
                 compile_s = ""
                 make = make_baseline_step if mode == "baseline" else make_step
                 t = time.perf_counter()
-                step = make(m, w, sim.integrator, sim.dt, compile=comp, unroll=pick_unroll(N, B) if comp else 1)
+                step = make(m, w, sim.integrator, sim.dt, backend=comp, unroll=pick_unroll(N, B) if comp != "eager" else 1)
                 if mode == "native":  # built (or found in its cache) by make_step
                     compile_s = f"{time.perf_counter() - t:.1f}"
                     rollout(m, w, s, st, world.current, sim=sim, step_fn=step)
-                elif comp:
+                elif comp != "eager":
                     t = time.perf_counter()
                     rollout(m, w, s, st, world.current, sim=sim, step_fn=step)
                     compile_s = f"{time.perf_counter() - t:.1f}"

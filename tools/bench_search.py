@@ -23,6 +23,7 @@ import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+from controllers.base import minimize  # noqa: E402
 from controllers.cycle import Windows, cycle_problem  # noqa: E402
 from controllers.search import cycle_evaluator, make_optimizer, search_batch  # noqa: E402
 from torchagent.config import load_scene  # noqa: E402
@@ -34,7 +35,7 @@ sys.path.insert(0, str(ROOT / "tools"))
 from baseline_step import make_baseline_step  # noqa: E402
 
 
-def search(world, families: int, compile: bool | str, seed: int = 0, step_fn=None, make=make_step,
+def search(world, families: int, backend: str, seed: int = 0, step_fn=None, make=make_step,
            lookahead: int = 8):
     scene = world.scene
     from dataclasses import replace
@@ -44,24 +45,22 @@ def search(world, families: int, compile: bool | str, seed: int = 0, step_fn=Non
     st = world.start(1)
     prob = cycle_problem(path, st, torch.zeros(1, dtype=m.dtype), Windows.for_paths(path, m.body_length))
     opt = make_optimizer(ocfg, m.n_groups, 1, torch.Generator().manual_seed(seed), dtype=m.dtype, device=m.device)
-    if hasattr(opt, "fixed_batch"):
-        opt.fixed_batch = compile in (True, "torch")  # as the planner: padded for torch.compile only
-    step = step_fn or make(m, world.water, sim.integrator, sim.dt, compile=compile,
-                           unroll=pick_unroll(sim.steps_per_cycle, search_batch(ocfg, 1)) if compile else 1)
+    step = step_fn or make(m, world.water, sim.integrator, sim.dt, backend=backend,
+                           unroll=pick_unroll(sim.steps_per_cycle, search_batch(ocfg, 1)) if backend != "eager" else 1)
     evaluate = cycle_evaluator(m, world.water, sim, prob, st, world.current, step_fn=step,
-                               weights=scene.planner.weights, band=scene.planner.return_band * m.body_length,
-                               eager_step=make(m, world.water, sim.integrator, sim.dt))
-    batches, ga, t = 0, 0.0, time.perf_counter()
-    while not opt.done:  # as the planner's SearchController: with torch.compile the one-off initial population runs eager
+                               weights=scene.planner.weights, band=scene.planner.return_band * m.body_length)
+    spent = [0, 0.0]  # batches, seconds in rollouts
+
+    def timed(genes, run):
         t0 = time.perf_counter()
-        genes = opt.ask()
-        t1 = time.perf_counter()
-        penalty = evaluate(genes, one_off=opt.one_off)
-        t2 = time.perf_counter()
-        opt.tell(genes, penalty)
-        ga += (t1 - t0) + (time.perf_counter() - t2)
-        batches += 1
-    opt.batches, opt.ga_share = batches, ga / (time.perf_counter() - t)
+        penalty = evaluate(genes, run)
+        spent[0], spent[1] = spent[0] + 1, spent[1] + time.perf_counter() - t0
+        return penalty
+
+    t = time.perf_counter()
+    minimize(opt, timed, step=step)  # as the planner's SearchController
+    wall = time.perf_counter() - t
+    opt.batches, opt.ga_share = spent[0], (wall - spent[1]) / wall
     return opt, opt.evaluations, step
 
 
@@ -87,7 +86,7 @@ def main() -> None:
             step = None
             make = make_baseline_step if mode == "baseline" else make_step
             look = 1 if mode == "baseline" else args.lookahead
-            comp = {"eager": False, "baseline": True, "compiled": "torch", "native": "native"}[mode]
+            comp = {"eager": "eager", "baseline": "compiled", "compiled": "compiled", "native": "native"}[mode]
             if mode != "eager":
                 t = time.perf_counter()
                 _, _, step = search(world, fam, comp, seed=1, make=make, lookahead=look)

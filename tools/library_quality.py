@@ -23,13 +23,14 @@ import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+from controllers.base import minimize  # noqa: E402
 from controllers.context import map_context  # noqa: E402
 from controllers.cycle import Windows, cycle_problem  # noqa: E402
 from controllers.library import load_library  # noqa: E402
 from controllers.search import cycle_evaluator, make_optimizer  # noqa: E402
 from torchagent.config import OptimizerConfig, parse_scene  # noqa: E402
 from torchagent.path import CubicPath  # noqa: E402
-from torchagent.rollout import Current, State, make_step, pick_unroll  # noqa: E402
+from torchagent.rollout import Current, State, make_step, step_for  # noqa: E402
 from torchagent.scene import build_world  # noqa: E402
 from torchagent.symmetry import map_strokes  # noqa: E402
 from controllers.library import specs  # noqa: E402
@@ -75,8 +76,7 @@ def paper_quality(lib, world, sample: int, rng) -> None:
     paper = OptimizerConfig(method="mgg")
     print(f"entry quality: {sample} entries, the paper GA (MGG, {paper.mgg.rollouts:,} rollouts, one family per "
           f"step) from each entry's situation")
-    step = make_step(m, world.water, world.sim.integrator, world.sim.dt, compile=True,
-                     unroll=pick_unroll(world.sim.steps_per_cycle, sample * paper.mgg.children))
+    step = step_for(m, world.water, world.sim, world.scene.sim.backend, sample * paper.mgg.children)
     t = time.perf_counter()
     best = np.empty(sample)
     for t0 in np.unique(lib["time"][idx]):
@@ -86,11 +86,8 @@ def paper_quality(lib, world, sample: int, rng) -> None:
                              dtype=m.dtype, device=m.device)
         ev = cycle_evaluator(m, world.water, world.sim, problem, state, current, t0=float(t0), step_fn=step,
                              weights=world.scene.planner.weights,
-                             band=world.scene.planner.return_band * m.body_length, eager_step=make_step(
-                                 m, world.water, world.sim.integrator, world.sim.dt))
-        while not opt.done:
-            x = opt.ask()
-            opt.tell(x, ev(x, one_off=opt.one_off))
+                             band=world.scene.planner.return_band * m.body_length)
+        minimize(opt, ev, step=step)
         best[sel] = opt.best_penalty.double().numpy()
     mine = lib["penalty"][idx]
     print(f"{'entry':>6} {'cell':>5} {'cycle':>5} {'library E':>10} {'paper GA E':>10}")

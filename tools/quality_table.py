@@ -17,7 +17,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from controllers.planner import plan  # noqa: E402
-from torchagent.config import load_scene  # noqa: E402
+from torchagent.config import BACKEND_NAMES, load_scene  # noqa: E402
 from torchagent.runfile import save_run  # noqa: E402
 from torchagent.scene import build_world  # noqa: E402
 
@@ -29,15 +29,17 @@ def main() -> None:
     ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--out", default=str(ROOT / "runs" / "quality"))
     ap.add_argument("--scenes", nargs="+", default=SCENES)
-    ap.add_argument("--no-compile", action="store_true")
+    ap.add_argument("--backend", default=None, choices=BACKEND_NAMES, help="default: the scene's sim.backend")
+    ap.add_argument("--no-compile", dest="backend", action="store_const", const="eager", help="--backend eager")
     ap.add_argument("--together", action="store_true",
                     help="plan all scenes in one batch (one search batch for all; the wall time is the batch's)")
     args = ap.parse_args()
+    backend = args.backend
     rows = []
     if args.together:
         scenes = [load_scene(ROOT / "scenes" / f"{name}.yaml", args.overrides) for name in args.scenes]
         t = time.perf_counter()
-        runs = plan([build_world(s) for s in scenes], compile=not args.no_compile).runs
+        runs = plan([build_world(s) for s in scenes], backend=backend, background=False).runs
         wall = time.perf_counter() - t
         for name, run in zip(args.scenes, runs):
             save_run(Path(args.out) / f"{name}.npz", run)
@@ -50,7 +52,7 @@ def main() -> None:
         scene = load_scene(ROOT / "scenes" / f"{name}.yaml", args.overrides)
         world = build_world(scene)
         t = time.perf_counter()
-        run = plan(world, compile=not args.no_compile).runs[0]
+        run = plan(world, backend=backend, background=False).runs[0]
         wall = time.perf_counter() - t
         save_run(Path(args.out) / f"{name}.npz", run)
         bl = run["body_length"]

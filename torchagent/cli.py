@@ -168,7 +168,7 @@ def cmd_plan(args) -> int:
 
     with StopOnSigint("Ctrl-C: stopping after this cycle and saving what was planned (press again to abort)") as stop:
         try:
-            result = plan(worlds, compile=False if args.no_compile else "background", progress=progress, stop=stop, after_cycle=checkpoint)
+            result = plan(worlds, backend=args.backend, progress=progress, stop=stop, after_cycle=checkpoint)
         finally:
             close()
     for world, run, path in zip(worlds, result.runs, outputs):
@@ -245,7 +245,7 @@ def cmd_adapt(args) -> int:
     world = build_world(scene, dtype=args.dtype, device=_device(args.device, scene))
     lib = load_library(args.library)
     cfg = adaptive_config(args, k=args.k, blend=args.blend, refine=args.refine, know_current=args.know_current)
-    controller = AdaptiveController(world, lib, config=cfg, compile=not args.no_compile)
+    controller = AdaptiveController(world, lib, config=cfg, backend=args.backend)
     from tqdm import tqdm
 
     bar = tqdm(total=scene.planner.max_cycles, desc="cycles", unit="cycle", disable=args.quiet)
@@ -295,7 +295,7 @@ def cmd_evaluate(args) -> int:
 
     try:
         adaptive = adaptive_config(args)
-        rows = run_cases(cases, lib, out, compile=not args.no_compile, methods=methods, progress=progress,
+        rows = run_cases(cases, lib, out, backend=args.backend, methods=methods, progress=progress,
                          adaptive=adaptive)
         bar.update(bar.total - bar.n)
     finally:
@@ -352,7 +352,7 @@ def cmd_library_build(args) -> int:
 
     spec_cycles = spec.probe_scene().planner.max_cycles
     result = _stoppable(args, bars, lambda stop: build_library(
-        spec, out, engine=args.engine, address=args.address, compile=False if args.no_compile else None,
+        spec, out, engine=args.engine, address=args.address, backend=args.backend,
         progress=progress, stop=stop))
     if result["done"] < result["shards"]:
         print(f"interrupted: {result['done']} of {result['shards']} shards built and kept in {out}.parts; "
@@ -397,7 +397,7 @@ def cmd_library_grow(args) -> int:
             bars[info["step"]].update(info["cells"])
 
     result = _stoppable(args, bars, lambda stop: grow_library(
-        job, out, engine=args.engine, address=args.address, compile=False if args.no_compile else None,
+        job, out, engine=args.engine, address=args.address, backend=args.backend,
         progress=progress, stop=stop))
     if result["done"] < result["shards"]:
         print(f"interrupted: {result['done']} shards done and kept in {out}.parts; rerun the same command to continue")
@@ -571,14 +571,24 @@ def _device(requested: str | None, scene) -> str:
     return dev
 
 
+def _backend_args(p, what: str = "the rollouts") -> None:
+    """``--backend`` and its synonym ``--no-compile`` (``--backend eager``): the step backend."""
+    from .config import BACKEND_NAMES
+
+    p.add_argument("--backend", default=None, choices=BACKEND_NAMES,
+                   help=f"step backend of {what} (default: the scene's sim.backend; auto: the C step where it "
+                        "builds, else torch.compile)")
+    p.add_argument("--no-compile", dest="backend", action="store_const", const="eager",
+                   help="step them eagerly in torch: --backend eager")
+
+
 def _shard_options(p) -> None:
     """The options of a sharded library job (``library build``, ``library grow``)."""
     p.add_argument("--engine", default="local", choices=["local", "ray"],
                    help="local: shards one after another in this process (default); ray: one Ray task per shard")
     p.add_argument("--address", default=None,
                    help="Ray cluster address (default: start a local Ray instance on this machine's CPUs)")
-    p.add_argument("--no-compile", action="store_true",
-                   help="step the rollouts eagerly in torch (not the C step or torch.compile)")
+    _backend_args(p)
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
 
 
@@ -610,8 +620,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default=None, help="torch device (cpu, cuda); default: the scene's sim.device")
     p.add_argument("--dtype", default=None, choices=["float32", "float64"], help="default: the scene's sim.dtype")
     p.add_argument("--seed", type=int, default=None, help="random seed (default: the scene's seed)")
-    p.add_argument("--no-compile", action="store_true",
-                   help="step the rollouts eagerly in torch (not the C step or torch.compile)")
+    _backend_args(p)
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_plan)
 
@@ -640,8 +649,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--k", type=_positive, default=5, help="neighbours looked up and verified (default 5)")
     p.add_argument("--blend", default="idw", choices=["idw", "nearest"], help="how neighbours are blended")
     _verify_args(p)
-    p.add_argument("--no-compile", action="store_true",
-                   help="step the verification rollouts eagerly in torch (not the C step or torch.compile)")
+    _backend_args(p, "the verification rollouts")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_adapt)
 
@@ -657,8 +665,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--methods", nargs="+", choices=["replay", "adaptive", "adaptive+refine", "reoptimize"],
                    help="only these methods (default: all four)")
     _verify_args(p)
-    p.add_argument("--no-compile", action="store_true",
-                   help="step the rollouts eagerly in torch (not the C step or torch.compile)")
+    _backend_args(p)
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_evaluate)
 
@@ -828,8 +835,7 @@ def _viz_commands(sub) -> None:
                    help="with --live: override a scene value, e.g. --set truth.density=1173 (repeatable)")
     p.add_argument("--no-noise", action="store_true",
                    help="with --live: start with the scene's observation noise off (key n switches it)")
-    p.add_argument("--no-compile", action="store_true",
-                   help="with --live: step the rollouts eagerly in torch (not the C step or torch.compile)")
+    _backend_args(p, "with --live: the rollouts")
     p.set_defaults(func=cmd_play)
 
     p = sub.add_parser("render", help="render a run off-screen to .mp4, .gif or .png",
@@ -905,7 +911,7 @@ def _play_live(args) -> int:
 
     scene = load_scene(resolve(args.run, "scene"), args.overrides)
     world = build_world(scene)
-    controller = AdaptiveController(world, load_library(args.library), compile=not args.no_compile)
+    controller = AdaptiveController(world, load_library(args.library), backend=args.backend)
     if not has_display():
         raise MissingExtra("play --live needs a display (none found: DISPLAY is unset)")
     player = LivePlayer(world, controller, size=args.size, resolution=args.resolution)

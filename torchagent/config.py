@@ -104,6 +104,7 @@ class SimConfig:
     integrator: str = "heun"
     dtype: str = "float32"
     device: str = "cpu"
+    backend: str = "auto"  # the step backend (torchagent/backends.py); auto: the C step where it builds
 
 
 @dataclass(frozen=True)
@@ -256,6 +257,7 @@ def true_scene(scene: SceneConfig) -> SceneConfig:
 
 INTEGRATOR_NAMES = ("euler", "heun", "rk4")
 DTYPES = ("float32", "float64")
+BACKEND_NAMES = ("auto", "native", "compiled", "eager")
 
 
 # --------------------------------------------------------------------------- reading helpers
@@ -542,6 +544,7 @@ def parse_scene(data: dict, source: str, base_dir: Path | str = ".") -> SceneCon
         integrator=ss.choice("integrator", "heun", INTEGRATOR_NAMES),
         dtype=ss.choice("dtype", "float32", DTYPES),
         device=str(ss.raw("device", "cpu")),
+        backend=ss.choice("backend", "auto", BACKEND_NAMES),
     )
     ss.finish()
 

@@ -13,7 +13,7 @@ bases are kept by blocks of outputs with only the modes that move each block
 agent's basis is zero and skipped.
 
 :func:`native_step` returns None with a reason where no C compiler is found or the build fails;
-``make_step`` then goes on with torch.compile.
+``make_step`` then goes on with torch.compile (the ``auto`` backend).
 """
 from __future__ import annotations
 
@@ -35,6 +35,7 @@ from pathlib import Path
 import torch
 
 from .agent import AgentModel
+from .backends import NativeStep
 from .config import env_seconds
 from .deform import Geometry
 from .durable import write_file
@@ -308,9 +309,10 @@ def _check_shapes(B: int, nodes: int, K2: int, E: int, g: Geometry, z, zdot, v0,
 
 
 def native_step(model: AgentModel, water: Water, integrator: str, dt: float):
-    """The C step with :func:`torchagent.rollout.make_step`'s interface, taking any number of
-    steps per call (``unroll`` is None: the rollout gives it a whole cycle at once), or
-    ``(None, why)`` where it cannot be had (not the CPU, another dtype, no C compiler)."""
+    """``(step, "")``: the C step as a :class:`~torchagent.backends.NativeStep`, with
+    :func:`torchagent.rollout.make_step`'s interface, taking any number of steps per call
+    (``unroll`` is None: the rollout gives it a whole cycle at once), or ``(None, why)`` where
+    it cannot be had (not the CPU, another dtype, no C compiler)."""
     if model.device.type != "cpu":
         return None, f"the C step runs on the CPU, not {model.device.type}"
     if integrator not in INTEGRATORS:
@@ -365,8 +367,4 @@ def native_step(model: AgentModel, water: Water, integrator: str, dt: float):
             raise MemoryError("the C step could not allocate its scratch space")
         return _States(states), Geometry(g_end[:, 0:3], g_end[:, 3:6], g_end[:, 6], g_end[:, 7:10])
 
-    step.unroll = None
-    step.held = held  # the tables the kernel reads through ptrs
-    step.kind = "native"
-    step.failures = []
-    return step, ""
+    return NativeStep(step, held), ""  # held: the tables the kernel reads through ptrs

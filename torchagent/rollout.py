@@ -12,6 +12,7 @@ import torch
 
 from . import quaternion as quat
 from .agent import AgentModel
+from .backends import CompiledStep, EagerStep, check_backend
 from .config import SimConfig
 from .deform import Geometry, cycle_coefficients, geometry
 from .integrators import State4, get_integrator
@@ -146,14 +147,15 @@ def derivative(model: AgentModel, water: Water, geom: Geometry, y: State4, v0: t
 FUSED_FROM = 32  # batches from which a step sums the element forces fused (see make_step)
 
 
-def make_step(model: AgentModel, water: Water, integrator: str, dt: float, compile: bool | str = False,
-              unroll: int = 1):
-    """``unroll`` integrator steps as one pure function of tensors.
+def make_step(model: AgentModel, water: Water, integrator: str, dt: float, backend: str = "eager",
+              unroll: int = 1) -> EagerStep:
+    """``unroll`` integrator steps as one pure function of tensors, run by ``backend``
+    (:mod:`torchagent.backends`).
 
-    ``compile``: False, the eager torch step; ``"torch"``, the step through torch.compile;
+    ``backend``: ``"eager"``, the torch step; ``"compiled"``, the step through torch.compile;
     ``"native"``, the C step of :mod:`torchagent.native` (CPU only; an error where it cannot be
-    built); True, the fastest there is: the C step on the CPU, else (another device, no C
-    compiler: a warning says why) torch.compile. The C step takes any number of steps per call
+    built); ``"auto"``, the fastest there is: the C step on the CPU, else (another device, no C
+    compiler: a warning says why) the compiled step. The C step takes any number of steps per call
     (its ``unroll`` is None: :func:`rollout` gives it a whole cycle) and ignores ``unroll``.
 
     ``step(g0, z, zdot, v0, y, scale=None) -> (states, g_end)``: ``g0`` the geometry at the first step's
@@ -162,8 +164,8 @@ def make_step(model: AgentModel, water: Water, integrator: str, dt: float, compi
     unroll*D + 1, 3]`` the current at all their nodes; ``scale: [B]`` a factor on each agent's
     water forces (None: 1); ``states`` the state after each step
     (``unroll`` of them). The geometry at the last step's end is returned so the next call
-    starts from it. With ``compile`` the function goes through torch.compile; unrolling several
-    steps into one compiled call removes most of the per-step overhead at small batches.
+    starts from it. Unrolling several steps into one compiled call removes most of the per-step
+    overhead at small batches.
 
     An unrolled step (the small batches) is compiled as the step was before issue #9: it reads
     the coefficient tables by gathering, not by the select chain of :meth:`Coefficients.of_flow`
@@ -172,22 +174,29 @@ def make_step(model: AgentModel, water: Water, integrator: str, dt: float, compi
     at 0.68 x and 0.81 x of that at batches 1 and 10, but 1.21 x at batch 40, so they are used
     from ``FUSED_FROM`` agents on). ``tools/bench_rollout.py`` measures both.
     """
-    integ = get_integrator(integrator)
-    D, _ = step_nodes(integrator)
-    if compile not in (False, True, "torch", "native"):
-        raise ValueError(f"compile must be False, True, 'torch' or 'native', got {compile!r}")
-    if compile is True or compile == "native":
+    check_backend(backend)
+    if backend in ("auto", "native"):
         from .native import native_step
 
         native, why = native_step(model, water, integrator, dt)
         if native is not None:
             return native
-        if compile == "native":
+        if backend == "native":
             raise RuntimeError(f"the C step cannot be had: {why}")
         if model.device.type == "cpu":
             import warnings
 
             warnings.warn(f"the C step cannot be had ({why}); using torch.compile", RuntimeWarning)
+    if backend == "eager":
+        return EagerStep(_torch_step(model, water, integrator, dt, unroll), unroll)
+    return CompiledStep(_torch_step(model, water, integrator, dt, unroll), unroll,
+                        eager=make_step(model, water, integrator, dt))
+
+
+def _torch_step(model: AgentModel, water: Water, integrator: str, dt: float, unroll: int):
+    """The torch step of :func:`make_step` as a plain function."""
+    integ = get_integrator(integrator)
+    D, _ = step_nodes(integrator)
     if unroll > 1 and water.coefficients.cells is not None:
         water = replace(water, coefficients=replace(water.coefficients, cells=None))
 
@@ -209,14 +218,30 @@ def make_step(model: AgentModel, water: Water, integrator: str, dt: float, compi
             states.append(y)
         return states, g
 
-    fn = _compiled_or_eager(step) if compile else step
-    fn.unroll = unroll
-    fn.kind = "torch.compile" if compile else "eager"
-    return fn
+    return step
+
+
+def resolve_backend(backend: str, model: AgentModel, integrator: str) -> str:
+    """The backend ``backend`` stands for with this model: ``"auto"`` is ``"native"`` where the C
+    step can be had (the CPU, a C step for ``integrator``, a C compiler that builds it), else
+    ``"compiled"``; any other name is itself."""
+    if check_backend(backend) != "auto":
+        return backend
+    from .native import INTEGRATORS, build
+
+    native = model.device.type == "cpu" and integrator in INTEGRATORS and build(model.dtype)[0] is not None
+    return "native" if native else "compiled"
+
+
+def step_for(model: AgentModel, water: Water, sim: "SimParams", backend: str, batch: int) -> EagerStep:
+    """:func:`make_step` for batches of about ``batch`` agents: a compiled step unrolls
+    :func:`pick_unroll` steps a call, an eager one one step."""
+    unroll = 1 if backend == "eager" else pick_unroll(sim.steps_per_cycle, batch)
+    return make_step(model, water, sim.integrator, sim.dt, backend=backend, unroll=unroll)
 
 
 def compile_in_background(model: AgentModel, water: Water, batch: int, unroll: int, *, sim: SimParams = SimParams()):
-    """Start compiling the step of ``make_step(..., compile="torch", unroll=unroll)`` for batches
+    """Start compiling the step of ``make_step(..., backend="compiled", unroll=unroll)`` for batches
     of ``batch`` agents in a separate Python process (one rollout of still strokes), which fills
     torch's on-disk compile cache; returns the ``subprocess.Popen`` (killed when the caller exits),
     or None where no process could be started.
@@ -255,7 +280,7 @@ def _compile_main() -> None:
     model, water, batch, unroll, sim = pickle.loads(sys.stdin.buffer.read())
     torch._inductor.config.compile_threads = 1  # the C++ compiler in this process: one core, the caller has the other
     K, opts = model.n_groups, dict(dtype=model.dtype, device=model.device)
-    step = make_step(model, water, sim.integrator, sim.dt, compile="torch", unroll=unroll)
+    step = make_step(model, water, sim.integrator, sim.dt, backend="compiled", unroll=unroll)
     start = start_state(model, torch.zeros(batch, 3, **opts), model.axis.expand(batch, 3))
     rollout(model, water, torch.zeros(batch, 1, K, 2, **opts), start, Current.constant(torch.zeros(3, **opts)),
             sim=sim, step_fn=step, record=False)
@@ -268,40 +293,6 @@ def pick_unroll(steps_per_cycle: int, batch: int, wanted: int = 10) -> int:
     if batch >= 256:
         return 1
     return max(u for u in range(1, min(wanted, steps_per_cycle) + 1) if steps_per_cycle % u == 0)
-
-
-def _compiled_or_eager(step):
-    """torch.compile'd ``step``; if compiling fails (no C compiler, an unsupported device), warn
-    once and go on with the eager function: same physics, slower."""
-    import warnings
-
-    # torch's automatic dynamic shapes: the first batch size gets a specialised graph, a second
-    # one a graph for any batch size (as a planner's batch shrinks when scenes finish), so one
-    # process compiles at most twice per dtype, device and integrator
-    _raise_dynamo_limit("recompile_limit", 64)  # torch >= 2.7
-    _raise_dynamo_limit("cache_size_limit", 64)  # its name before 2.7, an alias of it since
-    compiled = torch.compile(step)
-    failed: list[Exception] = []
-
-    def run(*args):
-        if not failed:
-            try:
-                return compiled(*args)
-            except Exception as err:  # noqa: BLE001 - any compiler failure falls back to eager
-                failed.append(err)
-                warnings.warn(f"torch.compile failed ({type(err).__name__}: {str(err)[:200]}); "
-                              "continuing with the eager step", RuntimeWarning)
-        return step(*args)
-
-    run.failures = failed  # the compiler's error, if it fell back to eager
-    return run
-
-
-def _raise_dynamo_limit(name: str, at_least: int) -> None:
-    """Raise a torch._dynamo.config limit where this torch has it (names differ across versions)."""
-    cfg = torch._dynamo.config
-    if hasattr(cfg, name):
-        setattr(cfg, name, max(getattr(cfg, name), at_least))
 
 
 def step_nodes(integrator: str) -> tuple[int, list[int]]:
@@ -371,7 +362,7 @@ def _rollout(model, water, strokes, start, current, *, sim, record_forces, t0, s
     if record_forces:  # forces are sampled at every step's start: one step per call
         step = make_step(model, water, sim.integrator, sim.dt)
     N, dt = sim.steps_per_cycle, sim.dt
-    U = getattr(step, "unroll", 1) or N  # None: any number of steps a call, so a whole cycle
+    U = step.unroll or N  # None: any number of steps a call, so a whole cycle
     if N % U:
         raise ValueError(f"the step function unrolls {U} steps, which does not divide steps_per_cycle = {N}")
     D, later = step_nodes(sim.integrator)

@@ -1,0 +1,89 @@
+"""The step backends (torchagent/backends.py): one registry, one setting, the same physics."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from controllers.planner import plan
+from controllers.search import SearchController
+from torchagent.backends import BACKENDS
+from torchagent.cli import build_parser, main
+from torchagent.config import BACKEND_NAMES, load_scene
+from torchagent.rollout import Current, make_step, rollout
+from torchagent.scene import build_world
+
+from .conftest import SCENES
+from .test_dynamics import _start, random_strokes
+
+F64 = torch.float64
+# how far each backend's float64 trajectory may be from the eager step's (as tests/test_native.py and
+# tests/test_dynamics.py hold them): the same function bit for bit; the C step's own sums to 1e-12; the
+# compiler's fused and reordered sums to 1e-9
+TOLERANCE = {"eager": 0.0, "native": 1e-12, "compiled": 1e-9}
+SHORT = ["path.control_points=[[0,0,0],[0.15,0,0],[0.3,0,0],[0.45,0,0]]", "planner.end_distance=0.2",
+         "planner.max_cycles=2", "optimizer.mgg.generations=40", "optimizer.mgg.families=10",
+         "optimizer.mgg.population=30", "optimizer.mgg.children=8", "sim.dtype=float64"]
+
+
+def test_the_registry_is_the_setting_s_values():
+    assert set(BACKENDS) | {"auto"} == set(BACKEND_NAMES)
+    assert {b.made_with for b in BACKENDS.values()} == {"eager", "native", "torch.compile"}  # the names files hold
+
+
+@pytest.mark.parametrize("name", sorted(BACKENDS))
+def test_every_backend_steps_the_eager_trajectory_in_float64(world64, name):
+    m, w = world64.model, world64.water
+    s = random_strokes(torch.Generator().manual_seed(9), 3, 2, 8)
+    st = _start(m, 3)
+    cur = Current.constant(torch.tensor([[0.02, 0.01, 0.0]] * 3, dtype=F64))
+    base = rollout(m, w, s, st, cur, record=False)
+    step = make_step(m, w, "heun", 0.0333, backend=name, unroll=5)
+    assert type(step) is BACKENDS[name]
+    got = rollout(m, w, s, st, cur, step_fn=step, record=False)
+    assert list(step.failures) == []  # no fall-back to the eager step
+    for k in ("x", "q", "P", "L"):
+        np.testing.assert_allclose(getattr(got, k).numpy(), getattr(base, k).numpy(), rtol=0, atol=TOLERANCE[name])
+    assert float(base.P.abs().max()) > 0.01  # the agents really swam
+
+
+def test_a_bad_sim_backend_is_one_line_naming_the_key(tmp_path, capsys):
+    code = main(["plan", str(SCENES / "straight.yaml"), "-o", str(tmp_path / "r.npz"), "--set", "sim.backend=fast",
+                 "-q"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1, err
+    assert "straight.yaml" in err[0] and "sim.backend" in err[0] and "auto, native, compiled, eager" in err[0]
+
+
+RUNS_A_SIMULATION = {
+    "plan": ["plan", "s.yaml", "-o", "r.npz"], "adapt": ["adapt", "s.yaml", "-o", "r.npz"],
+    "evaluate": ["evaluate", "c.yaml", "-o", "ev"], "library build": ["library", "build", "spec.yaml", "-o", "l.npz"],
+    "library grow": ["library", "grow", "l.npz", "c.yaml", "-o", "g.npz"], "play --live": ["play", "--live", "s.yaml"]}
+
+
+@pytest.mark.parametrize("command", sorted(RUNS_A_SIMULATION))
+def test_every_command_that_searches_takes_backend_and_no_compile(command):
+    parser, argv = build_parser(), RUNS_A_SIMULATION[command]
+    assert parser.parse_args(argv).backend is None  # the scene's sim.backend
+    assert parser.parse_args(argv + ["--no-compile"]).backend == "eager"
+    for name in BACKEND_NAMES:
+        assert parser.parse_args(argv + ["--backend", name]).backend == name
+    with pytest.raises(SystemExit):
+        parser.parse_args(argv + ["--backend", "fast"])
+
+
+def test_the_scene_s_backend_is_the_search_s_step():
+    eager = build_world(load_scene(SCENES / "straight.yaml", SHORT + ["sim.backend=eager"]))
+    assert SearchController(eager).step.made_with == "eager"
+    assert SearchController(eager, backend="native").step.made_with == "native"  # --backend wins
+    assert SearchController(build_world(load_scene(SCENES / "straight.yaml", SHORT))).step.made_with == "native"
+
+
+def test_the_same_plan_with_the_eager_and_the_c_step():
+    """The controller only runs its step: the search is the same with either backend, its
+    strokes equal to the C step's float64 tolerance (no selection flipped by the last bits)."""
+    world = build_world(load_scene(SCENES / "straight.yaml", SHORT))
+    eager, native = (plan(world, backend=name).runs[0] for name in ("eager", "native"))
+    assert len(eager["strokes"]) == len(native["strokes"]) == 2
+    np.testing.assert_allclose(native["strokes"], eager["strokes"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(native["position"], eager["position"], rtol=0, atol=1e-12)
