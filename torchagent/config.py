@@ -30,6 +30,7 @@ class MissingExtra(RuntimeError):
 
 
 DTYPES = {"float32": torch.float32, "float64": torch.float64}  # sim.dtype: the names and their torch dtypes
+BACKEND_NAMES = ("auto", "native", "compiled", "eager")  # sim.backend: torchagent.backends.BACKENDS and auto
 # Past a quarter turn a group swings its control points through the body (MODEL.md section 2).
 DEFAULT_AMPLITUDE_LIMIT = math.pi / 2
 
@@ -163,6 +164,7 @@ class SimConfig:
     integrator: str = setting("heun", choices=INTEGRATORS)
     dtype: str = setting("float32", choices=DTYPES)
     device: str = "cpu"
+    backend: str = setting("auto", choices=BACKEND_NAMES)  # the step (torchagent/backends.py); auto: the C step where it builds
 
 
 @dataclass(frozen=True)
