@@ -38,13 +38,37 @@ from .agent import AgentModel
 from .config import env_seconds
 from .deform import Geometry
 from .durable import write_file
-from .water import Water
+from .rollout import step_nodes
+from .water import LIFT_CUTOFF, TINY, Water
 
 SOURCE = Path(__file__).with_name("native_step.c")
-INTEGRATORS = {"euler": 0, "heun": 1, "rk4": 2}  # the C code's numbering; D nodes a step: 1, 1, 2
+INTEGRATORS = {"euler": 0, "heun": 1, "rk4": 2}  # the C code's numbering (TA_EULER ...), passed to it as -D flags
 REALS = {torch.float32: "float", torch.float64: "double"}
 FLAGS = ["-O3", "-std=gnu11", "-fPIC", "-shared", "-fno-math-errno", "-fno-trapping-math", "-fopenmp-simd"]
 MIN_PER_THREAD = 4  # agents a thread gets at least (below that one thread steps them all)
+
+_I, _D, _P = ctypes.c_int, ctypes.c_double, ctypes.c_void_p
+
+
+class Args(ctypes.Structure):
+    """``ta_steps``' one argument, native_step.c's ``Args`` field for field (the library's
+    ``ta_args_size`` is checked against this one when it is loaded): sizes, the model's arrays
+    (:func:`_model_args`) and the batch's buffers (:func:`_batch_args`); pointers to real numbers
+    point to the dtype the library was built for."""
+
+    _fields_ = [*((name, _I) for name in ("U", "integrator", "D", "E", "K2", "R", "facing_only")),
+                *((name, _D) for name in ("dt", "mass", "half_rho", "step")),
+                *((name, _P) for name in ("Iinv", "rest", "table")),
+                ("g_blocks", _I), *((name, _P) for name in ("g_start", "g_mode", "g_data")),
+                ("c_blocks", _I), *((name, _P) for name in ("c_start", "c_mode", "c_data")),
+                *((name, _P) for name in ("g0", "z", "zdot", "v0", "y0", "scale", "states", "g_end"))]
+
+
+def defines() -> list[str]:
+    """The constants native_step.c shares with the torch step, as -D flags: their one source is
+    :mod:`torchagent.water` (``TINY``, ``LIFT_CUTOFF``) and :data:`INTEGRATORS`."""
+    shared = {"TA_TINY": TINY, "TA_LIFT_CUTOFF": LIFT_CUTOFF} | {f"TA_{k.upper()}": v for k, v in INTEGRATORS.items()}
+    return [f"-D{name}={value!r}" for name, value in shared.items()]
 
 
 def cache_dir() -> Path:
@@ -141,9 +165,9 @@ def build(dtype: torch.dtype, seconds: float | None = None) -> tuple[ctypes.CDLL
     fresh: list[Path] = []  # the last resort, made only if it comes to that
     try:
         for arch in (tuned, []):  # the machine's vector units, else the compiler's defaults
-            flags = FLAGS + arch + [f"-DREAL={REALS[dtype]}"]
+            flags = FLAGS + arch + [f"-DREAL={REALS[dtype]}"] + defines()
             key = hashlib.sha256(b"\0".join([src, " ".join(cc).encode(), " ".join(flags).encode(),
-                                             _cpu().encode()])).hexdigest()[:16]
+                                             repr(Args._fields_).encode(), _cpu().encode()])).hexdigest()[:16]
             for place in _places(fresh):
                 lib, why, fault = _built(place / f"native_step_{REALS[dtype]}_{key}.so", cc, flags, deadline,
                                          seconds)
@@ -191,12 +215,11 @@ def _built(path: Path, cc: list[str], flags: list[str], deadline: float,
         lib = ctypes.CDLL(str(path))
     except OSError as err:  # e.g. a cache on a noexec mount
         return None, f"could not load {path}: {err}", ""
-    fn = lib.ta_steps
-    fn.restype = ctypes.c_int
-    P, I = ctypes.c_void_p, ctypes.c_int
-    fn.argtypes = ([I] * 4 + [ctypes.c_double] + [I] * 4 + [ctypes.c_double] * 3 + [P] * 3
-                   + [I, P, P, P] * 2 + [P] * 8)
-    lib.ta_block.restype = ctypes.c_int
+    lib.ta_args_size.restype = lib.ta_block.restype = lib.ta_steps.restype = ctypes.c_int
+    if lib.ta_args_size() != ctypes.sizeof(Args):
+        return None, (f"{path} declares Args in {lib.ta_args_size()} bytes, native.py in {ctypes.sizeof(Args)}: "
+                      "the two declarations differ"), "failed"
+    lib.ta_steps.argtypes = [ctypes.POINTER(Args), _I, _I]
     return lib, "", ""
 
 
@@ -307,6 +330,49 @@ def _check_shapes(B: int, nodes: int, K2: int, E: int, g: Geometry, z, zdot, v0,
         raise ValueError("the C step needs at least one step and a state (x, q, P, L)")
 
 
+def _model_args(model: AgentModel, water: Water, integrator: str, dt: float, width: int) -> tuple[Args, list]:
+    """The model's part of :class:`Args` (sizes, ``I0^-1``, the tables, the bases by blocks of
+    ``width``), and the tensors its pointers point into, to be kept alive as long as it is used."""
+    opts = dict(dtype=model.dtype, device="cpu")
+    coef = water.coefficients
+    g_blocks, *g_basis = block_basis(model.geom_basis.to(**opts), width)
+    c_blocks, *c_basis = block_basis(model.centre_basis.to(**opts), width)
+    rest = torch.zeros(g_blocks * width, **opts)
+    rest[:model.geom_rest.numel()] = model.geom_rest
+    held = [t.to(**opts).contiguous() for t in (model.inertia_inv, rest, coef.columns)]
+    held += [t.contiguous() for t in (*g_basis, *c_basis)]  # start and mode int32, data in the step's dtype
+    p = [t.data_ptr() for t in held]
+    args = Args(integrator=INTEGRATORS[integrator], D=step_nodes(integrator)[0], E=model.n_elements,
+                K2=2 * model.n_groups, R=coef.cd0.numel(), facing_only=int(water.facing_only), dt=float(dt),
+                mass=model.mass, half_rho=0.5 * water.density, step=coef.step, Iinv=p[0], rest=p[1], table=p[2],
+                g_blocks=g_blocks, g_start=p[3], g_mode=p[4], g_data=p[5],
+                c_blocks=c_blocks, c_start=p[6], c_mode=p[7], c_data=p[8])
+    return args, held
+
+
+def _batch_args(model_args: Args, dtype: torch.dtype, g: Geometry, z: torch.Tensor, zdot: torch.Tensor, v0: torch.Tensor, y,
+                scale: torch.Tensor | None) -> tuple[Args, list, torch.Tensor, torch.Tensor]:
+    """``model_args`` with one call's batch in ``dtype`` (as ``step`` takes it, shapes checked): ``(args, held,
+    states [B, U, 13], g_end [B, 10, E])``, ``held`` the inputs its pointers point into."""
+    a = model_args
+    B, opts = z.shape[0], dict(dtype=dtype, device="cpu")
+    U = z.shape[1] // a.D
+    v0 = v0.expand(B, -1, -1) if v0.dim() == 3 and v0.shape[0] == 1 else v0  # a shared current
+    _check_shapes(B, U * a.D, a.K2, a.E, g, z, zdot, v0, y)
+    if scale is not None and tuple(scale.shape) != (B,):
+        raise ValueError(f"the C step needs scale of shape [{B}], got {list(scale.shape)}")
+    g0 = torch.cat([g.centres, g.areas, g.area[:, None], g.velocities], 1)
+    held = [t.to(**opts).contiguous() for t in (g0, z, zdot, v0, torch.cat(y, 1))]
+    held += [] if scale is None else [scale.to(**opts).contiguous()]
+    states, g_end = torch.empty(B, U, 13, **opts), torch.empty(B, 10, a.E, **opts)
+    args = Args.from_buffer_copy(a)
+    args.U = U
+    args.g0, args.z, args.zdot, args.v0, args.y0 = (t.data_ptr() for t in held[:5])
+    args.scale = None if scale is None else held[5].data_ptr()
+    args.states, args.g_end = states.data_ptr(), g_end.data_ptr()
+    return args, held, states, g_end
+
+
 def native_step(model: AgentModel, water: Water, integrator: str, dt: float):
     """The C step with :func:`torchagent.rollout.make_step`'s interface, taking any number of
     steps per call (``unroll`` is None: the rollout gives it a whole cycle at once), or
@@ -319,54 +385,29 @@ def native_step(model: AgentModel, water: Water, integrator: str, dt: float):
     if lib is None:
         return None, why
     kernel = lib.ta_steps
-    opts = dict(dtype=model.dtype, device="cpu")
-    coef = water.coefficients
-    width = lib.ta_block()
-    g_blocks, *g_basis = block_basis(model.geom_basis.to(**opts), width)
-    c_blocks, *c_basis = block_basis(model.centre_basis.to(**opts), width)
-    rest = torch.zeros(g_blocks * width, **opts)
-    rest[:model.geom_rest.numel()] = model.geom_rest
-    held = [t.to(device="cpu").contiguous() for t in (model.inertia_inv.to(**opts), rest, coef.columns.to(**opts),
-                                                       *g_basis, *c_basis)]
-    p = [t.data_ptr() for t in held]
-    ptrs = [*p[:3], g_blocks, *p[3:6], c_blocks, *p[6:9]]
-    E, K2, R = model.n_elements, 2 * model.n_groups, coef.cd0.numel()
-    code, D = INTEGRATORS[integrator], 2 if integrator == "rk4" else 1
-    fixed = (E, K2, R, int(water.facing_only), model.mass, 0.5 * water.density, coef.step)
+    fixed, held = _model_args(model, water, integrator, dt, lib.ta_block())
     pool: list[tuple[ThreadPoolExecutor, int]] = []  # made at the first call that splits the batch
 
     def step(g: Geometry, z: torch.Tensor, zdot: torch.Tensor, v0: torch.Tensor, y, scale=None):
-        B, U = z.shape[0], z.shape[1] // D
-        v0 = v0.expand(B, -1, -1) if v0.dim() == 3 and v0.shape[0] == 1 else v0  # a shared current
-        _check_shapes(B, U * D, K2, E, g, z, zdot, v0, y)
-        g0 = torch.cat([g.centres, g.areas, g.area[:, None], g.velocities], 1).to(**opts).contiguous()
-        z, zdot, v0 = (t.to(**opts).contiguous() for t in (z, zdot, v0))
-        y0 = torch.cat(y, 1).to(**opts).contiguous()
-        if scale is not None:
-            if tuple(scale.shape) != (B,):
-                raise ValueError(f"the C step needs scale of shape [{B}], got {list(scale.shape)}")
-            scale = scale.to(**opts).contiguous()
-        states = torch.empty(B, U, 13, **opts)
-        g_end = torch.empty(B, 10, E, **opts)
-        args = (U, code, float(dt), *fixed, *ptrs, g0.data_ptr(), z.data_ptr(), zdot.data_ptr(), v0.data_ptr(),
-                y0.data_ptr(), None if scale is None else scale.data_ptr(), states.data_ptr(), g_end.data_ptr())
+        args, _inputs, states, g_end = _batch_args(fixed, model.dtype, g, z, zdot, v0, y, scale)
+        B, ref = z.shape[0], ctypes.byref(args)
         parts = max(1, min(torch.get_num_threads(), B // MIN_PER_THREAD))
         edges = [B * i // parts for i in range(parts + 1)]
         if parts == 1:
-            failed = kernel(0, B, *args)
+            failed = kernel(ref, 0, B)
         else:
             if not pool or pool[0][1] < parts - 1:
                 if pool:
                     pool[0][0].shutdown(wait=False)
                 pool[:] = [(ThreadPoolExecutor(max_workers=parts - 1, thread_name_prefix="torchagent-step"), parts - 1)]
-            jobs = [pool[0][0].submit(kernel, edges[i], edges[i + 1], *args) for i in range(1, parts)]
-            failed = kernel(edges[0], edges[1], *args) + sum(j.result() for j in jobs)
+            jobs = [pool[0][0].submit(kernel, ref, edges[i], edges[i + 1]) for i in range(1, parts)]
+            failed = kernel(ref, edges[0], edges[1]) + sum(j.result() for j in jobs)
         if failed:
             raise MemoryError("the C step could not allocate its scratch space")
         return _States(states), Geometry(g_end[:, 0:3], g_end[:, 3:6], g_end[:, 6], g_end[:, 7:10])
 
     step.unroll = None
-    step.held = held  # the tables the kernel reads through ptrs
+    step.held = held  # the tables the kernel reads through the model's pointers
     step.kind = "native"
     step.failures = []
     return step, ""

@@ -20,7 +20,30 @@
 #endif
 typedef REAL real;
 
-#define TINY ((real)1e-30) /* water.py's _TINY */
+/* The constants the torch step holds, passed by native.py as -D flags (their one source is
+ * torchagent/water.py and native.py's INTEGRATORS), so the two steps cannot drift apart. */
+#if !defined(TA_TINY) || !defined(TA_LIFT_CUTOFF) || !defined(TA_EULER) || !defined(TA_HEUN) || !defined(TA_RK4)
+#error "built by torchagent/native.py, which defines TA_TINY, TA_LIFT_CUTOFF, TA_EULER, TA_HEUN and TA_RK4"
+#endif
+#define TINY ((real)TA_TINY)               /* water.TINY: 1 / (s + TINY) */
+#define LIFT_CUTOFF ((real)TA_LIFT_CUTOFF) /* water.LIFT_CUTOFF: lift dropped below |v_t| / |v| */
+
+/* ta_steps' one argument: native.py's Args, field for field (native.py checks the size). Sizes,
+ * the model's arrays (every pointer to real numbers of type real) and the batch's buffers. */
+typedef struct {
+    int U, integrator, D;           /* steps, integrator (TA_EULER, TA_HEUN, TA_RK4), nodes a step */
+    int E, K2, R, facing_only;      /* elements, modal coefficients, table rows, facing_only */
+    double dt, mass, half_rho, step; /* step, mass, rho / 2, the tables' grid step (radians) */
+    const real *Iinv, *rest, *table; /* I0^-1 [9]; the geometry's rest [g_blocks * W]; [R, 4] */
+    int g_blocks;                   /* the geometry's basis [K2, 9E] by blocks (Basis) */
+    const int *g_start, *g_mode;
+    const real *g_data;
+    int c_blocks;                   /* the centres' basis [K2, 3E] by blocks */
+    const int *c_start, *c_mode;
+    const real *c_data;
+    const real *g0, *z, *zdot, *v0, *y0, *scale; /* the batch in (see ta_steps) */
+    real *states, *g_end;                         /* and out */
+} Args;
 
 /* A basis [K2, N] (modes by outputs) kept by blocks of W = 2 vectors of outputs: for block j the
  * modes that move any of its outputs, mode[start[j]] ... mode[start[j+1] - 1], and their rows of
@@ -179,7 +202,7 @@ static void derivative(const Model *m, const real *g, const real *y, const real 
         const real cl = (tab[4 * i + 2] + tab[4 * i + 3] * dx) * sg;
         const real speed = sqrt(uu);
         const real lifted = cl * speed / (ut > 0 ? ut : (real)1);
-        const real lift_over = ut > (real)1e-6 * speed ? lifted : (real)0; /* eq. (8)-(10) */
+        const real lift_over = ut > LIFT_CUTOFF * speed ? lifted : (real)0; /* eq. (8)-(10) */
         const real keep = (!facing_only || un < 0) ? (real)1 : (real)0; /* facing_only: the outer face meets the flow */
         const real k_u = keep * (half_rho * s[e] * (cd * speed - lift_over * un));
         const real k_a = keep * (half_rho * lift_over * uu);
@@ -217,29 +240,29 @@ void ta_abs_atan2(int n, const real *a, const real *c, real *out)
 /* W, the block of the bases in numbers (native.py reads it) */
 int ta_block(void) { return W; }
 
-/* Steps agents [b0, b1) through U steps of integrator 0 euler, 1 heun, 2 rk4 (D nodes a step:
- * 1, 1, 2), as rollout.make_step's step: g0 [B, 10, E] the geometry at the first step's start,
- * z, zdot [B, U*D, K2] the modal coefficients at every later node, v0 [B, U*D+1, 3] the current
- * at every node, y0 [B, 13] the state, scale [B] a factor on each agent's water forces (NULL: 1); writes states [B, U, 13] (after every step, q normalised)
- * and g_end [B, 10, E] (the geometry at the last node). Returns 0, or 1 if out of memory. */
-int ta_steps(int b0, int b1, int U, int integrator, double dt,
-             int E, int K2, int R, int facing_only, double mass, double half_rho, double step,
-             const real *Iinv, const real *rest, const real *table,
-             int g_blocks, const int *g_start, const int *g_mode, const real *g_data,
-             int c_blocks, const int *c_start, const int *c_mode, const real *c_data,
-             const real *g0, const real *z, const real *zdot, const real *v0, const real *y0,
-             const real *scale, real *states, real *g_end)
+/* The size of Args, which native.py checks against its own declaration before any call. */
+int ta_args_size(void) { return (int)sizeof(Args); }
+
+/* Steps agents [b0, b1) of a batch through a->U steps of a->integrator (a->D nodes a step), as
+ * rollout.make_step's step: g0 [B, 10, E] the geometry at the first step's start, z, zdot
+ * [B, U*D, K2] the modal coefficients at every later node, v0 [B, U*D+1, 3] the current at
+ * every node, y0 [B, 13] the state, scale [B] a factor on each agent's water forces (NULL: 1);
+ * writes states [B, U, 13] (after every step, q normalised) and g_end [B, 10, E] (the geometry at
+ * the last node). Returns 0, or 1 if out of memory. */
+int ta_steps(const Args *a, int b0, int b1)
 {
-    Model m = {E, R, facing_only, (real)mass, (real)half_rho, (real)step, (real)(1.0 / step), (real)1,
-               {0}, rest, {9 * E, g_blocks, g_start, g_mode, g_data}, {3 * E, c_blocks, c_start, c_mode, c_data},
-               table};
-    for (int i = 0; i < 9; i++) m.Iinv[i] = Iinv[i];
-    const int D = integrator == 2 ? 2 : 1, nodes = U * D;
+    const int E = a->E, K2 = a->K2, U = a->U, D = a->D, integrator = a->integrator, nodes = U * D;
+    Model m = {E, a->R, a->facing_only, (real)a->mass, (real)a->half_rho, (real)a->step, (real)(1.0 / a->step),
+               (real)1, {0}, a->rest, {9 * E, a->g_blocks, a->g_start, a->g_mode, a->g_data},
+               {3 * E, a->c_blocks, a->c_start, a->c_mode, a->c_data}, a->table};
+    for (int i = 0; i < 9; i++) m.Iinv[i] = a->Iinv[i];
+    const real *g0 = a->g0, *z = a->z, *zdot = a->zdot, *v0 = a->v0, *y0 = a->y0, *scale = a->scale;
+    real *states = a->states, *g_end = a->g_end;
     /* a node: the 10 planes given and returned, the inverse areas, 9 planes of scratch */
     const size_t G = (size_t)10 * E, stride = G + (size_t)E + 9 * (size_t)E;
     real *buf = malloc(sizeof(real) * stride * (D + 1));
     if (!buf) return 1;
-    const real h = (real)dt;
+    const real h = (real)a->dt;
     for (int b = b0; b < b1; b++) {
         m.scale = scale ? scale[b] : (real)1;
         real *gn[3] = {buf, buf + stride, buf + 2 * stride};
@@ -255,13 +278,13 @@ int ta_steps(int b0, int b1, int U, int integrator, double dt,
                          gn[j] + G + E);
             const real *vu = vb + (size_t)u * D * 3;
             derivative(&m, gn[0], y, vu, k1);
-            if (integrator == 0) {
+            if (integrator == TA_EULER) {
                 for (int i = 0; i < 13; i++) y[i] = y[i] + h * k1[i];
-            } else if (integrator == 1) {
+            } else if (integrator == TA_HEUN) {
                 axpy(y, h, k1, t);
                 derivative(&m, gn[1], t, vu + 3, k2);
                 for (int i = 0; i < 13; i++) y[i] = y[i] + ((real)0.5 * h) * (k1[i] + k2[i]);
-            } else {
+            } else { /* TA_RK4 */
                 axpy(y, (real)0.5 * h, k1, t);
                 derivative(&m, gn[1], t, vu + 3, k2);
                 axpy(y, (real)0.5 * h, k2, t);

@@ -6,7 +6,7 @@ piecewise-linear tables over ``|theta|`` in ``[0, pi/2]``, extended as an even f
 ``c_d`` and an odd one for ``c_l`` (so a plate pushed from either side feels lift the right way).
 
 Degenerate cases give zero force, never NaN: a zero-area element, a zero relative velocity,
-and flow (almost) exactly along the normal (``|d x n| < 1e-6``, where ``c_l(90 deg) = 0`` is
+and flow (almost) exactly along the normal (``|d x n| <= LIFT_CUTOFF``, where ``c_l(90 deg) = 0`` is
 required, so the dropped lift is negligible).
 """
 from __future__ import annotations
@@ -18,7 +18,8 @@ import torch
 
 from .safe import divide_where, sqrt0
 
-_TINY = 1e-30
+TINY = 1e-30  # an element's inverse area is 1 / (s + TINY): zero-area elements feel no force
+LIFT_CUTOFF = 1e-6  # the lift is dropped where |v_t| <= LIFT_CUTOFF |v| (face-on flow, eq. 8-10)
 SELECT_ROWS = 64  # compiled steps select among at most this many cells instead of gathering
 _CELL = math.radians(5.0)  # the select path's cells are at most this wide (its atan series, below)
 
@@ -186,7 +187,7 @@ def _element_forces(water, flow, omega, centres, areas, area, velocities):
     ux = fx - vx - (oy * cz - oz * cy)  # eq. (6): v0 - xdot_i - v - w x x_i
     uy = fy - vy - (oz * cx - ox * cz)
     uz = fz - vz - (ox * cy - oy * cx)
-    un = (ux * ax + uy * ay + uz * az) / (area + _TINY)  # v_i . n_i
+    un = (ux * ax + uy * ay + uz * az) / (area + TINY)  # v_i . n_i
     uu = ux * ux + uy * uy + uz * uz  # |v_i|^2
     ut = sqrt0((uu - un * un).clamp_min(0.0))  # |v_t| (sqrt0: a finite gradient at 0, the same values)
     cd, cl = water.coefficients.of_flow(un, ut)  # eq. (7) and the tables
@@ -194,8 +195,8 @@ def _element_forces(water, flow, omega, centres, areas, area, velocities):
     # eq. (8)-(10): D = 1/2 c_d rho s |v|^2 d with d = v/|v|;  L = 1/2 c_l rho s |v|^2 l with
     # l = (n - (d.n) d) / |d x n|, which gives s |v|^2 l = |v| (|v|^2 s n - (v.n) s v) / |v_t|.
     half_rho = 0.5 * water.density
-    # near face-on flow (|d x n| -> 0) c_l -> 0 as fast as |v_t|; below 1e-6 the lift is dropped
-    lift_over = divide_where(ut > 1e-6 * speed, cl * speed, ut)  # never divides by the ut it drops
+    # near face-on flow (|d x n| -> 0) c_l -> 0 as fast as |v_t|; below LIFT_CUTOFF the lift is dropped
+    lift_over = divide_where(ut > LIFT_CUTOFF * speed, cl * speed, ut)  # never divides by the ut it drops
     k_u = half_rho * area * (cd * speed - lift_over * un)
     k_a = half_rho * lift_over * uu
     if water.facing_only:  # only elements whose outer face meets the flow feel it
