@@ -68,7 +68,7 @@ def target_point(path: CubicPath, u0: torch.Tensor, length: torch.Tensor | float
 def body_spin(model, state: State, *, cycle_time: float) -> torch.Tensor:
     """The angular velocity ``w = I0^-1 R^T L`` in body axes, rad per cycle (eq. 5). -> ``[B, 3]``."""
     R = quat.to_matrix(quat.normalize(state.q))
-    return ((R.transpose(1, 2) @ state.L[..., None])[..., 0] @ model.inertia_inv) * cycle_time
+    return model.angular_velocity(R, state.L) * cycle_time
 
 
 def context(model, state: State, path: CubicPath, u0: torch.Tensor, water: torch.Tensor, *, cycle_time: float,

@@ -32,7 +32,7 @@ def observed_end(model, sim, end: State) -> torch.Tensor:
     T, bl = sim.dt * sim.steps_per_cycle, model.body_length
     R = quat.to_matrix(quat.normalize(end.q))
     axis = quat.rotate(end.q, model.axis.expand_as(end.x))
-    spin = (R @ (((R.transpose(1, 2) @ end.L[..., None])[..., 0] @ model.inertia_inv)[..., None]))[..., 0]
+    spin = (R @ model.angular_velocity(R, end.L)[..., None])[..., 0]
     return torch.cat([end.x, end.P / model.mass * T, axis * bl, spin * T * bl], -1)
 
 

@@ -505,3 +505,16 @@ def test_the_still_stroke_has_a_finite_gradient_in_float32(world64):
     assert torch.count_nonzero(st.x) == 0  # it did not move
     st.x[0, 0].backward()
     assert torch.isfinite(strokes.grad).all() and torch.count_nonzero(strokes.grad) == 0
+
+
+def test_the_angular_velocity_is_the_world_inertias_inverse_times_L(world64):
+    """AgentModel.angular_velocity (body axes, eq. 5), turned to the world, against w = (R I0 R^T)^-1 L
+    solved in the world's axes, for random orientations and momenta."""
+    m = world64.model
+    gen = torch.Generator().manual_seed(11)
+    q = quat.normalize(torch.randn(5, 4, generator=gen, dtype=F64))
+    L = torch.randn(5, 3, generator=gen, dtype=F64)
+    R = quat.to_matrix(q)
+    w = (R @ m.angular_velocity(R, L)[..., None])[..., 0]
+    world_inertia = R @ m.inertia @ R.transpose(1, 2)
+    np.testing.assert_allclose(w.numpy(), torch.linalg.solve(world_inertia, L).numpy(), rtol=1e-10, atol=1e-12)

@@ -190,6 +190,12 @@ class AgentModel:
         return AgentModel(self.config, resolution=self.resolution,
                           dtype=dtype or self.dtype, device=device or self.device)
 
+    def angular_velocity(self, R: torch.Tensor, L: torch.Tensor) -> torch.Tensor:
+        """The angular velocity ``w = I0^-1 R^T L`` in body axes (eq. 5; I0 symmetric, so a row
+        vector times ``I0^-1``). ``R: [B, 3, 3]`` body to world, ``L: [B, 3]`` the angular momentum,
+        world -> ``[B, 3]``; ``R @ w`` is the world's."""
+        return (R.transpose(1, 2) @ L[..., None])[..., 0] @ self.inertia_inv
+
     def control_points(self, phi: torch.Tensor) -> torch.Tensor:
         """Deformed control points, body frame. ``phi: [..., K]`` -> ``[..., P, 3]`` (Rodrigues)."""
         K = self.n_groups

@@ -123,7 +123,7 @@ def derivative(model: AgentModel, water: Water, geom: Geometry, y: State4, v0: t
     R = quat.to_matrix(quat.normalize(q))  # [B, 3, 3]
     Rt = R.transpose(1, 2)
     v = P / model.mass  # eq. (5)
-    omega_b = (Rt @ L[..., None])[..., 0] @ model.inertia_inv  # I0^-1 R^T L (I0 symmetric)
+    omega_b = model.angular_velocity(R, L)  # eq. (5), body axes
     flow_b = (Rt @ (v0 - v)[..., None])[..., 0]
     if fused:
         F_b, tau_b = total_forces(water, flow_b, omega_b, geom.centres, geom.areas, geom.area, geom.velocities)
