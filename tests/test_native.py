@@ -339,3 +339,37 @@ def test_a_compiler_that_cannot_be_run_is_tried_once_in_one_place(tmp_path, monk
     lib, why = native.build(F64)
     assert lib is None and why.startswith(f"could not run {tmp_path / 'no-such-cc'}")
     assert list((tmp_path / "tmp").iterdir()) == []  # neither the temporary cache nor a fresh folder made for nothing
+
+
+def test_the_constants_the_c_step_shares_have_one_source(world64, tmp_path, monkeypatch):
+    """water.LIFT_CUTOFF is the C step's too: changed there alone, both steps change alike, and the
+    C library is built again under another name (the cache key holds the constants)."""
+    from torchagent import water as water_model
+    monkeypatch.setenv("TORCHAGENT_CACHE", str(tmp_path))
+    m, w = world64.model, world64.water
+    s, start, cur = _case(m, 3, torch.Generator().manual_seed(9))
+    step = make_step(m, w, "heun", SimParams().dt, compile="native")
+    before = rollout(m, w, s, start, cur, step_fn=step, record=False).final()
+    monkeypatch.setattr(water_model, "LIFT_CUTOFF", 0.5)  # the lift dropped wherever |v_t| <= |v| / 2
+    eager = rollout(m, w, s, start, cur, record=False).final()
+    c = rollout(m, w, s, start, cur, record=False,
+                step_fn=make_step(m, w, "heun", SimParams().dt, compile="native")).final()
+    assert float((c.x - eager.x).abs().max()) < 1e-12 and float((c.P - eager.P).abs().max()) < 1e-12
+    assert float((c.x - before.x).abs().max()) > 1e-6  # the cutoff really changed the swim
+    assert len(list(tmp_path.glob("native_step_double_*.so"))) == 2
+
+
+def test_a_library_whose_args_differ_from_native_pys_is_refused(tmp_path, monkeypatch):
+    """native.py's Args and native_step.c's must have one layout: a field added to one side alone
+    is refused when the library is loaded, never read past."""
+    import ctypes
+    monkeypatch.setenv("TORCHAGENT_CACHE", str(tmp_path))
+    lib = native.build(F64)[0]
+    assert lib.ta_args_size() == ctypes.sizeof(native.Args)
+
+    class Longer(ctypes.Structure):
+        _fields_ = [*native.Args._fields_, ("skin_friction", ctypes.c_double)]
+
+    monkeypatch.setattr(native, "Args", Longer)
+    lib, why = native.build(F64)
+    assert lib is None and "declares Args in" in why and "the two declarations differ" in why

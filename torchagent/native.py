@@ -39,7 +39,8 @@ from .config import env_seconds
 from .deform import Geometry
 from .durable import write_file
 from .rollout import step_nodes
-from .water import LIFT_CUTOFF, TINY, Water
+from . import water as water_model
+from .water import Water
 
 SOURCE = Path(__file__).with_name("native_step.c")
 INTEGRATORS = {"euler": 0, "heun": 1, "rk4": 2}  # the C code's numbering (TA_EULER ...), passed to it as -D flags
@@ -67,7 +68,8 @@ class Args(ctypes.Structure):
 def defines() -> list[str]:
     """The constants native_step.c shares with the torch step, as -D flags: their one source is
     :mod:`torchagent.water` (``TINY``, ``LIFT_CUTOFF``) and :data:`INTEGRATORS`."""
-    shared = {"TA_TINY": TINY, "TA_LIFT_CUTOFF": LIFT_CUTOFF} | {f"TA_{k.upper()}": v for k, v in INTEGRATORS.items()}
+    shared = {"TA_TINY": water_model.TINY, "TA_LIFT_CUTOFF": water_model.LIFT_CUTOFF}
+    shared |= {f"TA_{name.upper()}": code for name, code in INTEGRATORS.items()}
     return [f"-D{name}={value!r}" for name, value in shared.items()]
 
 
