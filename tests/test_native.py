@@ -373,3 +373,22 @@ def test_a_library_whose_args_differ_from_native_pys_is_refused(tmp_path, monkey
     monkeypatch.setattr(native, "Args", Longer)
     lib, why = native.build(F64)
     assert lib is None and "declares Args in" in why and "the two declarations differ" in why
+
+
+def test_a_water_parameter_the_c_step_does_not_take_is_refused_not_ignored(world64):
+    """A field added to Water but not to Args would be physics the C step leaves out: it is
+    refused with the reason (make_step then falls back, or raises for compile="native")."""
+    from dataclasses import dataclass
+    from torchagent.water import Water
+
+    @dataclass(frozen=True)
+    class Wetter(Water):
+        skin_friction: float = 0.0
+
+    m, w = world64.model, world64.water
+    wet = Wetter(w.density, w.coefficients, w.facing_only, 0.1)
+    step, why = native.native_step(m, wet, "heun", SimParams().dt)
+    assert step is None and "no Args field for the water's skin_friction" in why
+    with pytest.raises(RuntimeError, match="skin_friction"):
+        make_step(m, wet, "heun", SimParams().dt, compile="native")
+    assert native.native_step(m, w, "heun", SimParams().dt)[0] is not None

@@ -18,6 +18,7 @@ agent's basis is zero and skipped.
 from __future__ import annotations
 
 import ctypes
+import dataclasses
 import hashlib
 import os
 import platform
@@ -332,6 +333,21 @@ def _check_shapes(B: int, nodes: int, K2: int, E: int, g: Geometry, z, zdot, v0,
         raise ValueError("the C step needs at least one step and a state (x, q, P, L)")
 
 
+DERIVED = {"density": "half_rho", "coefficients": "table"}  # Water's fields the C step takes in another form
+
+
+def water_parameters(water: Water) -> dict:
+    """The :class:`Water` fields that :class:`Args` holds under the same name (``facing_only``,
+    and any water parameter added since): a new parameter needs its field in Water and in both
+    declarations of Args, nothing here. ValueError where Args has no field for one."""
+    names = {name for name, _ in Args._fields_}
+    fields = [f.name for f in dataclasses.fields(water) if f.name not in DERIVED]
+    missing = [name for name in fields if name not in names]
+    if missing:
+        raise ValueError(f"the C step has no Args field for the water's {', '.join(missing)} (native.py, native_step.c)")
+    return {name: getattr(water, name) for name in fields}
+
+
 def _model_args(model: AgentModel, water: Water, integrator: str, dt: float, width: int) -> tuple[Args, list]:
     """The model's part of :class:`Args` (sizes, ``I0^-1``, the tables, the bases by blocks of
     ``width``), and the tensors its pointers point into, to be kept alive as long as it is used."""
@@ -344,8 +360,8 @@ def _model_args(model: AgentModel, water: Water, integrator: str, dt: float, wid
     held = [t.to(**opts).contiguous() for t in (model.inertia_inv, rest, coef.columns)]
     held += [t.contiguous() for t in (*g_basis, *c_basis)]  # start and mode int32, data in the step's dtype
     p = [t.data_ptr() for t in held]
-    args = Args(integrator=INTEGRATORS[integrator], D=step_nodes(integrator)[0], E=model.n_elements,
-                K2=2 * model.n_groups, R=coef.cd0.numel(), facing_only=int(water.facing_only), dt=float(dt),
+    args = Args(**water_parameters(water), integrator=INTEGRATORS[integrator], D=step_nodes(integrator)[0],
+                E=model.n_elements, K2=2 * model.n_groups, R=coef.cd0.numel(), dt=float(dt),
                 mass=model.mass, half_rho=0.5 * water.density, step=coef.step, Iinv=p[0], rest=p[1], table=p[2],
                 g_blocks=g_blocks, g_start=p[3], g_mode=p[4], g_data=p[5],
                 c_blocks=c_blocks, c_start=p[6], c_mode=p[7], c_data=p[8])
@@ -383,6 +399,10 @@ def native_step(model: AgentModel, water: Water, integrator: str, dt: float):
         return None, f"the C step runs on the CPU, not {model.device.type}"
     if integrator not in INTEGRATORS:
         return None, f"no C step for the integrator {integrator!r}"
+    try:
+        water_parameters(water)
+    except ValueError as err:
+        return None, str(err)
     lib, why = build(model.dtype)
     if lib is None:
         return None, why

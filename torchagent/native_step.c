@@ -56,6 +56,7 @@ typedef struct {
 } Basis;
 
 typedef struct {
+    const Args *a;                  /* the call's argument: a water parameter is read there, as a->name */
     int E, R, facing_only;
     real mass, half_rho, step, inv_step;
     real scale;                     /* this agent's factor on all water forces (1: none) */
@@ -252,7 +253,7 @@ int ta_args_size(void) { return (int)sizeof(Args); }
 int ta_steps(const Args *a, int b0, int b1)
 {
     const int E = a->E, K2 = a->K2, U = a->U, D = a->D, integrator = a->integrator, nodes = U * D;
-    Model m = {E, a->R, a->facing_only, (real)a->mass, (real)a->half_rho, (real)a->step, (real)(1.0 / a->step),
+    Model m = {a, E, a->R, a->facing_only, (real)a->mass, (real)a->half_rho, (real)a->step, (real)(1.0 / a->step),
                (real)1, {0}, a->rest, {9 * E, a->g_blocks, a->g_start, a->g_mode, a->g_data},
                {3 * E, a->c_blocks, a->c_start, a->c_mode, a->c_data}, a->table};
     for (int i = 0; i < 9; i++) m.Iinv[i] = a->Iinv[i];
