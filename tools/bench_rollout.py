@@ -1,18 +1,20 @@
 """Rollout speed: agent-steps per second, batched against one agent at a time, in one run.
 
     python tools/bench_rollout.py [--device cpu] [--batches 1 40 1000 10000] [--no-compile]
-                                  [--no-baseline] [--no-roofline] [--dtypes float32 float64]
+                                  [--no-baseline] [--baseline REV] [--no-roofline]
+                                  [--dtypes float32 float64]
 
 For each dtype and batch size it times one cycle (60 steps) of random strokes with the eager
 step, with the torch.compile'd step (``compiled``: 10 steps unrolled per call below batch 256;
 compile time reported apart), with the C step (``native``, torchagent/native.py: a whole cycle
-per call; its build time under ``compile s``), and with the step as it was before issue #9
-(``baseline``, compiled as ``compiled`` is, from tools/baseline_step.py), so ``x base`` is a
-ratio measured side by side in one run; ``loop`` simulates the same agents one at a time with
-the same physics. Peak memory is
-the process's peak resident set so far (CPU; it only grows, so read it down the column) or
-torch's peak allocation during that run (CUDA). Batches above 1,024 run in chunks of 1,024 on
-the CPU.
+per call; its build time under ``compile s``), and with the toolkit as it was at the git
+revision ``--baseline`` (``baseline``; by default the last commit before issue #9, whose step
+was compiled as ``compiled`` is: tools/baseline.py checks it out in a temporary worktree and
+measures its ``make_step(compile=True)`` there, in a subprocess, the same way), so ``x base`` is
+a ratio measured side by side in one run; ``loop`` simulates the same agents one at a time
+with the same physics. Peak memory is the process's peak resident set so far (CPU; it only
+grows, so read it down the column; the baseline's is its own process's) or torch's peak
+allocation during that run (CUDA). Batches above 1,024 run in chunks of 1,024 on the CPU.
 
 The roofline (CPU, float32, last): this machine's copy bandwidth (a STREAM-like copy of 256 MiB
 in torch, bytes read plus written) and arithmetic rate (a 1024^3 float32 matmul, whose inner
@@ -24,46 +26,22 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
+from contextlib import nullcontext
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
 from torchagent.config import load_scene  # noqa: E402
 from torchagent.rollout import make_step, pick_unroll, rollout  # noqa: E402
 from torchagent.scene import build_world  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from baseline_step import make_baseline_step  # noqa: E402
+sys.path.insert(0, str(ROOT / "tools"))
+from baseline import add_baseline_argument, checkout, measure_at, measure_rollout, strokes, timed  # noqa: E402
 
-SCENE = Path(__file__).resolve().parents[1] / "scenes" / "straight.yaml"
-
-
-def _rss_peak_mb() -> float:
-    """The process's peak resident memory so far (it only grows)."""
-    import resource
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-
-
-def _strokes(B, dtype, device, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    a = (torch.rand(B, 1, 8, generator=g) * 2 - 1) * 0.5236
-    b = 0.2 + 0.6 * torch.rand(B, 1, 8, generator=g)
-    return torch.stack([a, b], -1).to(dtype=dtype, device=device)
-
-
-def _time(fn, device, repeat=1):
-    best = float("inf")
-    for _ in range(repeat):
-        if device.startswith("cuda"):
-            torch.cuda.synchronize()
-        t = time.perf_counter()
-        fn()
-        if device.startswith("cuda"):
-            torch.cuda.synchronize()
-        best = min(best, time.perf_counter() - t)
-    return best
+SCENE = ROOT / "scenes" / "straight.yaml"
+MODES = {"eager": False, "baseline": True, "compiled": "torch", "native": "native"}  # make_step's compile
 
 
 def main() -> None:
@@ -73,7 +51,8 @@ def main() -> None:
     ap.add_argument("--dtypes", nargs="+", default=["float32", "float64"])
     ap.add_argument("--loop-agents", type=int, default=20, help="agents timed in the one-by-one loop")
     ap.add_argument("--no-compile", action="store_true", help="skip the torch.compile'd step")
-    ap.add_argument("--no-baseline", action="store_true", help="skip the pre-issue-#9 compiled step")
+    ap.add_argument("--no-baseline", action="store_true", help="skip the baseline revision's compiled step")
+    add_baseline_argument(ap)
     ap.add_argument("--no-native", action="store_true", help="skip the C step")
     ap.add_argument("--no-roofline", action="store_true")
     ap.add_argument("--no-breakdown", action="store_true")
@@ -81,71 +60,64 @@ def main() -> None:
     scene = load_scene(SCENE)
     print(f"torch {torch.__version__}, device {args.device}, threads {torch.get_num_threads()}, "
           f"resolution {scene.sim.resolution}, integrator {scene.sim.integrator}, {scene.sim.steps_per_cycle} steps")
-    header = (f"{'dtype':8} {'batch':>6} {'mode':9} {'agent-steps/s':>14} {'x loop':>8} {'x base':>7} {'peak MB':>8} "
-              f"{'compile s':>9}")
-    print(header)
-    print("-" * len(header))
-    for dname in args.dtypes:
-        world = build_world(scene, dtype=dname, device=args.device)
-        m, w, sim = world.model, world.water, world.sim
-        N = sim.steps_per_cycle
-        # the straightforward baseline: one agent at a time, same physics, eager
-        n_loop = args.loop_agents
-        s_loop = _strokes(n_loop, m.dtype, args.device)
-        one = world.start(1)
-        step_eager = make_step(m, w, sim.integrator, sim.dt)
-
-        def loop():
-            for i in range(n_loop):
-                rollout(m, w, s_loop[i:i + 1], one, world.current, sim=sim, step_fn=step_eager)
-
-        rollout(m, w, s_loop[:1], one, world.current, sim=sim)  # warm up
-        loop_rate = n_loop * N / _time(loop, args.device)
-        print(f"{dname:8} {1:>6} {'loop':9} {loop_rate:>14,.0f} {1.0:>8.1f} {'':>7} {'':>8} {'':>9}")
+    modes = (["eager"] + ([] if args.no_compile else ([] if args.no_baseline else ["baseline"]) + ["compiled"])
+             + ([] if args.no_native or args.device != "cpu" else ["native"]))
+    with checkout(args.baseline) if "baseline" in modes else nullcontext() as tree:
+        if tree is not None:
+            print(f"baseline: {args.baseline} (a worktree at {tree})")
+        header = (f"{'dtype':8} {'batch':>6} {'mode':9} {'agent-steps/s':>14} {'x loop':>8} {'x base':>7} "
+                  f"{'peak MB':>8} {'compile s':>9}")
+        print(header)
+        print("-" * len(header))
         fast32 = {}
-        for B in args.batches:
-            s = _strokes(B, m.dtype, args.device)
-            st = world.start(B)
-            modes = ([("eager", False)] + ([] if args.no_compile else
-                                           ([] if args.no_baseline else [("baseline", True)]) + [("compiled", "torch")])
-                     + ([] if args.no_native or args.device != "cpu" else [("native", "native")]))
-            base_rate = None
-            for mode, comp in modes:
-                compile_s = ""
-                make = make_baseline_step if mode == "baseline" else make_step
-                t = time.perf_counter()
-                step = make(m, w, sim.integrator, sim.dt, compile=comp, unroll=pick_unroll(N, B) if comp else 1)
-                if mode == "native":  # built (or found in its cache) by make_step
-                    compile_s = f"{time.perf_counter() - t:.1f}"
-                    rollout(m, w, s, st, world.current, sim=sim, step_fn=step)
-                elif comp:
-                    t = time.perf_counter()
-                    rollout(m, w, s, st, world.current, sim=sim, step_fn=step)
-                    compile_s = f"{time.perf_counter() - t:.1f}"
-                else:
-                    rollout(m, w, s[:, :, :, :], st, world.current, sim=sim, step_fn=step) if B <= 1000 else None
-                if args.device.startswith("cuda"):
-                    torch.cuda.reset_peak_memory_stats()
-                el = _time(lambda: rollout(m, w, s, st, world.current, sim=sim, step_fn=step), args.device,
-                           repeat=2 if B <= 1000 else 1)
-                if args.device.startswith("cuda"):
-                    peak = torch.cuda.max_memory_allocated() / 2**20
-                else:
-                    peak = _rss_peak_mb()
-                rate = B * N / el
-                if mode == "baseline":
-                    base_rate = rate
-                ratio = f"{rate / base_rate:.2f}" if base_rate and mode != "baseline" else ""
-                if mode in ("compiled", "native") and dname == "float32":
-                    fast32[(B, mode)] = rate
-                print(f"{dname:8} {B:>6} {mode:9} {rate:>14,.0f} {rate / loop_rate:>8.1f} {ratio:>7} {peak:>8.0f} "
-                      f"{compile_s:>9}")
-                sys.stdout.flush()
+        for dname in args.dtypes:
+            fast32 |= bench_dtype(args, scene, dname, modes, tree)
     if not args.no_compile and not args.no_breakdown:
         breakdown(scene, args.device)
     if not args.no_roofline and args.device == "cpu":
         world = build_world(scene, dtype="float32")
         roofline(world, fast32 if not args.no_compile and "float32" in args.dtypes else {})
+
+
+def bench_dtype(args, scene, dname: str, modes: list[str], tree: Path | None) -> dict[tuple[int, str], float]:
+    """The rows of one dtype: the one-by-one loop, then every mode at every batch. -> the
+    float32 rates of the compiled and C steps by ``(batch, mode)``, for the roofline."""
+    world = build_world(scene, dtype=dname, device=args.device)
+    m, w, sim = world.model, world.water, world.sim
+    N = sim.steps_per_cycle
+    # the straightforward baseline: one agent at a time, same physics, eager
+    n_loop = args.loop_agents
+    s_loop = strokes(n_loop, m.dtype, args.device)
+    one = world.start(1)
+    step_eager = make_step(m, w, sim.integrator, sim.dt)
+
+    def loop():
+        for i in range(n_loop):
+            rollout(m, w, s_loop[i:i + 1], one, world.current, sim=sim, step_fn=step_eager)
+
+    rollout(m, w, s_loop[:1], one, world.current, sim=sim)  # warm up
+    loop_rate = n_loop * N / timed(loop, args.device)
+    print(f"{dname:8} {1:>6} {'loop':9} {loop_rate:>14,.0f} {1.0:>8.1f} {'':>7} {'':>8} {'':>9}")
+    fast32 = {}
+    for B in args.batches:
+        base_rate = None
+        for mode in modes:
+            comp = MODES[mode]
+            at = dict(dtype=dname, device=args.device, batch=B, compile=comp, unroll=pick_unroll(N, B) if comp else 1)
+            if mode == "baseline":
+                row = measure_at(tree, "measure_rollout", scene=str(tree / SCENE.relative_to(ROOT)), **at)
+                base_rate = row["rate"]
+            else:
+                row = measure_rollout(str(SCENE), world=world, **at)
+            rate = row["rate"]
+            ratio = f"{rate / base_rate:.2f}" if base_rate and mode != "baseline" else ""
+            if mode in ("compiled", "native") and dname == "float32":
+                fast32[(B, mode)] = rate
+            compile_s = "" if row["compile"] is None else f"{row['compile']:.1f}"
+            print(f"{dname:8} {B:>6} {mode:9} {rate:>14,.0f} {rate / loop_rate:>8.1f} {ratio:>7} {row['peak']:>8.0f} "
+                  f"{compile_s:>9}")
+            sys.stdout.flush()
+    return fast32
 
 
 def step_cost(world) -> tuple[float, float]:
@@ -192,10 +164,10 @@ def roofline(world, rates: dict[tuple[int, str], float]) -> None:
     """Measured copy bandwidth and arithmetic rate, the step's need, and the fraction reached."""
     n = 64 * 2**20  # floats: 256 MiB per buffer
     src, dst = torch.rand(n), torch.empty(n)
-    copy_s = _time(lambda: dst.copy_(src), "cpu", repeat=5)
+    copy_s = timed(lambda: dst.copy_(src), "cpu", repeat=5)
     bandwidth = 2 * n * 4 / copy_s  # read + write
     a, b = torch.rand(1024, 1024), torch.rand(1024, 1024)
-    mm_s = _time(lambda: a @ b, "cpu", repeat=5)
+    mm_s = timed(lambda: a @ b, "cpu", repeat=5)
     flops = 2 * 1024**3 / mm_s
     lane_ops = flops / 2  # one fused multiply-add per lane and instruction
     print(f"\nroofline (float32, {world.model.n_elements} elements, {torch.get_num_threads()} thread(s)): "
@@ -229,8 +201,8 @@ def breakdown(scene, device, B: int = 1000) -> None:
     v0 = torch.zeros(B, 3, device=device)
     gm = geometry(m, z, zd)
     n = 30
-    t_geo = _time(lambda: [geometry(m, z, zd) for _ in range(n)], device) / n
-    t_der = _time(lambda: [derivative(m, w, gm, y, v0) for _ in range(n)], device) / n
+    t_geo = timed(lambda: [geometry(m, z, zd) for _ in range(n)], device) / n
+    t_der = timed(lambda: [derivative(m, w, gm, y, v0) for _ in range(n)], device) / n
     total = t_geo + 2 * t_der
     print(f"\nwhere an eager Heun step goes (float32, batch {B}, {m.n_elements} elements): geometry "
           f"{t_geo * 1e3:.2f} ms ({t_geo / total:.0%}), 2 x forces + rigid-body derivative "

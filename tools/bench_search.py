@@ -1,68 +1,38 @@
 """One paper-sized cycle search (500 MGG steps x 40 children x 60 steps), timed.
 
     python tools/bench_search.py [--families 1 25] [--modes eager baseline compiled native] [--lookahead 8]
+                                 [--baseline REV]
 
 Searches the first cycle of scenes/paper_sharp.yaml with the planner's own evaluation and
 prints wall time, rollouts (one agent, one cycle) per second and agent-steps per second, for
 each families setting, eager, torch.compile'd (``compiled``), with the C step (``native``,
-torchagent/native.py: what the planner uses on a CPU), and with the compiled step as it was
-before issue #9 (``baseline``: tools/baseline_step.py, one MGG round per batch; ``x base`` is
-measured side by side in this run). ``look`` is the MGG lookahead (rounds per batch at most; the same
-search exactly), ``batches`` the rollout batches the search took, ``GA %`` the share of the
-wall time in the optimiser's ask and tell (the rest is the evaluation: rollouts and
-penalties). Compile time is reported apart, from a warm-up search (seed 1).
+torchagent/native.py: what the planner uses on a CPU), and with the toolkit as it was at the git
+revision ``--baseline`` (``baseline``; by default the last commit before issue #9: its compiled
+step and one MGG round per batch, measured the same way by tools/baseline.py in a temporary
+worktree and a subprocess; ``x base`` is measured side by side in this run). ``look`` is the MGG
+lookahead (rounds per batch at most; the same search exactly), ``batches`` the rollout batches
+the search took, ``GA %`` the share of the wall time in the optimiser's ask and tell (the rest is
+the evaluation: rollouts and penalties). Compile time is reported apart, from a warm-up search
+(seed 1).
 """
 from __future__ import annotations
 
 import argparse
 import sys
-import time
+from contextlib import nullcontext
 from pathlib import Path
 
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from controllers.cycle import Windows, cycle_problem  # noqa: E402
-from controllers.search import cycle_evaluator, make_optimizer, search_batch  # noqa: E402
 from torchagent.config import load_scene  # noqa: E402
-from torchagent.path import CubicPath  # noqa: E402
-from torchagent.rollout import make_step, pick_unroll  # noqa: E402
 from torchagent.scene import build_world  # noqa: E402
 
 sys.path.insert(0, str(ROOT / "tools"))
-from baseline_step import make_baseline_step  # noqa: E402
+from baseline import add_baseline_argument, checkout, measure_at, measure_search  # noqa: E402
 
-
-def search(world, families: int, compile: bool | str, seed: int = 0, step_fn=None, make=make_step,
-           lookahead: int = 8):
-    scene = world.scene
-    from dataclasses import replace
-    ocfg = replace(scene.optimizer, mgg=replace(scene.optimizer.mgg, families=families, lookahead=lookahead))
-    m, sim = world.model, world.sim
-    path = CubicPath(world.path_tensor()[None])
-    st = world.start(1)
-    prob = cycle_problem(path, st, torch.zeros(1, dtype=m.dtype), Windows.for_paths(path, m.body_length))
-    opt = make_optimizer(ocfg, m.n_groups, 1, torch.Generator().manual_seed(seed), dtype=m.dtype, device=m.device)
-    if hasattr(opt, "fixed_batch"):
-        opt.fixed_batch = compile in (True, "torch")  # as the planner: padded for torch.compile only
-    step = step_fn or make(m, world.water, sim.integrator, sim.dt, compile=compile,
-                           unroll=pick_unroll(sim.steps_per_cycle, search_batch(ocfg, 1)) if compile else 1)
-    evaluate = cycle_evaluator(m, world.water, sim, prob, st, world.current, step_fn=step,
-                               weights=scene.planner.weights, band=scene.planner.return_band * m.body_length,
-                               eager_step=make(m, world.water, sim.integrator, sim.dt))
-    batches, ga, t = 0, 0.0, time.perf_counter()
-    while not opt.done:  # as the planner's SearchController: with torch.compile the one-off initial population runs eager
-        t0 = time.perf_counter()
-        genes = opt.ask()
-        t1 = time.perf_counter()
-        penalty = evaluate(genes, one_off=opt.one_off)
-        t2 = time.perf_counter()
-        opt.tell(genes, penalty)
-        ga += (t1 - t0) + (time.perf_counter() - t2)
-        batches += 1
-    opt.batches, opt.ga_share = batches, ga / (time.perf_counter() - t)
-    return opt, opt.evaluations, step
+SCENE = ROOT / "scenes" / "paper_sharp.yaml"
 
 
 def main() -> None:
@@ -72,36 +42,36 @@ def main() -> None:
                     choices=["eager", "baseline", "compiled", "native"])
     ap.add_argument("--lookahead", type=int, default=8,
                     help="MGG rounds per batch at most for eager and compiled (baseline: 1, as before issue #9)")
+    add_baseline_argument(ap)
     ap.add_argument("--device", default="cpu")
     args = ap.parse_args()
-    world = build_world(load_scene(ROOT / "scenes" / "paper_sharp.yaml"), device=args.device)
+    world = build_world(load_scene(SCENE), device=args.device)
     N = world.sim.steps_per_cycle
     print(f"one cycle search, paper settings (population 50, children 40, 500 MGG steps), {N} steps per rollout, "
           f"{world.scene.sim.dtype}, device {args.device}, {torch.get_num_threads()} threads")
-    print(f"{'families':>8} {'mode':9} {'look':>4} {'batches':>7} {'wall s':>8} {'x base':>7} {'rollouts':>9} "
-          f"{'rollouts/s':>11} {'agent-steps/s':>14} {'GA %':>5} {'best E':>8} {'warm-up s':>9}")
-    for fam in args.families:
-        base = None
-        for mode in args.modes:
-            warm = ""
-            step = None
-            make = make_baseline_step if mode == "baseline" else make_step
-            look = 1 if mode == "baseline" else args.lookahead
-            comp = {"eager": False, "baseline": True, "compiled": "torch", "native": "native"}[mode]
-            if mode != "eager":
-                t = time.perf_counter()
-                _, _, step = search(world, fam, comp, seed=1, make=make, lookahead=look)
-                warm = f"{time.perf_counter() - t:.1f}"
-            t = time.perf_counter()
-            opt, n, _ = search(world, fam, comp, step_fn=step, make=make, lookahead=look)
-            wall = time.perf_counter() - t
-            batches = opt.batches
-            if mode == "baseline":
-                base = wall
-            ratio = f"{base / wall:.2f}" if base and mode in ("compiled", "native") else ""
-            print(f"{fam:>8} {mode:9} {look:>4} {batches:>7} {wall:>8.2f} {ratio:>7} {n:>9} {n / wall:>11,.0f} "
-                  f"{n * N / wall:>14,.0f} {100 * opt.ga_share:>5.1f} "
-                  f"{float(opt.best_penalty[0]):>8.4f} {warm:>9}", flush=True)
+    with checkout(args.baseline) if "baseline" in args.modes else nullcontext() as tree:
+        if tree is not None:
+            print(f"baseline: {args.baseline} (a worktree at {tree})")
+        print(f"{'families':>8} {'mode':9} {'look':>4} {'batches':>7} {'wall s':>8} {'x base':>7} {'rollouts':>9} "
+              f"{'rollouts/s':>11} {'agent-steps/s':>14} {'GA %':>5} {'best E':>8} {'warm-up s':>9}")
+        for fam in args.families:
+            base = None
+            for mode in args.modes:
+                comp = {"eager": False, "baseline": True, "compiled": "torch", "native": "native"}[mode]
+                if mode == "baseline":  # that revision's own MGG: one round per batch
+                    look = 1
+                    row = measure_at(tree, "measure_search", scene=str(tree / SCENE.relative_to(ROOT)),
+                                     device=args.device, families=fam, compile=comp, lookahead=None)
+                    base = row["wall"]
+                else:
+                    look = args.lookahead
+                    row = measure_search(str(SCENE), args.device, fam, comp, look, world=world)
+                wall, n = row["wall"], row["rollouts"]
+                ratio = f"{base / wall:.2f}" if base and mode in ("compiled", "native") else ""
+                warm = "" if row["warm"] is None else f"{row['warm']:.1f}"
+                print(f"{fam:>8} {mode:9} {look:>4} {row['batches']:>7} {wall:>8.2f} {ratio:>7} {n:>9} "
+                      f"{n / wall:>11,.0f} {n * N / wall:>14,.0f} {100 * row['ga_share']:>5.1f} "
+                      f"{row['best']:>8.4f} {warm:>9}", flush=True)
 
 
 if __name__ == "__main__":
