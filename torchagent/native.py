@@ -1,7 +1,8 @@
 """The rollout step as C on the CPU: ``native_step.c``, built by the system C compiler.
 
-Same physics as :func:`torchagent.rollout.derivative` and the integrators, computed one agent at
-a time through a whole cycle: an agent's element data (10 planes of E numbers, a few kB) stays in
+The torch step (:func:`torchagent.rollout.derivative`, :mod:`torchagent.water`, the integrators)
+is the reference; the C step mirrors it (tests/test_native.py: within 1e-12 in float64),
+computed one agent at a time through a whole cycle: an agent's element data (10 planes of E numbers, a few kB) stays in
 the L1 cache from step to step, where a torch step, compiled or not, writes every intermediate
 plane of the whole batch to memory and reads it back. Built in about a second (once per dtype
 and machine; the library is kept in a cache directory, see :func:`cache_dir`) and loaded with
@@ -11,6 +12,13 @@ an odd series; within 4 units in the last place of ``atan2``), the same tables a
 bases are kept by blocks of outputs with only the modes that move each block
 (:func:`block_basis`): a group swings only some patches, so three quarters of the paper
 agent's basis is zero and skipped.
+
+The boundary is one structure, :class:`Args` (sizes, the model's arrays, the batch's buffers),
+declared here and as ``Args`` in the C file (its size is checked when the library is loaded);
+the constants the two steps share come from the torch side as ``-D`` flags (:func:`defines`),
+and the water's parameters by name (:func:`water_parameters`). The library is cached under a
+hash of the source, the compiler, the flags (the constants with them), the structure and the
+processor, so a changed source or constant is never loaded from an old build.
 
 :func:`native_step` returns None with a reason where no C compiler is found or the build fails;
 ``make_step`` then goes on with torch.compile.
@@ -344,7 +352,8 @@ def water_parameters(water: Water) -> dict:
     fields = [f.name for f in dataclasses.fields(water) if f.name not in DERIVED]
     missing = [name for name in fields if name not in names]
     if missing:
-        raise ValueError(f"the C step has no Args field for the water's {', '.join(missing)} (native.py, native_step.c)")
+        raise ValueError(f"the C step has no Args field for the water's {', '.join(missing)} "
+                         "(native.py, native_step.c)")
     return {name: getattr(water, name) for name in fields}
 
 
@@ -368,10 +377,11 @@ def _model_args(model: AgentModel, water: Water, integrator: str, dt: float, wid
     return args, held
 
 
-def _batch_args(model_args: Args, dtype: torch.dtype, g: Geometry, z: torch.Tensor, zdot: torch.Tensor, v0: torch.Tensor, y,
-                scale: torch.Tensor | None) -> tuple[Args, list, torch.Tensor, torch.Tensor]:
-    """``model_args`` with one call's batch in ``dtype`` (as ``step`` takes it, shapes checked): ``(args, held,
-    states [B, U, 13], g_end [B, 10, E])``, ``held`` the inputs its pointers point into."""
+def _batch_args(model_args: Args, dtype: torch.dtype, g: Geometry, z: torch.Tensor, zdot: torch.Tensor,
+                v0: torch.Tensor, y, scale: torch.Tensor | None) -> tuple[Args, list, torch.Tensor, torch.Tensor]:
+    """``model_args`` with one call's batch in ``dtype`` (as ``step`` takes it, shapes checked):
+    ``(args, held, states [B, U, 13], g_end [B, 10, E])``, ``held`` the inputs its pointers point
+    into."""
     a = model_args
     B, opts = z.shape[0], dict(dtype=dtype, device="cpu")
     U = z.shape[1] // a.D

@@ -2,8 +2,9 @@
  *
  * Built by torchagent/native.py with the system C compiler, once per REAL (float or double), and
  * called through ctypes (which releases the GIL, so several Python threads can each step a part of
- * the batch). The same physics as rollout.derivative and the integrators of integrators.py, with
- * one difference in how it is computed: every agent runs all its steps while its element data
+ * the batch). The torch step is the reference: this mirrors rollout.derivative, water.py's
+ * element forces and the integrators of integrators.py (tests/test_native.py), with one
+ * difference in how it is computed: every agent runs all its steps while its element data
  * (a few kB) stays in the L1 cache, where torch writes every intermediate plane of the whole
  * batch to memory and reads it back.
  *
@@ -159,7 +160,8 @@ static inline real abs_atan2(real a, real c)
     return hi ? (real)1.57079632679489661923 - th : th;
 }
 
-/* dY/dt of eq. (4) with eq. (5) and the water forces (rollout.derivative). v0: [3] world. */
+/* dY/dt of eq. (4) with eq. (5) and the water forces: rollout.derivative, the per-element loop
+ * water._element_forces and the sums water.total_forces. v0: [3] world. */
 static void derivative(const Model *m, const real *g, const real *y, const real *v0, real *dy)
 {
     const int E = m->E;
@@ -176,6 +178,7 @@ static void derivative(const Model *m, const real *g, const real *y, const real 
         RtL[j] = R[0 * 3 + j] * L[0] + R[1 * 3 + j] * L[1] + R[2 * 3 + j] * L[2];
         fl[j] = R[0 * 3 + j] * (v0[0] - v[0]) + R[1 * 3 + j] * (v0[1] - v[1]) + R[2 * 3 + j] * (v0[2] - v[2]);
     }
+    /* om = I0^-1 R^T L, body axes: AgentModel.angular_velocity */
     for (int j = 0; j < 3; j++) om[j] = RtL[0] * m->Iinv[0 * 3 + j] + RtL[1] * m->Iinv[1 * 3 + j] + RtL[2] * m->Iinv[2 * 3 + j];
     const real fx = fl[0], fy = fl[1], fz = fl[2], ox = om[0], oy = om[1], oz = om[2];
     const real *cx = g, *cy = g + E, *cz = g + 2 * E, *ax = g + 3 * E, *ay = g + 4 * E, *az = g + 5 * E;
