@@ -97,6 +97,49 @@ def coefficient_tables(config: AgentConfig) -> tuple[np.ndarray, np.ndarray]:
     return tuple(np.stack([np.radians(t[:, 0]), t[:, 1]], 1) for t in (config.drag, config.lift))
 
 
+def _group_of_point(config: AgentConfig, index: np.ndarray, n_points: int) -> np.ndarray:
+    """``[P]`` the actuated group of every unique control point, or -1; a point in two groups is
+    a ConfigError naming the second."""
+    group_of_point = -np.ones(n_points, dtype=np.int64)
+    for k, g in enumerate(config.groups):
+        for (f, i, j) in g.points:
+            p = index[f, i, j]
+            if group_of_point[p] not in (-1, k):
+                raise ConfigError(config.source, f"groups[{k}].points",
+                                  f"control point [{f}, {i}, {j}] already belongs to group "
+                                  f"{config.groups[group_of_point[p]].name!r}")
+            group_of_point[p] = k
+    return group_of_point
+
+
+def _deformation_basis(tess: Tessellation, ctrl: np.ndarray, group_of_point: np.ndarray,
+                       axes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The element geometry's rest and its change per ``[cos phi_k - 1, sin phi_k]``: ``(rest
+    [E, 9], basis [2K, E, 9])``, the 9 numbers the element centre and the quad's two diagonals.
+    ``ctrl: [P, 3]`` the control points from the rest centre of mass, ``axes: [K, 3]``."""
+    K = len(axes)
+    # Per group, the control-point displacement basis: cos term (perpendicular part, -r_perp
+    # at phi = pi...) and sin term (axis x r), Rodrigues' formula split by powers of phi.
+    disp_cos = np.zeros((K, len(ctrl), 3))
+    disp_sin = np.zeros((K, len(ctrl), 3))
+    for p, k in enumerate(group_of_point):
+        if k < 0:
+            continue
+        a, r = axes[k], ctrl[p]
+        disp_cos[k, p] = r - a * (a @ r)
+        disp_sin[k, p] = np.cross(a, r)
+    corners = tess.corners
+    diag1 = tess.grid[corners[:, 2]] - tess.grid[corners[:, 0]]  # [E, P]
+    diag2 = tess.grid[corners[:, 3]] - tess.grid[corners[:, 1]]
+    maps = (tess.centre, diag1, diag2)
+    rest = np.concatenate([m @ ctrl for m in maps], axis=1)  # [E, 9]
+    basis = np.concatenate([
+        np.concatenate([np.einsum("ep,kpc->kec", m, d) for m in maps], axis=2)
+        for d in (disp_cos, disp_sin)
+    ], axis=0)  # [2K, E, 9]
+    return rest, basis
+
+
 class AgentModel:
     """The agent's fixed tensors for simulation, on one device and dtype.
 
@@ -133,36 +176,11 @@ class AgentModel:
         ctrl = points - com
 
         K = len(config.groups)
-        group_of_point = -np.ones(len(points), dtype=np.int64)
-        for k, g in enumerate(config.groups):
-            for (f, i, j) in g.points:
-                p = index[f, i, j]
-                if group_of_point[p] not in (-1, k):
-                    raise ConfigError(config.source, f"groups[{k}].points",
-                                      f"control point [{f}, {i}, {j}] already belongs to group "
-                                      f"{config.groups[group_of_point[p]].name!r}")
-                group_of_point[p] = k
+        group_of_point = _group_of_point(config, index, len(points))
         axes = np.asarray([g.axis for g in config.groups], dtype=np.float64)  # [K, 3]
 
-        # Per group, the control-point displacement basis: cos term (perpendicular part, -r_perp
-        # at phi = pi...) and sin term (axis x r), Rodrigues' formula split by powers of phi.
-        disp_cos = np.zeros((K, len(points), 3))
-        disp_sin = np.zeros((K, len(points), 3))
-        for p, k in enumerate(group_of_point):
-            if k < 0:
-                continue
-            a, r = axes[k], ctrl[p]
-            disp_cos[k, p] = r - a * (a @ r)
-            disp_sin[k, p] = np.cross(a, r)
+        rest, basis = _deformation_basis(tess, ctrl, group_of_point, axes)
         corners = tess.corners
-        diag1 = tess.grid[corners[:, 2]] - tess.grid[corners[:, 0]]  # [E, P]
-        diag2 = tess.grid[corners[:, 3]] - tess.grid[corners[:, 1]]
-        maps = (tess.centre, diag1, diag2)
-        rest = np.concatenate([m @ ctrl for m in maps], axis=1)  # [E, 9]
-        basis = np.concatenate([
-            np.concatenate([np.einsum("ep,kpc->kec", m, d) for m in maps], axis=2)
-            for d in (disp_cos, disp_sin)
-        ], axis=0)  # [2K, E, 9]
 
         extent = nodes.max(axis=0) - nodes.min(axis=0)
         self.mass = float(config.mass)
