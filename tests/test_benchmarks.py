@@ -33,3 +33,15 @@ def test_a_revision_git_cannot_check_out_is_a_one_line_error():
     with pytest.raises(SystemExit, match=r"--baseline no-such-rev: git cannot check it out beside .*: fatal"):
         with baseline.checkout("no-such-rev"):
             pass
+
+
+def test_a_benchmark_ended_by_sigterm_still_removes_its_worktree():
+    code = (f"import os, signal, sys\nsys.path.insert(0, {str(ROOT / 'tools')!r})\nimport baseline\n"
+            "with baseline.checkout('HEAD') as tree:\n    print(tree, flush=True)\n"
+            "    os.kill(os.getpid(), signal.SIGTERM)\n    signal.pause()\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    tree = Path(done.stdout.strip())
+    assert done.returncode == 128 + 15, done.stderr
+    assert tree.name == "tree" and not tree.exists() and not tree.parent.exists()
+    listed = subprocess.run(["git", "-C", str(ROOT), "worktree", "list"], capture_output=True, text=True).stdout
+    assert str(tree) not in listed

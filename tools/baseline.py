@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -42,8 +43,8 @@ def add_baseline_argument(ap) -> None:
 
 @contextmanager
 def checkout(rev: str):
-    """A temporary ``git worktree`` of ``rev`` (a path), removed with its folder afterwards. A
-    revision git cannot check out is a one-line error (SystemExit)."""
+    """A temporary ``git worktree`` of ``rev`` (a path), removed with its folder afterwards (also
+    on Ctrl-C or SIGTERM). A revision git cannot check out is a one-line error (SystemExit)."""
     folder = Path(tempfile.mkdtemp(prefix="torchagent-baseline-"))
     tree = folder / "tree"
     made = subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", "--quiet", str(tree), rev],
@@ -52,11 +53,17 @@ def checkout(rev: str):
         shutil.rmtree(folder, ignore_errors=True)
         raise SystemExit(f"--baseline {rev}: git cannot check it out beside {ROOT}: "
                          f"{made.stderr.strip().splitlines()[-1] if made.stderr.strip() else made.returncode}")
+    ended = signal.signal(signal.SIGTERM, _ended)  # a benchmark killed so still removes its worktree
     try:
         yield tree
     finally:
+        signal.signal(signal.SIGTERM, ended)
         subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)], capture_output=True)
         shutil.rmtree(folder, ignore_errors=True)
+
+
+def _ended(signum, frame):
+    raise SystemExit(128 + signum)
 
 
 _AT = """import json, sys
