@@ -358,12 +358,12 @@ def test_the_constants_the_c_step_shares_have_one_source(world64, tmp_path, monk
     monkeypatch.setenv("TORCHAGENT_CACHE", str(tmp_path))
     m, w = world64.model, world64.water
     s, start, cur = _case(m, 3, torch.Generator().manual_seed(9))
-    step = make_step(m, w, "heun", SimParams().dt, compile="native")
+    step = make_step(m, w, "heun", SimParams().dt, backend="native")
     before = rollout(m, w, s, start, cur, step_fn=step, record=False).final()
     monkeypatch.setattr(water_model, "LIFT_CUTOFF", 0.5)  # the lift dropped wherever |v_t| <= |v| / 2
     eager = rollout(m, w, s, start, cur, record=False).final()
     c = rollout(m, w, s, start, cur, record=False,
-                step_fn=make_step(m, w, "heun", SimParams().dt, compile="native")).final()
+                step_fn=make_step(m, w, "heun", SimParams().dt, backend="native")).final()
     assert float((c.x - eager.x).abs().max()) < 1e-12 and float((c.P - eager.P).abs().max()) < 1e-12
     assert float((c.x - before.x).abs().max()) > 1e-6  # the cutoff really changed the swim
     assert len(list(tmp_path.glob("native_step_double_*.so"))) == 2
@@ -387,7 +387,7 @@ def test_a_library_whose_args_differ_from_native_pys_is_refused(tmp_path, monkey
 
 def test_a_water_parameter_the_c_step_does_not_take_is_refused_not_ignored(world64):
     """A field added to Water but not to Args would be physics the C step leaves out: it is
-    refused with the reason (make_step then falls back, or raises for compile="native")."""
+    refused with the reason (make_step then falls back, or raises for backend="native")."""
     from dataclasses import dataclass
     from torchagent.water import Water
 
@@ -400,5 +400,5 @@ def test_a_water_parameter_the_c_step_does_not_take_is_refused_not_ignored(world
     step, why = native.native_step(m, wet, "heun", SimParams().dt)
     assert step is None and "no Args field for the water's skin_friction" in why
     with pytest.raises(RuntimeError, match="skin_friction"):
-        make_step(m, wet, "heun", SimParams().dt, compile="native")
+        make_step(m, wet, "heun", SimParams().dt, backend="native")
     assert native.native_step(m, w, "heun", SimParams().dt)[0] is not None
