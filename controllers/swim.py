@@ -33,7 +33,7 @@ from torchagent.config import ConfigError
 from torchagent.observation import noise_sd, observe, velocities, world_inertia
 from torchagent.path import CubicPath
 from torchagent.rollout import Current, State, Trajectory, rollout, make_step
-from torchagent.runfile import swim_fields
+from torchagent.runlog import GrowingRun
 from torchagent.scene import World, check_finite, truth_world
 
 from .cycle import CycleProblem, Windows, closest_after, cycle_problem, penalty_of, problem_rows
@@ -110,15 +110,6 @@ class SwimResult:
     interrupted: bool = False
 
 
-@dataclass
-class _Log:
-    strokes: list = field(default_factory=list)
-    penalty: list = field(default_factory=list)
-    record: dict = field(default_factory=dict)
-    trajs: list = field(default_factory=list)
-    reached: bool = False
-
-
 def check_together(worlds: list[World]) -> None:
     """Scenes swum in one batch must share the agent, water, sim and planner settings."""
     w0 = worlds[0]
@@ -190,7 +181,7 @@ class Swim:
         self.band = self.pcfg.return_band * self.model.body_length
         self.state = State.cat([w.start(1) for w in self.truths])
         self.u_prog = torch.zeros(S, **opts)
-        self.logs = [_Log() for _ in range(S)]
+        self.runs = [GrowingRun(w) for w in self.truths]  # each scene's run so far
         self.records: list[CycleRecord] = []
         self.previous: dict[int, tuple[State, torch.Tensor, float]] = {}  # observed start, strokes, t0
         self.noise_sd = torch.stack([noise_sd(w.scene.observation_noise) for w in worlds])  # [S, 12]
@@ -254,17 +245,14 @@ class Swim:
         cp = closest_after(true_problem, final.x)
         seen_v, seen_w = velocities(self.belief_model, obs.state)  # obs.state holds the belief's momenta
         for j, s in enumerate(active):
-            log = self.logs[s]
-            log.strokes.append(strokes[j, 0].detach().cpu().double().numpy())
-            log.penalty.append(float(e_real[j]))
             record = dict(choice.record)
             if not self.worlds[s].scene.observation_noise.empty:
                 record |= {"observed_position": obs.state.x, "observed_orientation": obs.state.q,
                            "observed_velocity": seen_v, "observed_spin": seen_w}
-            for key, value in record.items():
-                log.record.setdefault(key, []).append(value[j].detach().cpu().double().numpy())
-            log.trajs.append({k: getattr(traj, k)[j].detach() for k in ("x", "q", "P", "L", "phi", "current")}
-                             | {"time": traj.time})
+            self.runs[s].append({k: getattr(traj, k)[j].detach() for k in ("x", "q", "P", "L", "phi", "current")}
+                                | {"time": traj.time}, strokes[j, 0].detach().cpu().double().numpy(),
+                                float(e_real[j]), {key: value[j].detach().cpu().double().numpy()
+                                                   for key, value in record.items()})
             self.previous[s] = (obs.state[j:j + 1], strokes[j, 0], t0)
         self.state = State(*(t.index_put((idx,), f) for t, f in zip(self.state.astuple(), final.astuple())))
         self.u_prog = self.u_prog.index_put((idx,), torch.maximum(self.u_prog[idx], cp.u))
@@ -273,7 +261,7 @@ class Swim:
         past = (self.u_prog[idx] > 1 - 1e-6) & ((to_end * self.end_tangent[idx]).sum(-1) > 0)
         done_now = [s for j, s in enumerate(active) if bool(near[j] | past[j])]
         for s in done_now:
-            self.logs[s].reached = True
+            self.runs[s].reached = True
         self.active = [s for s in active if s not in done_now]
         self.n_cycles += 1
         if self.progress:
@@ -296,11 +284,8 @@ class Swim:
 
     def run_fields(self, s: int, interrupted: bool = False) -> dict | None:
         """Scene ``s``'s run-file fields so far (None before its first cycle)."""
-        log = self.logs[s]
-        if not log.trajs:
-            return None
-        return swim_fields(self.truths[s], log.trajs, log.strokes, log.penalty, log.record, reached=log.reached,
-                           interrupted=interrupted)
+        run = self.runs[s]
+        return run.fields(interrupted=interrupted) if run.cycles else None
 
     def result(self, interrupted: bool = False) -> SwimResult:
         return SwimResult([self.run_fields(s, interrupted) for s in range(len(self.worlds))], self.records, interrupted)

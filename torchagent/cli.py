@@ -157,14 +157,16 @@ def cmd_plan(args) -> int:
     from controllers.planner import plan
     from .config import load_scene
     from .runfile import save_run
+    from .runlog import Checkpoint
     from .scene import build_world
+    from .summary import swim_line
 
     overrides = list(args.overrides) + ([f"seed={args.seed}"] if args.seed is not None else [])
     scenes = [load_scene(resolve(s, "scene"), overrides) for s in args.scene]
     outputs = plan_outputs(args.output, scenes)
     worlds = [build_world(sc, dtype=args.dtype, device=_device(args.device, sc)) for sc in scenes]
     progress, close = search_bars(args.quiet, scenes[0].planner.max_cycles)
-    checkpoint = checkpointer(outputs)
+    checkpoint = Checkpoint(outputs)
 
     with StopOnSigint("Ctrl-C: stopping after this cycle and saving what was planned (press again to abort)") as stop:
         try:
@@ -173,31 +175,10 @@ def cmd_plan(args) -> int:
             close()
     for world, run, path in zip(worlds, result.runs, outputs):
         save_run(path, run)
-        _print_swim(world, run, path)
+        print(swim_line(world.scene.source, run, path))
     if result.interrupted:
         print("interrupted: the run files hold the cycles planned so far")
     return 0
-
-
-def checkpointer(outputs: list[Path]):
-    """``after_cycle(swim)`` that saves every scene's run so far (``interrupted`` until the swim
-    ends), so every finished cycle is on disk at once: a kill loses none."""
-    from .runfile import save_run
-
-    def checkpoint(loop) -> None:
-        for s, path in enumerate(outputs):
-            fields = loop.run_fields(s, interrupted=True)
-            if fields is not None and s in loop.records[-1].obs.rows:
-                save_run(path, fields)
-
-    return checkpoint
-
-
-def _print_swim(world, run, path) -> None:
-    bl = run["body_length"]
-    state = "reached the end" if run["reached"] else "did NOT reach the end"
-    print(f"{world.scene.source}: {state} in {len(run['penalty'])} cycles; distance to path mean "
-          f"{run['distance'].mean() / bl:.3f}, max {run['distance'].max() / bl:.3f} body lengths; wrote {path}")
 
 
 def cmd_replay(args) -> int:
@@ -205,7 +186,9 @@ def cmd_replay(args) -> int:
     from controllers.swim import swim
     from .config import ConfigError, load_scene
     from .runfile import load_run, save_run
+    from .runlog import Checkpoint
     from .scene import build_world
+    from .summary import swim_line
 
     scene = load_scene(resolve(args.scene, "scene"), args.overrides)
     out = writable_file(args.output)
@@ -223,22 +206,22 @@ def cmd_replay(args) -> int:
                           f"{scene.agent.amplitude_limit:g} rad (the agent's amplitude_limit)")
     with StopOnSigint("Ctrl-C: stopping after this cycle and saving what was swum") as stop:
         result = swim(world, ReplayController(strokes, dtype=world.dtype, device=world.device),
-                      max_cycles=len(strokes), stop=stop, after_cycle=checkpointer([out]))
+                      max_cycles=len(strokes), stop=stop, after_cycle=Checkpoint([out]))
     fields = result.runs[0]
     save_run(out, fields)
-    _print_swim(world, fields, out)
+    print(swim_line(world.scene.source, fields, out))
     return 0
 
 
 def cmd_adapt(args) -> int:
-    import numpy as np
-
     from controllers.adaptive import AdaptiveController
     from controllers.library import load_library
     from controllers.swim import swim
     from .config import load_scene
     from .runfile import save_run
+    from .runlog import Checkpoint
     from .scene import build_world
+    from .summary import adapt_line
 
     scene = load_scene(resolve(args.scene, "scene"), args.overrides)
     out = writable_file(args.output)
@@ -257,21 +240,12 @@ def cmd_adapt(args) -> int:
     with StopOnSigint("Ctrl-C: stopping after this cycle and saving what was swum") as stop:
         try:
             result = swim(world, controller, tell_current=args.know_current, progress=progress, stop=stop,
-                          after_cycle=checkpointer([out]))
+                          after_cycle=Checkpoint([out]))
         finally:
             close_at_count(bar)
     run = result.runs[0]
     save_run(out, run)
-    bl = run["body_length"]
-    from .runfile import estimate_errors
-
-    err = estimate_errors(run)[1:]  # from the first cycle that could sense
-    later = slice(1, None) if len(err) else slice(None)
-    state = "reached the end" if run["reached"] else "did NOT reach the end"
-    print(f"{scene.source}: {state} in {len(run['strokes'])} cycles; distance to path mean "
-          f"{run['distance'].mean() / bl:.3f}, max {run['distance'].max() / bl:.3f} body lengths; "
-          f"{run['rollouts'].mean():.0f} rollouts and {np.median(run['controller_ms'][later]):.0f} ms per cycle "
-          f"(median); current estimate off by {err.mean() if len(err) else 0.0:.4f} m/s on average; wrote {out}")
+    print(adapt_line(scene.source, run, out))
     return 0
 
 
@@ -451,47 +425,6 @@ def cmd_library_info(args) -> int:
     return 0
 
 
-def run_summary(run) -> dict:
-    """What ``torchagent report`` prints, as a dict."""
-    import numpy as np
-
-    bl = float(run["body_length"]) if "body_length" in run else 1.0
-    out = {
-        "file": run.source,
-        "cycles": int(len(run["strokes"])),
-        "steps": int(len(run["time"]) - 1),
-        "duration_s": float(run["time"][-1] - run["time"][0]),
-        "body_length_m": bl,
-        "moved_m": float(np.linalg.norm(run["position"][-1] - run["position"][0])),
-    }
-    n = int(run["steps_per_cycle"]) if "steps_per_cycle" in run else 60
-    starts = run["position"][::n]
-    if len(starts) > 1:
-        out["advance_per_cycle_bl"] = float(np.linalg.norm(np.diff(starts, axis=0), axis=1).mean() / bl)
-    if "distance" in run:
-        out.update({
-            "reached": bool(run["reached"]),
-            "interrupted": bool(run["interrupted"]) if "interrupted" in run else False,
-            "mean_distance_bl": float(run["distance"].mean() / bl),
-            "max_distance_bl": float(run["distance"].max() / bl),
-            "penalty": [float(p) for p in run["penalty"]],
-        })
-    if "current_estimate" in run and "cycle_start" in run:
-        from .runfile import estimate_errors
-
-        out["current_estimate_error_m_s"] = [float(e) for e in estimate_errors(run)]
-        out["rollouts_per_cycle"] = float(np.mean(run["rollouts"])) if "rollouts" in run else None
-    scene = run.scene_dict() if "scene" in run else {}
-    if isinstance(scene, dict):
-        out["truth"] = {k: v for k, v in (scene.get("truth") or {}).items()}
-        out["observation_noise"] = {k: v for k, v in (scene.get("observation_noise") or {}).items()}
-    from .runfile import belief_errors, escalation_summary
-
-    out.update(belief_errors(run))
-    out.update(escalation_summary(run))
-    return out
-
-
 def cmd_scenes(args) -> int:
     from . import shipped
 
@@ -514,6 +447,7 @@ def cmd_scenes(args) -> int:
 
 def cmd_report(args) -> int:
     from .runfile import load_run
+    from .summary import run_summary
 
     s = run_summary(load_run(args.run))
     if args.json:

@@ -47,6 +47,19 @@ def agent_to_yaml(agent: AgentConfig) -> str:
     return yaml.safe_dump(doc, sort_keys=False, default_flow_style=None)
 
 
+def run_constants(world) -> dict:
+    """The fields of a run file that do not change along the run: the scene and the agent (their
+    text) and the settings a reader needs (body length, time step, steps per cycle, resolution)."""
+    return {
+        "scene": world.scene.text,
+        "agent": agent_to_yaml(world.scene.agent),
+        "body_length": world.model.body_length,
+        "dt": world.sim.dt,
+        "steps_per_cycle": world.sim.steps_per_cycle,
+        "resolution": world.model.resolution,
+    }
+
+
 def trajectory_fields(world, traj, row: int = 0) -> dict:
     """The per-step part of a run file for batch row ``row`` of a Trajectory (numpy)."""
     def np_(t):
@@ -60,13 +73,7 @@ def trajectory_fields(world, traj, row: int = 0) -> dict:
         "angular_momentum": np_(traj.L),
         "phi": np_(traj.phi),
         "current": np_(traj.current),
-        "scene": world.scene.text,
-        "agent": agent_to_yaml(world.scene.agent),
-        "body_length": world.model.body_length,
-        "dt": world.sim.dt,
-        "steps_per_cycle": world.sim.steps_per_cycle,
-        "resolution": world.model.resolution,
-    }
+    } | run_constants(world)
     if traj.forces is not None:
         fields["forces"] = np_(traj.forces)
         fields["elements"] = np_(traj.elements)
@@ -108,7 +115,12 @@ def _stack_padded(values: list[np.ndarray]) -> np.ndarray:
     n = max(len(v) for v in values) if values and np.ndim(values[0]) else 0
     if not n:
         return np.stack(values)
-    return np.stack([np.concatenate([v, np.repeat(v[-1:], n - len(v), 0)]) if len(v) < n else v for v in values])
+    return np.stack([pad_to(v, n) for v in values])
+
+
+def pad_to(v: np.ndarray, n: int) -> np.ndarray:
+    """``v: [m, ...]`` padded to ``[n, ...]`` with its last entry (``v`` itself where ``m >= n``)."""
+    return np.concatenate([v, np.repeat(v[-1:], n - len(v), 0)]) if len(v) < n else v
 
 
 def estimate_errors(run) -> np.ndarray:

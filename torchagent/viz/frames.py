@@ -14,6 +14,8 @@ import torch
 
 from ..agent import AgentModel
 from ..runfile import Run, escalation_text
+from ..runlog import Rows
+from ..summary import steps_per_cycle
 
 
 def quat_matrix(q: np.ndarray) -> np.ndarray:
@@ -70,7 +72,7 @@ class Playback:
     def __init__(self, run: Run, *, resolution: int = 10):
         self.model = AgentModel(run.agent_config(), resolution=resolution, dtype=torch.float64)
         self.set_run(run)
-        self.steps_per_cycle = int(run["steps_per_cycle"]) if "steps_per_cycle" in run else 60
+        self.steps_per_cycle = steps_per_cycle(run)
         self.path = run["path"] if "path" in run else _scene_path(run)
         self.path_points = bezier_points(self.path) if self.path is not None else None
         self.forces = run["forces"] if "forces" in run else None
@@ -83,12 +85,19 @@ class Playback:
                                     dtype=torch.float64)
 
     def set_run(self, run: Run) -> None:
-        """Show ``run`` (the same agent; a live swim calls this as its run grows)."""
+        """Show ``run`` (the same agent)."""
+        self._rotation, self.n_frames = Rows(), 0
+        self.extend(run)
+
+    def extend(self, run: Run) -> None:
+        """Show ``run``, the run shown with frames added at its end (a live swim, each cycle): only
+        the new frames are converted, so this costs a cycle's frames however long the run is."""
+        self._rotation.extend(quat_matrix(run["orientation"][self.n_frames:]))
+        self.rotation = self._rotation.view()  # [T, 3, 3]
         self.run = run
         self.n_frames = run.n_frames
         self.position = run["position"]
-        self.rotation = quat_matrix(run["orientation"])  # [T, 3, 3]
-        self.phi = torch.as_tensor(run["phi"], dtype=torch.float64)
+        self.phi = torch.as_tensor(run["phi"], dtype=torch.float64)  # no copy: a view of the run's array
         self.time = run["time"]
         self.current = run["current"]
 

@@ -78,7 +78,7 @@ class LivePlayer:
         m = self.world.model
         self.swim.set_current(Current.constant(torch.tensor(self.current, dtype=m.dtype, device=m.device)))
         went = self.swim.cycle()
-        run = Run(self.swim.run_fields(0))
+        run = Run(self.swim.runs[0].fields(copy=False))  # views of the growing run: no copy of what was swum
         run.source = self.world.scene.source
         self.run = run
         return went
@@ -91,7 +91,7 @@ class LivePlayer:
         """Simulate the next cycle now and show its first frame; False when the swim is over."""
         if self.finished or not self._advance_cycle():
             return False
-        self.pb.set_run(self.run)
+        self.pb.extend(self.run)
         self.show_frame(self.frame + 1)
         return True
 

@@ -8,6 +8,7 @@ import numpy as np
 from ..config import MissingExtra
 from ..durable import write_file
 from ..runfile import Run
+from ..summary import cycle_starts
 from .backend import INSTALL_VIZ
 
 
@@ -54,8 +55,7 @@ def plot(run: Run, out_dir: str | Path) -> list[Path]:
         bl = float(run["body_length"]) if "body_length" in run else 1.0
         fig, ax = plt.subplots(figsize=(7, 3.5), dpi=100)
         ax.plot(run["time"], run["distance"] / bl, color="tab:orange")
-        n = int(run["steps_per_cycle"]) if "steps_per_cycle" in run else 60
-        for t in run["time"][::n]:
+        for t in run["time"][cycle_starts(run)]:
             ax.axvline(t, color="0.85", lw=0.6, zorder=0)
         ax.set_xlabel("time (s)")
         ax.set_ylabel("distance to path (body lengths)")

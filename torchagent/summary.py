@@ -1,0 +1,84 @@
+"""What a run file says in a few numbers and lines: ``torchagent report``'s summary and the lines
+``plan``, ``replay`` and ``adapt`` print when they have written a run."""
+from __future__ import annotations
+
+import numpy as np
+import yaml
+
+from .config import SimConfig
+from .runfile import belief_errors, escalation_summary, estimate_errors
+
+
+def steps_per_cycle(run) -> int:
+    """The simulation steps of a cycle of ``run``: its ``steps_per_cycle`` field, else (a run file
+    written without it) its scene's ``sim.steps_per_cycle``, else the scene default's."""
+    if "steps_per_cycle" in run:
+        return int(run["steps_per_cycle"])
+    try:
+        scene = yaml.safe_load(str(run["scene"])) if "scene" in run else None
+        return int(scene["sim"]["steps_per_cycle"])
+    except (yaml.YAMLError, KeyError, TypeError, ValueError):
+        return SimConfig.steps_per_cycle
+
+
+def cycle_starts(run) -> np.ndarray:
+    """The sample index where each cycle starts, and the last sample's: ``[C+1]``."""
+    if "cycle_start" in run:
+        return np.asarray(run["cycle_start"])
+    return np.arange(0, len(run["time"]), steps_per_cycle(run))
+
+
+def run_summary(run) -> dict:
+    """What ``torchagent report`` prints, as a dict."""
+    bl = float(run["body_length"]) if "body_length" in run else 1.0
+    out = {
+        "file": run.source,
+        "cycles": int(len(run["strokes"])),
+        "steps": int(len(run["time"]) - 1),
+        "duration_s": float(run["time"][-1] - run["time"][0]),
+        "body_length_m": bl,
+        "moved_m": float(np.linalg.norm(run["position"][-1] - run["position"][0])),
+    }
+    starts = run["position"][cycle_starts(run)]
+    if len(starts) > 1:
+        out["advance_per_cycle_bl"] = float(np.linalg.norm(np.diff(starts, axis=0), axis=1).mean() / bl)
+    if "distance" in run:
+        out.update({
+            "reached": bool(run["reached"]),
+            "interrupted": bool(run["interrupted"]) if "interrupted" in run else False,
+            "mean_distance_bl": float(run["distance"].mean() / bl),
+            "max_distance_bl": float(run["distance"].max() / bl),
+            "penalty": [float(p) for p in run["penalty"]],
+        })
+    if "current_estimate" in run and "cycle_start" in run:
+        out["current_estimate_error_m_s"] = [float(e) for e in estimate_errors(run)]
+        out["rollouts_per_cycle"] = float(np.mean(run["rollouts"])) if "rollouts" in run else None
+    scene = run.scene_dict() if "scene" in run else {}
+    if isinstance(scene, dict):
+        out["truth"] = {k: v for k, v in (scene.get("truth") or {}).items()}
+        out["observation_noise"] = {k: v for k, v in (scene.get("observation_noise") or {}).items()}
+    out.update(belief_errors(run))
+    out.update(escalation_summary(run))
+    return out
+
+
+def _reached_line(source: str, run, cycles: int) -> str:
+    bl = run["body_length"]
+    state = "reached the end" if run["reached"] else "did NOT reach the end"
+    return (f"{source}: {state} in {cycles} cycles; distance to path mean {run['distance'].mean() / bl:.3f}, "
+            f"max {run['distance'].max() / bl:.3f} body lengths")
+
+
+def swim_line(source: str, run, path) -> str:
+    """The line ``plan`` and ``replay`` print for a swum scene's run written to ``path``."""
+    return f"{_reached_line(source, run, len(run['penalty']))}; wrote {path}"
+
+
+def adapt_line(source: str, run, path) -> str:
+    """The line ``adapt`` prints: the swim's, with the controller's rollouts and time per cycle and
+    how far off its current estimate was."""
+    err = estimate_errors(run)[1:]  # from the first cycle that could sense
+    later = slice(1, None) if len(err) else slice(None)
+    return (f"{_reached_line(source, run, len(run['strokes']))}; {run['rollouts'].mean():.0f} rollouts and "
+            f"{np.median(run['controller_ms'][later]):.0f} ms per cycle (median); current estimate off by "
+            f"{err.mean() if len(err) else 0.0:.4f} m/s on average; wrote {path}")
