@@ -103,7 +103,7 @@ class GrowingNpz:
 
     def __init__(self, what: str = "run"):
         self.what = what
-        self.members: dict[str, _Rows | tuple] = {}  # whole fields: (array, (size, crc, parts))
+        self.members: dict[str, _Rows | tuple | None] = {}  # whole fields: (array, (size, crc, parts))
 
     def set(self, key: str, value) -> None:
         arr = _plain(key, value, self.what)
@@ -118,17 +118,18 @@ class GrowingNpz:
 
     def extend(self, key: str, rows) -> None:
         rows = _plain(key, rows, self.what)
-        if key not in self.members:
+        if self.members.get(key) is None:
             self.members[key] = _Rows(rows.dtype, rows.shape[1:])
         self.members[key].extend(rows)
 
     def reset(self, key: str) -> None:
-        self.members.pop(key, None)
+        """Empty a growing field, keeping its place among the fields (its next rows set its dtype)."""
+        self.members[key] = None
 
     def write(self, path: str | Path) -> Path:
         """Write the file durably (:func:`torchagent.durable.write_file`)."""
         parts = _zip([(key + ".npy",) + (m.member() if isinstance(m, _Rows) else m[1])
-                      for key, m in self.members.items()])
+                      for key, m in self.members.items() if m is not None])
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
 
