@@ -107,7 +107,8 @@ class GrowingRun:
 
     def fields(self, *, interrupted: bool = False, copy: bool = True) -> dict:
         """The run-file fields so far, those of :func:`~torchagent.runfile.swim_fields` on every
-        cycle appended; ``copy=False``: the growing arrays as views (valid until the next append)."""
+        cycle appended; ``copy=False``: the growing arrays as views, without a copy (they keep the
+        cycles so far; later ones are not seen in them)."""
         self._take_in()
         out = {}
         for key, value in self._layout(interrupted):
