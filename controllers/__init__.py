@@ -1,6 +1,6 @@
 """What chooses the strokes: the penalty, the optimisers (MGG real-coded GA, CMA-ES) behind one
 ask/tell interface, the swim loop and its controllers (search, replay), and the controller
-library. See README.md."""
+library. See README.md and docs/."""
 from .base import Optimizer, Streams, minimize
 from .cmaes import CMAES
 from .ga import MGG, blx_alpha, uniform_mutation

@@ -3,7 +3,7 @@
 One function, :func:`context`, used by the library build (each entry's key) and by whatever looks
 entries up. Every vector is expressed in the body frame (the agent file's axes, rotated with the
 agent), so one entry serves every position and heading; lengths are in body lengths (BL), times
-in cycles. The 22 numbers (``CONTEXT_NAMES``, README "Controller library"):
+in cycles. The 22 numbers (``CONTEXT_NAMES``, docs/library.md "Entries"):
 
 =================  ===  ==========  ==============================================================
 block              n    unit        what

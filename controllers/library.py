@@ -6,7 +6,7 @@ few runners-up of the search, the real cycle's penalty (eq. 13), and where it ca
 cycle, with the state and the water at the cycle's start). Per cell the file keeps the current,
 the path, the shape label and the seed. It carries the agent (YAML) and a checksum of it, the
 settings the entries are valid for, the build spec, the format version and the build time.
-Fields are listed in README.md ("Library files"). This module alone reads and writes the format.
+Fields are listed in docs/formats.md ("Library file"). This module alone reads and writes the format.
 """
 from __future__ import annotations
 

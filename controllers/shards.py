@@ -232,4 +232,4 @@ def check_nodes(ray, kind: str, dtype: str, cpus_per_task: int, where: str) -> N
         why = node_mismatch(head, facts, name)
         if why:
             raise ConfigError(where, "", f"{why}: every node needs this Python, torch and a C compiler "
-                              "(README, 'Beyond one machine')")
+                              "(docs/library.md, 'Beyond one machine: Ray')")

@@ -1,6 +1,6 @@
 """torchagent: vectorized PyTorch simulation of soft, boneless swimmers (Aoki & Nagahashi).
 
-The public surface is small; see README.md for the CLI and the run-file format.
+The public surface is small; see README.md for the CLI and docs/formats.md for the run-file format.
 """
 from .agent import AgentModel
 from .config import ConfigError, SceneConfig, load_agent, load_scene, load_strokes

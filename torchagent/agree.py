@@ -3,7 +3,7 @@ scenes it serves, and for a world whose agent model and water another scene reus
 
 One table (:data:`RULES`) names each setting by its scene key, says which of the three uses need
 it to agree and why, and, for a library, the name it is stored under in the library's
-``settings`` (README, "Library files"). One checker finds the first setting that differs; every
+``settings`` (docs/formats.md, "Library file"). One checker finds the first setting that differs; every
 check (:func:`check_batch`, :func:`check_library`, :func:`same_world`) is that checker with its
 own one-line message naming both files and the key.
 """
@@ -13,9 +13,11 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any, Callable
 
+from .config import WaterConfig
 from .reading import ConfigError
 
 BATCH, LIBRARY, WORLD = "batch", "library", "world"
+WATER_PARAMETERS = tuple(f.name for f in dataclasses.fields(WaterConfig) if f.name != "current")  # one water model
 
 
 @dataclass(frozen=True)
@@ -31,6 +33,11 @@ class Rule:
     stored: str | None = None
 
 
+def _water(name: str) -> Callable[[Any, str, str], Any]:
+    """The rule's reader of the scene's ``water.<name>``."""
+    return lambda s, dt, dev: getattr(s.water, name)
+
+
 RULES = (
     Rule("agent", lambda s, dt, dev: s.agent.checksum(), (BATCH, WORLD),
          "one agent model steps them all (the agent file's checksum)"),
@@ -43,10 +50,8 @@ RULES = (
          "integrator"),
     Rule("sim.dtype", lambda s, dt, dev: dt, (BATCH, WORLD), "one dtype for the batch's tensors"),
     Rule("sim.device", lambda s, dt, dev: dev, (BATCH, WORLD), "one device for the batch's tensors"),
-    Rule("water.density", lambda s, dt, dev: s.water.density, (BATCH, LIBRARY, WORLD), "one water model",
-         "density"),
-    Rule("water.facing_only", lambda s, dt, dev: s.water.facing_only, (BATCH, LIBRARY, WORLD), "one water model",
-         "facing_only"),
+    *(Rule(f"water.{name}", _water(name), (BATCH, LIBRARY, WORLD), "one water model", name)
+      for name in WATER_PARAMETERS),
     Rule("optimizer", lambda s, dt, dev: s.optimizer, (BATCH,), "one search runs the batch"),
     Rule("planner", lambda s, dt, dev: s.planner, (BATCH,), "one planner scores and ends the cycles"),
     Rule("planner.weights", lambda s, dt, dev: list(s.planner.weights), (LIBRARY,),

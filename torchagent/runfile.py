@@ -1,7 +1,7 @@
 """Run files: one NumPy ``.npz`` per run, loadable with ``allow_pickle=False``.
 
 Every field is a plain array; text (the scene, the agent) is stored as a 0-d unicode array.
-The fields are listed in README.md ("Run files"). Writing is durable (:mod:`torchagent.durable`),
+The fields are listed in docs/formats.md ("Run file"). Writing is durable (:mod:`torchagent.durable`),
 so an interrupted write, a crash or a power cut never leaves half a run behind.
 """
 from __future__ import annotations

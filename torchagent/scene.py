@@ -9,8 +9,8 @@ import torch
 
 from . import quaternion as quat
 from .agent import AgentModel, coefficient_tables
-from .agree import same_world
-from .config import DTYPES, SceneConfig, true_scene
+from .agree import WATER_PARAMETERS, same_world
+from .config import DTYPES, SceneConfig, WaterConfig, true_scene
 from .rollout import Current, SimParams, State, start_state
 from .water import Coefficients, Water
 
@@ -64,11 +64,18 @@ class World:
         return State(state.x, q, P, L)
 
 
-def make_water(model: AgentModel, density: float, facing_only: bool = False) -> Water:
+def make_water(model: AgentModel, density: float, facing_only: bool = False, **parameters) -> Water:
     """The water for ``model``, its coefficient grid built from the agent file's tables on the host
-    and put on the model's device and dtype."""
+    and put on the model's device and dtype; ``parameters``: the water's other fields by name."""
     drag, lift = (torch.from_numpy(t) for t in coefficient_tables(model.config))
-    return Water(density, Coefficients.from_tables(drag, lift, dtype=model.dtype, device=model.device), facing_only)
+    coefficients = Coefficients.from_tables(drag, lift, dtype=model.dtype, device=model.device)
+    return Water(density, coefficients, facing_only, **parameters)
+
+
+def water_parameters(water: WaterConfig) -> dict:
+    """A scene's ``water`` section as :func:`make_water` takes it: every field but the current
+    (the step's :class:`~torchagent.water.Water` has a field of the same name for each)."""
+    return {name: getattr(water, name) for name in WATER_PARAMETERS}
 
 
 def make_current(times, velocities, *, dtype=torch.float64, device="cpu") -> Current:
@@ -85,7 +92,7 @@ def build_world(scene: SceneConfig, *, dtype: str | None = None, device: str | N
     dev = device or scene.sim.device
     same = like is not None and same_world(scene, dtype or scene.sim.dtype, str(dev), like)
     model = like.model if same else AgentModel(scene.agent, resolution=scene.sim.resolution, dtype=dt, device=dev)
-    water = like.water if same else make_water(model, scene.water.density, scene.water.facing_only)
+    water = like.water if same else make_water(model, **water_parameters(scene.water))
     cur = make_current(scene.water.current.times, scene.water.current.velocities, dtype=dt, device=dev)
     sim = SimParams.of(scene.sim)
     return World(scene, model, water, cur, sim)

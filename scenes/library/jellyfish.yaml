@@ -10,7 +10,7 @@ agent: ../agents/jellyfish.yaml
 water: {density: 1020.0}
 sim: {dt: 0.0333, steps_per_cycle: 60, resolution: 4, integrator: heun, dtype: float32}
 optimizer:
-  method: cmaes                         # 1,000 rollouts a cycle beat the paper GA's 20,050 (README)
+  method: cmaes                         # 1,000 rollouts a cycle beat the paper GA's 20,050 (docs/benchmarks.md)
   cmaes: {population: 40, generations: 25, sigma0: 0.3}
 planner: {max_cycles: 4, end_distance: 0.5}   # cycles swum per cell: each one an entry
 sweep:

@@ -1,4 +1,4 @@
-# Build spec of the coasting third of the shipped default library (README "Controller library"):
+# Build spec of the coasting third of the shipped default library (docs/library.md "The shipped libraries"):
 #   torchagent library build scenes/library/jellyfish_coast.yaml -o runs/coast.npz
 #   torchagent library merge runs/start.npz runs/cruise.npz runs/coast.npz -o controllers/libraries/jellyfish.npz
 # Like scenes/library/jellyfish_cruise.yaml, these cells start under way near the path, rolled by

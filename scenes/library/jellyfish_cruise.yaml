@@ -1,4 +1,4 @@
-# Build spec of the cruise third of the shipped default library (README "Controller library"):
+# Build spec of the cruise third of the shipped default library (docs/library.md "The shipped libraries"):
 #   torchagent library build scenes/library/jellyfish_cruise.yaml -o runs/cruise.npz
 #   torchagent library merge runs/start.npz runs/cruise.npz runs/coast.npz -o controllers/libraries/jellyfish.npz
 # The first third (scenes/library/jellyfish.yaml) starts every cell from rest or a slow start off
