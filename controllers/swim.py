@@ -222,21 +222,37 @@ class Swim:
             sub_current = Current(self.current.times, self.current.velocities[idx])
 
         strokes = choice.strokes.view(len(active), 1, model.n_groups, 2)
-        if not bool(torch.isfinite(strokes).all()):
-            bad = [s for j, s in enumerate(active) if not bool(torch.isfinite(strokes[j]).all())]
-            raise ValueError(f"{type(self.controller).__name__} chose non-finite strokes for "
-                             f"{', '.join(self.worlds[s].scene.source for s in bad)} at cycle {cycle}")
-        traj = rollout(model, self.water, strokes, st, sub_current, sim=self.sim, t0=t0, step_fn=self.real_step)
-        ok = torch.isfinite(torch.cat([traj.x, traj.q, traj.P, traj.L], -1)).all()
-        for j, s in ([] if bool(ok) else enumerate(active)):  # a diverged truth is an error, never NaN in a run
-            check_finite(self.truths[s], Trajectory(traj.time, *(getattr(traj, k)[j:j + 1] for k in "xqPL"),
-                                                    traj.phi[j:j + 1], traj.current[j:j + 1]))
+        traj = self._swim(strokes, st, sub_current, t0, active)
         final = traj.final()
         e_real = penalty_of(true_problem, final, model.axis, self.pcfg.weights, 1, self.band)
         self.records.append(CycleRecord(obs, choice, e_real, final))
-        cp = closest_after(true_problem, final.x)
+        self._log(obs, choice, traj, strokes, e_real, t0)
+        done_now = self._advance(idx, active, final, closest_after(true_problem, final.x).u)
+        self.n_cycles += 1
+        if self.progress:
+            self.progress("cycle_end", {"cycle": cycle, "active": len(self.active), "reached": done_now})
+        return True
+
+    def _swim(self, strokes: torch.Tensor, st: State, current: Current, t0: float, active: list[int]) -> Trajectory:
+        """The true world's rollout of the chosen ``strokes [A, 1, K, 2]`` from ``st``; a
+        non-finite choice or a diverged truth is an error naming the scene, never NaN in a run."""
+        if not bool(torch.isfinite(strokes).all()):
+            bad = [s for j, s in enumerate(active) if not bool(torch.isfinite(strokes[j]).all())]
+            raise ValueError(f"{type(self.controller).__name__} chose non-finite strokes for "
+                             f"{', '.join(self.worlds[s].scene.source for s in bad)} at cycle {self.n_cycles}")
+        traj = rollout(self.model, self.water, strokes, st, current, sim=self.sim, t0=t0, step_fn=self.real_step)
+        ok = torch.isfinite(torch.cat([traj.x, traj.q, traj.P, traj.L], -1)).all()
+        for j, s in ([] if bool(ok) else enumerate(active)):
+            check_finite(self.truths[s], Trajectory(traj.time, *(getattr(traj, k)[j:j + 1] for k in "xqPL"),
+                                                    traj.phi[j:j + 1], traj.current[j:j + 1]))
+        return traj
+
+    def _log(self, obs: Observation, choice: Choice, traj: Trajectory, strokes: torch.Tensor,
+             e_real: torch.Tensor, t0: float) -> None:
+        """Append the cycle to every active scene's growing run (with what it observed, under
+        noise) and keep what the next observation's ``previous`` needs."""
         seen_v, seen_w = velocities(self.belief_model, obs.state)  # obs.state holds the belief's momenta
-        for j, s in enumerate(active):
+        for j, s in enumerate(obs.rows):
             record = dict(choice.record)
             if not self.worlds[s].scene.observation_noise.empty:
                 record |= {"observed_position": obs.state.x, "observed_orientation": obs.state.q,
@@ -246,19 +262,21 @@ class Swim:
                                 float(e_real[j]), {key: value[j].detach().cpu().double().numpy()
                                                    for key, value in record.items()})
             self.previous[s] = (obs.state[j:j + 1], strokes[j, 0], t0)
+
+    def _advance(self, idx: torch.Tensor, active: list[int], final: State, u: torch.Tensor) -> list[int]:
+        """Move the active scenes' state and progress on to the cycle's end (``u [A]``: its
+        closest point's parameter); -> the scenes that reached the end now (taken out of
+        ``active``)."""
         self.state = State(*(t.index_put((idx,), f) for t, f in zip(self.state.astuple(), final.astuple())))
-        self.u_prog = self.u_prog.index_put((idx,), torch.maximum(self.u_prog[idx], cp.u))
+        self.u_prog = self.u_prog.index_put((idx,), torch.maximum(self.u_prog[idx], u))
         to_end = final.x - self.end[idx]
-        near = to_end.norm(dim=-1) < self.pcfg.end_distance * model.body_length
+        near = to_end.norm(dim=-1) < self.pcfg.end_distance * self.model.body_length
         past = (self.u_prog[idx] > 1 - 1e-6) & ((to_end * self.end_tangent[idx]).sum(-1) > 0)
         done_now = [s for j, s in enumerate(active) if bool(near[j] | past[j])]
         for s in done_now:
             self.runs[s].reached = True
         self.active = [s for s in active if s not in done_now]
-        self.n_cycles += 1
-        if self.progress:
-            self.progress("cycle_end", {"cycle": cycle, "active": len(self.active), "reached": done_now})
-        return True
+        return done_now
 
     def _observe(self, st: State, active: list[int]) -> State:
         """What the active scenes' controllers are shown of their true states ``st``: ``st``
