@@ -314,6 +314,7 @@ def test_unrolled_and_compiled_steps_match_the_eager_step(world64):
     unrolled = rollout(m, w, s, st, cur, step_fn=make_step(m, w, "heun", 0.0333, unroll=6))
     assert torch.equal(unrolled.x, base.x) and torch.equal(unrolled.q, base.q)
     from torch._dynamo.utils import counters
+    torch._dynamo.reset()  # an earlier test may have compiled this very graph: it must be compiled here
     graphs, breaks = counters["stats"]["unique_graphs"], sum(counters["graph_break"].values())
     step = make_step(m, w, "heun", 0.0333, backend="compiled", unroll=5)
     compiled = rollout(m, w, s, st, cur, step_fn=step, record=False)
