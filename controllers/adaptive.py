@@ -92,6 +92,15 @@ class AdaptiveConfig:
     confidence: ConfidenceConfig = ConfidenceConfig()
 
 
+VERIFY_OPTIONS = ("runners_up", "spin_weight", "estimator", "robust", "fallback")  # adapt's and evaluate's
+
+
+def config_of(options, **kw) -> AdaptiveConfig:
+    """The AdaptiveConfig of ``options`` (anything holding the :data:`VERIFY_OPTIONS` as
+    attributes, e.g. parsed command-line options) and the fields ``kw``."""
+    return AdaptiveConfig(**{name: getattr(options, name) for name in VERIFY_OPTIONS}, **kw)
+
+
 class AdaptiveController:
     """See the module docstring. ``library``: a :class:`Library` or its path (str or Path)."""
 

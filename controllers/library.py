@@ -209,3 +209,26 @@ def summary(lib: Library) -> dict:
         "built": lib["built"],
         "build_seconds": float(lib["build_seconds"]),
     }
+
+
+def info_lines(s: dict) -> list[str]:
+    """``torchagent library info``'s text of a :func:`summary`."""
+    lines = [f"{s['file']}: controller library, format version {s['format_version']}, built {s['built']} "
+             f"in {s['build_seconds']:.0f} s of shard work"
+             + (f", merged from {s['merged_from']} libraries" if s["merged_from"] > 1 else ""),
+             f"  agent {s['agent']} (checksum {s['agent_checksum']}, {s['symmetries']} symmetries)",
+             f"  {s['entries']} entries from {s['cells']} cells ({s['cells_reached_end']} swam to their path's "
+             f"end); context of {s['context_size']}, {s['runners_up']} runners-up per entry; mean penalty "
+             f"{s['mean_penalty']:.4f}",
+             f"  currents: speeds {', '.join(f'{v:g}' for v in s['current_speeds_m_s'])} m/s, "
+             f"{s['current_directions']} directions, {s['still_water_cells']} still-water cells",
+             "  path shapes: " + ", ".join(f"{k}" + (f" (curvature {', '.join(f'{c:g}' for c in v)} /BL)"
+                                                     if any(v) else "") for k, v in s["path_shapes"].items()),
+             "  starts: " + ", ".join(f"{k} {v}" for k, v in s["starts"].items()),
+             "  settings: " + ", ".join(f"{k} {v}" for k, v in s["settings"].items()),
+             f"  optimizer: {s['optimizer']}"]
+    if s["grown_cells"]:
+        lines.append(f"  grown: {s['grown_entries']} entries from {s['grown_cells']} cells, from "
+                     + ", ".join(f"{o.split(':', 1)[1]} ({v['cells']} cells, {v['entries']} entries)"
+                                 for o, v in s["grown_from"].items()))
+    return lines

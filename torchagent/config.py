@@ -536,6 +536,18 @@ def first_past_limit(strokes: np.ndarray, limit: float) -> tuple[int, int] | Non
     return (int(bad[0][0]), int(bad[0][1])) if len(bad) else None
 
 
+def check_replayed(strokes: np.ndarray, source: str | Path, groups: int, agent) -> None:
+    """``strokes: [C, K, 2]`` of the run file ``source`` fit the agent that replays them: its
+    ``groups`` and its ``amplitude_limit`` (an AgentConfig). ConfigError naming the file's
+    ``strokes`` otherwise."""
+    if strokes.shape[1] != groups:
+        raise ConfigError(source, "strokes", f"has {strokes.shape[1]} groups, {agent.source} has {groups}")
+    past = first_past_limit(strokes, agent.amplitude_limit)
+    if past:
+        raise ConfigError(source, "strokes", f"cycle {past[0]}, group {past[1]}: |a| must be <= "
+                          f"{agent.amplitude_limit:g} rad (the agent's amplitude_limit)")
+
+
 # --------------------------------------------------------------------------- environment
 
 

@@ -82,3 +82,59 @@ def adapt_line(source: str, run, path) -> str:
     return (f"{_reached_line(source, run, len(run['strokes']))}; {run['rollouts'].mean():.0f} rollouts and "
             f"{np.median(run['controller_ms'][later]):.0f} ms per cycle (median); current estimate off by "
             f"{err.mean() if len(err) else 0.0:.4f} m/s on average; wrote {path}")
+
+
+def simulate_line(run, cycles: int, body_length: float, path) -> str:
+    """The line ``simulate`` prints: cycles, steps and how far the agent moved."""
+    x = run["position"]
+    moved = float(((x[-1] - x[0]) ** 2).sum() ** 0.5)
+    return (f"simulated {cycles} cycles ({len(x) - 1} steps): moved {moved:.3f} m "
+            f"({moved / body_length:.2f} body lengths); wrote {path}")
+
+
+def report_lines(s: dict) -> list[str]:
+    """``torchagent report``'s text of a :func:`run_summary`."""
+    lines = [f"{s['file']}: {s['cycles']} cycles, {s['steps']} steps, {s['duration_s']:.1f} s simulated, "
+             f"moved {s['moved_m']:.3f} m ({s['moved_m'] / s['body_length_m']:.2f} body lengths)"
+             + (f", {s['advance_per_cycle_bl']:.3f} body lengths per cycle" if "advance_per_cycle_bl" in s else "")]
+    if "reached" in s:
+        lines.append(f"  reached the end: {'yes' if s['reached'] else 'NO'}"
+                     + ("  (interrupted)" if s["interrupted"] else ""))
+        lines.append(f"  distance to the path: mean {s['mean_distance_bl']:.3f}, max {s['max_distance_bl']:.3f} "
+                     "body lengths")
+        lines.append("  penalty per cycle: " + " ".join(f"{p:.4f}" for p in s["penalty"]))
+    if "current_estimate_error_m_s" in s:
+        lines.append("  current estimate off by (m/s, per cycle; the first believes still water): "
+                     + " ".join(f"{e:.4f}" for e in s["current_estimate_error_m_s"]))
+    if s.get("truth"):
+        lines.append("  the truth differed from the scene: " + ", ".join(f"{k} {v}" for k, v in s["truth"].items()))
+    if s.get("observation_noise"):
+        lines.append("  observation noise (sd): "
+                     + ", ".join(f"{k} {v}" for k, v in s["observation_noise"].items()))
+    if "force_scale_estimate" in s:
+        f = s["force_scale_estimate"]
+        lines.append(f"  force scale believed: {f[-1]:.3f} +- {s['force_scale_std'][-1]:.3f} at the last cycle; "
+                     "per cycle: " + " ".join(f"{e:.3f}" for e in f))
+    if "escalated_cycles" in s:
+        lines.append(escalation_line(s))
+    for what in ("belief", "observation"):
+        if f"{what}_position_error_m" in s:
+            lines.append(f"  {what} off the true state (rms over cycle starts): position "
+                         f"{s[f'{what}_position_error_m']:.4f} m, velocity {s[f'{what}_velocity_error_m_s']:.4f} "
+                         f"m/s, heading {s[f'{what}_heading_error_deg']:.2f} deg")
+    return lines
+
+
+def escalation_line(s: dict) -> str:
+    """How often an adaptive swim escalated and what its searches spent, from a :func:`run_summary`
+    that holds ``escalated_cycles``."""
+    short = ", ".join(f"{k} {n}" for k, n in s["short_in"].items() if n)
+    parts = [f"escalated in {s['escalated_cycles']} of {s['cycles']} cycles ({100 * s['escalated_share']:.0f}%"
+             + (f"; short in: {short})" if short else ")")]
+    if s["rollouts_per_escalated_cycle"] is not None:
+        parts.append(f"{s['rollouts_per_escalated_cycle']:.0f} rollouts searching per escalated cycle")
+    if s.get("rollouts_per_cycle") is not None:
+        parts.append(f"{s['rollouts_per_cycle']:.1f} rollouts a cycle in all")
+    if s["rollouts_not_escalated"] is not None:
+        parts.append(f"{s['rollouts_not_escalated']:.1f} in the cycles that did not escalate")
+    return "  " + ", ".join(parts)
