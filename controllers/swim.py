@@ -222,10 +222,7 @@ class Swim:
             sub_current = Current(self.current.times, self.current.velocities[idx])
 
         strokes = choice.strokes.view(len(active), 1, model.n_groups, 2)
-        if not bool(torch.isfinite(strokes).all()):
-            bad = [s for j, s in enumerate(active) if not bool(torch.isfinite(strokes[j]).all())]
-            raise ValueError(f"{type(self.controller).__name__} chose non-finite strokes for "
-                             f"{', '.join(self.worlds[s].scene.source for s in bad)} at cycle {cycle}")
+        self._check_strokes(strokes, active, cycle)
         traj = rollout(model, self.water, strokes, st, sub_current, sim=self.sim, t0=t0, step_fn=self.real_step)
         ok = torch.isfinite(torch.cat([traj.x, traj.q, traj.P, traj.L], -1)).all()
         for j, s in ([] if bool(ok) else enumerate(active)):  # a diverged truth is an error, never NaN in a run
@@ -247,18 +244,32 @@ class Swim:
                                                    for key, value in record.items()})
             self.previous[s] = (obs.state[j:j + 1], strokes[j, 0], t0)
         self.state = State(*(t.index_put((idx,), f) for t, f in zip(self.state.astuple(), final.astuple())))
-        self.u_prog = self.u_prog.index_put((idx,), torch.maximum(self.u_prog[idx], cp.u))
-        to_end = final.x - self.end[idx]
-        near = to_end.norm(dim=-1) < self.pcfg.end_distance * model.body_length
-        past = (self.u_prog[idx] > 1 - 1e-6) & ((to_end * self.end_tangent[idx]).sum(-1) > 0)
-        done_now = [s for j, s in enumerate(active) if bool(near[j] | past[j])]
-        for s in done_now:
-            self.runs[s].reached = True
+        done_now = self._arrivals(final, cp, idx, active)
         self.active = [s for s in active if s not in done_now]
         self.n_cycles += 1
         if self.progress:
             self.progress("cycle_end", {"cycle": cycle, "active": len(self.active), "reached": done_now})
         return True
+
+    def _check_strokes(self, strokes: torch.Tensor, active: list[int], cycle: int) -> None:
+        """``strokes: [A, 1, K, 2]`` of the active scenes: a non-finite one is the controller's error."""
+        if not bool(torch.isfinite(strokes).all()):
+            bad = [s for j, s in enumerate(active) if not bool(torch.isfinite(strokes[j]).all())]
+            raise ValueError(f"{type(self.controller).__name__} chose non-finite strokes for "
+                             f"{', '.join(self.worlds[s].scene.source for s in bad)} at cycle {cycle}")
+
+    def _arrivals(self, final: State, cp, idx: torch.Tensor, active: list[int]) -> list[int]:
+        """Advance the active scenes' progress along the path to their closest points ``cp`` after
+        the cycle and mark those now at the path's end (near it, or past it along its tangent)
+        reached; returns them."""
+        self.u_prog = self.u_prog.index_put((idx,), torch.maximum(self.u_prog[idx], cp.u))
+        to_end = final.x - self.end[idx]
+        near = to_end.norm(dim=-1) < self.pcfg.end_distance * self.model.body_length
+        past = (self.u_prog[idx] > 1 - 1e-6) & ((to_end * self.end_tangent[idx]).sum(-1) > 0)
+        done_now = [s for j, s in enumerate(active) if bool(near[j] | past[j])]
+        for s in done_now:
+            self.runs[s].reached = True
+        return done_now
 
     def _observe(self, st: State, active: list[int]) -> State:
         """What the active scenes' controllers are shown of their true states ``st``: ``st``
