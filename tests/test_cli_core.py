@@ -334,3 +334,50 @@ def test_output_piped_into_a_reader_that_stops_ends_without_a_traceback():
     cmd = f"{sys.executable} -m torchagent.cli library info {lib} | true"
     done = subprocess.run(["bash", "-c", cmd], capture_output=True, text=True, timeout=120)
     assert "Traceback" not in done.stderr and "BrokenPipe" not in done.stderr, done.stderr
+
+
+def _parsers(parser, path=()):
+    """Every (command path, parser) of the torchagent parser, subcommands included."""
+    import argparse
+
+    yield path, parser
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield from _parsers(sub, path + (name,))
+
+
+def test_every_command_and_subcommand_has_help(capsys):
+    from torchagent.cli import build_parser
+
+    paths = [path for path, _ in _parsers(build_parser())]
+    assert ("library", "grow") in paths and ("library", "info") in paths
+    for path in paths:
+        with pytest.raises(SystemExit) as done:
+            main([*path, "--help"])
+        out = capsys.readouterr().out
+        assert done.value.code == 0 and out.startswith(f"usage: {' '.join(('torchagent',) + path)}"), path
+
+
+def test_the_console_script_is_the_cli_main():
+    import configparser
+    import importlib
+
+    cfg = configparser.ConfigParser()
+    cfg.read(ROOT / "setup.cfg")
+    target = dict(line.split(" = ") for line in cfg["options.entry_points"]["console_scripts"].split("\n") if line)
+    module, name = target["torchagent"].split(":")
+    assert getattr(importlib.import_module(module), name) is main
+
+
+def test_verification_options_make_the_adaptive_config():
+    from controllers.adaptive import AdaptiveConfig, config_of
+    from torchagent.cli import build_parser
+
+    ap = build_parser()
+    for command in (["adapt", "straight", "-o", "r.npz"], ["evaluate", "adaptive", "-o", "out"]):
+        default = config_of(ap.parse_args(command))
+        assert default == AdaptiveConfig()  # the options' defaults are the config's
+        set_ = config_of(ap.parse_args(command + ["--no-runners-up", "--spin-weight", "2", "--estimator",
+                                                  "last-cycle", "--robust", "0", "--fallback", "0"]))
+        assert set_ == AdaptiveConfig(runners_up=False, spin_weight=2.0, estimator="last-cycle", robust=0, fallback=0)

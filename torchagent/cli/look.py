@@ -1,0 +1,186 @@
+"""Looking at runs and shipped files: ``play``, ``render``, ``export``, ``plot``, ``report`` and
+``scenes``."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from .common import backend_args, frame_bar, library_option, output_option, resolve, set_option, size, writable_file
+
+
+def cmd_play(args) -> int:
+    from ..config import MissingExtra
+    from ..runfile import load_run
+    from ..viz.backend import has_display
+    from ..viz.player import Player
+
+    if args.live:
+        return _play_live(args)
+    run = load_run(args.run)
+    if not has_display():
+        raise MissingExtra("play needs a display (none found: DISPLAY is unset); "
+                           "use `torchagent render RUN -o out.mp4` to render off-screen")
+    Player(run, size=args.size, resolution=args.resolution).show()
+    return 0
+
+
+def _play_live(args) -> int:
+    from controllers.adaptive import AdaptiveController
+    from controllers.library import load_library
+    from ..config import MissingExtra, load_scene
+    from ..scene import build_world
+    from ..viz.backend import has_display
+    from ..viz.live import LivePlayer
+
+    scene = load_scene(resolve(args.run, "scene"), args.overrides)
+    world = build_world(scene)
+    controller = AdaptiveController(world, load_library(args.library), backend=args.backend)
+    if not has_display():
+        raise MissingExtra("play --live needs a display (none found: DISPLAY is unset)")
+    player = LivePlayer(world, controller, size=args.size, resolution=args.resolution)
+    if args.no_noise:
+        player.toggle_noise()
+    player.show()
+    return 0
+
+
+def cmd_render(args) -> int:
+    from ..config import ConfigError
+    from ..runfile import load_run
+    from ..viz.render import render
+
+    writable_file(args.output)
+    run = load_run(args.run)
+    if args.forces and "forces" not in run:
+        raise ConfigError(args.run, "forces", "the run holds no per-element forces (simulate with --forces)")
+    out = render(run, args.output, size=args.size, fps=args.fps, frame=args.frame, strip=args.strip,
+                 every=args.every, forces=args.forces, progress=frame_bar("render"))
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_export(args) -> int:
+    from ..config import ConfigError
+    from ..runfile import load_run
+    from ..viz.export import export
+
+    if args.every < 1:
+        raise ConfigError("--every", "", "must be >= 1")
+    writable_file(Path(args.output) / "agent.pvd", "-o DIR")
+    files = export(load_run(args.run), args.output, every=args.every, progress=frame_bar("export"))
+    print("wrote " + ", ".join(str(f) for f in files))
+    return 0
+
+
+def cmd_plot(args) -> int:
+    from ..runfile import load_run
+    from ..viz.plots import plot
+
+    writable_file(Path(args.output) / "penalty.png", "-o DIR")
+    files = plot(load_run(args.run), args.output)
+    print("wrote " + ", ".join(str(f) for f in files))
+    return 0
+
+
+def cmd_report(args) -> int:
+    from ..runfile import load_run
+    from ..summary import report_lines, run_summary
+
+    s = run_summary(load_run(args.run))
+    print(json.dumps(s, indent=2) if args.json else "\n".join(report_lines(s)))
+    return 0
+
+
+def cmd_scenes(args) -> int:
+    from .. import shipped
+
+    if args.copy:
+        writable_file(Path(args.copy) / shipped.files()[0], "--copy DIR")
+        copied = shipped.copy_to(args.copy)
+        print(f"copied {len(copied)} files to {args.copy}; e.g. torchagent plan "
+              f"{Path(args.copy) / 'paper_sharp.yaml'} -o r.npz")
+        return 0
+    print(f"shipped with torchagent, in {shipped.root()}; give a name wherever a file is asked for "
+          "(torchagent plan paper_sharp -o r.npz), or copy them to edit (torchagent scenes --copy DIR):")
+    for kind, what in shipped.WHAT.items():
+        found = shipped.names(kind)
+        print(f"{what}:")
+        width = max(map(len, found), default=0)
+        for name, path in found.items():
+            print(f"  {name:<{width}}  {shipped.summary(path)}".rstrip())
+    return 0
+
+
+def add_report_and_scenes(sub) -> None:
+    p = sub.add_parser("report", help="summarise a run file",
+                       description="Reached or not, cycles, mean and max distance to the path in body lengths, "
+                                   "penalty per cycle.")
+    p.add_argument("run", help="run file (.npz)")
+    p.add_argument("--json", action="store_true", help="print JSON for scripts")
+    p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("scenes", help="list the shipped scenes, cases, library specs and strokes, or copy them",
+                       description="List what is shipped with torchagent: scenes, evaluation cases, library build "
+                                   "specs, strokes and agents. Any command takes a shipped name where it wants a file "
+                                   "(torchagent plan paper_sharp -o r.npz). --copy DIR copies them all, with the "
+                                   "folders they refer to each other by, to edit.")
+    p.add_argument("--copy", metavar="DIR", default=None, help="copy every shipped file into DIR (nothing is overwritten)")
+    p.set_defaults(func=cmd_scenes)
+
+
+def add_play(sub) -> None:
+    from ..viz.player import keys_help
+
+    p = sub.add_parser("play", help="interactive PyVista playback of a run",
+                       description="Open a window showing the run: the deforming body, its control points "
+                                   "(actuated groups in colour), the path, the trail, the current and, if the run "
+                                   "stored them (simulate --forces), force glyphs. A slider scrubs time, another sets "
+                                   "the speed; check boxes toggle control points, forces, trail and the follow "
+                                   "camera. " + keys_help() + ". Needs a display; use render for files.",
+                       epilog=keys_help())
+    p.add_argument("run", help="run file (.npz); with --live, a scene file (YAML)")
+    p.add_argument("--size", type=size, default=(1024, 768), help="window size, e.g. 1280x720")
+    p.add_argument("--resolution", type=int, default=10, help="display tessellation per patch (default 10)")
+    p.add_argument("--live", action="store_true",
+                   help="swim the scene live with the adaptive controller; sliders set the current's speed, "
+                        "azimuth and elevation from the next cycle on; space pauses, Right runs a cycle at once")
+    library_option(p, "with --live: the library (default: the shipped one)")
+    set_option(p, "with --live: override a scene value, e.g. --set truth.density=1173 (repeatable)")
+    p.add_argument("--no-noise", action="store_true",
+                   help="with --live: start with the scene's observation noise off (key n switches it)")
+    backend_args(p, "with --live: the rollouts")
+    p.set_defaults(func=cmd_play)
+
+
+def add_files(sub) -> None:
+    """``render``, ``export`` and ``plot``: a run into pictures, films or VTK files."""
+    p = sub.add_parser("render", help="render a run off-screen to .mp4, .gif or .png",
+                       description="Render off-screen (no display needed). .mp4 and .gif play the run; .png "
+                                   "writes one frame (--frame, default the last) or, with --strip N, N snapshots "
+                                   "of the body along its path in one picture, like the paper's Fig. 7.")
+    p.add_argument("run", help="run file (.npz)")
+    output_option(p, "output file: .mp4, .gif or .png")
+    p.add_argument("--size", type=size, default=(640, 480), help="image size, e.g. 640x480 (.mp4: multiples of 16)")
+    p.add_argument("--fps", type=float, default=30.0, help="video frame rate (default 30)")
+    p.add_argument("--frame", type=int, default=None, help="frame index for a .png (default: the last)")
+    p.add_argument("--strip", type=int, default=0, help=".png: overlay this many snapshots along the run")
+    p.add_argument("--every", type=int, default=None,
+                   help="video: write every N-th simulation step (default: real time at --fps)")
+    p.add_argument("--forces", action="store_true", help="draw force glyphs (the run must hold forces)")
+    p.set_defaults(func=cmd_render)
+
+    p = sub.add_parser("export", help="export a run as a VTK time series for ParaView",
+                       description="Write DIR/agent.pvd (surface elements with cell data force and area), "
+                                   "DIR/control_points.pvd (point data group), DIR/trail.pvd and DIR/path.vtp. "
+                                   "Open agent.pvd in ParaView and press play.")
+    p.add_argument("run", help="run file (.npz)")
+    output_option(p, "output folder")
+    p.add_argument("--every", type=int, default=1, help="write every N-th frame (default 1)")
+    p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("plot", help="plot penalty histories and distance to the path (PNG)",
+                       description="Write DIR/penalty.png (each cycle's best-penalty history) and "
+                                   "DIR/distance.png (distance to the path over time) for a planned run.")
+    p.add_argument("run", help="run file (.npz) from torchagent plan")
+    output_option(p, "output folder")
+    p.set_defaults(func=cmd_plot)

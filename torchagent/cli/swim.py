@@ -1,0 +1,180 @@
+"""The swims: ``simulate`` (given strokes), ``plan`` (searched strokes), ``replay`` (an earlier
+run's strokes) and ``adapt`` (the adaptive controller)."""
+from __future__ import annotations
+
+from .common import (StopOnSigint, backend_args, close_at_count, device, device_options, library_option, names,
+                     nonneg, output_option, positive, quiet_option, resolve, scene_args, scene_set, search_bars,
+                     set_option, verify_args, writable_file)
+
+
+def cmd_simulate(args) -> int:
+    from ..config import load_scene, load_strokes
+    from ..runfile import save_run
+    from ..scene import build_world, simulate
+    from ..summary import simulate_line
+
+    scene = load_scene(resolve(args.scene, "scene"), args.overrides)
+    out = writable_file(args.output)
+    world = build_world(scene, dtype=args.dtype, device=device(args.device, scene))
+    strokes = load_strokes(resolve(args.strokes, "strokes"), world.model.n_groups,
+                           amplitude_limit=scene.agent.amplitude_limit)
+    fields = simulate(world, strokes, record_forces=args.forces)
+    save_run(out, fields)
+    print(simulate_line(fields, len(strokes), world.model.body_length, out))
+    return 0
+
+
+def cmd_plan(args) -> int:
+    from controllers.planner import plan
+    from ..config import load_scene
+    from ..outputs import plan_outputs
+    from ..runfile import save_run
+    from ..runlog import Checkpoint
+    from ..scene import build_world
+    from ..summary import swim_line
+
+    overrides = list(args.overrides) + ([f"seed={args.seed}"] if args.seed is not None else [])
+    scenes = [load_scene(resolve(s, "scene"), overrides) for s in args.scene]
+    outputs = plan_outputs(args.output, scenes)
+    worlds = [build_world(sc, dtype=args.dtype, device=device(args.device, sc)) for sc in scenes]
+    progress, close = search_bars(args.quiet, scenes[0].planner.max_cycles)
+    checkpoint = Checkpoint(outputs)
+
+    with StopOnSigint("Ctrl-C: stopping after this cycle and saving what was planned (press again to abort)") as stop:
+        try:
+            result = plan(worlds, backend=args.backend, progress=progress, stop=stop, after_cycle=checkpoint)
+        finally:
+            close()
+    for world, run, path in zip(worlds, result.runs, outputs):
+        save_run(path, run)
+        print(swim_line(world.scene.source, run, path))
+    if result.interrupted:
+        print("interrupted: the run files hold the cycles planned so far")
+    return 0
+
+
+def cmd_replay(args) -> int:
+    from controllers.replay import ReplayController
+    from controllers.swim import swim
+    from ..config import check_replayed, load_scene
+    from ..runfile import load_run, save_run
+    from ..runlog import Checkpoint
+    from ..scene import build_world
+    from ..summary import swim_line
+
+    scene = load_scene(resolve(args.scene, "scene"), args.overrides)
+    out = writable_file(args.output)
+    world = build_world(scene, dtype=args.dtype, device=device(args.device, scene))
+    strokes = load_run(args.run)["strokes"]
+    check_replayed(strokes, args.run, world.model.n_groups, scene.agent)
+    with StopOnSigint("Ctrl-C: stopping after this cycle and saving what was swum") as stop:
+        result = swim(world, ReplayController(strokes, dtype=world.dtype, device=world.device),
+                      max_cycles=len(strokes), stop=stop, after_cycle=Checkpoint([out]))
+    fields = result.runs[0]
+    save_run(out, fields)
+    print(swim_line(world.scene.source, fields, out))
+    return 0
+
+
+def cmd_adapt(args) -> int:
+    from tqdm import tqdm
+
+    from controllers.adaptive import AdaptiveController, config_of
+    from controllers.library import load_library
+    from controllers.swim import swim
+    from ..config import load_scene
+    from ..runfile import save_run
+    from ..runlog import Checkpoint
+    from ..scene import build_world
+    from ..summary import adapt_line
+
+    scene = load_scene(resolve(args.scene, "scene"), args.overrides)
+    out = writable_file(args.output)
+    world = build_world(scene, dtype=args.dtype, device=device(args.device, scene))
+    lib = load_library(args.library)
+    cfg = config_of(args, k=args.k, blend=args.blend, refine=args.refine, know_current=args.know_current)
+    controller = AdaptiveController(world, lib, config=cfg, backend=args.backend)
+    bar = tqdm(total=scene.planner.max_cycles, desc="cycles", unit="cycle", disable=args.quiet)
+
+    def progress(event, info):
+        if event == "cycle_end":
+            bar.update(1)
+
+    with StopOnSigint("Ctrl-C: stopping after this cycle and saving what was swum") as stop:
+        try:
+            result = swim(world, controller, tell_current=args.know_current, progress=progress, stop=stop,
+                          after_cycle=Checkpoint([out]))
+        finally:
+            close_at_count(bar)
+    run = result.runs[0]
+    save_run(out, run)
+    print(adapt_line(scene.source, run, out))
+    return 0
+
+
+def add_simulate(sub) -> None:
+    p = sub.add_parser("simulate", help="simulate given strokes from the path's start",
+                       description="Simulate the scene's agent from the path's start with the strokes of a "
+                                   "strokes file (strokes: [[[a1, b1], ..., [aK, bK]], ...], one entry per cycle) "
+                                   "and write a run file (.npz).")
+    scene_args(p)
+    p.add_argument("--strokes", required=True, help="strokes file (YAML) or a shipped one's name, e.g. symmetric")
+    output_option(p, "run file to write (.npz)")
+    p.add_argument("--forces", action="store_true", help="also store per-element forces (for playback glyphs)")
+    p.set_defaults(func=cmd_simulate)
+
+
+def add_plan(sub) -> None:
+    p = sub.add_parser("plan", help="search strokes cycle by cycle so the agent follows the path",
+                       description="Plan the scene's motion: each cycle's strokes are searched by the optimiser of "
+                                   "the scene's optimizer section (MGG GA by default, the paper's settings), each "
+                                   "population evaluated as one batched rollout; the best is simulated and the next "
+                                   "cycle searched from there, until the path's end is reached or planner.max_cycles. "
+                                   "Ctrl-C stops after the current cycle and saves what was planned.")
+    p.add_argument("scene", nargs="+", help="scene file(s) or shipped scene names; several are planned together in one batch")
+    output_option(p, "run file (.npz), or a folder for several scenes")
+    set_option(p, scene_set("a scene value", "optimizer.mgg.families=25"))
+    device_options(p, "cpu, cuda")
+    p.add_argument("--seed", type=int, default=None, help="random seed (default: the scene's seed)")
+    backend_args(p)
+    quiet_option(p)
+    p.set_defaults(func=cmd_plan)
+
+
+def add_replay(sub) -> None:
+    p = sub.add_parser("replay", help="swim a scene with the strokes of an earlier run, cycle by cycle",
+                       description="Swim the scene (its water, its start) with the strokes of RUN, cycle by cycle, "
+                                   "whatever the water does: the paper's failure case of strokes planned in one "
+                                   "current replayed in another. Writes a run file with the distance to the path.")
+    scene_args(p)
+    p.add_argument("--run", required=True, help="run file (.npz) whose strokes are replayed")
+    output_option(p, "run file to write (.npz)")
+    p.set_defaults(func=cmd_replay)
+
+
+def add_adapt(sub) -> None:
+    p = sub.add_parser("adapt", help="swim a scene with the adaptive controller (library lookup, sensed current)",
+                       description="Swim the scene choosing each cycle's strokes from a controller library: sense "
+                                   "the current from the last cycle, look the situation up, verify the blend and the "
+                                   "neighbours by simulation, optionally refine with a short search. The controller is "
+                                   "not told the current unless --know-current. Writes a run file with "
+                                   "current_estimate, rollouts and controller_ms per cycle.")
+    scene_args(p)
+    library_option(p)
+    output_option(p, "run file to write (.npz)")
+    p.add_argument("--refine", type=nonneg, default=0, help="rollouts of a warm-started search per cycle (default 0)")
+    p.add_argument("--know-current", action="store_true", help="give the controller the true current")
+    p.add_argument("--k", type=positive, default=5, help="neighbours looked up and verified (default 5)")
+    p.add_argument("--blend", default="idw", choices=names("controllers.lookup", "BLENDS"),
+                   help="how neighbours are blended")
+    verify_args(p)
+    backend_args(p, "the verification rollouts")
+    quiet_option(p, "no progress bar")
+    p.set_defaults(func=cmd_adapt)
+
+
+def add_commands(sub) -> None:
+    add_simulate(sub)
+    add_plan(sub)
+    add_replay(sub)
+    add_adapt(sub)
