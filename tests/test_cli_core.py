@@ -381,3 +381,17 @@ def test_verification_options_make_the_adaptive_config():
         set_ = config_of(ap.parse_args(command + ["--no-runners-up", "--spin-weight", "2", "--estimator",
                                                   "last-cycle", "--robust", "0", "--fallback", "0"]))
         assert set_ == AdaptiveConfig(runners_up=False, spin_weight=2.0, estimator="last-cycle", robust=0, fallback=0)
+
+
+def test_replayed_strokes_must_fit_the_agent_that_replays_them():
+    from torchagent.config import check_replayed
+
+    agent = load_scene(SCENES / "straight.yaml").agent
+    strokes = np.zeros((2, 8, 2))
+    strokes[..., 1] = 0.5
+    check_replayed(strokes, "old.npz", 8, agent)
+    with pytest.raises(ConfigError, match=r"old.npz: strokes: has 7 groups, .*jellyfish.yaml has 8"):
+        check_replayed(strokes[:, :7], "old.npz", 8, agent)
+    strokes[1, 3, 0] = -(agent.amplitude_limit + 1e-9)
+    with pytest.raises(ConfigError, match=rf"cycle 1, group 3: \|a\| must be <= {agent.amplitude_limit:g} rad"):
+        check_replayed(strokes, "old.npz", 8, agent)
