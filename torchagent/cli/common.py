@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import json
 
 from ..outputs import writable_file  # noqa: F401  (the commands' output check, re-exported)
 from ..shipped import resolve  # noqa: F401
@@ -31,6 +32,10 @@ def scene_set(what: str, example: str) -> str:
 def output_option(p, help: str) -> None:
     """``-o/--output``, required: what the command writes."""
     p.add_argument("-o", "--output", required=True, help=help)
+
+
+def json_option(p) -> None:
+    p.add_argument("--json", action="store_true", help="print JSON for scripts")
 
 
 def quiet_option(p, bars: str = "no progress bars") -> None:
@@ -107,6 +112,11 @@ def shard_options(p) -> None:
                    help="Ray cluster address (default: start a local Ray instance on this machine's CPUs)")
     backend_args(p)
     quiet_option(p)
+
+
+def print_summary(summary: dict, as_json: bool, lines) -> None:
+    """A summary (``report``, ``library info``) as JSON for scripts, or as the text ``lines(summary)``."""
+    print(json.dumps(summary, indent=2) if as_json else "\n".join(lines(summary)))
 
 
 # --------------------------------------------------------------------------- argument types

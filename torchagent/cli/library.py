@@ -1,10 +1,9 @@
 """``library build | grow | merge | info``: controller libraries."""
 from __future__ import annotations
 
-import json
 
-from .common import (StopOnSigint, close_at_count, fallback_option, output_option, resolve, scene_set, set_option,
-                     shard_options, writable_file)
+from .common import (StopOnSigint, close_at_count, fallback_option, json_option, output_option, print_summary,
+                     resolve, scene_set, set_option, shard_options, writable_file)
 
 
 def _stoppable(args, bars: dict, run):
@@ -137,8 +136,7 @@ def cmd_library_merge(args) -> int:
 def cmd_library_info(args) -> int:
     from controllers.library import info_lines, load_library, summary
 
-    s = summary(load_library(args.library))
-    print(json.dumps(s, indent=2) if args.json else "\n".join(info_lines(s)))
+    print_summary(summary(load_library(args.library)), args.json, info_lines)
     return 0
 
 
@@ -198,7 +196,7 @@ def _add_info(lsub) -> None:
     p = lsub.add_parser("info", help="what a library holds",
                         description="Entries, cells, currents and path shapes covered, settings, build time.")
     p.add_argument("library", help="library file (.npz)")
-    p.add_argument("--json", action="store_true", help="print JSON for scripts")
+    json_option(p)
     p.set_defaults(func=cmd_library_info)
 
 

@@ -2,10 +2,10 @@
 ``scenes``."""
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
-from .common import backend_args, frame_bar, library_option, output_option, resolve, set_option, size, writable_file
+from .common import (backend_args, frame_bar, json_option, library_option, output_option, print_summary,
+                     resolve, set_option, size, writable_file)
 
 
 def cmd_play(args) -> int:
@@ -86,8 +86,7 @@ def cmd_report(args) -> int:
     from ..runfile import load_run
     from ..summary import report_lines, run_summary
 
-    s = run_summary(load_run(args.run))
-    print(json.dumps(s, indent=2) if args.json else "\n".join(report_lines(s)))
+    print_summary(run_summary(load_run(args.run)), args.json, report_lines)
     return 0
 
 
@@ -116,7 +115,7 @@ def add_report_and_scenes(sub) -> None:
                        description="Reached or not, cycles, mean and max distance to the path in body lengths, "
                                    "penalty per cycle.")
     p.add_argument("run", help="run file (.npz)")
-    p.add_argument("--json", action="store_true", help="print JSON for scripts")
+    json_option(p)
     p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("scenes", help="list the shipped scenes, cases, library specs and strokes, or copy them",
