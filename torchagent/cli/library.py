@@ -172,7 +172,7 @@ def _add_grow(lsub) -> None:
                                     "0.1 BL off the path, search each as a new cell from exactly that state for "
                                     "--cycles cycles (as 'library build' searches its cells) and write LIB with the "
                                     "grown entries added. Finished shards are saved at once in OUT.parts/; rerunning "
-                                    "the same command after a kill continues where it stopped (README, 'Growing a "
+                                    "the same command after a kill continues where it stopped (docs/library.md, 'Growing a "
                                     "library'). Ctrl-C stops after the current shard.")
     p.add_argument("library", help="library file (.npz) to grow")
     p.add_argument("cases", help="cases file (YAML, as for evaluate) or a shipped one's name, e.g. grow: the swims "
@@ -203,7 +203,7 @@ def _add_info(lsub) -> None:
 def add_commands(sub) -> None:
     lib = sub.add_parser("library", help="build and inspect controller libraries",
                          description="Controller libraries: precomputed optimal cycles for many currents, path "
-                                     "shapes and starts (README, 'Controller library').")
+                                     "shapes and starts (docs/library.md).")
     lsub = lib.add_subparsers(dest="library_command", metavar="SUBCOMMAND")
     lsub.required = True
     _add_build(lsub)
