@@ -47,3 +47,35 @@ def kill_when_there(cmd: list[str], path: Path, timeout: float = 180.0) -> None:
         time.sleep(0.02)
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
+
+
+# the tiny libraries the library, lookup, live and grow tests read (built once for the session)
+
+
+@pytest.fixture(scope="session")
+def small_library(tmp_path_factory):
+    from controllers.build import build_library
+    from controllers.sweep import load_spec
+
+    from .library_helpers import _spec_file
+
+    d = tmp_path_factory.mktemp("lib")
+    spec = load_spec(_spec_file(d))
+    out = d / "lib.npz"
+    build_library(spec, out)
+    return spec, out
+
+
+@pytest.fixture(scope="session")
+def cruise_library(tmp_path_factory):
+    from controllers.build import build_library
+    from controllers.sweep import load_spec
+
+    from .library_helpers import _spec_file
+
+    d = tmp_path_factory.mktemp("cruise")
+    spec = load_spec(_spec_file(d, **{"sweep.paths.shapes": ["straight"], "sweep.seed": 1000,
+                                      "sweep.starts": {"on_path": False, "perturbed": 0, "cruise": {"count": 1}}}))
+    out = d / "cruise.npz"
+    build_library(spec, out)
+    return spec, out

@@ -8,19 +8,11 @@ import numpy as np
 import pytest
 import yaml
 
-from torchagent.cli import main
 from torchagent.config import ConfigError, load_scene
 from torchagent.runfile import load_run, save_run
 
+from .cli_helpers import STROKES, _run, _scene_with
 from .conftest import ROOT, SCENES
-
-STROKES = SCENES / "strokes" / "symmetric.yaml"
-
-
-def _run(args, capsys):
-    code = main([str(a) for a in args])
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 def test_simulate_writes_a_documented_run_file(tmp_path, capsys):
@@ -53,20 +45,6 @@ def test_set_overrides_a_scene_value(tmp_path, capsys):
     run = load_run(out)
     np.testing.assert_allclose(run["current"][-1], [0, 0.2, 0])
     assert run["position"][-1, 1] > 0.1
-
-
-def _scene_with(tmp_path, **changes):
-    data = yaml.safe_load((SCENES / "straight.yaml").read_text())
-    data["agent"] = str(SCENES / "agents" / "jellyfish.yaml")
-    for dotted, value in changes.items():
-        node = data
-        parts = dotted.split("__")
-        for p in parts[:-1]:
-            node = node.setdefault(p, {})
-        node[parts[-1]] = value
-    path = tmp_path / "scene.yaml"
-    path.write_text(yaml.safe_dump(data))
-    return path
 
 
 @pytest.mark.parametrize("changes,message", [
@@ -179,150 +157,6 @@ def test_sim_defaults_have_one_source():
     assert parse_scene(data, "scene.yaml", base_dir=SCENES).sim == SimConfig()
     assert inspect.signature(rollout).parameters["sim"].default == SimParams() == SimParams.of(SimConfig())
     assert set(asdict(SimParams())) <= set(asdict(SimConfig()))
-
-
-# ---------------------------------------------------------------- stroke amplitude limit (issue 10, item 2)
-
-
-def _strokes_file(tmp_path, a, cycles=2, bad=(1, 2)):
-    s = [[[0.3, 0.3] for _ in range(8)] for _ in range(cycles)]
-    s[bad[0]][bad[1]][0] = a
-    path = tmp_path / "strokes.yaml"
-    path.write_text(yaml.safe_dump({"strokes": s}))
-    return path
-
-
-def _one_line_error(code, err):
-    assert code == 2 and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
-    return err
-
-
-@pytest.mark.parametrize("a", [5.0, -1.6])
-def test_strokes_past_the_default_amplitude_limit_are_rejected(tmp_path, capsys, a):
-    strokes = _strokes_file(tmp_path, a)
-    out = tmp_path / "r.npz"
-    code, _, err = _run(["simulate", SCENES / "straight.yaml", "--strokes", strokes, "-o", out], capsys)
-    err = _one_line_error(code, err)
-    assert f"{strokes}: strokes: cycle 1, group 2: |a| must be <= 1.5708 rad" in err and f"got {a:g}" in err
-    assert not out.exists()
-
-
-def test_strokes_at_the_amplitude_limit_are_simulated(tmp_path, capsys):
-    code, _, err = _run(["simulate", SCENES / "straight.yaml", "--strokes", _strokes_file(tmp_path, -1.5707, cycles=1,
-                                                                                          bad=(0, 2)),
-                         "-o", tmp_path / "r.npz"], capsys)
-    assert code == 0, err
-
-
-def _agent_file(tmp_path, **changes):
-    agent = yaml.safe_load((SCENES / "agents" / "jellyfish.yaml").read_text())
-    agent.update(changes)
-    apath = tmp_path / "agent.yaml"
-    apath.write_text(yaml.safe_dump(agent))
-    return apath
-
-
-def test_the_agent_files_amplitude_limit_applies_to_strokes(tmp_path, capsys):
-    apath = _agent_file(tmp_path, amplitude_limit=0.4)
-    scene = _scene_with(tmp_path, agent=str(apath), optimizer={"bounds": {"a": [-0.4, 0.4]}})
-    code, _, err = _run(["simulate", scene, "--strokes", STROKES, "-o", tmp_path / "r.npz"], capsys)
-    err = _one_line_error(code, err)  # the symmetric stroke has a = 0.5236 on every group
-    assert f"{STROKES}: strokes: cycle 0, group 0: |a| must be <= 0.4 rad (the agent's amplitude_limit)" in err
-
-
-def test_the_amplitude_limit_travels_in_the_run_file(tmp_path, capsys):
-    scene = _scene_with(tmp_path, agent=str(_agent_file(tmp_path, amplitude_limit=1.0)))
-    out = tmp_path / "r.npz"
-    code, _, err = _run(["simulate", scene, "--strokes", STROKES, "-o", out, "--set", "sim.steps_per_cycle=6"], capsys)
-    assert code == 0, err
-    assert load_run(out).agent_config().amplitude_limit == 1.0
-
-
-@pytest.mark.parametrize("value,message", [(0, "must be > 0"), (-0.5, "must be > 0"), (3.5, "must be <= 3.14159"),
-                                           ("wide", "must be a number")])
-def test_a_bad_amplitude_limit_names_the_agent_file_and_key(tmp_path, capsys, value, message):
-    apath = _agent_file(tmp_path, amplitude_limit=value)
-    code, _, err = _run(["simulate", _scene_with(tmp_path, agent=str(apath)), "--strokes", STROKES,
-                         "-o", tmp_path / "r.npz"], capsys)
-    assert f"{apath}: amplitude_limit: {message}" in _one_line_error(code, err)
-
-
-@pytest.mark.parametrize("bounds", [[-2.0, 0.5], [-0.5, 1.6]])
-def test_optimizer_bounds_past_the_amplitude_limit_are_rejected(tmp_path, capsys, bounds):
-    scene = _scene_with(tmp_path, optimizer={"bounds": {"a": bounds}})
-    code, _, err = _run(["simulate", scene, "--strokes", STROKES, "-o", tmp_path / "r.npz"], capsys)
-    err = _one_line_error(code, err)
-    assert f"{scene}: optimizer.bounds.a: must lie within +-1.5708 rad" in err and str(bounds) in err
-
-
-# ---------------------------------------------------------------- shipped scenes by name (torchagent/shipped.py)
-
-
-def test_a_shipped_name_stands_for_its_file_where_no_file_has_that_name(tmp_path, monkeypatch):
-    from torchagent.shipped import resolve
-    monkeypatch.chdir(tmp_path)
-    assert resolve("paper_sharp", "scene") == SCENES / "paper_sharp.yaml"
-    assert resolve("paper_sharp.yaml", "scene") == SCENES / "paper_sharp.yaml"
-    assert resolve("adaptive", "cases") == SCENES / "cases" / "adaptive.yaml"
-    assert resolve("jellyfish_cruise", "spec") == SCENES / "library" / "jellyfish_cruise.yaml"
-    assert resolve("symmetric", "strokes") == STROKES
-    (tmp_path / "straight.yaml").write_text("path: {control_points: [[0,0,0],[1,0,0],[2,0,0],[3,0,0]]}\n")
-    assert resolve("straight.yaml", "scene").resolve() == tmp_path / "straight.yaml"  # a file of that name comes first
-    for wrong, kind in (("adaptive", "scene"), ("elsewhere/paper_sharp", "scene"), ("nothing", "spec")):
-        with pytest.raises(ConfigError, match=rf"^{wrong}: no such file, nor a shipped {kind} of that name "
-                                              r"\(shipped [a-z ]+: [a-z_, ]+; torchagent scenes lists them\)$"):
-            resolve(wrong, kind)
-
-
-def test_shipped_names_are_the_files_there_found_by_glob(tmp_path, monkeypatch):
-    from torchagent import shipped
-    (tmp_path / "cases").mkdir()
-    (tmp_path / "bay.yaml").write_text("# A bay.\n")
-    (tmp_path / "cases" / "robust.yaml").write_text("cases: []\n")
-    monkeypatch.setattr(shipped, "root", lambda: tmp_path)
-    assert list(shipped.names("scene")) == ["bay"] and list(shipped.names("cases")) == ["robust"]
-    assert shipped.files() == [tmp_path.joinpath("bay.yaml").relative_to(tmp_path),
-                               tmp_path.joinpath("cases", "robust.yaml").relative_to(tmp_path)]
-    assert shipped.summary(tmp_path / "bay.yaml") == "A bay."
-
-
-def test_plan_takes_a_shipped_scenes_name(tmp_path, monkeypatch, capsys):
-    monkeypatch.chdir(tmp_path)
-    code, stdout, err = _run(["plan", "straight", "-o", "r.npz", "-q", "--set", "planner.max_cycles=1",
-                              "--set", "optimizer.method=cmaes", "--set", "optimizer.cmaes.generations=1"], capsys)
-    assert code == 0, err
-    assert f"{SCENES / 'straight.yaml'}: " in stdout and len(load_run(tmp_path / "r.npz")["strokes"]) == 1
-
-
-def test_scenes_lists_what_is_shipped_and_copies_it_to_edit(tmp_path, capsys):
-    from controllers.evaluate import load_cases
-    from controllers.sweep import load_spec
-    from torchagent import shipped
-    code, stdout, _ = _run(["scenes"], capsys)
-    assert code == 0 and str(SCENES) in stdout
-    import re
-    for kind in shipped.KINDS:
-        for name in shipped.names(kind):
-            assert re.search(rf"^  {name} ", stdout, re.M), name
-    assert "The paper's second experiment" in stdout  # each file's first comment line describes it
-    dest = tmp_path / "mine"
-    code, stdout, _ = _run(["scenes", "--copy", dest], capsys)
-    assert code == 0 and sorted(p.relative_to(dest) for p in dest.rglob("*.yaml")) == shipped.files()
-    scene = load_scene(dest / "paper_sharp.yaml")
-    assert scene.agent.source == str(dest / "agents" / "jellyfish.yaml")  # the copies refer to each other
-    assert {c.scene.parent for c in load_cases(dest / "cases" / "adaptive.yaml").cases} == {dest / "cases" / ".."}
-    load_spec(dest / "library" / "jellyfish.yaml")
-    (dest / "straight.yaml").write_text("# mine now\n")
-    code, _, err = _run(["scenes", "--copy", dest], capsys)
-    assert code == 2 and err.count("\n") == 1 and "is there already" in err
-    assert (dest / "straight.yaml").read_text() == "# mine now\n"  # nothing overwritten
-
-
-def test_a_scene_without_an_agent_swims_the_shipped_default_agent(tmp_path):
-    from torchagent.shipped import DEFAULT_AGENT
-    (tmp_path / "bare.yaml").write_text("path: {control_points: [[0,0,0],[1,0,0],[2,0,0],[3,0,0]]}\n")
-    scene = load_scene(tmp_path / "bare.yaml")  # no agents/ folder beside it
-    assert scene.agent.source == str(DEFAULT_AGENT) and DEFAULT_AGENT.is_file()
 
 
 def test_output_piped_into_a_reader_that_stops_ends_without_a_traceback():

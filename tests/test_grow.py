@@ -21,7 +21,6 @@ from torchagent.path import CubicPath
 from torchagent.scene import build_world
 
 from .conftest import ROOT, SCENES, kill_when_there
-from .test_library import _tampered, small_library  # noqa: F401 - the tiny library fixture
 
 PLAIN = ("built", "build_seconds")  # fields that say when, not what
 
@@ -48,7 +47,7 @@ FALLBACK = 40  # a small escalation cap for the collecting swims: the tests' gro
 
 
 @pytest.fixture(scope="module")
-def grown(small_library, cases_file, tmp_path_factory):  # noqa: F811
+def grown(small_library, cases_file, tmp_path_factory):
     _, lib = small_library
     out = tmp_path_factory.mktemp("grown") / "grown.npz"
     job = load_job(lib, cases_file, perturbations=1, cycles=2, shard_size=1, fallback=FALLBACK)
@@ -65,7 +64,7 @@ def _same(a_path, b_path):
             assert np.array_equal(a[key], b[key]), key
 
 
-def test_the_grown_library_holds_the_library_and_cells_from_the_collected_states(grown, small_library):  # noqa: F811
+def test_the_grown_library_holds_the_library_and_cells_from_the_collected_states(grown, small_library):
     job, out = grown
     lib, old = load_library(out), load_library(small_library[1])
     new = lib["cell_origin"] != ""
@@ -134,13 +133,13 @@ def test_library_info_reports_what_was_grown(grown, capsys):
     assert sum(v["cells"] for v in s["grown_from"].values()) == n_cells
 
 
-def test_older_libraries_without_origins_load_as_built(small_library):  # noqa: F811
+def test_older_libraries_without_origins_load_as_built(small_library):
     lib = load_library(small_library[1])
     assert "cell_origin" not in np.load(small_library[1]).files
     assert list(lib["cell_origin"]) == [""] * lib.n_cells and np.all(lib["cell_origin_time"] == 0)
 
 
-def test_a_killed_grow_resumes_to_the_same_library(grown, small_library, cases_file, tmp_path):  # noqa: F811
+def test_a_killed_grow_resumes_to_the_same_library(grown, small_library, cases_file, tmp_path):
     out = tmp_path / "grown.npz"
     parts = tmp_path / "grown.npz.parts"
     cmd = [sys.executable, "-m", "torchagent.cli"] + _args(small_library[1], cases_file, out)
@@ -152,7 +151,7 @@ def test_a_killed_grow_resumes_to_the_same_library(grown, small_library, cases_f
     _same(out, grown[1])
 
 
-def test_a_rerun_skips_the_finished_shards(small_library, cases_file, tmp_path, capsys, monkeypatch):  # noqa: F811
+def test_a_rerun_skips_the_finished_shards(small_library, cases_file, tmp_path, capsys, monkeypatch):
     import controllers.grow as grow
 
     out = tmp_path / "g.npz"
@@ -168,14 +167,14 @@ def test_a_rerun_skips_the_finished_shards(small_library, cases_file, tmp_path, 
             in said)
 
 
-def test_grow_on_ray_gives_the_same_library(grown, small_library, cases_file, tmp_path):  # noqa: F811
+def test_grow_on_ray_gives_the_same_library(grown, small_library, cases_file, tmp_path):
     pytest.importorskip("ray")
     out = tmp_path / "ray.npz"
     assert main(_args(small_library[1], cases_file, out) + ["--engine", "ray"]) == 0
     _same(out, grown[1])
 
 
-def test_escalated_cycles_are_collected(small_library, cases_file, monkeypatch):  # noqa: F811
+def test_escalated_cycles_are_collected(small_library, cases_file, monkeypatch):
     """Where the adaptive controller records that it escalated, those cycles are collected too,
     on the path or not."""
     import controllers.grow as grow
@@ -209,7 +208,7 @@ def test_a_scene_starts_from_an_exact_state(tmp_path):
     assert st.P.tolist() == [[0.01, -0.02, 0.003]] and st.L.tolist() == [[1e-4, 2e-4, -3e-4]]
 
 
-def test_bad_grow_input_fails_with_one_line(small_library, cases_file, tmp_path, capsys):  # noqa: F811
+def test_bad_grow_input_fails_with_one_line(small_library, cases_file, tmp_path, capsys):
     lib = small_library[1]
     other = _tampered(tmp_path, lib, agent_checksum=np.array("0123456789abcdef"))
     for args, message in (

@@ -1,4 +1,4 @@
-"""GA operators, MGG, CMA-ES, the penalty and the path's closest point."""
+"""GA operators, MGG, CMA-ES (warm starts, the archive), the penalty and the path's closest point."""
 from __future__ import annotations
 
 import math
@@ -304,3 +304,49 @@ def test_roulette_draw_is_torch_multinomial():
         ref = torch.multinomial(w, 1, generator=torch.Generator().manual_seed(seed))[:, 0]
         got = Streams(torch.Generator().manual_seed(seed), 2).multinomial(w.view(2, 3, 42)).view(6)
         assert torch.equal(ref, got)
+
+
+# ---------------------------------------------------------------- warm starts and the archive
+
+
+def test_warm_starts_seed_both_optimisers():
+    from controllers.cmaes import CMAES
+    from controllers.ga import MGG
+
+    low, high = -torch.ones(4, dtype=torch.float64), torch.ones(4, dtype=torch.float64)
+    centre = torch.tensor([0.7, -0.3, 0.2, 0.9], dtype=torch.float64)
+    sphere = lambda x: ((x - centre) ** 2).sum(-1)  # noqa: E731
+    g = torch.Generator().manual_seed(0)
+    mgg = MGG(low, high, 1, generator=g, population=10, children=4, generations=1, init=centre[None, None])
+    pop = mgg.ask()
+    assert torch.equal(pop[0, 0], centre)
+    mgg.tell(pop, sphere(pop))
+    assert float(mgg.best_penalty[0]) == 0.0
+    cold = CMAES(low, high, 1, generator=torch.Generator().manual_seed(1), population=8, generations=3, sigma0=0.05)
+    warm = CMAES(low, high, 1, generator=torch.Generator().manual_seed(1), population=8, generations=3, sigma0=0.05,
+                 init=centre[None, None])
+    for opt in (cold, warm):
+        while not opt.done:
+            x = opt.ask()
+            opt.tell(x, sphere(x))
+    assert float(warm.best_penalty[0]) < 0.01 < float(cold.best_penalty[0])
+
+
+def test_the_archive_keeps_the_best_distinct_candidates_in_order():
+    from controllers.cmaes import CMAES
+
+    low, high = -torch.ones(3), torch.ones(3)
+    opt = CMAES(low, high, 2, generator=torch.Generator().manual_seed(3), population=8, generations=5)
+    seen_x, seen_e = [], []
+    while not opt.done:
+        x = opt.ask()
+        e = (x ** 2).sum(-1)
+        opt.tell(x, e)
+        seen_x.append(x), seen_e.append(e)
+    all_e = torch.cat(seen_e, 1)
+    runners, runner_e = opt.runners_up
+    for s in range(2):
+        best4 = all_e[s].unique().sort().values[:4]
+        assert torch.allclose(opt.archive_penalty[s], best4)
+        assert torch.allclose(runner_e[s], best4[1:])
+    assert torch.allclose(opt.archive_x[:, 0], opt.best_x)
