@@ -2,6 +2,7 @@ from __future__ import annotations
 
 import signal
 import subprocess
+import threading
 import time
 from pathlib import Path
 
@@ -39,14 +40,79 @@ def random_strokes(gen: torch.Generator, batch: int, cycles: int, K: int, dtype=
     return torch.stack([a, b], -1)
 
 
-def kill_when_there(cmd: list[str], path: Path, timeout: float = 180.0) -> None:
-    """Run ``cmd`` (in the repository) and SIGKILL it as soon as ``path`` appears (or at ``timeout`` s)."""
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    deadline = time.time() + timeout
-    while time.time() < deadline and not path.exists():
+def wait_for_file(proc: subprocess.Popen, path: Path, timeout: float = 180.0, changed_from=None) -> None:
+    """Wait until ``proc`` has written ``path`` (or, given ``changed_from``, the ``(size, mtime)`` it
+    had then, written it again); fail the test, naming the file, if ``proc`` ends first or
+    ``timeout`` s pass. Polls the file: the process's own write is the event waited for."""
+    deadline = time.monotonic() + timeout
+
+    def there():
+        return path.exists() if changed_from is None else path.exists() and file_mark(path) != changed_from
+
+    while not there():
+        if proc.poll() is not None:
+            err = proc.stderr.read() if proc.stderr else ""
+            pytest.fail(f"the process ended (exit {proc.returncode}) before it wrote {path}: {err[-2000:]!s}")
+        if time.monotonic() > deadline:
+            proc.kill()
+            proc.wait(timeout=30)
+            pytest.fail(f"{path} was not written within {timeout:.0f} s")
         time.sleep(0.02)
+
+
+def file_mark(path: Path) -> tuple[int, int]:
+    """What changes when a file is written again: its size and modification time."""
+    st = path.stat()
+    return st.st_size, st.st_mtime_ns
+
+
+def kill_when_there(cmd: list[str], path: Path, timeout: float = 180.0) -> None:
+    """Run ``cmd`` (in the repository) and SIGKILL it as soon as ``path`` appears; fail the test if
+    it ends first or ``path`` does not appear within ``timeout`` s."""
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    wait_for_file(proc, path, timeout)
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
+
+
+class Watched:
+    """``cmd`` run in the repository with its stdout and stderr read on threads as they come, so a
+    test can wait for a line (``wait_for``: a marker the process prints) rather than for a time."""
+
+    def __init__(self, cmd: list[str], env=None):
+        self.proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.text = {"stdout": "", "stderr": ""}
+        self.cond = threading.Condition()
+        self.readers = [threading.Thread(target=self._read, args=(name,), daemon=True) for name in self.text]
+        for r in self.readers:
+            r.start()
+
+    def _read(self, name: str) -> None:
+        stream = getattr(self.proc, name)
+        for ch in iter(lambda: stream.read(1), ""):  # a character at a time: tqdm redraws with \r, no newline
+            with self.cond:
+                self.text[name] += ch
+                self.cond.notify_all()
+        with self.cond:
+            self.text[name] += "\0"  # end of stream
+            self.cond.notify_all()
+
+    def wait_for(self, marker: str, timeout: float = 120.0, stream: str = "stderr") -> None:
+        """Return once ``marker`` is in ``stream``; fail the test if the stream ends first or at ``timeout``."""
+        with self.cond:
+            self.cond.wait_for(lambda: marker in self.text[stream] or self.text[stream].endswith("\0"), timeout)
+            seen = self.text[stream]
+        if marker not in seen:
+            self.proc.kill()
+            why = "the process ended" if seen.endswith("\0") else f"{timeout:.0f} s passed"
+            pytest.fail(f"{why} before {marker!r} was printed on its {stream}: {seen[-2000:]}")
+
+    def finish(self, timeout: float = 120.0) -> tuple[str, str]:
+        """Wait for the process to end; its whole stdout and stderr."""
+        self.proc.wait(timeout=timeout)
+        for r in self.readers:
+            r.join(timeout=30)
+        return self.text["stdout"].rstrip("\0"), self.text["stderr"].rstrip("\0")
 
 
 # the tiny libraries the library, lookup, live and grow tests read (built once for the session)

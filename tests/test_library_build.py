@@ -6,7 +6,6 @@ import math
 import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -20,7 +19,7 @@ from torchagent.cli import main
 from torchagent.path import CubicPath
 from torchagent.scene import build_world
 
-from .conftest import ROOT, kill_when_there
+from .conftest import ROOT, kill_when_there, wait_for_file
 from .library_helpers import _spec_file
 
 
@@ -67,9 +66,7 @@ def test_ctrl_c_keeps_the_finished_shards(tmp_path):
     out = tmp_path / "lib.npz"
     cmd = [sys.executable, "-m", "torchagent.cli", "library", "build", str(spec_path), "-o", str(out), "-q"]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 180
-    while time.time() < deadline and not (tmp_path / "lib.npz.parts" / "shard-00000.npz").exists():
-        time.sleep(0.05)
+    wait_for_file(proc, tmp_path / "lib.npz.parts" / "shard-00000.npz")  # the first shard is kept: Ctrl-C now
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 130, stderr[-2000:]

@@ -74,19 +74,18 @@ def test_a_killed_plan_keeps_every_finished_cycle(tmp_path):
     import signal
     import subprocess
     import sys
-    import time
 
-    from .conftest import ROOT
+    from .conftest import ROOT, file_mark, wait_for_file
 
     out = tmp_path / "r.npz"
+    # end_distance 0.01 BL: the end is not reached in 30 cycles, so the kill always comes first
     args = [sys.executable, "-m", "torchagent.cli", "plan", str(SCENES / "straight.yaml"), "-o", str(out),
-            "--no-compile", "-q", "--set", "planner.max_cycles=30", "--set", "optimizer.method=cmaes",
-            "--set", "optimizer.cmaes.population=6", "--set", "optimizer.cmaes.generations=3"]
-    proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    deadline = time.time() + 120
-    while time.time() < deadline and not out.exists():
-        time.sleep(0.05)
-    time.sleep(1.0)
+            "--no-compile", "-q", "--set", "planner.max_cycles=30", "--set", "planner.end_distance=0.01",
+            "--set", "optimizer.method=cmaes", "--set", "optimizer.cmaes.population=6",
+            "--set", "optimizer.cmaes.generations=3"]
+    proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    wait_for_file(proc, out, timeout=120)  # the first checkpoint
+    wait_for_file(proc, out, timeout=120, changed_from=file_mark(out))  # a later one: killed during or after it
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
     run = load_run(out)  # whatever moment the kill came, the file loads

@@ -4,9 +4,7 @@ from __future__ import annotations
 import json
 import os
 import signal
-import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -17,7 +15,7 @@ from torchagent.config import load_scene
 from torchagent.runfile import load_run
 from torchagent.scene import build_world
 
-from .conftest import ROOT, SCENES
+from .conftest import SCENES, Watched
 
 SHORT = ["path.control_points=[[0,0,0],[0.15,0,0],[0.3,0,0],[0.45,0,0]]", "planner.end_distance=0.2",
          "planner.max_cycles=6", "optimizer.mgg.generations=200", "optimizer.mgg.families=20", "optimizer.mgg.population=40",
@@ -107,19 +105,12 @@ def test_ctrl_c_saves_what_was_planned(tmp_path):
             "--no-compile"] + sum((["--set", s] for s in SHORT + ["planner.max_cycles=30",
                                                                   "planner.end_distance=0.01",
                                                                   "optimizer.mgg.generations=200"]), [])
-    proc = subprocess.Popen(args, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 120
-    seen = ""
-    while time.time() < deadline:  # wait for the first search progress line
-        ch = proc.stderr.read(1)
-        if not ch:
-            break
-        seen += ch
-        if "cycle 1 search" in seen:
-            break
-    time.sleep(1.0)
-    proc.send_signal(signal.SIGINT)
-    stdout, stderr = proc.communicate(timeout=120)
+    watched = Watched(args, env=env)
+    # the first search's progress bar: Ctrl-C's handler is in place, and the cycle it stops after is under way
+    watched.wait_for("cycle 1 search", timeout=120)
+    watched.proc.send_signal(signal.SIGINT)
+    stdout, stderr = watched.finish(timeout=600)  # the rest of cycle 1's search: 2.5 min was seen on a busy machine
+    proc = watched.proc
     assert proc.returncode == 0, stderr[-2000:]
     assert "interrupted" in stdout
     run = load_run(out)
