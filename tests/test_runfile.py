@@ -75,7 +75,7 @@ def test_every_checkpoint_is_the_file_a_full_rebuild_writes(tmp_path, appended):
             assert_same_fields(load_run(path), load_run(want))
         loops.append(loop)
 
-    result = plan(worlds, compile=False, after_cycle=after_cycle)
+    result = plan(worlds, backend="eager", after_cycle=after_cycle)
     assert len(loops) == 4
     for s, path in enumerate(outputs):
         last = load_run(path)
@@ -100,7 +100,7 @@ def test_a_killed_plans_file_is_what_a_full_rebuild_writes_for_its_cycles(tmp_pa
     assert bool(killed["interrupted"]) and 1 <= cycles < 30
     loops = []
     world = build_world(load_scene(SCENES / "straight.yaml", settings))
-    plan(world, compile=False, after_cycle=loops.append, stop=lambda: len(loops) == cycles)
+    plan(world, backend="eager", after_cycle=loops.append, stop=lambda: len(loops) == cycles)
     save_run(tmp_path / "full.npz", appended(loops[-1].runs[0], interrupted=True))
     assert_same_fields(killed, load_run(tmp_path / "full.npz"))
 
@@ -174,7 +174,7 @@ def test_the_live_players_run_after_some_cycles_is_a_from_scratch_build(appended
 
     check_offscreen()
     world = build_world(load_scene(SCENES / "straight.yaml"))
-    p = LivePlayer(world, AdaptiveController(world, load_library(SHIPPED), compile=False), off_screen=True,
+    p = LivePlayer(world, AdaptiveController(world, load_library(SHIPPED), backend="eager"), off_screen=True,
                    size=(160, 120), resolution=3)
     try:
         for speed in (0.03, 0.0, 0.05):
