@@ -22,17 +22,25 @@ from .library_helpers import SHORT
 
 
 def test_swimming_with_the_search_controller_gives_the_golden_plan():
-    # recorded with the planner before the controller seam existed (same seed, same settings)
-    run = plan(build_world(load_scene(SCENES / "straight.yaml", SHORT)), backend="eager").runs[0]
-    golden_first = [[0.38943013548851013, 0.3904199004173279], [0.3967284560203552, 0.43326863646507263],
-                    [0.23060660064220428, 0.48109355568885803], [0.41259002685546875, 0.2791730761528015],
-                    [0.11797302961349487, 0.3895561099052429], [-0.46433237195014954, 0.45865947008132935],
-                    [0.23504969477653503, 0.49829673767089844], [0.07848089933395386, 0.5091719627380371]]
-    np.testing.assert_allclose(run["strokes"][0], golden_first, rtol=0, atol=1e-6)
-    np.testing.assert_allclose(run["penalty"], [0.28535574674606323, 0.28957462310791016, 0.2819851338863373],
-                               rtol=1e-5)
-    np.testing.assert_allclose(run["position"][-1], [0.17977172136306763, -0.0033558676950633526,
-                                                     -0.00020325003424659371], atol=1e-5)
+    # Planned in float64. The float32 record of the planner before the controller seam existed (same
+    # seed, same settings) held here at 1e-6 until commit b8e49cf, where these float64 values were
+    # recorded. float32 is not kept: a BLAS or torch update may sum a matmul or a reduction in another
+    # order, a change of ~1e-7 relative, and over 3 cycles of 60 GA generations one such change can
+    # flip the choice between two near-equal candidates and so change the whole plan (float32 and
+    # float64 plans of the same seed share no stroke). In float64 a reordered sum moves a rollout by
+    # ~1e-13; 1e-9 leaves room for that while any real change (a sign, a wrong index, another draw or
+    # selection) moves a stroke or a penalty by far more than 1e-6.
+    run = plan(build_world(load_scene(SCENES / "straight.yaml", SHORT), dtype="float64"), backend="eager").runs[0]
+    golden_first = [[0.4777610048350914, 0.43152243747715535], [0.1364722766518554, 0.4364384124597054],
+                    [0.3937640207257962, 0.20590492170662214], [-0.041887340678837856, 0.4517450380781146],
+                    [0.3746838737346271, 0.7093782699620024], [-0.12931655203893497, 0.5524455495605147],
+                    [0.24467305162441078, 0.7144744493283417], [-0.15990122968689868, 0.5665002329513164]]
+    assert run["strokes"].dtype == np.float64 and len(run["strokes"]) == 3
+    np.testing.assert_allclose(run["strokes"][0], golden_first, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(run["penalty"], [0.2878604540443632, 0.29723392302019297, 0.304180521154934],
+                               rtol=1e-9)
+    np.testing.assert_allclose(run["position"][-1], [0.1303781277602373, 0.004859836121634488,
+                                                     -0.002735683204362786], atol=1e-9)
 
 
 def test_the_planner_searches_with_the_c_step_on_a_cpu_and_repeats_exactly():
