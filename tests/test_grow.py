@@ -21,6 +21,7 @@ from torchagent.path import CubicPath
 from torchagent.scene import build_world
 
 from .conftest import ROOT, SCENES, kill_when_there
+from .library_helpers import _tampered
 
 PLAIN = ("built", "build_seconds")  # fields that say when, not what
 
