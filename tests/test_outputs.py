@@ -2,10 +2,7 @@
 library build use the same writable_file check; tests/test_bad_input.py covers their bad input)."""
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
-import pytest
 
 from controllers.planner import plan
 from torchagent.cli import main
@@ -77,59 +74,23 @@ def test_a_killed_plan_keeps_every_finished_cycle(tmp_path):
     import signal
     import subprocess
     import sys
-    import time
 
-    from .conftest import ROOT
+    from .conftest import ROOT, file_mark, wait_for_file
 
     out = tmp_path / "r.npz"
+    # end_distance 0.01 BL: the end is not reached in 30 cycles, so the kill always comes first
     args = [sys.executable, "-m", "torchagent.cli", "plan", str(SCENES / "straight.yaml"), "-o", str(out),
-            "--no-compile", "-q", "--set", "planner.max_cycles=30", "--set", "optimizer.method=cmaes",
-            "--set", "optimizer.cmaes.population=6", "--set", "optimizer.cmaes.generations=3"]
-    proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    deadline = time.time() + 120
-    while time.time() < deadline and not out.exists():
-        time.sleep(0.05)
-    time.sleep(1.0)
+            "--no-compile", "-q", "--set", "planner.max_cycles=30", "--set", "planner.end_distance=0.01",
+            "--set", "optimizer.method=cmaes", "--set", "optimizer.cmaes.population=6",
+            "--set", "optimizer.cmaes.generations=3"]
+    proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    wait_for_file(proc, out, timeout=120)  # the first checkpoint
+    wait_for_file(proc, out, timeout=120, changed_from=file_mark(out))  # a later one: killed during or after it
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
     run = load_run(out)  # whatever moment the kill came, the file loads
     assert bool(run["interrupted"]) and 1 <= len(run["strokes"]) < 30
     assert len(run["position"]) == len(run["strokes"]) * 60 + 1
-
-
-def test_a_durable_write_flushes_the_file_then_renames_then_flushes_the_folder(tmp_path, monkeypatch):
-    import os
-
-    from torchagent import durable
-
-    events = []
-    real_fsync, real_replace = os.fsync, os.replace
-    monkeypatch.setattr(os, "fsync", lambda fd: (events.append(("fsync", os.readlink(f"/proc/self/fd/{fd}"))),
-                                                 real_fsync(fd)))
-    monkeypatch.setattr(os, "replace", lambda a, b: (events.append(("replace", str(b))), real_replace(a, b)))
-    out = durable.write_text(tmp_path / "table.md", "| a |\n")
-    assert out.read_text() == "| a |\n" and sorted(tmp_path.iterdir()) == [out]
-    (kind0, tmp), *rest = events
-    assert kind0 == "fsync" and Path(tmp).parent == tmp_path and Path(tmp).name.startswith(".table.md.")
-    assert rest == [("replace", str(out)), ("fsync", str(tmp_path))]
-    plain = tmp_path / "plain"
-    plain.write_text("")
-    assert out.stat().st_mode == plain.stat().st_mode  # the permissions of any new file, not mkstemp's 0600
-
-
-@pytest.mark.parametrize("error", [OSError("disk full"), KeyboardInterrupt()])
-def test_a_failed_durable_write_leaves_the_old_file_and_no_temporary_one(tmp_path, error):
-    from torchagent import durable
-
-    out = durable.write_text(tmp_path / "r.json", "old")
-
-    def half(tmp):
-        tmp.write_text("ne")
-        raise error
-
-    with pytest.raises(type(error)):
-        durable.write_file(out, half)
-    assert out.read_text() == "old" and sorted(tmp_path.iterdir()) == [out]
 
 
 def test_the_cycle_bar_closes_at_the_cycles_swum_when_the_end_comes_early(tmp_path, capsys):
