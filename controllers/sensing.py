@@ -13,7 +13,7 @@ in 2 s), so the end position moves by only a fraction of ``v0 T`` when ``v0`` ch
 alone it is a poor guide: from still water a first Newton step on centre and velocity went the
 wrong way by twice the current. The current also turns the body (lift, torque), and the axis
 and spin at the cycle's end make the problem well conditioned: one step lands within a few
-percent, two within a fraction of a percent (tests/test_library.py).
+percent, two within a fraction of a percent (tests/test_sensing.py).
 """
 from __future__ import annotations
 
