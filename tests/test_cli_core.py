@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import yaml
 
+from torchagent.cli import main
 from torchagent.config import ConfigError, load_scene
 from torchagent.runfile import load_run, save_run
 
