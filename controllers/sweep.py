@@ -22,7 +22,7 @@ import numpy as np
 import yaml
 
 from torchagent.config import ConfigError, SceneConfig, parse_scene
-from torchagent.reading import Section, parse_section, read_yaml, setting
+from torchagent.reading import Section, parse_section, setting
 from torchagent.runfile import agent_to_yaml
 from torchagent.shipped import DEFAULT_AGENT
 
@@ -212,15 +212,10 @@ def directions(n: int) -> list[tuple[float, float, float]]:
 
 def load_spec(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> LibrarySpec:
     """Read and validate a build spec file (see the module docstring); ``key=value`` overrides."""
-    from torchagent.reading import apply_override
+    from torchagent.reading import read_mapping
 
     path = Path(path)
-    data = read_yaml(path, "library spec")
-    if not isinstance(data, dict):
-        raise ConfigError(path, "", "a library spec must be a mapping")
-    for item in overrides:
-        apply_override(data, item, str(path))
-    return parse_spec(data, str(path), base_dir=path.parent)
+    return parse_spec(read_mapping(path, "library spec", overrides), str(path), base_dir=path.parent)
 
 
 def parse_spec(data: dict, source: str, base_dir: str | Path = ".") -> LibrarySpec:

@@ -19,8 +19,8 @@ import torch
 import yaml
 
 from .integrators import INTEGRATORS
-from .reading import (ConfigError, Section, apply_override, array_of, default_of, parse_section, read_setting,
-                      read_yaml, setting)
+from .reading import (ConfigError, Section, apply_override, array_of, default_of, parse_section, read_mapping,
+                      read_setting, read_yaml, setting)
 from .shipped import DEFAULT_AGENT
 
 
@@ -410,14 +410,7 @@ DEFAULT_LIFT = [[0.0, 0.0], [15.0, 1.8], [90.0, 0.0]]
 def load_scene(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> SceneConfig:
     """Read a scene file, apply ``key=value`` overrides (values in YAML syntax), validate."""
     path = Path(path)
-    data = read_yaml(path, "scene")
-    if data is None:
-        data = {}
-    if not isinstance(data, dict):
-        raise ConfigError(path, "", "a scene must be a mapping")
-    for item in overrides:
-        apply_override(data, item, str(path))
-    return parse_scene(data, str(path), base_dir=path.parent)
+    return parse_scene(read_mapping(path, "scene", overrides, empty=True), str(path), base_dir=path.parent)
 
 
 def parse_scene(data: dict, source: str, base_dir: Path | str = ".") -> SceneConfig:

@@ -171,6 +171,20 @@ def read_yaml(path: Path, what: str) -> Any:
         raise ConfigError(path, "", f"not valid YAML{where}: {getattr(err, 'problem', err)}") from None
 
 
+def read_mapping(path: Path, what: str, overrides=(), *, empty: bool = False) -> dict:
+    """The YAML mapping of the file ``path`` (a ``what``: "scene", "library spec") with the
+    ``key=value`` ``overrides`` applied (:func:`apply_override`); ``empty``: an empty file is
+    the empty mapping. Anything but a mapping is a ConfigError naming the file."""
+    data = read_yaml(path, what)
+    if data is None and empty:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(path, "", f"a {what} must be a mapping")
+    for item in overrides:
+        apply_override(data, item, str(path))
+    return data
+
+
 # --------------------------------------------------------------------------- a dataclass from a mapping
 
 
