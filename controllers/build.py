@@ -53,7 +53,7 @@ def build_backend(spec: LibrarySpec, backend: str | None = None) -> str:
     if use != "auto":
         return check_backend(use)
     probe = build_world(spec.scene(spec.cells()[0], 1.0))
-    return resolve_backend(use, probe.model, probe.sim.integrator)
+    return resolve_backend(use, probe.model, probe.water, probe.sim.integrator, probe.sim.dt)
 
 
 def build_shard(spec: LibrarySpec, index: int, *, backend: str | None = None,

@@ -102,9 +102,9 @@ def test_a_nan_stroke_gives_a_nan_agent_and_leaves_the_others_alone(world64):
 def test_auto_is_the_c_step_where_it_builds(world64):
     from torchagent.rollout import resolve_backend
     m, w = world64.model, world64.water
-    assert resolve_backend("auto", m, "heun") == "native"
+    assert resolve_backend("auto", m, w, "heun", SimParams().dt) == "native"
     assert make_step(m, w, "heun", SimParams().dt, backend="auto", unroll=5).unroll is None  # a whole cycle a call
-    assert resolve_backend("eager", m, "heun") == "eager"
+    assert resolve_backend("eager", m, w, "heun", SimParams().dt) == "eager"
 
 
 def test_without_a_c_compiler_the_auto_step_is_torch_compile(world64, tmp_path, monkeypatch):
@@ -114,7 +114,7 @@ def test_without_a_c_compiler_the_auto_step_is_torch_compile(world64, tmp_path, 
     monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
     lib, why = native.build(F64)
     assert lib is None and "no-such-cc" in why
-    assert resolve_backend("auto", m, "heun") == "compiled"
+    assert resolve_backend("auto", m, w, "heun", SimParams().dt) == "compiled"
     with pytest.warns(RuntimeWarning, match="C step cannot be had"):
         step = make_step(m, w, "heun", SimParams().dt, backend="auto", unroll=5)
     assert step.made_with == "torch.compile" and step.unroll == 5
@@ -401,4 +401,6 @@ def test_a_water_parameter_the_c_step_does_not_take_is_refused_not_ignored(world
     assert step is None and "no Args field for the water's skin_friction" in why
     with pytest.raises(RuntimeError, match="skin_friction"):
         make_step(m, wet, "heun", SimParams().dt, backend="native")
+    from torchagent.rollout import resolve_backend
+    assert resolve_backend("auto", m, wet, "heun", SimParams().dt) == "compiled"  # what auto would make: no C step
     assert native.native_step(m, w, "heun", SimParams().dt)[0] is not None

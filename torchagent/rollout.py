@@ -221,16 +221,16 @@ def _torch_step(model: AgentModel, water: Water, integrator: str, dt: float, unr
     return step
 
 
-def resolve_backend(backend: str, model: AgentModel, integrator: str) -> str:
-    """The backend ``backend`` stands for with this model: ``"auto"`` is ``"native"`` where the C
-    step can be had (the CPU, a C step for ``integrator``, a C compiler that builds it), else
-    ``"compiled"``; any other name is itself."""
+def resolve_backend(backend: str, model: AgentModel, water: Water, integrator: str, dt: float) -> str:
+    """The backend ``backend`` stands for with this model and water: ``"auto"`` is ``"native"``
+    where :func:`make_step` would get the C step (the same question to
+    :func:`~torchagent.native.native_step`: the CPU, a C step for ``integrator`` and for every
+    water parameter, a C compiler that builds it), else ``"compiled"``; any other name is itself."""
     if check_backend(backend) != "auto":
         return backend
-    from .native import INTEGRATORS, build
+    from .native import native_step
 
-    native = model.device.type == "cpu" and integrator in INTEGRATORS and build(model.dtype)[0] is not None
-    return "native" if native else "compiled"
+    return "native" if native_step(model, water, integrator, dt)[0] is not None else "compiled"
 
 
 def step_for(model: AgentModel, water: Water, sim: "SimParams", backend: str, batch: int) -> EagerStep:
