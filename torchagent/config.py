@@ -18,6 +18,7 @@ import numpy as np
 import torch
 import yaml
 
+from .flowconfig import FlowConfig, fold_uniform, is_field, read_field
 from .integrators import INTEGRATORS
 from .reading import (ConfigError, Section, apply_override, array_of, default_of, parse_section, read_mapping,
                       read_setting, read_yaml, setting)
@@ -39,9 +40,13 @@ DEFAULT_AMPLITUDE_LIMIT = math.pi / 2
 
 
 def _current(sec: Section, name: str, default: "CurrentConfig | None" = None) -> "CurrentConfig":
-    """``water.current`` (or ``truth.current``): a velocity ``[3]``, or a schedule of ``{t, velocity}``."""
+    """``water.current`` (or ``truth.current``): a velocity ``[3]``, a schedule of ``{t, velocity}``,
+    or a field mapping (:func:`torchagent.flowconfig.read_field`)."""
     raw = sec.raw(name, None if default is None else list(default.velocities[0]))
     key = sec.key(name)
+    if is_field(raw):
+        vel, flow = fold_uniform(read_field(raw, sec.source, key))
+        return CurrentConfig((0.0,), (tuple(vel.tolist()),), flow)
     if isinstance(raw, list) and raw and isinstance(raw[0], dict):
         times, vels = [], []
         for n, item in enumerate(raw):
@@ -134,10 +139,13 @@ class AgentConfig:
 @dataclass(frozen=True)
 class CurrentConfig:
     """Water velocity: a schedule of ``(time, velocity)`` points, linearly interpolated,
-    held constant before the first and after the last point. A constant current is one point."""
+    held constant before the first and after the last point. A constant current is one point.
+    ``flow``: what varies in space (a field's parts) or is scheduled by part, and turbulence
+    (:mod:`torchagent.flowconfig`), added to it; empty for a vector or a schedule."""
 
     times: tuple[float, ...]
     velocities: tuple[tuple[float, float, float], ...]
+    flow: FlowConfig = FlowConfig()
 
     def at(self, t: np.ndarray) -> np.ndarray:
         """``t: [T]`` -> ``[T, 3]``."""

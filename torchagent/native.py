@@ -48,6 +48,8 @@ from .backends import NativeStep
 from .config import env_seconds
 from .deform import Geometry
 from .durable import write_file
+from .field import SMALL_U, Field
+from .flowconfig import NUMBERS, PART_CODES
 from .rollout import step_nodes
 from . import water as water_model
 from .water import Water
@@ -72,14 +74,19 @@ class Args(ctypes.Structure):
                 *((name, _P) for name in ("Iinv", "rest", "table")),
                 ("g_blocks", _I), *((name, _P) for name in ("g_start", "g_mode", "g_data")),
                 ("c_blocks", _I), *((name, _P) for name in ("c_start", "c_mode", "c_data")),
-                *((name, _P) for name in ("g0", "z", "zdot", "v0", "y0", "scale", "states", "g_end"))]
+                *((name, _P) for name in ("g0", "z", "zdot", "v0", "y0", "scale", "states", "g_end")),
+                ("P", _I), *((name, _P) for name in ("part_info", "part_numbers", "grid_data"))]
 
 
 def defines() -> list[str]:
     """The constants native_step.c shares with the torch step, as -D flags: their one source is
-    :mod:`torchagent.water` (``TINY``, ``LIFT_CUTOFF``) and :data:`INTEGRATORS`."""
-    shared = {"TA_TINY": water_model.TINY, "TA_LIFT_CUTOFF": water_model.LIFT_CUTOFF}
+    :mod:`torchagent.water` (``TINY``, ``LIFT_CUTOFF``), :data:`INTEGRATORS`, and the field's
+    :data:`~torchagent.flowconfig.NUMBERS`, :data:`~torchagent.flowconfig.PART_CODES` and
+    :data:`~torchagent.field.SMALL_U`."""
+    shared = {"TA_TINY": water_model.TINY, "TA_LIFT_CUTOFF": water_model.LIFT_CUTOFF,
+              "TA_NUMBERS": NUMBERS, "TA_SMALL_U": SMALL_U}
     shared |= {f"TA_{name.upper()}": code for name, code in INTEGRATORS.items()}
+    shared |= {f"TA_{name.upper()}": code for name, code in PART_CODES.items()}
     return [f"-D{name}={value!r}" for name, value in shared.items()]
 
 
@@ -328,10 +335,10 @@ def block_basis(basis: torch.Tensor, width: int) -> tuple[int, torch.Tensor, tor
     return blocks, start, mode.contiguous(), rows[moves].contiguous()
 
 
-def _check_shapes(B: int, nodes: int, K2: int, E: int, g: Geometry, z, zdot, v0, y) -> None:
+def _check_shapes(B: int, nodes: int, K2: int, E: int, g: Geometry, z, zdot, v0, y, P: int = 0) -> None:
     """The C step reads what the shapes promise: anything else is an error here, not a read past
     a buffer there."""
-    want = {"z": (z, (B, nodes, K2)), "zdot": (zdot, (B, nodes, K2)), "v0": (v0, (B, nodes + 1, 3)),
+    want = {"z": (z, (B, nodes, K2)), "zdot": (zdot, (B, nodes, K2)), "v0": (v0, (B, nodes + 1, 3 + P)),
             "g.centres": (g.centres, (B, 3, E)), "g.areas": (g.areas, (B, 3, E)), "g.area": (g.area, (B, E)),
             "g.velocities": (g.velocities, (B, 3, E))}
     want |= {f"y[{i}]": (t, (B, n)) for i, (t, n) in enumerate(zip(y, (3, 4, 3, 3)))}
@@ -379,15 +386,17 @@ def _model_args(model: AgentModel, water: Water, integrator: str, dt: float, wid
 
 
 def _batch_args(model_args: Args, dtype: torch.dtype, g: Geometry, z: torch.Tensor, zdot: torch.Tensor,
-                v0: torch.Tensor, y, scale: torch.Tensor | None) -> tuple[Args, list, torch.Tensor, torch.Tensor]:
+                v0: torch.Tensor, y, scale: torch.Tensor | None,
+                field: Field | None = None) -> tuple[Args, list, torch.Tensor, torch.Tensor]:
     """``model_args`` with one call's batch in ``dtype`` (as ``step`` takes it, shapes checked):
     ``(args, held, states [B, U, 13], g_end [B, 10, E])``, ``held`` the inputs its pointers point
-    into."""
+    into; ``field``: the parts of the water that vary in space (:meth:`Field.packed`)."""
     a = model_args
     B, opts = z.shape[0], dict(dtype=dtype, device="cpu")
     U = z.shape[1] // a.D
     v0 = v0.expand(B, -1, -1) if v0.dim() == 3 and v0.shape[0] == 1 else v0  # a shared current
-    _check_shapes(B, U * a.D, a.K2, a.E, g, z, zdot, v0, y)
+    P = 0 if field is None else field.n_parts
+    _check_shapes(B, U * a.D, a.K2, a.E, g, z, zdot, v0, y, P)
     if scale is not None and tuple(scale.shape) != (B,):
         raise ValueError(f"the C step needs scale of shape [{B}], got {list(scale.shape)}")
     g0 = torch.cat([g.centres, g.areas, g.area[:, None], g.velocities], 1)
@@ -399,6 +408,11 @@ def _batch_args(model_args: Args, dtype: torch.dtype, g: Geometry, z: torch.Tens
     args.g0, args.z, args.zdot, args.v0, args.y0 = (t.data_ptr() for t in held[:5])
     args.scale = None if scale is None else held[5].data_ptr()
     args.states, args.g_end = states.data_ptr(), g_end.data_ptr()
+    if field is not None:
+        packed = field.packed(dtype)
+        held += list(packed)
+        args.P = P
+        args.part_info, args.part_numbers, args.grid_data = (t.data_ptr() for t in packed)
     return args, held, states, g_end
 
 
@@ -422,8 +436,8 @@ def native_step(model: AgentModel, water: Water, integrator: str, dt: float):
     fixed, held = _model_args(model, water, integrator, dt, lib.ta_block())
     pool: list[tuple[ThreadPoolExecutor, int]] = []  # made at the first call that splits the batch
 
-    def step(g: Geometry, z: torch.Tensor, zdot: torch.Tensor, v0: torch.Tensor, y, scale=None):
-        args, _inputs, states, g_end = _batch_args(fixed, model.dtype, g, z, zdot, v0, y, scale)
+    def step(g: Geometry, z: torch.Tensor, zdot: torch.Tensor, v0: torch.Tensor, y, scale=None, field=None):
+        args, _inputs, states, g_end = _batch_args(fixed, model.dtype, g, z, zdot, v0, y, scale, field)
         B, ref = z.shape[0], ctypes.byref(args)
         parts = max(1, min(torch.get_num_threads(), B // MIN_PER_THREAD))
         edges = [B * i // parts for i in range(parts + 1)]

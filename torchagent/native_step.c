@@ -26,6 +26,9 @@ typedef REAL real;
 #if !defined(TA_TINY) || !defined(TA_LIFT_CUTOFF) || !defined(TA_EULER) || !defined(TA_HEUN) || !defined(TA_RK4)
 #error "built by torchagent/native.py, which defines TA_TINY, TA_LIFT_CUTOFF, TA_EULER, TA_HEUN and TA_RK4"
 #endif
+#if !defined(TA_NUMBERS) || !defined(TA_SMALL_U) || !defined(TA_SHEAR) || !defined(TA_VORTEX) || !defined(TA_JET) || !defined(TA_GRID)
+#error "built by torchagent/native.py, which defines the field's TA_NUMBERS, TA_SMALL_U and part codes"
+#endif
 #define TINY ((real)TA_TINY)               /* water.TINY: 1 / (s + TINY) */
 #define LIFT_CUTOFF ((real)TA_LIFT_CUTOFF) /* water.LIFT_CUTOFF: lift dropped below |v_t| / |v| */
 
@@ -44,6 +47,10 @@ typedef struct {
     const real *c_data;
     const real *g0, *z, *zdot, *v0, *y0, *scale; /* the batch in (see ta_steps) */
     real *states, *g_end;                         /* and out */
+    int P;                          /* the field's parts that vary in space (0: none; field.Field.packed) */
+    const int *part_info;           /* [P, 2]: the part's code (TA_SHEAR ...), its grid's first number */
+    const real *part_numbers;       /* [P, TA_NUMBERS]: flowconfig.LAYOUT's numbers */
+    const real *grid_data;          /* the grids' velocities [nx, ny, nz, 3], one after another */
 } Args;
 
 /* A basis [K2, N] (modes by outputs) kept by blocks of W = 2 vectors of outputs: for block j the
@@ -66,6 +73,7 @@ typedef struct {
     Basis basis;                    /* [K2, 9E]: centres and the two quad diagonals */
     Basis cbasis;                   /* [K2, 3E]: the centres alone, for the deformation velocities */
     const real *table;              /* [R, 4]: cd0, cd_slope, cl0, cl_slope */
+    real *scratch;                  /* [6E]: world positions and the field's velocities there */
 } Model;
 
 /* out[n] = (add ? add[n] : 0) + sum_k z[k] basis[k, n] for n < N, block by block, the sum held in
@@ -160,9 +168,202 @@ static inline real abs_atan2(real a, real c)
     return hi ? (real)1.57079632679489661923 - th : th;
 }
 
+/* The element loop of eq. (6)-(12): drag plus lift of every element, summed to force and torque
+ * (Fx ... Tz), with (WX, WY, WZ) the water relative to the centre of mass at element e, body frame.
+ * A macro so that the uniform water (one flow for all) and a field (each element its own) are the
+ * same text; the names it reads are declared by ELEMENT_DATA. */
+#define ELEMENT_FORCES(WX, WY, WZ) \
+_Pragma("omp simd reduction(+ : Fx, Fy, Fz, Tx, Ty, Tz)")                                                                 \
+    for (int e = 0; e < E; e++) {                                                                                         \
+        const real ux = (WX) - vx[e] - (oy * cz[e] - oz * cy[e]); /* eq. (6) */                                           \
+        const real uy = (WY) - vy[e] - (oz * cx[e] - ox * cz[e]);                                                         \
+        const real uz = (WZ) - vz[e] - (ox * cy[e] - oy * cx[e]);                                                         \
+        const real un = (ux * ax[e] + uy * ay[e] + uz * az[e]) * inv_s[e];                                                \
+        const real uu = ux * ux + uy * uy + uz * uz;                                                                      \
+        const real d = uu - un * un;                                                                                      \
+        const real ut = sqrt(d > 0 ? d : (real)0);                                                                        \
+        const real mag = abs_atan2(fabs(un), ut); /* |theta|, eq. (7) */                                                  \
+        real cell = floor(mag * inv_step);                                                                                \
+        cell = cell < last ? cell : last; /* a NaN reads the last row and stays NaN through dx */                         \
+        const int i = (int)cell;                                                                                          \
+        const real dx = mag - cell * step;                                                                                \
+        const real cd = tab[4 * i] + tab[4 * i + 1] * dx;                                                                 \
+        const real sg = un > 0 ? (real)1 : (un < 0 ? (real)-1 : (real)0);                                                 \
+        const real cl = (tab[4 * i + 2] + tab[4 * i + 3] * dx) * sg;                                                      \
+        const real speed = sqrt(uu);                                                                                      \
+        const real lifted = cl * speed / (ut > 0 ? ut : (real)1);                                                         \
+        const real lift_over = ut > LIFT_CUTOFF * speed ? lifted : (real)0; /* eq. (8)-(10) */                            \
+        const real keep = (!facing_only || un < 0) ? (real)1 : (real)0; /* facing_only: the outer face meets the flow */  \
+        const real k_u = keep * (half_rho * s[e] * (cd * speed - lift_over * un));                                        \
+        const real k_a = keep * (half_rho * lift_over * uu);                                                              \
+        const real gx = k_u * ux + k_a * ax[e], gy = k_u * uy + k_a * ay[e], gz = k_u * uz + k_a * az[e];                 \
+        Fx += gx; Fy += gy; Fz += gz; /* eq. (11) */                                                                      \
+        Tx += cy[e] * gz - cz[e] * gy; Ty += cz[e] * gx - cx[e] * gz; Tz += cx[e] * gy - cy[e] * gx; /* eq. (12) */       \
+    }                                                                                                                    
+
+#define ELEMENT_DATA(g) \
+    const real *cx = g, *cy = g + E, *cz = g + 2 * E, *ax = g + 3 * E, *ay = g + 4 * E, *az = g + 5 * E;  \
+    const real *s = g + 6 * E, *vx = g + 7 * E, *vy = g + 8 * E, *vz = g + 9 * E, *inv_s = g + 10 * E;    \
+    const real half_rho = m->half_rho, inv_step = m->inv_step, step = m->step, last = (real)(m->R - 1);   \
+    const real *tab = m->table;                                                                           \
+    const int facing_only = m->facing_only;                                                              
+
+/* exp(x) for x <= 0, vectorisable (no call, no branch): x = k ln2 + r with |r| <= ln2 / 2, exp(r)
+ * by its Taylor series (to r^13 in double, r^7 in float: the truncation is below half a unit in the
+ * last place), times 2^k written into the exponent's bits. Below -700 (float: -87) it is exp(-700)
+ * (-87), which the formulas that use it take for zero. Within a few units in the last place of exp. */
+static inline real exp_neg(real x)
+{
+    const real lo = sizeof(real) == sizeof(double) ? (real)-700 : (real)-87;
+    x = x > lo ? x : lo;
+    const real k = floor(x * (real)1.44269504088896340736 + (real)0.5); /* round(x / ln2) */
+    const real r = (x - k * (real)0.693145751953125) - k * (real)1.42860682030941723212e-6; /* ln2 in two parts */
+    real p;
+    if (sizeof(real) == sizeof(double)) {
+        p = (real)(1.0 / 6227020800);
+        const double inv[12] = {1.0 / 479001600, 1.0 / 39916800, 1.0 / 3628800, 1.0 / 362880, 1.0 / 40320,
+                                1.0 / 5040, 1.0 / 720, 1.0 / 120, 1.0 / 24, 1.0 / 6, 1.0 / 2, 1.0};
+        for (int i = 0; i < 12; i++) p = p * r + (real)inv[i];
+        p = p * r + 1;
+        const long long bits = ((long long)k + 1023) << 52;
+        double two_k;
+        memcpy(&two_k, &bits, sizeof two_k);
+        return p * (real)two_k;
+    }
+    p = (real)(1.0 / 5040);
+    const float inv[6] = {1.0f / 720, 1.0f / 120, 1.0f / 24, 1.0f / 6, 1.0f / 2, 1.0f};
+    for (int i = 0; i < 6; i++) p = p * r + (real)inv[i];
+    p = p * r + 1;
+    const int bits = ((int)k + 127) << 23;
+    float two_k;
+    memcpy(&two_k, &bits, sizeof two_k);
+    return p * (real)two_k;
+}
+
+/* (1 - exp(-u)) / u for u >= 0, the Lamb-Oseen factor (field._vortex's f), vectorisable: below 1/2
+ * its series sum (-u)^k / (k+1)! (to k = 16 in double, 8 in float), else from exp_neg. */
+static inline real lamb_oseen(real u)
+{
+    const int n = sizeof(real) == sizeof(double) ? 17 : 9;
+    real s = 0, term = 1;
+    for (int k = 0; k < n; k++) { /* term = (-u)^k / (k+1)! */
+        s += term;
+        term = term * (-u) / (real)(k + 2);
+    }
+    const real big = u > (real)0.5 ? u : (real)1;
+    const real f = (1 - exp_neg(-big)) / big;
+    return u > (real)0.5 ? f : s;
+}
+
+/* Trilinear in one cell: vals[at] the component at the cell's first corner, sj and si the strides
+ * to the next point along y and x (z's is 3), (tx, ty, tz) in [0, 1]: along z, then y, then x. */
+static inline real trilinear(const real *vals, int at, int sj, int si, real tx, real ty, real tz)
+{
+    const real a = vals[at], b = vals[at + 3], c = vals[at + sj], d = vals[at + sj + 3];
+    const real e = vals[at + si], f = vals[at + si + 3], g = vals[at + si + sj], h = vals[at + si + sj + 3];
+    const real v00 = a + tz * (b - a), v01 = c + tz * (d - c), v10 = e + tz * (f - e), v11 = g + tz * (h - g);
+    const real w0 = v00 + ty * (v01 - v00), w1 = v10 + ty * (v11 - v10);
+    return w0 + tx * (w1 - w0);
+}
+
+/* The velocity of the field's parts at the world points (px, py, pz) [E], each part scaled by
+ * w [P], added into (vx, vy, vz) [E]: field.Field.velocity, formula for formula (field.py's
+ * _shear, _vortex, _jet, _grid; MODEL.md section 9). */
+static void field_velocity(const Args *a, const real *w, int E, const real *px, const real *py, const real *pz,
+                           real *restrict vx, real *restrict vy, real *restrict vz)
+{
+    for (int e = 0; e < E; e++) vx[e] = vy[e] = vz[e] = 0;
+    for (int p = 0; p < a->P; p++) {
+        const real wp = w[p], *n = a->part_numbers + (size_t)p * TA_NUMBERS;
+        const int code = a->part_info[2 * p];
+        if (code == TA_SHEAR) { /* v0 + G x */
+            for (int e = 0; e < E; e++) {
+                vx[e] += wp * (n[0] + n[3] * px[e] + n[4] * py[e] + n[5] * pz[e]);
+                vy[e] += wp * (n[1] + n[6] * px[e] + n[7] * py[e] + n[8] * pz[e]);
+                vz[e] += wp * (n[2] + n[9] * px[e] + n[10] * py[e] + n[11] * pz[e]);
+            }
+        } else if (code == TA_VORTEX) { /* Lamb-Oseen: gamma / (2 pi rc^2) f(u) (a x r), f(u) = (1 - e^-u) / u */
+            const real ax = n[3], ay = n[4], az = n[5], inv = (real)1 / (n[7] * n[7]);
+            const real k0 = n[6] / ((real)(2 * 3.14159265358979323846) * n[7] * n[7]);
+            for (int e = 0; e < E; e++) {
+                const real rx = px[e] - n[0], ry = py[e] - n[1], rz = pz[e] - n[2];
+                const real along = rx * ax + ry * ay + rz * az;
+                const real qx = rx - along * ax, qy = ry - along * ay, qz = rz - along * az;
+                const real u = (qx * qx + qy * qy + qz * qz) * inv;
+                const real k = lamb_oseen(u) * k0;
+                vx[e] += wp * (k * (ay * rz - az * ry));
+                vy[e] += wp * (k * (az * rx - ax * rz));
+                vz[e] += wp * (k * (ax * ry - ay * rx));
+            }
+        } else if (code == TA_JET) { /* speed exp(-rho^2 / w^2) d */
+            const real dx = n[3], dy = n[4], dz = n[5], inv = (real)1 / (n[7] * n[7]);
+            for (int e = 0; e < E; e++) {
+                const real rx = px[e] - n[0], ry = py[e] - n[1], rz = pz[e] - n[2];
+                const real along = rx * dx + ry * dy + rz * dz;
+                const real qx = rx - along * dx, qy = ry - along * dy, qz = rz - along * dz;
+                const real sp = n[6] * exp_neg(-(qx * qx + qy * qy + qz * qz) * inv);
+                vx[e] += wp * (sp * dx);
+                vy[e] += wp * (sp * dy);
+                vz[e] += wp * (sp * dz);
+            }
+        } else { /* TA_GRID: trilinear, the coordinates clamped to the grid */
+            const real *vals = a->grid_data + a->part_info[2 * p + 1];
+            const int ny = (int)(n[7] + (real)0.5), nz = (int)(n[8] + (real)0.5);
+            const real hx = n[6] - 1, hy = n[7] - 1, hz = n[8] - 1, ix = 1 / n[3], iy = 1 / n[4], iz = 1 / n[5];
+            const real ox = n[0], oy = n[1], oz = n[2];
+            const int sj = 3 * nz, si = 3 * ny * nz; /* numbers from one point to the next along y, x */
+#pragma omp simd
+            for (int e = 0; e < E; e++) {
+                real fx = (px[e] - ox) * ix, fy = (py[e] - oy) * iy, fz = (pz[e] - oz) * iz;
+                fx = fx > 0 ? (fx < hx ? fx : hx) : (real)0;
+                fy = fy > 0 ? (fy < hy ? fy : hy) : (real)0;
+                fz = fz > 0 ? (fz < hz ? fz : hz) : (real)0;
+                real gx = floor(fx), gy = floor(fy), gz = floor(fz);
+                gx = gx < hx - 1 ? gx : hx - 1;
+                gy = gy < hy - 1 ? gy : hy - 1;
+                gz = gz < hz - 1 ? gz : hz - 1;
+                const real tx = fx - gx, ty = fy - gy, tz = fz - gz;
+                const int at = 3 * (((int)gx * ny + (int)gy) * nz + (int)gz);
+                vx[e] += wp * trilinear(vals, at, sj, si, tx, ty, tz);
+                vy[e] += wp * trilinear(vals, at + 1, sj, si, tx, ty, tz);
+                vz[e] += wp * trilinear(vals, at + 2, sj, si, tx, ty, tz);
+            }
+        }
+    }
+}
+
+/* The sums of ELEMENT_FORCES in a field: the water at every element centre x + R x_i
+ * (field_velocity at the world positions), turned into the body frame, less the body's velocity
+ * (fl: R^T (v0 - v)). Writes F, tau to sums[0..5] (added). */
+__attribute__((noinline)) static void field_forces(const Model *m, const real *g, const real *y, const real *R, const real *fl,
+                         const real *om, const real *w, real *sums)
+{
+    const int E = m->E;
+    const real ox = om[0], oy = om[1], oz = om[2];
+    real *px = m->scratch, *py = px + E, *pz = px + 2 * E, *wx = px + 3 * E, *wy = px + 4 * E, *wz = px + 5 * E;
+    for (int e = 0; e < E; e++) {
+        px[e] = y[0] + (R[0] * g[e] + R[1] * g[E + e] + R[2] * g[2 * E + e]);
+        py[e] = y[1] + (R[3] * g[e] + R[4] * g[E + e] + R[5] * g[2 * E + e]);
+        pz[e] = y[2] + (R[6] * g[e] + R[7] * g[E + e] + R[8] * g[2 * E + e]);
+    }
+    field_velocity(m->a, w, E, px, py, pz, wx, wy, wz);
+    for (int e = 0; e < E; e++) { /* R^T (v0 - v + field), into the position planes */
+        const real a0 = wx[e], a1 = wy[e], a2 = wz[e];
+        px[e] = fl[0] + (R[0] * a0 + R[3] * a1 + R[6] * a2);
+        py[e] = fl[1] + (R[1] * a0 + R[4] * a1 + R[7] * a2);
+        pz[e] = fl[2] + (R[2] * a0 + R[5] * a1 + R[8] * a2);
+    }
+    real Fx = 0, Fy = 0, Fz = 0, Tx = 0, Ty = 0, Tz = 0;
+    ELEMENT_DATA(g)
+    ELEMENT_FORCES(px[e], py[e], pz[e])
+    sums[0] += Fx; sums[1] += Fy; sums[2] += Fz; sums[3] += Tx; sums[4] += Ty; sums[5] += Tz;
+}
+
 /* dY/dt of eq. (4) with eq. (5) and the water forces: rollout.derivative, the per-element loop
- * water._element_forces and the sums water.total_forces. v0: [3] world. */
-static void derivative(const Model *m, const real *g, const real *y, const real *v0, real *dy)
+ * water._element_forces and the sums water.total_forces. v0: [3] world, the water the same
+ * everywhere, then (in a field) each part's scale [P]. */
+static inline __attribute__((always_inline)) void derivative_of(const Model *m, const real *g, const real *y,
+                                                               const real *v0, real *dy, const int field)
 {
     const int E = m->E;
     const real *q = y + 3, *P = y + 7, *L = y + 10;
@@ -181,38 +382,14 @@ static void derivative(const Model *m, const real *g, const real *y, const real 
     /* om = I0^-1 R^T L, body axes: AgentModel.angular_velocity */
     for (int j = 0; j < 3; j++) om[j] = RtL[0] * m->Iinv[0 * 3 + j] + RtL[1] * m->Iinv[1 * 3 + j] + RtL[2] * m->Iinv[2 * 3 + j];
     const real fx = fl[0], fy = fl[1], fz = fl[2], ox = om[0], oy = om[1], oz = om[2];
-    const real *cx = g, *cy = g + E, *cz = g + 2 * E, *ax = g + 3 * E, *ay = g + 4 * E, *az = g + 5 * E;
-    const real *s = g + 6 * E, *vx = g + 7 * E, *vy = g + 8 * E, *vz = g + 9 * E, *inv_s = g + 10 * E;
-    const real half_rho = m->half_rho, inv_step = m->inv_step, step = m->step, last = (real)(m->R - 1);
-    const real *tab = m->table;
-    const int facing_only = m->facing_only;
     real Fx = 0, Fy = 0, Fz = 0, Tx = 0, Ty = 0, Tz = 0;
-#pragma omp simd reduction(+ : Fx, Fy, Fz, Tx, Ty, Tz)
-    for (int e = 0; e < E; e++) {
-        const real ux = fx - vx[e] - (oy * cz[e] - oz * cy[e]); /* eq. (6) */
-        const real uy = fy - vy[e] - (oz * cx[e] - ox * cz[e]);
-        const real uz = fz - vz[e] - (ox * cy[e] - oy * cx[e]);
-        const real un = (ux * ax[e] + uy * ay[e] + uz * az[e]) * inv_s[e];
-        const real uu = ux * ux + uy * uy + uz * uz;
-        const real d = uu - un * un;
-        const real ut = sqrt(d > 0 ? d : (real)0);
-        const real mag = abs_atan2(fabs(un), ut); /* |theta|, eq. (7) */
-        real cell = floor(mag * inv_step);
-        cell = cell < last ? cell : last; /* a NaN reads the last row and stays NaN through dx */
-        const int i = (int)cell;
-        const real dx = mag - cell * step;
-        const real cd = tab[4 * i] + tab[4 * i + 1] * dx;
-        const real sg = un > 0 ? (real)1 : (un < 0 ? (real)-1 : (real)0);
-        const real cl = (tab[4 * i + 2] + tab[4 * i + 3] * dx) * sg;
-        const real speed = sqrt(uu);
-        const real lifted = cl * speed / (ut > 0 ? ut : (real)1);
-        const real lift_over = ut > LIFT_CUTOFF * speed ? lifted : (real)0; /* eq. (8)-(10) */
-        const real keep = (!facing_only || un < 0) ? (real)1 : (real)0; /* facing_only: the outer face meets the flow */
-        const real k_u = keep * (half_rho * s[e] * (cd * speed - lift_over * un));
-        const real k_a = keep * (half_rho * lift_over * uu);
-        const real gx = k_u * ux + k_a * ax[e], gy = k_u * uy + k_a * ay[e], gz = k_u * uz + k_a * az[e];
-        Fx += gx; Fy += gy; Fz += gz; /* eq. (11) */
-        Tx += cy[e] * gz - cz[e] * gy; Ty += cz[e] * gx - cx[e] * gz; Tz += cx[e] * gy - cy[e] * gx; /* eq. (12) */
+    if (field) {
+        real sums[6] = {0};
+        field_forces(m, g, y, R, fl, om, v0 + 3, sums);
+        Fx = sums[0]; Fy = sums[1]; Fz = sums[2]; Tx = sums[3]; Ty = sums[4]; Tz = sums[5];
+    } else {
+        ELEMENT_DATA(g)
+        ELEMENT_FORCES(fx, fy, fz)
     }
     const real sc = m->scale; /* the force scale, on the sums (rollout.derivative's order) */
     const real Fb[3] = {Fx * sc, Fy * sc, Fz * sc}, Tb[3] = {Tx * sc, Ty * sc, Tz * sc};
@@ -228,6 +405,19 @@ static void derivative(const Model *m, const real *g, const real *y, const real 
     dy[4] = (real)0.5 * (wo[0] * q[0] + wo[1] * q[3] - wo[2] * q[2]);
     dy[5] = (real)0.5 * (-wo[0] * q[3] + wo[1] * q[0] + wo[2] * q[1]);
     dy[6] = (real)0.5 * (wo[0] * q[2] - wo[1] * q[1] + wo[2] * q[0]);
+}
+
+/* derivative_of for the water the same everywhere and in a field, each its own function (not
+ * inlined, so the uniform water's code and rounding are those it had before fields) */
+typedef void (*derivative_fn)(const Model *, const real *, const real *, const real *, real *);
+__attribute__((noinline)) static void derivative_uniform(const Model *m, const real *g, const real *y, const real *v0, real *dy)
+{
+    derivative_of(m, g, y, v0, dy, 0);
+}
+__attribute__((noinline)) static void derivative_in_field(const Model *m, const real *g, const real *y, const real *v0,
+                                                         real *dy)
+{
+    derivative_of(m, g, y, v0, dy, 1);
 }
 
 static void axpy(const real *y, real h, const real *k, real *out)
@@ -249,8 +439,8 @@ int ta_args_size(void) { return (int)sizeof(Args); }
 
 /* Steps agents [b0, b1) of a batch through a->U steps of a->integrator (a->D nodes a step), as
  * rollout.make_step's step: g0 [B, 10, E] the geometry at the first step's start, z, zdot
- * [B, U*D, K2] the modal coefficients at every later node, v0 [B, U*D+1, 3] the current at
- * every node, y0 [B, 13] the state, scale [B] a factor on each agent's water forces (NULL: 1);
+ * [B, U*D, K2] the modal coefficients at every later node, v0 [B, U*D+1, 3 + P] the current at
+ * every node (the water the same everywhere, then each field part's scale), y0 [B, 13] the state, scale [B] a factor on each agent's water forces (NULL: 1);
  * writes states [B, U, 13] (after every step, q normalised) and g_end [B, 10, E] (the geometry at
  * the last node). Returns 0, or 1 if out of memory. */
 int ta_steps(const Args *a, int b0, int b1)
@@ -258,15 +448,18 @@ int ta_steps(const Args *a, int b0, int b1)
     const int E = a->E, K2 = a->K2, U = a->U, D = a->D, integrator = a->integrator, nodes = U * D;
     Model m = {a, E, a->R, a->facing_only, (real)a->mass, (real)a->half_rho, (real)a->step, (real)(1.0 / a->step),
                (real)1, {0}, a->rest, {9 * E, a->g_blocks, a->g_start, a->g_mode, a->g_data},
-               {3 * E, a->c_blocks, a->c_start, a->c_mode, a->c_data}, a->table};
+               {3 * E, a->c_blocks, a->c_start, a->c_mode, a->c_data}, a->table, NULL};
     for (int i = 0; i < 9; i++) m.Iinv[i] = a->Iinv[i];
     const real *g0 = a->g0, *z = a->z, *zdot = a->zdot, *v0 = a->v0, *y0 = a->y0, *scale = a->scale;
     real *states = a->states, *g_end = a->g_end;
     /* a node: the 10 planes given and returned, the inverse areas, 9 planes of scratch */
     const size_t G = (size_t)10 * E, stride = G + (size_t)E + 9 * (size_t)E;
-    real *buf = malloc(sizeof(real) * stride * (D + 1));
+    const size_t S = 3 + (size_t)a->P; /* numbers of v0 a node: the water the same everywhere, the parts' scales */
+    real *buf = malloc(sizeof(real) * (stride * (D + 1) + 6 * (size_t)E));
     if (!buf) return 1;
+    m.scratch = buf + stride * (D + 1);
     const real h = (real)a->dt;
+    const derivative_fn derivative = a->P ? derivative_in_field : derivative_uniform;
     for (int b = b0; b < b1; b++) {
         m.scale = scale ? scale[b] : (real)1;
         real *gn[3] = {buf, buf + stride, buf + 2 * stride};
@@ -275,26 +468,26 @@ int ta_steps(const Args *a, int b0, int b1)
         real y[13], k1[13], k2[13], k3[13], k4[13], t[13];
         memcpy(y, y0 + (size_t)b * 13, sizeof y);
         const real *zb = z + (size_t)b * nodes * K2, *zdb = zdot + (size_t)b * nodes * K2;
-        const real *vb = v0 + (size_t)b * (nodes + 1) * 3;
+        const real *vb = v0 + (size_t)b * (nodes + 1) * S;
         for (int u = 0; u < U; u++) {
             for (int j = 1; j <= D; j++)
                 geometry(&m, zb + (size_t)(u * D + j - 1) * K2, zdb + (size_t)(u * D + j - 1) * K2, gn[j],
                          gn[j] + G + E);
-            const real *vu = vb + (size_t)u * D * 3;
+            const real *vu = vb + (size_t)u * D * S;
             derivative(&m, gn[0], y, vu, k1);
             if (integrator == TA_EULER) {
                 for (int i = 0; i < 13; i++) y[i] = y[i] + h * k1[i];
             } else if (integrator == TA_HEUN) {
                 axpy(y, h, k1, t);
-                derivative(&m, gn[1], t, vu + 3, k2);
+                derivative(&m, gn[1], t, vu + S, k2);
                 for (int i = 0; i < 13; i++) y[i] = y[i] + ((real)0.5 * h) * (k1[i] + k2[i]);
             } else { /* TA_RK4 */
                 axpy(y, (real)0.5 * h, k1, t);
-                derivative(&m, gn[1], t, vu + 3, k2);
+                derivative(&m, gn[1], t, vu + S, k2);
                 axpy(y, (real)0.5 * h, k2, t);
-                derivative(&m, gn[1], t, vu + 3, k3);
+                derivative(&m, gn[1], t, vu + S, k3);
                 axpy(y, h, k3, t);
-                derivative(&m, gn[2], t, vu + 6, k4);
+                derivative(&m, gn[2], t, vu + 2 * S, k4);
                 for (int i = 0; i < 13; i++)
                     y[i] = y[i] + (h / 6) * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i]);
             }

@@ -15,6 +15,7 @@ from .agent import AgentModel
 from .backends import CompiledStep, EagerStep, check_backend
 from .config import SimConfig
 from .deform import Geometry, cycle_coefficients, geometry
+from .field import Field, Flow
 from .integrators import State4, get_integrator
 from .water import Water, element_forces, sum_forces, total_forces
 
@@ -51,10 +52,13 @@ def start_state(model: AgentModel, position: torch.Tensor, direction: torch.Tens
 @dataclass(frozen=True)
 class Current:
     """Water velocity over time, per agent: piecewise linear through ``times: [S]`` with
-    ``velocities: [B, S, 3]`` (or ``[1, S, 3]`` shared), constant outside."""
+    ``velocities: [B, S, 3]`` (or ``[1, S, 3]`` shared), constant outside; plus ``flow``, what
+    varies in space or by part in time (:class:`~torchagent.field.Flow`, shared by the batch;
+    None: nothing)."""
 
     times: torch.Tensor
     velocities: torch.Tensor
+    flow: Flow | None = None
 
     @staticmethod
     def constant(v: torch.Tensor) -> "Current":
@@ -62,15 +66,53 @@ class Current:
         v = v if v.dim() == 2 else v[None]
         return Current(torch.zeros(1, dtype=v.dtype, device=v.device), v[:, None, :])
 
+    @property
+    def field(self) -> Field | None:
+        """The parts that vary in space (None: the water is the same everywhere)."""
+        return None if self.flow is None else self.flow.field
+
     def at(self, t: torch.Tensor) -> torch.Tensor:
-        """``t: [T]`` seconds -> ``[B, T, 3]``, on ``t``'s device and dtype."""
+        """``t: [T]`` seconds -> ``[B, T, 3]``, on ``t``'s device and dtype: the velocity that is the
+        same at every point (the field's parts that vary in space are apart: :meth:`velocity_at`)."""
         v = self.velocities.to(dtype=t.dtype, device=t.device)
         if self.times.numel() == 1:
-            return v.expand(-1, t.numel(), -1)
-        tt = self.times.to(dtype=t.dtype, device=t.device)
-        i = (torch.searchsorted(tt, t.contiguous(), right=True) - 1).clamp(0, tt.numel() - 2)
-        w = ((t - tt[i]) / (tt[i + 1] - tt[i])).clamp(0.0, 1.0)[None, :, None]
-        return v[:, i] + w * (v[:, i + 1] - v[:, i])
+            out = v.expand(-1, t.numel(), -1)
+        else:
+            tt = self.times.to(dtype=t.dtype, device=t.device)
+            i = (torch.searchsorted(tt, t.contiguous(), right=True) - 1).clamp(0, tt.numel() - 2)
+            w = ((t - tt[i]) / (tt[i + 1] - tt[i])).clamp(0.0, 1.0)[None, :, None]
+            out = v[:, i] + w * (v[:, i + 1] - v[:, i])
+        return out if self.flow is None else out + self.flow.at(t)[None]
+
+    def nodes(self, t: torch.Tensor) -> torch.Tensor:
+        """What a step takes at times ``t: [T]``: ``[B, T, 3 + P]``, :meth:`at` and, in a field of P
+        parts, each part's scale (:meth:`~torchagent.field.Field.weights`)."""
+        v = self.at(t)
+        if self.field is None:
+            return v
+        w = self.field.weights(t)[None].expand(v.shape[0], -1, -1)
+        return torch.cat([v, w], -1)
+
+    def velocity_at(self, points: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """The water velocity at ``points: [B, T, 3]`` (world) at times ``t: [T]`` -> ``[B, T, 3]``."""
+        v = self.at(t).to(points.dtype).expand(points.shape[0], -1, -1)
+        if self.field is None:
+            return v
+        w = self.field.weights(t).to(points.dtype)  # [T, P]
+        felt = self.field.velocity(points.transpose(0, 1).transpose(1, 2), w)  # [T, 3, B]
+        return v + felt.permute(2, 0, 1)
+
+    def select(self, idx) -> "Current":
+        """The current of agents ``idx`` (a shared one stays shared)."""
+        if self.velocities.shape[0] == 1:
+            return self
+        return Current(self.times, self.velocities[idx], self.flow)
+
+    def repeat_interleave(self, n: int) -> "Current":
+        """Each agent's current ``n`` times in turn (a shared one stays shared)."""
+        if self.velocities.shape[0] == 1:
+            return self
+        return Current(self.times, self.velocities.repeat_interleave(n, 0), self.flow)
 
 
 @dataclass(frozen=True)
@@ -78,7 +120,7 @@ class Trajectory:
     """Per-step results. T = cycles * steps_per_cycle + 1 samples, the start included.
 
     ``time: [T]``; ``x: [B, T, 3]``; ``q: [B, T, 4]``; ``P, L: [B, T, 3]``; ``phi: [B, T, K]``
-    the stroke angles; ``current: [B, T, 3]``; ``forces: [B, T, E, 3]`` per-element drag plus
+    the stroke angles; ``current: [B, T, 3]`` the water at the centre of mass; ``forces: [B, T, E, 3]`` per-element drag plus
     lift in world axes, or None unless asked for.
     """
 
@@ -113,10 +155,13 @@ class SimParams:
 
 
 def derivative(model: AgentModel, water: Water, geom: Geometry, y: State4, v0: torch.Tensor,
-               want_forces: bool = False, fused: bool = True, scale: torch.Tensor | None = None):
-    """``dY/dt`` of eq. (4) with eq. (5) and the water forces. ``v0: [B, 3]`` world frame;
-    ``scale: [B]`` a factor on each agent's water forces (None: 1; a believed density or table
-    error, MODEL.md section 8).
+               want_forces: bool = False, fused: bool = True, scale: torch.Tensor | None = None,
+               field: Field | None = None):
+    """``dY/dt`` of eq. (4) with eq. (5) and the water forces. ``v0: [B, 3]`` world frame, the water
+    velocity that is the same everywhere; in a ``field`` of P parts ``v0: [B, 3 + P]``, with each
+    part's scale after it, and the water at element i is ``v0 + field(x + R x_i)`` (MODEL.md
+    section 9); ``scale: [B]`` a factor on each agent's water forces (None: 1; a believed density
+    or table error, MODEL.md section 8).
     ``fused``: force and torque as six sums of ``[B, E]`` planes (:func:`total_forces`, one loop
     per force pass when compiled), else the per-element forces stacked to ``[B, 3, E]`` and summed
     (:func:`sum_forces`), which compiles to faster code at small batches. Same numbers."""
@@ -125,7 +170,11 @@ def derivative(model: AgentModel, water: Water, geom: Geometry, y: State4, v0: t
     Rt = R.transpose(1, 2)
     v = P / model.mass  # eq. (5)
     omega_b = model.angular_velocity(R, L)  # eq. (5), body axes
-    flow_b = (Rt @ (v0 - v)[..., None])[..., 0]
+    if field is None:
+        flow_b = (Rt @ (v0 - v)[..., None])[..., 0]  # [B, 3]
+    else:  # the water at every element centre, eq. (6) with v0 = v0(x_i): [B, 3, E]
+        felt = field.velocity(R @ geom.centres + x[..., None], v0[:, 3:])
+        flow_b = Rt @ ((v0[:, :3] - v)[..., None] + felt)
     if fused:
         F_b, tau_b = total_forces(water, flow_b, omega_b, geom.centres, geom.areas, geom.area, geom.velocities)
     else:
@@ -200,21 +249,21 @@ def _torch_step(model: AgentModel, water: Water, integrator: str, dt: float, unr
     if unroll > 1 and water.coefficients.cells is not None:
         water = replace(water, coefficients=replace(water.coefficients, cells=None))
 
-    def one(g0: Geometry, z: torch.Tensor, zdot: torch.Tensor, v0: torch.Tensor, y: State4, scale):
+    def one(g0: Geometry, z: torch.Tensor, zdot: torch.Tensor, v0: torch.Tensor, y: State4, scale, field):
         geoms = [g0] + [geometry(model, z[:, m], zdot[:, m]) for m in range(z.shape[1])]
 
         def f(node: int, yy: State4) -> State4:
-            return derivative(model, water, geoms[node], yy, v0[:, node], fused=fused, scale=scale)
+            return derivative(model, water, geoms[node], yy, v0[:, node], fused=fused, scale=scale, field=field)
 
         fused = unroll == 1 or y[0].shape[0] >= FUSED_FROM  # decided when a graph is traced
         x, q, P, L = integ.step(f, y, dt)
         return (x, quat.normalize(q), P, L), geoms[-1]
 
-    def step(g: Geometry, z: torch.Tensor, zdot: torch.Tensor, v0: torch.Tensor, y: State4, scale=None):
+    def step(g: Geometry, z: torch.Tensor, zdot: torch.Tensor, v0: torch.Tensor, y: State4, scale=None, field=None):
         states = []
         for u in range(unroll):
             y, g = one(g, z[:, u * D:(u + 1) * D], zdot[:, u * D:(u + 1) * D], v0[:, u * D:(u + 1) * D + 1], y,
-                       scale)
+                       scale, field)
             states.append(y)
         return states, g
 
@@ -335,7 +384,7 @@ def rollout(model: AgentModel, water: Water, strokes: torch.Tensor, start: State
         parts = []
         for i in range(0, B, chunk):
             sl = slice(i, i + chunk)
-            cur = current if current.velocities.shape[0] == 1 else Current(current.times, current.velocities[sl])
+            cur = current.select(sl)
             parts.append(rollout(model, water, strokes[sl], start[sl], cur, sim=sim, record_forces=record_forces,
                                  t0=t0, step_fn=step_fn, chunk=chunk, record=record,
                                  force_scale=None if force_scale is None else force_scale[sl]))
@@ -370,7 +419,8 @@ def _rollout(model, water, strokes, start, current, *, sim, record_forces, t0, s
     node_times = torch.arange(N * D + 1, **opts) / (N * D)  # cycle times of every node
     T = C * N + 1
     sample_t = t0 + torch.arange(C * N * D + 1, **opts) * (dt / D)
-    v0_all = current.at(sample_t).to(**opts).expand(B, -1, -1).contiguous()  # [B, C*N*D+1, 3]
+    v0_all = current.nodes(sample_t).to(**opts).expand(B, -1, -1).contiguous()  # [B, C*N*D+1, 3 (+ P)]
+    field = current.field
 
     y: State4 = tuple(s.to(**opts) for s in start.astuple())  # type: ignore[assignment]
     rows = [torch.cat(y, 1)[:, None]]  # the states kept, [B, n, 13] each: x, q, P, L side by side
@@ -386,9 +436,12 @@ def _rollout(model, water, strokes, start, current, *, sim, record_forces, t0, s
             i = n * D
             v0 = v0_all[:, c * N * D + i: c * N * D + i + U * D + 1]  # the steps' nodes are consecutive
             if record_forces:
-                forces.append(derivative(model, water, g, y, v0[:, 0], True, scale=scale)[1:])
+                forces.append(derivative(model, water, g, y, v0[:, 0], True, scale=scale, field=field)[1:])
             args = (g, z[:, i + 1: i + U * D + 1], zdot[:, i + 1: i + U * D + 1], v0, y)
-            states, g = step(*args) if scale is None else step(*args, scale)
+            if field is not None:
+                states, g = step(*args, scale, field)
+            else:
+                states, g = step(*args) if scale is None else step(*args, scale)
             y = states[-1]
             if record:  # the C step's states come packed so already
                 rows.append(states.packed if hasattr(states, "packed") else
@@ -396,13 +449,15 @@ def _rollout(model, water, strokes, start, current, *, sim, record_forces, t0, s
             elif c == C - 1 and n == N - U:
                 rows.append(torch.cat(y, 1)[:, None])
     if record_forces:
-        forces.append(derivative(model, water, g, y, v0_all[:, -1], True, scale=scale)[1:])
+        forces.append(derivative(model, water, g, y, v0_all[:, -1], True, scale=scale, field=field)[1:])
     packed = torch.cat(rows, 1)
     x, q, P, L = (packed[..., a:b].contiguous() for a, b in ((0, 3), (3, 7), (7, 10), (10, 13)))
     time = t0 + torch.arange(T, **opts) * dt
-    phi_all, cur_all = torch.cat(phis, 1), v0_all[:, ::D]
+    phi_all, cur_all = torch.cat(phis, 1), v0_all[:, ::D, :3]
     if not record:
         time, phi_all, cur_all = time[[0, -1]], phi_all[:, [0, -1]], cur_all[:, [0, -1]]
+    if field is not None:  # the water felt at the centre of mass
+        cur_all = current.velocity_at(x, sample_t[::D] if record else sample_t[[0, -1]]).to(**opts)
     return Trajectory(
         time=time, x=x, q=q, P=P, L=L, phi=phi_all, current=cur_all,
         forces=torch.stack([f for f, _ in forces], 1).transpose(2, 3) if record_forces else None,

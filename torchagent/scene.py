@@ -11,6 +11,8 @@ from . import quaternion as quat
 from .agent import AgentModel, coefficient_tables
 from .agree import WATER_PARAMETERS, same_world
 from .config import DTYPES, SceneConfig, WaterConfig, true_scene
+from .field import make_flow
+from .flowconfig import FlowConfig
 from .rollout import Current, SimParams, State, start_state
 from .water import Coefficients, Water
 
@@ -78,9 +80,11 @@ def water_parameters(water: WaterConfig) -> dict:
     return {name: getattr(water, name) for name in WATER_PARAMETERS}
 
 
-def make_current(times, velocities, *, dtype=torch.float64, device="cpu") -> Current:
+def make_current(times, velocities, *, dtype=torch.float64, device="cpu", flow: FlowConfig = FlowConfig()) -> Current:
+    """A shared current from a schedule of ``velocities`` at ``times`` and what varies in space (``flow``)."""
     return Current(torch.tensor(np.asarray(times), dtype=dtype, device=device),
-                   torch.tensor(np.asarray(velocities), dtype=dtype, device=device)[None])
+                   torch.tensor(np.asarray(velocities), dtype=dtype, device=device)[None],
+                   make_flow(flow, dtype=dtype, device=device))
 
 
 def build_world(scene: SceneConfig, *, dtype: str | None = None, device: str | None = None,
@@ -93,7 +97,8 @@ def build_world(scene: SceneConfig, *, dtype: str | None = None, device: str | N
     same = like is not None and same_world(scene, dtype or scene.sim.dtype, str(dev), like)
     model = like.model if same else AgentModel(scene.agent, resolution=scene.sim.resolution, dtype=dt, device=dev)
     water = like.water if same else make_water(model, **water_parameters(scene.water))
-    cur = make_current(scene.water.current.times, scene.water.current.velocities, dtype=dt, device=dev)
+    c = scene.water.current
+    cur = make_current(c.times, c.velocities, dtype=dt, device=dev, flow=c.flow)
     sim = SimParams.of(scene.sim)
     return World(scene, model, water, cur, sim)
 

@@ -152,7 +152,8 @@ def element_forces(water: Water, flow: torch.Tensor, omega: torch.Tensor, centre
                    areas: torch.Tensor, area: torch.Tensor, velocities: torch.Tensor) -> torch.Tensor:
     """Drag plus lift on every element, body frame, in component planes.
 
-    ``flow: [B, 3]`` water velocity relative to the centre of mass (``v0 - v``, body frame);
+    ``flow: [B, 3]`` water velocity relative to the centre of mass (``v0 - v``, body frame), or
+    ``[B, 3, E]`` in a field (``v0(x_i) - v``, each element's own);
     ``omega: [B, 3]`` angular velocity (body frame); ``centres: [B, 3, E]`` element positions
     ``x_i`` relative to the centre of mass; ``areas: [B, 3, E]`` vector areas ``s_i n_i``;
     ``area: [B, E]`` ``s_i``; ``velocities: [B, 3, E]`` deformation velocities ``xdot_i``.
@@ -181,7 +182,7 @@ def _element_forces(water, flow, omega, centres, areas, area, velocities):
     """:func:`element_forces` as three ``[B, E]`` planes (x, y, z)."""
     cx, cy, cz = centres.unbind(1)
     ax, ay, az = areas.unbind(1)
-    fx, fy, fz = flow[:, :, None].unbind(1)
+    fx, fy, fz = (flow if flow.dim() == 3 else flow[:, :, None]).unbind(1)  # [B, 1] or, in a field, [B, E]
     ox, oy, oz = omega[:, :, None].unbind(1)
     vx, vy, vz = velocities.unbind(1)
     ux = fx - vx - (oy * cz - oz * cy)  # eq. (6): v0 - xdot_i - v - w x x_i
