@@ -250,7 +250,8 @@ class AdaptiveController:
     def _told(self, obs: Observation, t: float) -> torch.Tensor:
         if obs.told is None:
             raise ValueError("know_current needs the swim to tell the current: swim(..., tell_current=True)")
-        return obs.told.at(torch.tensor([t], dtype=self.model.dtype, device=self.model.device))[:, 0]
+        at = torch.tensor([t], dtype=self.model.dtype, device=self.model.device)
+        return obs.told.velocity_at(obs.state.x[:, None], at)[:, 0]  # in a field: the water at the centre
 
     def _robust_evaluator(self, obs: Observation):
         """``evaluate(genes [B, n, 2K]) -> [B, n]``: the mean of each candidate's penalty (as

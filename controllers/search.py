@@ -60,8 +60,7 @@ def cycle_evaluator(model, water, sim, problem: CycleProblem, start: State, curr
         A, n, _ = genes.shape
         strokes = genes.reshape(A * n, 1, K, 2)
         st = State(*(t.repeat_interleave(n, 0) for t in start.astuple()))
-        cur = Current(current.times, current.velocities.repeat_interleave(n, 0)) \
-            if current.velocities.shape[0] > 1 else current
+        cur = current.repeat_interleave(n)
         scale = None if force_scale is None else force_scale.repeat_interleave(n, 0)
         final = rollout(model, water, strokes, st, cur, sim=sim, t0=t0, step_fn=step or step_fn, record=False,
                         force_scale=scale).final()

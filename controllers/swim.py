@@ -117,11 +117,12 @@ def check_together(worlds: list[World]) -> None:
 
 
 def merged_current(worlds: list[World]) -> Current:
-    """One Current for several scenes: their schedules evaluated on the union of their times."""
+    """One Current for several scenes: their schedules evaluated on the union of their times, and
+    the flow they share (a batch has one: :func:`torchagent.agree.check_batch`)."""
     times = sorted({float(t) for w in worlds for t in w.current.times.tolist()})
     t = torch.tensor(times, dtype=worlds[0].dtype, device=worlds[0].device)
-    vel = torch.cat([w.current.at(t) for w in worlds], 0)
-    return Current(t, vel)
+    vel = torch.cat([w.current.plain().at(t) for w in worlds], 0)
+    return Current(t, vel, worlds[0].current.flow)
 
 
 def swim(worlds: list[World] | World, controller: Controller, *, tell_current: bool = False,
@@ -186,9 +187,10 @@ class Swim:
         self.n_cycles = 0
 
     def set_current(self, current: Current) -> None:
-        """The true water from now on: ``velocities`` ``[S, T, 3]`` (one row per scene) or ``[1, T, 3]``."""
+        """The true water from now on: ``velocities`` ``[S, T, 3]`` (one row per scene) or ``[1, T, 3]``,
+        and its flow (None: the water is the same everywhere)."""
         v = current.velocities.to(self.current.velocities)
-        self.current = Current(current.times.to(v), v.expand(len(self.worlds), -1, -1).contiguous())
+        self.current = Current(current.times.to(v), v.expand(len(self.worlds), -1, -1).contiguous(), current.flow)
 
     def cycle(self) -> bool:
         """Swim one cycle of every active scene; False when none is left (or the controller has no strokes)."""
@@ -199,7 +201,7 @@ class Swim:
         t0 = cycle * self.cycle_time
         st = self.state[idx]
         sub_path, sub_windows = CubicPath(self.path.ctrl[idx]), self.windows[idx]
-        sub_current = Current(self.current.times, self.current.velocities[idx])
+        sub_current = self.current.select(idx)
         told = sub_current if self.tell_current else None
         true_problem = cycle_problem(sub_path, st, self.u_prog[idx], sub_windows)
         seen = self._observe(st, active)
@@ -219,7 +221,7 @@ class Swim:
             true_problem = problem_rows(true_problem, kept)
             active = obs.rows
             idx, st = torch.tensor(active, device=model.device), st[kept]
-            sub_current = Current(self.current.times, self.current.velocities[idx])
+            sub_current = self.current.select(idx)
 
         strokes = choice.strokes.view(len(active), 1, model.n_groups, 2)
         traj = self._swim(strokes, st, sub_current, t0, active)

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 import yaml
 
-from .flowconfig import FlowConfig, fold_uniform, is_field, read_field
+from .flowconfig import FlowConfig, fold_uniform, is_field, read_field, with_absolute_files
 from .integrators import INTEGRATORS
 from .reading import (ConfigError, Section, apply_override, array_of, default_of, parse_section, read_mapping,
                       read_setting, read_yaml, setting)
@@ -424,8 +424,8 @@ def load_scene(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) ->
 def parse_scene(data: dict, source: str, base_dir: Path | str = ".") -> SceneConfig:
     """A scene from its YAML mapping; an agent given as a path is read relative to ``base_dir``."""
     base_dir = Path(base_dir)
-    top = Section(data, source)
-    text = yaml.safe_dump(data, sort_keys=False)
+    top = Section(data, source, base_dir=base_dir)
+    text = yaml.safe_dump(with_absolute_files(data, base_dir), sort_keys=False)  # a run file's scene finds its grid
     agent = _agent_ref(top.raw("agent", str(DEFAULT_AGENT)), source, "agent", base_dir)
     water = parse_section(WaterConfig, top.section("water"))
     path = _path(top.section("path"))

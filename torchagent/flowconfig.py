@@ -197,8 +197,8 @@ def _grid(sec: Section, schedules: tuple) -> PartConfig:
     if not isinstance(raw, str) or not raw:
         sec.fail("file", "must be the path of a .vti or .npz grid file")
     path = Path(raw)
-    if not path.is_absolute() and sec.source not in ("", "<string>") and Path(sec.source).parent.exists():
-        path = Path(sec.source).parent / path
+    if not path.is_absolute():
+        path = (sec.base_dir if sec.base_dir is not None else Path(".")) / path  # relative to the scene file
     origin, spacing, values = load_grid(path, sec.source, sec.key("file"))
     numbers = tuple(origin.tolist() + spacing.tolist() + [float(n) for n in values.shape[:3]])
     digest = hashlib.sha256(np.ascontiguousarray(values, np.float64).tobytes() + np.asarray(numbers).tobytes()).hexdigest()[:16]
@@ -265,6 +265,26 @@ def _read_vti(path: Path, bad):
     nx, ny, nz = mesh.dimensions
     values = np.asarray(arr, dtype=np.float64).reshape(nz, ny, nx, 3).transpose(2, 1, 0, 3)  # VTK: x fastest
     return np.asarray(mesh.origin, np.float64), np.asarray(mesh.spacing, np.float64), values
+
+
+def with_absolute_files(data, base_dir: Path):
+    """A copy of a scene's mapping whose grid fields (in ``water.current`` and ``truth.current``)
+    name their files by absolute path, as run files keep the scene (they are read elsewhere)."""
+    def walk(raw):
+        if isinstance(raw, dict):
+            out = {k: walk(v) for k, v in raw.items()}
+            if out.get("field") == "grid" and isinstance(out.get("file"), str) and not Path(out["file"]).is_absolute():
+                out["file"] = str((base_dir / out["file"]).resolve())
+            return out
+        return [walk(v) for v in raw] if isinstance(raw, list) else raw
+
+    if not isinstance(data, dict):
+        return data
+    out = dict(data)
+    for section in ("water", "truth"):
+        if isinstance(out.get(section), dict) and "current" in out[section]:
+            out[section] = dict(out[section], current=walk(out[section]["current"]))
+    return out
 
 
 def fold_uniform(flow: FlowConfig) -> tuple[np.ndarray, FlowConfig]:

@@ -50,8 +50,8 @@ def setting(default: Any, *, lo: float | None = None, hi: float | None = None, l
 class Section:
     """A mapping being read: typed getters that raise ConfigError naming file and key."""
 
-    def __init__(self, data: Any, source: str, prefix: str = ""):
-        self.source, self.prefix = source, prefix
+    def __init__(self, data: Any, source: str, prefix: str = "", base_dir: Path | None = None):
+        self.source, self.prefix, self.base_dir = source, prefix, base_dir  # base_dir: where relative files lie
         if data is None:
             data = {}
         if not isinstance(data, dict):
@@ -108,7 +108,7 @@ class Section:
         return array_of(value, shape, self.source, self.key(name))
 
     def section(self, name: str) -> "Section":
-        return Section(self.raw(name, {}), self.source, self.key(name))
+        return Section(self.raw(name, {}), self.source, self.key(name), self.base_dir)
 
     def finish(self) -> None:
         unknown = sorted(set(self.data) - self.used)

@@ -102,6 +102,10 @@ class Current:
         felt = self.field.velocity(points.transpose(0, 1).transpose(1, 2), w)  # [T, 3, B]
         return v + felt.permute(2, 0, 1)
 
+    def plain(self) -> "Current":
+        """The schedule alone, without the flow."""
+        return self if self.flow is None else Current(self.times, self.velocities)
+
     def select(self, idx) -> "Current":
         """The current of agents ``idx`` (a shared one stays shared)."""
         if self.velocities.shape[0] == 1:
