@@ -78,6 +78,8 @@ def build_shard(spec: LibrarySpec, index: int, *, backend: str | None = None,
         "cell_seed": np.array([c.seed for c in cells], dtype=np.int64),
         "seconds": np.float64(time.perf_counter() - t_start),
     })
+    if spec.fields:  # only then: a library of uniform water keeps its fields as before
+        out["cell_field"] = np.array([c.field for c in cells])
     return out
 
 
@@ -96,7 +98,8 @@ def search_cells(worlds: list, cell_ids: list[int], *, batch: int, backend: str,
     parts: dict[str, list] = {}
     for rec in result.records:
         obs, info = rec.obs, rec.choice.info
-        water = obs.told.at(torch.tensor([obs.t0], dtype=model.dtype, device=model.device))[:, 0]
+        at = torch.tensor([obs.t0], dtype=model.dtype, device=model.device)
+        water = obs.told.velocity_at(obs.state.x[:, None], at)[:, 0]  # in a field: the water at the centre
         ctx = context(model, obs.state, obs.path, obs.problem.u0, water, cycle_time=cycle_time)
         st: State = obs.state
         rows = {"context": ctx, "strokes": rec.choice.strokes, "runners_up": info["runners_up"],
@@ -163,7 +166,7 @@ def merge(spec: LibrarySpec, parts: Path, out: Path) -> Path:
     entries = ("context", "strokes", "runners_up", "runner_penalty", "penalty", "cell", "cycle", "time", "progress",
                "position", "orientation", "momentum", "angular_momentum", "water")
     cells = ("cell_current", "cell_path", "cell_shape", "cell_curvature", "cell_start", "cell_seed", "cell_reached",
-             "cell_cycles")
+             "cell_cycles") + (("cell_field",) if spec.fields else ())
     fields = {k: cat(k) for k in entries + cells}
     order = np.argsort(cat("cell_index"), kind="stable")  # cells by index (shards are in order already)
     for k in cells:

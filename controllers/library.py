@@ -34,8 +34,9 @@ CELL_FIELDS = {"cell_current": ("C", 3), "cell_path": ("C", 4, 3), "cell_shape":
                "cell_start": ("C",), "cell_seed": ("C",), "cell_reached": ("C",), "cell_cycles": ("C",)}
 # cell fields that libraries from before them lack, and the value they are read with there:
 # where a cell came from ("" built by a spec's sweep, "grow:<cases file>:<case>" grown from the
-# situations a swim of that case visited) and the time (s) of that swim it was collected at
-OPTIONAL_CELL_FIELDS = {"cell_origin": "", "cell_origin_time": 0.0}
+# situations a swim of that case visited), the time (s) of that swim it was collected at, and the
+# flow field the cell swam in (sweep.fields, as YAML; "": none, the cell's current alone)
+OPTIONAL_CELL_FIELDS = {"cell_origin": "", "cell_origin_time": 0.0, "cell_field": ""}
 TEXT_FIELDS = ("format", "agent", "agent_checksum", "settings", "spec", "context_names", "built")
 SCALAR_FIELDS = ("version", "build_seconds", "body_length", "lookahead")
 

@@ -5,9 +5,11 @@ optimizer and planner sections of a scene, and a ``sweep``: currents (still wate
 directions in 3D), path shapes (straight, turns left / right / up / down at several curvatures,
 S-curves), and starts (on the path at rest; random starts off it: offset, heading, speed; and
 random *cruise* starts: near the path, moving and turning as a swimmer between two strokes is,
-rolled by any angle about its axis).
+rolled by any angle about its axis); and optionally flow ``fields`` (MODEL.md section 4.1): every
+combination is swept in the uniform water and again in each field, the cell's current added to it.
 Every combination is a *cell*: one scene, swum cycle by cycle with the search controller; each
-cell has its own seed. Cells are grouped, in order, into fixed shards of ``shard_size``.
+cell has its own seed. Cells are grouped, in order, into fixed shards of ``shard_size`` (a
+shard holds one field: a batch swims one).
 """
 from __future__ import annotations
 
@@ -44,6 +46,7 @@ class Cell:
     curvature: float
     start: str  # "on_path", "perturbed" or "cruise"
     seed: int
+    field: str = ""  # the flow field the cell swims in, as YAML (flow style); "": none
 
 
 @dataclass(frozen=True)
@@ -88,6 +91,7 @@ class LibrarySpec:
     compile: bool
     on_path: bool = True
     cruise: "CruiseStarts | None" = None
+    fields: tuple[str, ...] = ()  # sweep.fields, each as YAML (flow style, grid files by absolute path)
 
     @property
     def digest(self) -> str:
@@ -101,15 +105,20 @@ class LibrarySpec:
         paths += [(s, k) for s in self.shapes if s != "straight" for k in self.curvatures]
         n_cruise = self.cruise.count if self.cruise else 0
         starts = ["on_path"] * self.on_path + ["perturbed"] * self.perturbed + ["cruise"] * n_cruise
-        combos = list(itertools.product(currents, paths, starts))
+        combos = [(f, *c) for f in ("",) + self.fields for c in itertools.product(currents, paths, starts)]
         if self.sample:
             keep = np.sort(np.random.default_rng(self.seed).choice(len(combos), self.sample, replace=False))
             combos = [combos[i] for i in keep]
-        return [Cell(n, cur, shape, k, start, self.seed + n) for n, (cur, (shape, k), start) in enumerate(combos)]
+        return [Cell(n, cur, shape, k, start, self.seed + n, f) for n, (f, cur, (shape, k), start) in enumerate(combos)]
 
     def shards(self) -> list[list[Cell]]:
-        cells = self.cells()
-        return [cells[i:i + self.shard_size] for i in range(0, len(cells), self.shard_size)]
+        """The cells in order, ``shard_size`` a shard, a new shard where the field changes."""
+        out: list[list[Cell]] = []
+        for cell in self.cells():
+            if not out or len(out[-1]) == self.shard_size or out[-1][-1].field != cell.field:
+                out.append([])
+            out[-1].append(cell)
+        return out
 
     def probe_scene(self) -> SceneConfig:
         """The spec's scene sections on a placeholder path (their settings, validated)."""
@@ -120,7 +129,8 @@ class LibrarySpec:
         """The cell as a scene."""
         data = copy.deepcopy(self.base)
         ctrl = path_shape(cell.shape, cell.curvature, self.length, body_length)
-        data.setdefault("water", {})["current"] = list(cell.current)
+        data.setdefault("water", {})["current"] = list(cell.current) if not cell.field else \
+            {"field": "sum", "parts": [yaml.safe_load(cell.field), {"field": "uniform", "velocity": list(cell.current)}]}
         data["path"] = {"control_points": ctrl.tolist()}
         data["seed"] = int(cell.seed)
         if cell.start == "perturbed":
@@ -236,7 +246,7 @@ def parse_spec(data: dict, source: str, base_dir: str | Path = ".") -> LibrarySp
             base[key] = copy.deepcopy(top.raw(key))
     if isinstance(base.get("water"), dict) and "current" in base["water"]:
         raise ConfigError(source, "water.current", "is set per cell by sweep.currents")
-    spec = _sweep(top.section("sweep"), source)
+    spec = _sweep(top.section("sweep"), source, Path(base_dir))
     top.finish()
     resolved = copy.deepcopy(data)
     resolved["agent"] = agent_raw
@@ -245,7 +255,26 @@ def parse_spec(data: dict, source: str, base_dir: str | Path = ".") -> LibrarySp
     return out
 
 
-def _sweep(sw: Section, source: str) -> dict:
+def _fields(sw: Section, base_dir: Path) -> tuple[str, ...]:
+    """``sweep.fields``: field mappings (as ``water.current`` takes them), each kept as YAML with
+    its grid files by absolute path, so the spec's text alone rebuilds it."""
+    from torchagent.flowconfig import read_field, with_absolute_files
+
+    raw = sw.raw("fields", [])
+    if not isinstance(raw, list):
+        sw.fail("fields", "must be a list of field mappings ({field: vortex, ...})")
+    out = []
+    for n, item in enumerate(raw):
+        key = f"{sw.key('fields')}[{n}]"
+        if not isinstance(item, dict):
+            raise ConfigError(sw.source, key, "must be a field mapping ({field: ...})")
+        item = with_absolute_files({"water": {"current": item}}, base_dir)["water"]["current"]
+        read_field(item, sw.source, key)  # validated here, with its key
+        out.append(yaml.safe_dump(item, default_flow_style=True, sort_keys=True).strip())
+    return tuple(out)
+
+
+def _sweep(sw: Section, source: str, base_dir: Path = Path(".")) -> dict:
     cur = sw.section("currents")
     speeds = cur.array("speeds", (None,), [0.025, 0.05])
     if np.any(speeds <= 0):
@@ -288,12 +317,13 @@ def _sweep(sw: Section, source: str) -> dict:
     seed = sw.integer("seed", 0, lo=0, hi=2**62)
     shard_size = sw.integer("shard_size", 16, lo=1, hi=100000)
     compile_ = sw.boolean("compile", True)
+    fields = _fields(sw, base_dir)
     sw.finish()
     n_cells = (1 + len(speeds) * len(dirs)) * (("straight" in shapes) + len([s for s in shapes if s != "straight"])
-                                                * len(curvatures)) * n_starts
+                                                * len(curvatures)) * n_starts * (1 + len(fields))
     if sample > n_cells:
         sw.fail("sample", f"asks for {sample} cells, the sweep has {n_cells}")
     return dict(source=source, speeds=tuple(float(s) for s in speeds), directions=tuple(dirs), shapes=tuple(shapes),
                 curvatures=tuple(float(k) for k in curvatures), length=length, perturbed=perturbed,
                 max_offset=max_offset, max_heading=max_heading, max_speed=max_speed, sample=sample, seed=seed,
-                shard_size=shard_size, compile=compile_, on_path=on_path, cruise=cruise)
+                shard_size=shard_size, compile=compile_, on_path=on_path, cruise=cruise, fields=fields)

@@ -169,6 +169,9 @@ def test_the_ray_engine_builds_the_same_library(tmp_path, small_library):
     ({"sweep.starts.cruise": {"speed": [0.05, -0.05]}}, "sweep.starts.cruise.speed: must be [low, high]"),
     ({"sweep.starts.cruise": {"roll": 10}}, "sweep.starts.cruise.roll: unknown key"),
     ({"sweep.starts.on_path": False, "sweep.starts.perturbed": 0}, "sweep.starts.on_path: no starts"),
+    ({"sweep.fields": [{"field": "vortex", "center": [0, 0, 0], "axis": [0, 0, 1], "circulation": 0.1,
+                        "core_radius": -1}]}, "sweep.fields[0].core_radius: must be > 0"),
+    ({"sweep.fields": {"field": "jet"}}, "sweep.fields: must be a list of field mappings"),
 ])
 def test_bad_specs_fail_with_one_line(tmp_path, capsys, change, message):
     spec = _spec_file(tmp_path, **change)
@@ -214,3 +217,39 @@ def test_path_shapes_turn_the_way_they_are_named():
         assert float(length) == pytest.approx(3.0 * bl, rel=0.02)  # an arc of the asked length
     s = path_shape("s_left", 0.5, 3.0, bl)
     assert s[1, 1] > 0 > s[2, 1] and s[3, 1] == 0
+
+
+VORTEX = {"field": "vortex", "center": [1.0, 1.0, 0.0], "axis": [0.0, 0.0, 2.0], "circulation": 0.2, "core_radius": 0.5}
+
+
+def test_a_sweep_over_fields_swims_every_cell_again_in_each_field_one_field_a_shard(tmp_path):
+    plain = load_spec(_spec_file(tmp_path))
+    spec = load_spec(_spec_file(tmp_path, **{"sweep.fields": [VORTEX], "sweep.shard_size": 3}))
+    cells, n = spec.cells(), len(plain.cells())
+    assert len(cells) == 2 * n and [c.field for c in cells[:n]] == [""] * n
+    assert [(c.current, c.shape, c.start) for c in cells[n:]] == [(c.current, c.shape, c.start) for c in plain.cells()]
+    assert all(len({c.field for c in shard}) == 1 for shard in spec.shards())  # a batch swims one field
+    assert sum(len(shard) for shard in spec.shards()) == len(cells)
+    moving = next(c for c in cells[n:] if any(c.current))
+    scene = spec.scene(moving, 0.84)
+    world = build_world(scene, dtype="float64")
+    at = torch.tensor([[[1.0, 1.5, 0.0]]], dtype=torch.float64)
+    felt = world.current.velocity_at(at, torch.zeros(1, dtype=torch.float64))[0, 0].numpy()
+    rho = 0.5  # the vortex (unit axis) at 0.5 m from its axis, plus the cell's current
+    speed = 0.2 / (2 * math.pi * rho) * (1 - math.exp(-rho ** 2 / 0.5 ** 2))
+    np.testing.assert_allclose(felt, np.array(moving.current) + [-speed, 0.0, 0.0], atol=1e-12)
+    assert spec.scene(cells[0], 0.84).water.current.flow.empty  # the uniform cells are as before
+
+
+def test_a_shard_in_a_field_records_its_field_and_the_water_at_each_centre(tmp_path):
+    spec = load_spec(_spec_file(tmp_path, **{"sweep.fields": [VORTEX], "planner.max_cycles": 1}))
+    index = next(i for i, shard in enumerate(spec.shards()) if shard[0].field)
+    out = build_shard(spec, index, backend="eager")
+    cells = spec.shards()[index]
+    assert list(out["cell_field"]) == [c.field for c in cells] and all(out["cell_field"])
+    world = build_world(spec.scene(cells[0], 0.84), dtype="float64")
+    row = int(np.flatnonzero(out["cell"] == cells[0].index)[0])  # its first cycle: the scene's start
+    at = torch.as_tensor(out["position"][row])[None, None]
+    felt = world.current.velocity_at(at, torch.zeros(1, dtype=torch.float64))[0, 0].numpy()
+    np.testing.assert_allclose(out["water"][row], felt, rtol=1e-6, atol=1e-9)  # float32 build vs float64 here
+    assert np.linalg.norm(felt - np.array(cells[0].current)) > 1e-3  # the field is felt, not the cell's current alone

@@ -1,4 +1,4 @@
-"""The water's velocity where it varies in space or by part in time, as tensors (MODEL.md section 9).
+"""The water's velocity where it varies in space or by part in time, as tensors (MODEL.md section 4.1).
 
 :class:`Flow` is what a :class:`~torchagent.rollout.Current` adds to its plain velocity: the
 scheduled uniform parts and the turbulences (the same at every point, so part of the velocity

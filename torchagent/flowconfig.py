@@ -1,4 +1,4 @@
-"""Water that varies in space: a ``water.current`` given as a field (MODEL.md section 9), read
+"""Water that varies in space: a ``water.current`` given as a field (MODEL.md section 4.1), read
 and validated here, the one place (:func:`read_field`, called by the current's reader in
 :mod:`torchagent.config`).
 

@@ -268,7 +268,7 @@ static inline real trilinear(const real *vals, int at, int sj, int si, real tx, 
 
 /* The velocity of the field's parts at the world points (px, py, pz) [E], each part scaled by
  * w [P], added into (vx, vy, vz) [E]: field.Field.velocity, formula for formula (field.py's
- * _shear, _vortex, _jet, _grid; MODEL.md section 9). */
+ * _shear, _vortex, _jet, _grid; MODEL.md section 4.1). */
 static void field_velocity(const Args *a, const real *w, int E, const real *px, const real *py, const real *pz,
                            real *restrict vx, real *restrict vy, real *restrict vz)
 {

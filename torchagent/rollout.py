@@ -164,7 +164,7 @@ def derivative(model: AgentModel, water: Water, geom: Geometry, y: State4, v0: t
     """``dY/dt`` of eq. (4) with eq. (5) and the water forces. ``v0: [B, 3]`` world frame, the water
     velocity that is the same everywhere; in a ``field`` of P parts ``v0: [B, 3 + P]``, with each
     part's scale after it, and the water at element i is ``v0 + field(x + R x_i)`` (MODEL.md
-    section 9); ``scale: [B]`` a factor on each agent's water forces (None: 1; a believed density
+    section 4.1); ``scale: [B]`` a factor on each agent's water forces (None: 1; a believed density
     or table error, MODEL.md section 8).
     ``fused``: force and torque as six sums of ``[B, E]`` planes (:func:`total_forces`, one loop
     per force pass when compiled), else the per-element forces stacked to ``[B, 3, E]`` and summed
