@@ -28,14 +28,21 @@ OVERRIDES = {  # scenes parsed again with --set values, as a user gives them
 }
 
 
+SWEEP_DIGITS = 12  # a sweep's cell scenes (paths and starts made with sin and cos) are compared to this
+
+
 def _digest(value) -> str:
     return "sha256:" + hashlib.sha256(json.dumps(value, sort_keys=True).encode()).hexdigest()
 
 
-def canon(obj, big: bool = False, known: dict | None = None):
+def canon(obj, big: bool = False, known: dict | None = None, digits: int | None = None):
     """``obj`` as JSON-able data that keeps every type and every bit. ``known``: the fields each
     dataclass had when the fixture was written; a field added since is left out while it holds
-    its default (a new setting changes no old file's parse), kept when it does not."""
+    its default (a new setting changes no old file's parse), kept when it does not. ``digits``:
+    floats rounded to that many significant digits (for values computed with numpy's sin and cos,
+    whose last bit differs between processors' vector units)."""
+    if digits is not None:
+        return _rounded(canon(obj, big, known), digits)
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
         name = type(obj).__name__
         out = {"@": name}
@@ -61,6 +68,22 @@ def canon(obj, big: bool = False, known: dict | None = None):
     if isinstance(obj, dict):
         return {"@dict": [[canon(k, known=known), canon(v, known=known)] for k, v in obj.items()]}
     raise TypeError(f"no canonical form for {type(obj).__name__}")
+
+
+def _rounded(value, digits: int):
+    """A canonical form with every float (``float:...`` and an ndarray's data) to ``digits``
+    significant digits."""
+    if isinstance(value, dict):
+        if value.get("@") == "ndarray" and value["dtype"].startswith("float"):
+            return value | {"data": [repr(float(f"{float(v):.{digits}g}")) for v in value["data"]]}
+        return {k: _rounded(v, digits) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_rounded(v, digits) for v in value]
+    if isinstance(value, str) and value.startswith(("float:", "float64:")):
+        kind, number = value.split(":", 1)
+        number = number.removeprefix("np.float64(").removesuffix(")")  # numpy's repr of its scalars
+        return f"{kind}:{float(f'{float(number):.{digits}g}')!r}"
+    return value
 
 
 def _rel(path: Path) -> str:
@@ -94,7 +117,8 @@ def snapshot(known: dict | None = None) -> dict:
         firsts = [next(x for x in cells if x.start == kind) for kind in ("on_path", "perturbed", "cruise")
                   if any(x.start == kind for x in cells)]
         out[_rel(path)] = {"spec": c(spec), "cells": _digest(c(cells)), "probe": c(spec.probe_scene()),
-                           "scenes": [c(spec.scene(cell, 0.4)) for cell in firsts + [cells[-1]]]}
+                           "scenes": [c(dataclasses.replace(spec.scene(cell, 0.4), text=""), digits=SWEEP_DIGITS)
+                                      for cell in firsts + [cells[-1]]]}  # the text holds those numbers too
     for path in sorted((SCENES / "cases").glob("*.yaml")):
         cases = load_cases(path)
         out[_rel(path)] = {"cases": c(cases),

@@ -84,7 +84,11 @@ def test_the_c_step_gives_the_same_bits_on_any_number_of_threads(world64):
     assert all(torch.equal(a, b) for a, b in zip(one.astuple(), three.astuple()))
     alone = rollout(m, w, s[5:6], start[5:6], Current(cur.times, cur.velocities[5:6]), step_fn=step,
                     record=False).final()
-    assert all(torch.equal(a[5:6], b) for a, b in zip(one.astuple(), alone.astuple()))  # no agent sees another
+    # no agent sees another. Not bit for bit: the first geometry of a cycle comes from torch
+    # (deform.geometry's matmul), whose BLAS kernel, and so its last bit, may depend on the batch
+    # size on some processors (an AVX2 machine gave 1e-17 m); another agent's data would be far off
+    for a, b in zip(one.astuple(), alone.astuple()):
+        torch.testing.assert_close(a[5:6], b, rtol=1e-12, atol=1e-14)
 
 
 def test_a_nan_stroke_gives_a_nan_agent_and_leaves_the_others_alone(world64):
