@@ -191,3 +191,19 @@ def test_the_live_players_run_after_some_cycles_is_a_from_scratch_build(appended
         assert p.pb.n_frames == 4 * 60 + 1
     finally:
         p.pl.close()
+
+
+def test_report_names_the_field_and_the_water_the_centre_felt(tmp_path, capsys):
+    """In a vortex the run's ``current`` is the water at the centre of mass, and report names the field."""
+    out = tmp_path / "r.npz"
+    vortex = "{field: vortex, center: [0, 0.6, 0], axis: [0, 0, 1], circulation: 0.2, core_radius: 0.4}"
+    assert main(["simulate", str(SCENES / "straight.yaml"), "--strokes", str(SCENES / "strokes" / "symmetric.yaml"),
+                 "-o", str(out), "--set", f"water.current={vortex}", "--dtype", "float64"]) == 0
+    run = load_run(out)
+    r = np.linalg.norm(run["position"][:, :2] - [0.0, 0.6], axis=1)
+    speed = 0.2 / (2 * np.pi * r) * (1 - np.exp(-r ** 2 / 0.4 ** 2))  # Lamb-Oseen at the centre
+    np.testing.assert_allclose(np.linalg.norm(run["current"], axis=1), speed, rtol=1e-9)
+    capsys.readouterr()
+    assert main(["report", str(out)]) == 0
+    line = next(ln for ln in capsys.readouterr().out.splitlines() if "water felt" in ln)
+    assert "a field: vortex" in line and f"{speed.mean():.4f} m/s on average" in line, line

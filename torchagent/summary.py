@@ -53,13 +53,26 @@ def run_summary(run) -> dict:
     if "current_estimate" in run and "cycle_start" in run:
         out["current_estimate_error_m_s"] = [float(e) for e in estimate_errors(run)]
         out["rollouts_per_cycle"] = float(np.mean(run["rollouts"])) if "rollouts" in run else None
+    felt = np.linalg.norm(np.asarray(run["current"]), axis=-1) if "current" in run else np.zeros(1)
+    out["water_speed_m_s"] = [float(felt.min()), float(felt.mean()), float(felt.max())]  # felt at the centre
     scene = run.scene_dict() if "scene" in run else {}
     if isinstance(scene, dict):
+        water = scene.get("water") if isinstance(scene.get("water"), dict) else {}
+        out["field"] = field_kinds(water.get("current"))
         out["truth"] = {k: v for k, v in (scene.get("truth") or {}).items()}
         out["observation_noise"] = {k: v for k, v in (scene.get("observation_noise") or {}).items()}
     out.update(belief_errors(run))
     out.update(escalation_summary(run))
     return out
+
+
+def field_kinds(current) -> list[str]:
+    """The part kinds of a ``water.current`` value that is a field mapping (``[]`` otherwise)."""
+    if not isinstance(current, dict):
+        return []
+    if current.get("field") == "sum":
+        return [k for part in current.get("parts") or [] for k in field_kinds(part)]
+    return [str(current.get("field"))]
 
 
 def _reached_line(source: str, run, cycles: int) -> str:
@@ -103,6 +116,10 @@ def report_lines(s: dict) -> list[str]:
         lines.append(f"  distance to the path: mean {s['mean_distance_bl']:.3f}, max {s['max_distance_bl']:.3f} "
                      "body lengths")
         lines.append("  penalty per cycle: " + " ".join(f"{p:.4f}" for p in s["penalty"]))
+    if s.get("field") or "water_speed_m_s" in s:
+        lo, mean, hi = s["water_speed_m_s"]
+        lines.append(f"  water felt at the centre: speed {mean:.4f} m/s on average ({lo:.4f} ... {hi:.4f})"
+                     + (f"; a field: {' + '.join(s['field'])}" if s.get("field") else ""))
     if "current_estimate_error_m_s" in s:
         lines.append("  current estimate off by (m/s, per cycle; the first believes still water): "
                      + " ".join(f"{e:.4f}" for e in s["current_estimate_error_m_s"]))
