@@ -169,7 +169,10 @@ def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
 
 
 def _map_current(raw, f):
-    """A ``water.current`` value (a vector or a schedule) with every velocity mapped by ``f``."""
+    """A ``water.current`` value (a vector or a schedule) with every velocity mapped by ``f``; a
+    flow field, anchored in space, is not turned but made stronger or weaker by ``f``'s scale."""
+    if isinstance(raw, dict):
+        return {"field": "sum", "parts": [raw], "schedule": [{"t": 0.0, "scale": float(np.linalg.norm(f([1.0, 0, 0])))}]}
     if isinstance(raw, list) and raw and isinstance(raw[0], dict):
         return [item | {"velocity": f(item["velocity"])} for item in raw]
     return f(raw)

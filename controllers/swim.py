@@ -324,9 +324,7 @@ def observation_rows(obs: Observation, keep: list[int]) -> Observation:
     prev = obs.previous
     if prev is not None:
         prev = Motion(prev.start[k], prev.strokes[k], prev.end[k], prev.t0)
-    told = obs.told
-    if told is not None and told.velocities.shape[0] > 1:
-        told = Current(told.times, told.velocities[k])
+    told = None if obs.told is None else obs.told.select(k)  # a field stays
     return Observation([obs.rows[j] for j in keep], obs.cycle, obs.t0, obs.state[k], CubicPath(obs.path.ctrl[k]),
                        obs.progress[k], obs.windows[k], problem_rows(obs.problem, k), told, prev)
 
