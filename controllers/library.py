@@ -152,8 +152,13 @@ def merge_libraries(libs: list[Library]) -> dict:
             raise ConfigError(lib.source, "runners_up", f"keeps {lib['runners_up'].shape[1]} runners-up per entry, "
                               f"{first.source} {first['runners_up'].shape[1]}")
     offsets = np.cumsum([0] + [lib.n_cells for lib in libs[:-1]])
-    fields = {k: np.concatenate([lib[k] for lib in libs]) for k in (*ENTRY_FIELDS, *CELL_FIELDS, *OPTIONAL_CELL_FIELDS)
+    def column(lib, k):  # an optional cell field a library lacks reads as its default
+        return lib[k] if k in lib else np.full(len(lib["cell_seed"]), OPTIONAL_CELL_FIELDS[k])
+
+    fields = {k: np.concatenate([column(lib, k) for lib in libs]) for k in (*ENTRY_FIELDS, *CELL_FIELDS, *OPTIONAL_CELL_FIELDS)
               if k != "cell"}
+    if not any(fields["cell_field"]):  # no cell swam in a field: the file is as before fields
+        del fields["cell_field"]
     fields["cell"] = np.concatenate([lib["cell"] + off for lib, off in zip(libs, offsets)])
     merged = [sp for lib in libs for sp in specs(lib)]
     fields.update({k: np.array(first[k]) for k in ("format", "agent", "agent_checksum", "settings", "context_names")})
