@@ -61,9 +61,10 @@ class TurbulenceConfig:
 @dataclass(frozen=True)
 class GridValues:
     """A grid field's velocities ``values: [nx, ny, nz, 3]`` (m/s) at ``origin + (i, j, k) * spacing``,
-    with the file they came from; compared by their checksum."""
+    with the file they came from; compared by their checksum alone (one grid is one field however
+    a scene names its file)."""
 
-    file: str
+    file: str = dc_field(compare=False)
     values: np.ndarray = dc_field(compare=False, repr=False)
     checksum: str = ""
 
