@@ -122,7 +122,13 @@ def test_the_c_step_follows_the_torch_step_in_float32_in_a_field(straight_scene,
         np.testing.assert_allclose(c.P.numpy(), eager.P.numpy(), atol=2e-5 * float(eager.P.abs().max()))
 
 
-def test_the_compiled_step_in_a_field_is_the_eager_step(world64):
+def test_the_compiled_step_in_a_field_is_the_eager_step(world64, monkeypatch):
+    """The compiled step takes the field as an argument that torch.compile traces. Traced here with
+    the aot_eager backend (the graph dynamo captures, run without inductor's code generation,
+    which the uniform-water compiled tests exercise and which took 78 s cold for this case)."""
+    from torchagent import backends
+
+    monkeypatch.setattr(backends, "_compile", lambda fn: torch.compile(fn, backend="aot_eager"))
     m, w = world64.model, world64.water
     cur = _flow_current(VORTEX)  # one part, one Euler step a call: the least there is to compile
     s, start = _case(m, 2, 4)

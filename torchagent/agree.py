@@ -52,7 +52,7 @@ RULES = (
     Rule("sim.device", lambda s, dt, dev: dev, (BATCH, WORLD), "one device for the batch's tensors"),
     *(Rule(f"water.{name}", _water(name), (BATCH, LIBRARY, WORLD), "one water model", name)
       for name in WATER_PARAMETERS),
-    Rule("water.current.field", lambda s, dt, dev: s.water.current.flow, (BATCH,),
+    Rule("water.current.field", lambda s, dt, dev: s.water.current.flow.describe(), (BATCH,),
          "one field for the batch: its parts that vary in space are the step's"),
     Rule("optimizer", lambda s, dt, dev: s.optimizer, (BATCH,), "one search runs the batch"),
     Rule("planner", lambda s, dt, dev: s.planner, (BATCH,), "one planner scores and ends the cycles"),

@@ -100,6 +100,16 @@ class FlowConfig:
     def empty(self) -> bool:
         return not self.parts and not self.turbulence
 
+    def describe(self) -> str:
+        """The flow in one line, every number kept (``"none"`` when empty): two flows are the same
+        exactly when their descriptions are."""
+        if self.empty:
+            return "none"
+        parts = [f"{p.kind} {list(p.numbers)}" + (f" grid {p.grid.checksum}" if p.grid else "")
+                 + "".join(f" x schedule {list(s)}" for s in p.schedules) for p in self.parts]
+        turb = [f"turbulence {t.intensity} m/s {t.timescale} s seed {t.seed}" for t in self.turbulence]
+        return " + ".join(parts + turb)
+
 
 def is_field(raw) -> bool:
     """A ``water.current`` value that is a field mapping (``{field: ...}``), not a vector or schedule."""
