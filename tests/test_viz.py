@@ -252,6 +252,13 @@ def test_paraview_export(run, tmp_path, capsys):
     assert (out / "control_points.pvd").exists() and (out / "path.vtp").exists()
     cp = pv.read(out / "control_points" / "control_points_00000.vtp")
     assert set(np.unique(cp.point_data["group"])) == set(range(-1, 8))
+    # the uniform current changes along the run: a water frame per frame written, everywhere the current
+    water = ET.parse(out / "water.pvd").getroot().findall(".//DataSet")
+    assert [float(s.get("timestep")) for s in water] == times
+    img = pv.read(out / water[3].get("file"))
+    f = int(water[3].get("file")[-9:-4])
+    np.testing.assert_allclose(img.point_data["velocity"], np.broadcast_to(run["current"][f], (img.n_points, 3)),
+                               atol=1e-12)
 
 
 def test_plots_of_a_planned_run(tmp_path, capsys):
@@ -267,8 +274,12 @@ def test_plots_of_a_planned_run(tmp_path, capsys):
     assert (tmp_path / "plots" / "distance.png").exists()
 
 
-def test_plot_of_a_simulated_run_says_what_is_missing(run, tmp_path, capsys):
-    assert main(["plot", str(run.source), "-o", str(tmp_path / "p")]) == 2
+def test_plot_of_a_simulated_run_shows_the_water_it_felt_or_says_what_is_missing(run, tmp_path, capsys):
+    assert main(["plot", str(run.source), "-o", str(tmp_path / "p")]) == 0  # a current: the water panel alone
+    assert sorted(p.name for p in (tmp_path / "p").iterdir()) == ["water.png"]
+    still = tmp_path / "still.npz"
+    save_run(still, dict(run, current=np.zeros_like(run["current"])))
+    assert main(["plot", str(still), "-o", str(tmp_path / "q")]) == 2
     assert "nothing to plot" in capsys.readouterr().err
 
 
@@ -308,3 +319,166 @@ def test_a_crashing_gl_backend_becomes_a_clear_message(run_file, monkeypatch, ca
         assert "libosmesa6" in err and "crashed" in err and len(err.strip().splitlines()) == 1
     finally:
         backend.check_offscreen.cache_clear()
+
+
+# ---------------------------------------------------------------- the water of a field scene
+
+VORTEX = dict(center=[1.2, 0.5, 0.0], circulation=0.3, core_radius=0.2)
+DRIFT = [0.0, 0.01, 0.0]  # a uniform part that ramps in over the first 3 s
+FIELD = ("water.current={field: sum, parts: [{field: vortex, center: [1.2, 0.5, 0], axis: [0, 0, 1], "
+         "circulation: 0.3, core_radius: 0.2}, {field: uniform, velocity: [0, 0.01, 0], "
+         "schedule: [{t: 0, scale: 0}, {t: 3, scale: 1}]}]}")
+
+
+def _vortex_speed(rho):
+    g, rc = VORTEX["circulation"], VORTEX["core_radius"]
+    return g / (2 * np.pi * rho) * (1 - np.exp(-rho ** 2 / rc ** 2))
+
+
+@pytest.fixture(scope="module")
+def field_run(tmp_path_factory):
+    """Two cycles in a Lamb-Oseen vortex beside the path, plus a uniform drift ramping in."""
+    world = build_world(load_scene(SCENES / "straight.yaml", [FIELD]), dtype="float64")
+    path = tmp_path_factory.mktemp("viz_field") / "field.npz"
+    save_run(path, simulate(world, load_strokes(SCENES / "strokes" / "symmetric.yaml", 8)[:2]))
+    return load_run(path)
+
+
+def test_the_lattice_samples_the_fields_formula(field_run):
+    from torchagent.viz.water import lattice, run_water, sample
+
+    lo, hi = np.array([0.0, -0.5, -0.3]), np.array([2.4, 1.0, 0.3])
+    lat = lattice(lo, hi, 13)
+    assert lat.shape == (13, 8, 4) and lat.spacing == pytest.approx(0.2)  # 1.5 m across: 7 spacings, centred
+    pts, v = sample(run_water(field_run), lo, hi, 13, t=1.5)  # the drift at half its scale
+    np.testing.assert_allclose(pts[1] - pts[0], [0.2, 0, 0], atol=1e-12)  # x fastest (VTK's order)
+    np.testing.assert_allclose(pts[13] - pts[0], [0, 0.2, 0], atol=1e-12)
+    assert pts.min(0) == pytest.approx(lo + [0, 0.05, 0]) and pts.max(0) == pytest.approx(hi - [0, 0.05, 0])
+    r = pts[:, :2] - VORTEX["center"][:2]
+    rho = np.linalg.norm(r, axis=1)
+    ok = rho > 1e-6
+    swirl = v[:, :2] - 0.5 * np.array(DRIFT[:2])
+    tangential = (swirl[:, 1] * r[:, 0] - swirl[:, 0] * r[:, 1])[ok] / rho[ok]  # counter-clockwise about +z
+    radial = (swirl[:, 0] * r[:, 0] + swirl[:, 1] * r[:, 1])[ok] / rho[ok]
+    np.testing.assert_allclose(tangential, _vortex_speed(rho[ok]), atol=1e-12)
+    assert np.abs(radial).max() < 1e-12 and np.abs(v[:, 2]).max() < 1e-12
+    assert tangential.max() > 0.1  # near the core, not a field of zeros
+
+
+def test_lattice_water_is_the_sample_at_every_time_and_knows_when_it_changed(field_run):
+    from torchagent.viz.water import LatticeWater, lattice, run_water, sample
+
+    c = run_water(field_run)
+    lo, hi = np.array([0.0, -0.5, -0.3]), np.array([2.4, 1.0, 0.3])
+    lw = LatticeWater(c, lattice(lo, hi, 9))
+    for t in (0.0, 1.0, 2.9, 4.0):
+        np.testing.assert_allclose(lw.velocities(t), sample(c, lo, hi, 9, t)[1], atol=1e-14)
+    s = lw.state(np.array([0.0, 1.0, 3.0, 4.0]))
+    assert not lw.changed(s[2], s[3], 0.15)  # the ramp is over: the same water
+    assert lw.changed(s[0], s[1], 0.15)  # a third of 0.01 m/s: over 2 % of 0.15
+    assert not lw.changed(s[0], s[1], 1.0)  # ... but under 2 % of 1 m/s
+
+
+def test_the_run_shows_the_water_it_felt_the_scenes_or_the_truths(field_run, tmp_path):
+    import yaml
+
+    from torchagent.viz.water import run_water
+
+    scene = field_run.scene_dict()
+    vortex = scene["water"]["current"]
+    felt = run_water(field_run)
+    assert felt.field is not None and felt.field.kinds == ("vortex",)
+    # simulate swims the scene's water: a truth.current in the scene is not what it felt
+    with_truth = dict(scene, truth={"current": [0.0, 0.0, 0.0]})
+    a = tmp_path / "a.npz"
+    save_run(a, dict(field_run, scene=yaml.safe_dump(with_truth)))
+    assert run_water(load_run(a)).field is not None
+    # a swim swims the truth: the field in truth.current, still water believed
+    swapped = dict(scene, water={"current": [0.0, 0.0, 0.0]}, truth={"current": vortex})
+    b = tmp_path / "b.npz"
+    save_run(b, dict(field_run, scene=yaml.safe_dump(swapped)))
+    assert run_water(load_run(b)).field is not None
+    save_run(b, dict(field_run, scene=yaml.safe_dump(dict(scene, water={"current": [0.0, 0.0, 0.0]}))))
+    assert run_water(load_run(b)).field is None
+
+
+def test_render_draws_the_field_as_arrows_redrawn_only_when_it_changes(field_run, run):
+    check_offscreen()
+    pl, stage = make_stage(field_run, (480, 360))
+    try:
+        lw = stage.pb.water
+        assert "water" in pl.actors and lw.points.shape == (lw.lattice.n_points, 3)
+        glyphs = stage.water_glyphs
+        arrow = stage._water_arrow.n_points
+        assert glyphs.n_points == lw.lattice.n_points * arrow
+        speed = np.linalg.norm(lw.velocities(0.0), axis=1)
+        np.testing.assert_allclose(glyphs.point_data["speed"][::arrow], speed, atol=1e-12)
+        last = field_run.n_frames - 1
+        stage.update(100)  # t = 3.3 s: the drift has ramped in
+        drawn = stage._water_state
+        np.testing.assert_allclose(np.linalg.norm(lw.velocities(3.3), axis=1), glyphs.point_data["speed"][::arrow],
+                                   atol=1e-12)
+        stage.update(last)
+        assert stage._water_state is drawn  # steady since: not redrawn
+        stage.update(30)
+        assert stage._water_state is not drawn
+        img = pl.screenshot(return_img=True).astype(int)
+        stage.set_visible("water", False)
+        pl.render()
+        hidden = pl.screenshot(return_img=True).astype(int)
+        assert (np.abs(img - hidden).sum(-1) > 0).sum() > 500  # the arrows cover pixels
+    finally:
+        pl.close()
+    pl, stage = make_stage(field_run, (160, 120), water=False)
+    pl2, stage2 = make_stage(run, (160, 120))
+    try:
+        assert "water" not in pl.actors and "water" not in pl2.actors  # hidden; a uniform current: its arrow alone
+    finally:
+        pl.close()
+        pl2.close()
+
+
+def test_the_player_toggles_the_water(field_run, run):
+    p = Player(field_run, off_screen=True, size=(480, 360), resolution=4)
+    q = Player(run, off_screen=True, size=(320, 240), resolution=4)
+    try:
+        assert p.stage.water_actor.GetVisibility() and "water" in p.checkboxes and "water" not in q.checkboxes
+        _key(p, "o")
+        assert not p.stage.water_actor.GetVisibility()
+        box = p.checkboxes["water"]
+        box.GetRepresentation().SetState(1)
+        box.InvokeEvent("StateChangedEvent")
+        assert p.stage.water_actor.GetVisibility()
+    finally:
+        p.pl.close()
+        q.pl.close()
+
+
+def test_export_writes_the_field_as_image_data(field_run, tmp_path):
+    from torchagent.flowconfig import load_grid
+    from torchagent.viz.water import run_water, velocity_at
+
+    out = tmp_path / "pv"
+    assert main(["export", str(field_run.source), "-o", str(out), "--every", "40"]) == 0
+    sets = ET.parse(out / "water.pvd").getroot().findall(".//DataSet")
+    assert len(sets) == len(range(0, field_run.n_frames, 40)) + ((field_run.n_frames - 1) % 40 != 0)
+    name = sets[-1].get("file")
+    img = pv.read(out / name)
+    assert img.dimensions[0] == 32 and img.spacing[0] == img.spacing[1] == img.spacing[2]
+    assert img.point_data["velocity"].shape == (img.n_points, 3)
+    lo, hi = img.bounds[::2], img.bounds[1::2]
+    assert lo[0] < field_run["position"][:, 0].min() and hi[0] > 2.4  # the path and the trajectory inside
+    t = float(field_run["time"][int(name[-9:-4])])
+    k = img.n_points // 2 + 5
+    point = img.points[k]
+    np.testing.assert_allclose(img.point_data["velocity"][k], velocity_at(run_water(field_run), point[None], t)[0],
+                               atol=1e-12)
+    origin, spacing, values = load_grid(out / name, "x", "water")  # a grid field's file, read as one
+    assert values.shape == tuple(img.dimensions) + (3,)
+
+
+def test_plot_shows_the_water_felt_along_the_trajectory(field_run, tmp_path):
+    imageio = pytest.importorskip("imageio.v2")
+    assert main(["plot", str(field_run.source), "-o", str(tmp_path / "p")]) == 0
+    img = imageio.imread(str(tmp_path / "p" / "water.png"))
+    assert img.shape[0] > 100 and img.std() > 5

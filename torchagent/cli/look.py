@@ -20,7 +20,7 @@ def cmd_play(args) -> int:
     if not has_display():
         raise MissingExtra("play needs a display (none found: DISPLAY is unset); "
                            "use `torchagent render RUN -o out.mp4` to render off-screen")
-    Player(run, size=args.size, resolution=args.resolution).show()
+    Player(run, size=args.size, resolution=args.resolution, water=not args.no_water).show()
     return 0
 
 
@@ -40,6 +40,8 @@ def _play_live(args) -> int:
     player = LivePlayer(world, controller, size=args.size, resolution=args.resolution)
     if args.no_noise:
         player.toggle_noise()
+    if args.no_water:
+        player.stage.set_visible("water", False)
     player.show()
     return 0
 
@@ -54,7 +56,7 @@ def cmd_render(args) -> int:
     if args.forces and "forces" not in run:
         raise ConfigError(args.run, "forces", "the run holds no per-element forces (simulate with --forces)")
     out = render(run, args.output, size=args.size, fps=args.fps, frame=args.frame, strip=args.strip,
-                 every=args.every, forces=args.forces, progress=frame_bar("render"))
+                 every=args.every, forces=args.forces, water=not args.no_water, progress=frame_bar("render"))
     print(f"wrote {out}")
     return 0
 
@@ -132,17 +134,22 @@ def add_play(sub) -> None:
 
     p = sub.add_parser("play", help="interactive PyVista playback of a run",
                        description="Open a window showing the run: the deforming body, its control points "
-                                   "(actuated groups in colour), the path, the trail, the current and, if the run "
-                                   "stored them (simulate --forces), force glyphs. A slider scrubs time, another sets "
-                                   "the speed; check boxes toggle control points, forces, trail and the follow "
-                                   "camera. " + keys_help() + ". Needs a display; use render for files.",
+                                   "(actuated groups in colour), the path, the trail, the water felt at the centre "
+                                   "of mass (an arrow), in a field scene the water around (arrows on a lattice, "
+                                   "coloured by speed) and, if the run stored them (simulate --forces), force "
+                                   "glyphs. A slider scrubs time, another sets the speed; check boxes toggle control "
+                                   "points, forces, trail, water and the follow camera. " + keys_help() +
+                                   ". Needs a display; use render for files.",
                        epilog=keys_help())
     p.add_argument("run", help="run file (.npz); with --live, a scene file (YAML)")
     p.add_argument("--size", type=size, default=(1024, 768), help="window size, e.g. 1280x720")
     p.add_argument("--resolution", type=int, default=10, help="display tessellation per patch (default 10)")
     p.add_argument("--live", action="store_true",
                    help="swim the scene live with the adaptive controller; sliders set the current's speed, "
-                        "azimuth and elevation from the next cycle on; space pauses, Right runs a cycle at once")
+                        "azimuth and elevation from the next cycle on (in a field scene: the uniform part, added "
+                        "to the scene's field, which stays); space pauses, Right runs a cycle at once")
+    p.add_argument("--no-water", action="store_true",
+                   help="start with a field scene's water arrows hidden (key o or the water box shows them)")
     library_option(p, "with --live: the library (default: the shipped one)")
     set_option(p, "with --live: override a scene value, e.g. --set truth.density=1173 (repeatable)")
     p.add_argument("--no-noise", action="store_true",
@@ -156,7 +163,9 @@ def add_files(sub) -> None:
     p = sub.add_parser("render", help="render a run off-screen to .mp4, .gif or .png",
                        description="Render off-screen (no display needed). .mp4 and .gif play the run; .png "
                                    "writes one frame (--frame, default the last) or, with --strip N, N snapshots "
-                                   "of the body along its path in one picture, like the paper's Fig. 7.")
+                                   "of the body along its path in one picture, like the paper's Fig. 7. In a field "
+                                   "scene the water is drawn as arrows on a lattice over the region, coloured by "
+                                   "speed (--no-water: not).")
     p.add_argument("run", help="run file (.npz)")
     output_option(p, "output file: .mp4, .gif or .png")
     p.add_argument("--size", type=size, default=(640, 480), help="image size, e.g. 640x480 (.mp4: multiples of 16)")
@@ -166,20 +175,25 @@ def add_files(sub) -> None:
     p.add_argument("--every", type=int, default=None,
                    help="video: write every N-th simulation step (default: real time at --fps)")
     p.add_argument("--forces", action="store_true", help="draw force glyphs (the run must hold forces)")
+    p.add_argument("--no-water", action="store_true", help="do not draw a field scene's water arrows")
     p.set_defaults(func=cmd_render)
 
     p = sub.add_parser("export", help="export a run as a VTK time series for ParaView",
                        description="Write DIR/agent.pvd (surface elements with cell data force and area), "
-                                   "DIR/control_points.pvd (point data group), DIR/trail.pvd and DIR/path.vtp. "
-                                   "Open agent.pvd in ParaView and press play.")
+                                   "DIR/control_points.pvd (point data group), DIR/trail.pvd, DIR/path.vtp and the "
+                                   "water as VTK image data (point data velocity) over the region of the path and "
+                                   "the trajectory: DIR/water.vti where it is steady, else DIR/water.pvd over "
+                                   "per-frame .vti files. Open agent.pvd in ParaView and press play.")
     p.add_argument("run", help="run file (.npz)")
     output_option(p, "output folder")
     p.add_argument("--every", type=int, default=1, help="write every N-th frame (default 1)")
     p.set_defaults(func=cmd_export)
 
-    p = sub.add_parser("plot", help="plot penalty histories and distance to the path (PNG)",
+    p = sub.add_parser("plot", help="plot penalty histories, distance to the path and the water felt (PNG)",
                        description="Write DIR/penalty.png (each cycle's best-penalty history) and "
-                                   "DIR/distance.png (distance to the path over time) for a planned run.")
-    p.add_argument("run", help="run file (.npz) from torchagent plan")
+                                   "DIR/distance.png (distance to the path over time) for a planned run, and "
+                                   "DIR/water.png (the water felt at the centre of mass: its components and "
+                                   "speed over time) for any run that met water that is not still.")
+    p.add_argument("run", help="run file (.npz), e.g. from torchagent plan")
     output_option(p, "output folder")
     p.set_defaults(func=cmd_plot)

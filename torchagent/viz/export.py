@@ -3,8 +3,13 @@
 ``DIR/agent.pvd`` over ``DIR/agent/agent_NNNNN.vtp`` (the simulation's surface elements as
 quads, with cell data ``force`` (N), ``area`` (m^2) and point data ``group``-free geometry),
 ``DIR/control_points.pvd`` over per-frame ``.vtp`` (point data ``group``), ``DIR/trail.pvd``
-(the centre's track so far) and a static ``DIR/path.vtp``. Open ``agent.pvd`` in ParaView and
-press play; every ``.pvd`` carries the run's times. The ``.pvd`` files and ``path.vtp`` are
+(the centre's track so far), a static ``DIR/path.vtp`` and the water as VTK image data (point
+data ``velocity``, m/s) on a lattice over the region of the path and the trajectory:
+``DIR/water.vti`` where it stays the same along the run, else ``DIR/water.pvd`` over
+``DIR/water/water_NNNNN.vti`` at the frames written. Every scene's water is written, a uniform
+one too, so a ParaView pipeline (glyphs, a stream tracer) works on every run alike; a
+``water.vti`` is also a grid field file (``{field: grid, file: water.vti}``). Open ``agent.pvd``
+in ParaView and press play; every ``.pvd`` carries the run's times. The ``.pvd`` files and ``path.vtp`` are
 written durably (:mod:`torchagent.durable`), last; the per-frame files, thousands of them, are
 written by VTK directly (an fsync each would cost seconds).
 """
@@ -19,6 +24,9 @@ from ..durable import write_file, write_text
 from ..runfile import Run
 from .backend import require_pyvista
 from .frames import Playback
+from .water import LatticeWater, lattice
+
+WATER_POINTS = 32  # lattice points along the region's longest side
 
 
 def _pvd(path: Path, entries: list[tuple[float, str]]) -> None:
@@ -62,7 +70,7 @@ def export(run: Run, out_dir: str | Path, *, every: int = 1, progress=None) -> l
         lists["trail"].append((float(pb.time[f]), name))
         if progress:
             progress(i + 1, len(frames))
-    written = []
+    written = _water(pv, pb, out, frames)
     for key, entries in lists.items():
         _pvd(out / f"{key}.pvd", entries)
         written.append(out / f"{key}.pvd")
@@ -70,3 +78,29 @@ def export(run: Run, out_dir: str | Path, *, every: int = 1, progress=None) -> l
         write_file(out / "path.vtp", lambda tmp: pv.lines_from_points(pb.path_points).save(str(tmp)))
         written.append(out / "path.vtp")
     return written
+
+
+def _water(pv, pb: Playback, out: Path, frames: list[int]) -> list[Path]:
+    """The water files (see the module), or none where the run's water cannot be read again."""
+    if pb.water_current is None:
+        return []
+    lw = LatticeWater(pb.water_current, lattice(*pb.bounds(), WATER_POINTS))
+    lat = lw.lattice
+    states = lw.state(pb.time[frames])
+
+    def image(state) -> object:
+        img = pv.ImageData(dimensions=lat.shape, spacing=(lat.spacing,) * 3, origin=tuple(lat.origin))
+        img.point_data["velocity"] = lw.velocities(state=state)
+        return img
+
+    if np.array_equal(states.min(0), states.max(0)):
+        write_file(out / "water.vti", lambda tmp: image(states[0]).save(str(tmp)))
+        return [out / "water.vti"]
+    (out / "water").mkdir(exist_ok=True)
+    entries = []
+    for f, state in zip(frames, states):
+        name = f"water/water_{f:05d}.vti"
+        image(state).save(str(out / name))
+        entries.append((float(pb.time[f]), name))
+    _pvd(out / "water.pvd", entries)
+    return [out / "water.pvd"]

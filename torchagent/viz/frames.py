@@ -16,6 +16,7 @@ from ..agent import AgentModel
 from ..runfile import Run, escalation_text
 from ..runlog import Rows
 from ..summary import steps_per_cycle
+from .water import LatticeWater, lattice, read_run_water
 
 
 def quat_matrix(q: np.ndarray) -> np.ndarray:
@@ -83,6 +84,16 @@ class Playback:
         self.group_of_point = self.model.group_of_point.numpy()
         self.sim_model = AgentModel(run.agent_config(), resolution=int(run["resolution"]) if "resolution" in run else 4,
                                     dtype=torch.float64)
+        water, self.water_note = read_run_water(run)
+        self.set_water(water)
+
+    def set_water(self, current) -> None:
+        """The water to draw (a :class:`~torchagent.rollout.Current`, or None: none): ``self.water``,
+        a :class:`~torchagent.viz.water.LatticeWater` over :meth:`bounds`, or None where the water
+        is the same everywhere (the current's arrow shows it)."""
+        self.water_current, self.water = current, None
+        if current is not None and current.field is not None:
+            self.water = LatticeWater(current, lattice(*self.bounds()))
 
     def set_run(self, run: Run) -> None:
         """Show ``run`` (the same agent)."""

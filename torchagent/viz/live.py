@@ -3,11 +3,14 @@
 The swim runs cycle by cycle (:class:`controllers.swim.Swim`) with the given controller (the
 adaptive one from ``torchagent play --live``); whenever the frames of the last cycle have been
 shown, the next cycle is simulated in the water the sliders set (speed, azimuth and elevation of
-the current), so the controller meets the change from its next cycle on. The overlay shows the
+the current), so the controller meets the change from its next cycle on. In a field scene the sliders set the
+water's uniform part (in place of the scene's) and the field stays: its parts, schedules and
+turbulence are the scene's, drawn as arrows as :class:`~torchagent.viz.stage.Stage` draws them
+(key ``o`` hides them). The overlay shows the
 true current, the controller's estimate of it (``current_estimate``, with its standard deviation
 and the force scale where the filter runs) and the distance to the path. Keys: ``space`` pause /
-go on, ``Right`` one cycle at once, ``n`` the scene's observation noise off and on again. Every control is a method, so the
-tests drive it on an off-screen plotter.
+go on, ``Right`` one cycle at once, ``n`` the scene's observation noise off and on again, ``o`` the
+water's arrows. Every control is a method, so the tests drive it on an off-screen plotter.
 """
 from __future__ import annotations
 
@@ -32,11 +35,14 @@ class LivePlayer:
 
         pv = require_pyvista()
         self.world, self.swim = world, Swim(world, controller)
+        self.flow = self.swim.current.flow  # the scene's field (the truth's), kept under the sliders' water
         self.speed, self.azimuth, self.elevation = 0.0, 0.0, 0.0
         self.frames_per_tick = frames_per_tick
         self.playing = True
         self._advance_cycle()
         self.pb = Playback(self.run, resolution=resolution)
+        self.pb.set_water(self.water)
+        self._water_drawn = self.current.copy()
         self.pl = pv.Plotter(off_screen=off_screen, window_size=list(size), title="torchagent play --live")
         self.pl.set_background("white")
         self.stage = Stage(pv, self.pl, self.pb, show_text=False)
@@ -56,6 +62,7 @@ class LivePlayer:
         self.pl.add_key_event("space", self.toggle_play)
         self.pl.add_key_event("Right", self.next_cycle)
         self.pl.add_key_event("n", self.toggle_noise)
+        self.pl.add_key_event("o", lambda: self.stage.set_visible("water", not self.stage.show["water"]))
         self.show_frame(0)
 
     # ------------------------------------------------------------------ the water the sliders set
@@ -76,7 +83,9 @@ class LivePlayer:
     # ------------------------------------------------------------------ swimming and showing
     def _advance_cycle(self) -> bool:
         m = self.world.model
-        self.swim.set_current(Current.constant(torch.tensor(self.current, dtype=m.dtype, device=m.device)))
+        c = Current.constant(torch.tensor(self.current, dtype=m.dtype, device=m.device))
+        self.water = Current(c.times, c.velocities, self.flow)
+        self.swim.set_current(self.water)
         went = self.swim.cycle()
         run = Run(self.swim.runs[0].fields(copy=False))  # views of the growing run: no copy of what was swum
         run.source = self.world.scene.source
@@ -92,6 +101,10 @@ class LivePlayer:
         if self.finished or not self._advance_cycle():
             return False
         self.pb.extend(self.run)
+        if self.pb.water is not None and not np.array_equal(self._water_drawn, self.current):
+            self.pb.set_water(self.water)  # the sliders moved: the field's arrows with the new uniform part
+            self._water_drawn = self.current.copy()
+            self.stage.set_water()
         self.show_frame(self.frame + 1)
         return True
 

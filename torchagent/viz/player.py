@@ -2,8 +2,9 @@
 
 Keys: ``space`` play / pause, ``Right`` / ``Left`` one frame forward / back, ``Up`` / ``Down``
 faster / slower, ``Home`` / ``End`` first / last frame, ``f`` camera follows the agent,
-``c`` control points, ``g`` force glyphs, ``t`` trail. A slider scrubs time, another sets the
-playback speed; check boxes toggle control points, forces, trail and the follow camera.
+``c`` control points, ``g`` force glyphs, ``t`` trail, ``o`` the water (a field scene's arrows;
+``w`` is VTK's wireframe). A slider scrubs time, another sets the playback speed; check boxes toggle control points, forces,
+trail, water and the follow camera.
 Every control is a method of :class:`Player`, so the tests drive them on an off-screen plotter.
 """
 from __future__ import annotations
@@ -27,19 +28,21 @@ KEYS = {
     "c": "control points (toggle)",
     "g": "force glyphs (toggle)",
     "t": "trail (toggle)",
+    "o": "the water's arrows, in a field scene (toggle)",
 }
 SPEEDS = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
 TICK_MS = 33
 
 
 class Player:
-    def __init__(self, run: Run, *, off_screen: bool = False, size=(1024, 768), resolution: int = 10):
+    def __init__(self, run: Run, *, off_screen: bool = False, size=(1024, 768), resolution: int = 10,
+                 water: bool = True):
         pv = require_pyvista()
         self.pv = pv
         self.pl = pv.Plotter(off_screen=off_screen, window_size=list(size), title="torchagent play")
         self.pl.set_background("white")
         self.pb = Playback(run, resolution=resolution)
-        self.stage = Stage(pv, self.pl, self.pb, show_forces=False)
+        self.stage = Stage(pv, self.pl, self.pb, show_forces=False, show_water=water)
         self.stage.fit_camera()
         self.playing = False
         self.speed = 1.0
@@ -114,10 +117,11 @@ class Player:
                                                  title="speed", pointa=(0.35, 0.2), pointb=(0.6, 0.2), fmt="%.2f",
                                                  style="modern")
         self.checkboxes = {}
-        for i, (what, label, on) in enumerate([("control_points", "control points", True), ("forces", "forces", False),
-                                               ("trail", "trail", True), ("follow", "follow", False)]):
-            if what == "forces" and self.pb.forces is None:
-                continue
+        boxes = [("control_points", "control points", True), ("forces", "forces", False), ("trail", "trail", True),
+                 ("water", "water", self.stage.show["water"]), ("follow", "follow", False)]
+        boxes = [b for b in boxes if not (b[0] == "forces" and self.pb.forces is None)
+                 and not (b[0] == "water" and self.pb.water is None)]
+        for i, (what, label, on) in enumerate(boxes):
             y = 10 + i * 45
             self.checkboxes[what] = pl.add_checkbox_button_widget(
                 lambda state, w=what: self.toggle(w, bool(state)), value=on, position=(10, y), size=35)
@@ -126,7 +130,7 @@ class Player:
                   "Up": self.faster, "Down": self.slower, "Home": lambda: self.seek(0),
                   "End": lambda: self.seek(self.pb.n_frames - 1), "f": lambda: self.toggle("follow"),
                   "c": lambda: self.toggle("control_points"), "g": lambda: self.toggle("forces"),
-                  "t": lambda: self.toggle("trail")}
+                  "t": lambda: self.toggle("trail"), "o": lambda: self.toggle("water")}
         for key, fn in keymap.items():
             pl.add_key_event(key, fn)
 

@@ -1,4 +1,5 @@
-"""Plots of a run, saved as PNG: each cycle's best-penalty history and the distance to the path."""
+"""Plots of a run, saved as PNG: each cycle's best-penalty history, the distance to the path and
+the water felt along the trajectory (the run's ``current``: the water at the centre of mass)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -62,8 +63,22 @@ def plot(run: Run, out_dir: str | Path) -> list[Path]:
         ax.set_title("Distance to the path (cycle starts in grey)")
         ax.grid(alpha=0.3)
         written.append(_save(plt, fig, out / "distance.png"))
+    felt = np.asarray(run["current"])
+    if np.any(felt != 0):
+        fig, ax = plt.subplots(figsize=(7, 3.5), dpi=100)
+        for c, (name, color) in enumerate(zip("xyz", ("tab:red", "tab:green", "tab:blue"))):
+            ax.plot(run["time"], felt[:, c], color=color, lw=1.0, label=f"$v_{name}$")
+        ax.plot(run["time"], np.linalg.norm(felt, axis=1), color="black", lw=1.4, label="speed")
+        for t in run["time"][cycle_starts(run)]:
+            ax.axvline(t, color="0.85", lw=0.6, zorder=0)
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel("water at the centre of mass (m/s)")
+        ax.set_title("The water felt along the trajectory")
+        ax.legend(fontsize=8, ncol=2, loc="best")
+        ax.grid(alpha=0.3)
+        written.append(_save(plt, fig, out / "water.png"))
     if not written:
         from ..config import ConfigError
-        raise ConfigError(run.source, "", "nothing to plot: the run has no penalty history and no distance "
-                                          "(plot needs a run from torchagent plan)")
+        raise ConfigError(run.source, "", "nothing to plot: the run has no penalty history, no distance and "
+                                          "still water (plot needs a run from torchagent plan, or water)")
     return written

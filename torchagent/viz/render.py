@@ -25,12 +25,12 @@ def round_size(size: tuple[int, int], multiple: int = 16) -> tuple[int, int]:
     return tuple(max(multiple, int(round(s / multiple)) * multiple) for s in size)  # type: ignore[return-value]
 
 
-def make_stage(run: Run, size: tuple[int, int], *, forces: bool = False, resolution: int = 10):
+def make_stage(run: Run, size: tuple[int, int], *, forces: bool = False, resolution: int = 10, water: bool = True):
     pv = require_pyvista()
     check_offscreen()
     pl = pv.Plotter(off_screen=True, window_size=list(size))
     pl.set_background("white")
-    stage = Stage(pv, pl, Playback(run, resolution=resolution), show_forces=forces)
+    stage = Stage(pv, pl, Playback(run, resolution=resolution), show_forces=forces, show_water=water)
     stage.fit_camera()
     return pl, stage
 
@@ -46,10 +46,11 @@ def frame_list(n_frames: int, fps: float, sim_rate: float, every: int | None) ->
 
 
 def render(run: Run, out: str | Path, *, size=(640, 480), fps: float = 30.0, frame: int | None = None,
-           strip: int = 0, every: int | None = None, forces: bool = False, progress=None,
+           strip: int = 0, every: int | None = None, forces: bool = False, water: bool = True, progress=None,
            note=print) -> Path:
     """Write ``out`` by its suffix. ``frame`` picks the frame of a ``.png`` (default the last);
-    ``strip > 1`` overlays that many snapshots on one ``.png`` (as the paper's Fig. 7)."""
+    ``strip > 1`` overlays that many snapshots on one ``.png`` (as the paper's Fig. 7); ``water``:
+    a field scene's water as arrows (:class:`~torchagent.viz.stage.Stage`)."""
     out = Path(out)
     if out.suffix.lower() not in FORMATS:
         raise ConfigError(str(out), "", f"unknown output format {out.suffix!r}: use one of {', '.join(FORMATS)}")
@@ -63,7 +64,9 @@ def render(run: Run, out: str | Path, *, size=(640, 480), fps: float = 30.0, fra
             note(f"note: {size[0]}x{size[1]} rounded to {fixed[0]}x{fixed[1]} (the video codec needs multiples of 16)")
             size = fixed
     out.parent.mkdir(parents=True, exist_ok=True)
-    pl, stage = make_stage(run, size, forces=forces)
+    pl, stage = make_stage(run, size, forces=forces, water=water)
+    if water and stage.pb.water_note:
+        note(f"note: {stage.pb.water_note}")
     try:
         if out.suffix.lower() == ".png":
             if strip and strip > 1:

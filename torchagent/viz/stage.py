@@ -2,8 +2,11 @@
 
 Named actors: ``agent`` (the deforming surface), ``control_points`` (actuated groups in their
 own colours, as in the paper's Fig. 1), ``path`` (a tube), ``trail`` (the centre's track so
-far), ``current`` (an arrow that follows a changing current), ``forces`` (per-element drag plus
-lift glyphs), ``overlay`` (time, cycle, penalty, distance).
+far), ``current`` (an arrow, the water felt at the centre of mass, following it as it changes),
+``water`` (in a field scene: arrows of the water's velocity on a lattice over the region of the
+path and the trajectory, coloured by speed; redrawn only when the water moved noticeably,
+:meth:`~torchagent.viz.water.LatticeWater.changed`), ``forces`` (per-element drag plus lift
+glyphs), ``overlay`` (time, cycle, penalty, distance).
 """
 from __future__ import annotations
 
@@ -16,6 +19,9 @@ PATH_COLOR = (1.0, 0.5, 0.05)
 TRAIL_COLOR = (0.1, 0.1, 0.1)
 CURRENT_COLOR = (0.1, 0.6, 0.3)
 FORCE_COLOR = (0.85, 0.1, 0.1)
+WATER_CMAP = "winter"  # blue (slow) to green (fast): apart from the body's, the path's and the forces' colours
+WATER_SCALE = 0.9  # the fastest water's arrow, in lattice spacings
+WATER_TIMES = 200  # times of the run sampled for the fastest water (the colour scale and the arrows' length)
 GROUP_COLORS = [(0.84, 0.15, 0.16), (0.17, 0.63, 0.17), (0.58, 0.4, 0.74), (0.55, 0.34, 0.29),
                 (0.89, 0.47, 0.76), (0.74, 0.74, 0.13), (0.09, 0.75, 0.81), (0.12, 0.47, 0.71)]
 REST_COLOR = (0.6, 0.6, 0.6)
@@ -23,9 +29,10 @@ REST_COLOR = (0.6, 0.6, 0.6)
 
 class Stage:
     def __init__(self, pv, plotter, playback: Playback, *, show_control_points=True, show_forces=False,
-                 show_trail=True, show_text=True):
+                 show_trail=True, show_text=True, show_water=True):
         self.pv, self.pl, self.pb = pv, plotter, playback
-        self.show = {"control_points": show_control_points, "forces": show_forces, "trail": show_trail}
+        self.show = {"control_points": show_control_points, "forces": show_forces, "trail": show_trail,
+                     "water": show_water}
         self.show_text = show_text
         self.frame = 0
         self.speed: float | None = None  # shown in the overlay by the player
@@ -59,7 +66,43 @@ class Stage:
             self.force_scale = 0.5 * pb.body_length / max(float(np.linalg.norm(pb.forces, axis=-1).max()), 1e-12)
             self.force_actor = None
         self.text_actor = None
-        self.update(0)
+        self.water_actor = None
+        self.set_water()
+
+    def set_water(self) -> None:
+        """(Re)build the water's arrows from the playback's :attr:`~Playback.water` (after
+        :meth:`Playback.set_water`) and show the current frame."""
+        pb, pv = self.pb, self.pv
+        if self.water_actor is not None:
+            self.pl.remove_actor("water")
+            self.pl.remove_scalar_bar("water speed (m/s)")
+            self.water_actor = None
+        self._water_state = None
+        lw = pb.water
+        if lw is not None and self.show["water"]:
+            times = pb.time[np.unique(np.linspace(0, pb.n_frames - 1, min(pb.n_frames, WATER_TIMES)).round().astype(int))]
+            self.water_speed = max(lw.max_speed(times), 1e-9)
+            self.water_glyphs = pv.PolyData()
+            self._water_arrow = pv.Arrow(tip_resolution=8, shaft_resolution=6)
+            self._draw_water(lw.state(pb.time[self.frame:self.frame + 1])[0])
+            self.water_actor = self.pl.add_mesh(
+                self.water_glyphs, scalars="speed", cmap=WATER_CMAP, clim=[0.0, self.water_speed], name="water",
+                ambient=0.3, scalar_bar_args=dict(title="water speed (m/s)", vertical=True, position_x=0.9,
+                                                  position_y=0.25, height=0.3, width=0.05, color="black",
+                                                  title_font_size=10, label_font_size=9, fmt="%.3f"),
+                render=False)
+        self.update(self.frame)
+
+    def _draw_water(self, state: np.ndarray) -> None:
+        lw = self.pb.water
+        src = self.pv.PolyData(lw.points)
+        v = lw.velocities(state=state)
+        src.point_data["velocity"] = v
+        src.point_data["speed"] = np.linalg.norm(v, axis=1)
+        factor = WATER_SCALE * lw.lattice.spacing / self.water_speed
+        self.water_glyphs.copy_from(src.glyph(orient="velocity", scale="velocity", factor=factor,
+                                              geom=self._water_arrow))
+        self._water_state = state
 
     # ------------------------------------------------------------------ per frame
     def update(self, frame: int) -> None:
@@ -78,6 +121,7 @@ class Stage:
         self.trail.copy_from(trail)
         self.trail_actor.SetVisibility(self.show["trail"])
         self._update_current(frame)
+        self._update_water(frame)
         self._update_forces(frame)
         if self.show_text:
             self.text_actor = self.pl.add_text(pb.info(frame).text(self.speed), position="upper_left",
@@ -97,7 +141,19 @@ class Stage:
             return
         arrow = self.pv.Arrow(start=self.arrow_centre - 0.5 * self.arrow_scale * v / speed, direction=v / speed,
                               scale=self.arrow_scale)
-        self.arrow_actor = self.pl.add_mesh(arrow, color=CURRENT_COLOR, name="current")
+        self.arrow_actor = self.pl.add_mesh(arrow, color=CURRENT_COLOR, name="current", render=False)
+
+    def _update_water(self, frame: int) -> None:
+        if self.water_actor is None:  # none (no field), or never shown
+            return
+        self.water_actor.SetVisibility(self.show["water"])
+        self.pl.scalar_bars["water speed (m/s)"].SetVisibility(self.show["water"])
+        if not self.show["water"]:
+            return
+        lw = self.pb.water
+        state = lw.state(self.pb.time[frame:frame + 1])[0]
+        if lw.changed(self._water_state, state, self.water_speed):
+            self._draw_water(state)
 
     def _update_forces(self, frame: int) -> None:
         if self.pb.forces is None:
@@ -110,10 +166,13 @@ class Stage:
         src = self.pv.PolyData(self.pb.element_centres(frame))
         src.point_data["force"] = self.pb.forces[frame]
         glyphs = src.glyph(orient="force", scale="force", factor=self.force_scale, geom=self.pv.Arrow())
-        self.force_actor = self.pl.add_mesh(glyphs, color=FORCE_COLOR, name="forces")
+        self.force_actor = self.pl.add_mesh(glyphs, color=FORCE_COLOR, name="forces", render=False)
 
     def set_visible(self, what: str, on: bool) -> None:
         self.show[what] = bool(on)
+        if what == "water" and on and self.water_actor is None:
+            self.set_water()  # built when first shown
+            return
         self.update(self.frame)
 
     def fit_camera(self) -> None:
