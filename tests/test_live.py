@@ -109,3 +109,42 @@ def test_the_live_overlay_and_the_players_frame_text_say_whether_the_cycle_escal
         p.pl.close()
     assert "escalated (" in text and "current 2." in text and "41 rollouts" in text
     assert "escalated (" in Playback(run).info(150).text()
+
+
+def test_live_sliders_add_a_uniform_current_to_the_scenes_field():
+    """In a field scene the sliders set the uniform part and the field stays (drawn, and felt)."""
+    import torch
+
+    from controllers.replay import ReplayController
+    from torchagent.config import load_strokes
+    from torchagent.rollout import Current
+    from torchagent.viz.live import LivePlayer
+    from torchagent.viz.water import velocity_at
+
+    check_offscreen()
+    vortex = ("water.current={field: vortex, center: [1.2, 0.5, 0], axis: [0, 0, 1], circulation: 0.3, "
+              "core_radius: 0.2}")
+    world = build_world(load_scene(SCENES / "straight.yaml", [vortex]))
+    strokes = load_strokes(SCENES / "strokes" / "symmetric.yaml", 8)[:3]  # the same strokes: cheap, the water apart
+    p = LivePlayer(world, ReplayController(strokes), off_screen=True, size=(320, 240), resolution=3)
+    try:
+        assert "water" in p.pl.actors and p.swim.current.field is not None
+        p.set_current(speed=0.03, azimuth=90.0, elevation=0.0)
+        p.next_cycle()
+        assert p.swim.current.field is p.flow.field  # the scene's field kept under the slider's water
+        lw, t = p.stage.pb.water, float(p.run["time"][-1])
+        field_alone = Current.constant(torch.zeros(3, dtype=torch.float32))
+        field_alone = Current(field_alone.times, field_alone.velocities, p.flow)
+        drawn = lw.velocities(t) - velocity_at(field_alone, lw.points, t)
+        np.testing.assert_allclose(drawn, np.broadcast_to([0.0, 0.03, 0.0], drawn.shape), atol=1e-6)
+        run = p.run
+        f = run.n_frames - 1  # in the second cycle: the slider's current plus the vortex at the centre
+        expect = velocity_at(p.swim.current, run["position"][f][None], float(run["time"][f]))[0]
+        np.testing.assert_allclose(run["current"][f], expect, atol=1e-6)
+        assert abs(expect[0]) > 1e-3  # the vortex's part, not the slider's alone
+        _key = p.pl.iren.interactor
+        _key.SetKeySym("o")
+        _key.InvokeEvent("KeyPressEvent")
+        assert not p.stage.water_actor.GetVisibility()
+    finally:
+        p.pl.close()
