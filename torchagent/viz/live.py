@@ -3,12 +3,12 @@
 The swim runs cycle by cycle (:class:`controllers.swim.Swim`) with the given controller (the
 adaptive one from ``torchagent play --live``); whenever the frames of the last cycle have been
 shown, the next cycle is simulated in the water the sliders set (speed, azimuth and elevation of
-the current), so the controller meets the change from its next cycle on. In a field scene the sliders set the
-water's uniform part (in place of the scene's) and the field stays: its parts, schedules and
-turbulence are the scene's, drawn as arrows as :class:`~torchagent.viz.stage.Stage` draws them
-(key ``o`` hides them). The overlay shows the
-true current, the controller's estimate of it (``current_estimate``, with its standard deviation
-and the force scale where the filter runs) and the distance to the path. Keys: ``space`` pause /
+the current), so the controller meets the change from its next cycle on. In a field scene the
+sliders set the water's uniform part (in place of the scene's) and the field stays: its parts,
+schedules and turbulence are the scene's, drawn as arrows as :class:`~torchagent.viz.stage.Stage`
+draws them. The overlay shows the true current, the controller's estimate of it
+(``current_estimate``, with its standard deviation and the force scale where the filter runs)
+and the distance to the path. Keys: ``space`` pause /
 go on, ``Right`` one cycle at once, ``n`` the scene's observation noise off and on again, ``o`` the
 water's arrows. Every control is a method, so the tests drive it on an off-screen plotter.
 """

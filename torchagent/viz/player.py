@@ -3,9 +3,9 @@
 Keys: ``space`` play / pause, ``Right`` / ``Left`` one frame forward / back, ``Up`` / ``Down``
 faster / slower, ``Home`` / ``End`` first / last frame, ``f`` camera follows the agent,
 ``c`` control points, ``g`` force glyphs, ``t`` trail, ``o`` the water (a field scene's arrows;
-``w`` is VTK's wireframe). A slider scrubs time, another sets the playback speed; check boxes toggle control points, forces,
-trail, water and the follow camera.
-Every control is a method of :class:`Player`, so the tests drive them on an off-screen plotter.
+``w`` is VTK's wireframe). A slider scrubs time, another sets the playback speed; check boxes
+toggle control points, forces, trail, water and the follow camera. Every control is a method of
+:class:`Player`, so the tests drive them on an off-screen plotter.
 """
 from __future__ import annotations
 

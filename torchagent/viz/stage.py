@@ -80,7 +80,8 @@ class Stage:
         self._water_state = None
         lw = pb.water
         if lw is not None and self.show["water"]:
-            times = pb.time[np.unique(np.linspace(0, pb.n_frames - 1, min(pb.n_frames, WATER_TIMES)).round().astype(int))]
+            picks = np.linspace(0, pb.n_frames - 1, min(pb.n_frames, WATER_TIMES)).round().astype(int)
+            times = pb.time[np.unique(picks)]
             self.water_speed = max(lw.max_speed(times), 1e-9)
             self.water_glyphs = pv.PolyData()
             self._water_arrow = pv.Arrow(tip_resolution=8, shaft_resolution=6)
