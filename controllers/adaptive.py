@@ -161,8 +161,7 @@ class AdaptiveController:
         if self.cfg.know_current:
             if obs.told is None:
                 raise ValueError("know_current needs the swim to tell the current: swim(..., tell_current=True)")
-            t = torch.tensor([obs.t0], dtype=self.model.dtype, device=self.model.device)
-            new = obs.told.at(t)[:, 0].to(self.model.dtype)
+            new = self._told(obs, obs.t0).to(self.model.dtype)  # in a field: the water at the centre
             spent = 0
         elif obs.previous is None:
             new, spent = self.estimate[rows], 0

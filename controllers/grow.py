@@ -170,9 +170,10 @@ def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
 
 def _map_current(raw, f):
     """A ``water.current`` value (a vector or a schedule) with every velocity mapped by ``f``; a
-    flow field, anchored in space, is not turned but made stronger or weaker by ``f``'s scale."""
+    flow field is kept as it is (it is anchored in space, and a case and its perturbations swim
+    in one batch, which holds one field): its perturbations vary the start alone."""
     if isinstance(raw, dict):
-        return {"field": "sum", "parts": [raw], "schedule": [{"t": 0.0, "scale": float(np.linalg.norm(f([1.0, 0, 0])))}]}
+        return raw
     if isinstance(raw, list) and raw and isinstance(raw[0], dict):
         return [item | {"velocity": f(item["velocity"])} for item in raw]
     return f(raw)

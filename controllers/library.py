@@ -197,7 +197,8 @@ def summary(lib: Library) -> dict:
         "cells_reached_end": int(lib["cell_reached"].sum()),
         "current_speeds_m_s": sorted({round(float(s), 4) for s in speed}),
         "current_directions": len(dirs),
-        "still_water_cells": int((speed <= 1e-12).sum()),
+        "still_water_cells": int(((speed <= 1e-12) & (lib["cell_field"] == "")).sum()),
+        "field_cells": int((lib["cell_field"] != "").sum()),  # swept in a flow field (cell_field)
         "path_shapes": {s: sorted(k) for s, k in sorted(shapes.items())},
         "starts": {str(s): int((lib["cell_start"] == s).sum()) for s in sorted(set(lib["cell_start"].tolist()))},
         "mean_penalty": float(lib["penalty"].mean()) if lib.n_entries else float("nan"),
@@ -227,7 +228,8 @@ def info_lines(s: dict) -> list[str]:
              f"end); context of {s['context_size']}, {s['runners_up']} runners-up per entry; mean penalty "
              f"{s['mean_penalty']:.4f}",
              f"  currents: speeds {', '.join(f'{v:g}' for v in s['current_speeds_m_s'])} m/s, "
-             f"{s['current_directions']} directions, {s['still_water_cells']} still-water cells",
+             f"{s['current_directions']} directions, {s['still_water_cells']} still-water cells"
+             + (f", {s['field_cells']} cells in flow fields" if s["field_cells"] else ""),
              "  path shapes: " + ", ".join(f"{k}" + (f" (curvature {', '.join(f'{c:g}' for c in v)} /BL)"
                                                      if any(v) else "") for k, v in s["path_shapes"].items()),
              "  starts: " + ", ".join(f"{k} {v}" for k, v in s["starts"].items()),

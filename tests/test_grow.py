@@ -57,11 +57,18 @@ def grown(small_library, cases_file, tmp_path_factory):
     return job, out
 
 
-def _same(a_path, b_path):
+def _same(a_path, b_path, exact: bool = True):
+    """The same library, bit for bit; not ``exact``: numbers to 1e-9, as a Ray worker's torch may
+    round a matmul's last bit otherwise than this process (its kernel depends on the batch's size
+    on some processors: an AVX2 machine)."""
     a, b = load_library(a_path), load_library(b_path)
     assert set(a) == set(b)
     for key in a:
-        if key not in PLAIN:
+        if key in PLAIN:
+            continue
+        if not exact and np.issubdtype(np.asarray(a[key]).dtype, np.floating):
+            np.testing.assert_allclose(a[key], b[key], rtol=1e-9, atol=1e-12, err_msg=key)
+        else:
             assert np.array_equal(a[key], b[key]), key
 
 
@@ -172,7 +179,7 @@ def test_grow_on_ray_gives_the_same_library(grown, small_library, cases_file, tm
     pytest.importorskip("ray")
     out = tmp_path / "ray.npz"
     assert main(_args(small_library[1], cases_file, out) + ["--engine", "ray"]) == 0
-    _same(out, grown[1])
+    _same(out, grown[1], exact=False)
 
 
 def test_escalated_cycles_are_collected(small_library, cases_file, monkeypatch):

@@ -9,6 +9,7 @@ The part kinds and their numbers are :mod:`torchagent.flowconfig`'s; the C step 
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -36,6 +37,7 @@ class Field:
     grids: tuple[torch.Tensor | None, ...]
     schedules: tuple[tuple[Schedule, ...], ...]
     rows: tuple[tuple[float, ...], ...] = ()  # ``numbers`` as host floats (the torch formulas' constants)
+    _packed: dict = dataclasses.field(default_factory=dict, compare=False, repr=False)  # packed(), by dtype
 
     @property
     def n_parts(self) -> int:
@@ -61,6 +63,8 @@ class Field:
     def packed(self, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """What the C step reads: ``(info [P, 2] int32: the part's code and its grid's first number in
         grid_data, numbers [P, NUMBERS], grid_data [G])`` on the CPU in ``dtype``."""
+        if dtype in self._packed:
+            return self._packed[dtype]
         info, data, at = [], [], 0
         for kind, g in zip(self.kinds, self.grids):
             info.append((PART_CODES[kind], at))
@@ -68,7 +72,9 @@ class Field:
                 data.append(g.reshape(-1).to("cpu", dtype))
                 at += g.numel()
         grid = torch.cat(data) if data else torch.zeros(1, dtype=dtype)
-        return (torch.tensor(info, dtype=torch.int32), self.numbers.to("cpu", dtype).contiguous(), grid.contiguous())
+        out = (torch.tensor(info, dtype=torch.int32), self.numbers.to("cpu", dtype).contiguous(), grid.contiguous())
+        self._packed[dtype] = out  # made once: a large grid is not copied at every call
+        return out
 
 
 def _shear(n, px, py, pz, _):

@@ -306,7 +306,7 @@ static void field_velocity(const Args *a, const real *w, int E, const real *px, 
                 vy[e] += wp * (sp * dy);
                 vz[e] += wp * (sp * dz);
             }
-        } else { /* TA_GRID: trilinear, the coordinates clamped to the grid */
+        } else if (code == TA_GRID) { /* trilinear, the coordinates clamped to the grid */
             const real *vals = a->grid_data + a->part_info[2 * p + 1];
             const int ny = (int)(n[7] + (real)0.5), nz = (int)(n[8] + (real)0.5);
             const real hx = n[6] - 1, hy = n[7] - 1, hz = n[8] - 1, ix = 1 / n[3], iy = 1 / n[4], iz = 1 / n[5];

@@ -58,7 +58,8 @@ def run_summary(run) -> dict:
     scene = run.scene_dict() if "scene" in run else {}
     if isinstance(scene, dict):
         water = scene.get("water") if isinstance(scene.get("water"), dict) else {}
-        out["field"] = field_kinds(water.get("current"))
+        truth = scene.get("truth") if isinstance(scene.get("truth"), dict) else {}
+        out["field"] = field_kinds(truth.get("current", water.get("current")))  # the water swum: the truth's
         out["truth"] = {k: v for k, v in (scene.get("truth") or {}).items()}
         out["observation_noise"] = {k: v for k, v in (scene.get("observation_noise") or {}).items()}
     out.update(belief_errors(run))
