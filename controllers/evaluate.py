@@ -39,6 +39,7 @@ import yaml
 
 from torchagent.config import ConfigError, ObservationNoiseConfig, load_scene, true_scene
 from torchagent.agree import batch_key
+from torchagent.flowconfig import with_absolute_files
 from torchagent.reading import Section, read_yaml
 from torchagent.runfile import estimate_errors, save_run
 from torchagent.scene import build_world
@@ -96,8 +97,11 @@ def load_cases(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) ->
         scene_path = Path(scene) if Path(scene).is_absolute() else path.parent / scene
         if not scene_path.is_file():
             cs.fail("scene", f"scene file {scene_path} not found")
-        cases.append(Case(name, scene_path, cs.raw("current", [0.0, 0.0, 0.0]), cs.boolean("held_out", False),
-                          cs.raw("truth"), cs.raw("observation_noise")))
+        # a grid field's file in a case lies beside the cases file, not its scene: named by absolute path
+        given = with_absolute_files({"water": {"current": cs.raw("current", [0.0, 0.0, 0.0])}, "truth": cs.raw("truth")},
+                                    path.parent)
+        cases.append(Case(name, scene_path, given["water"]["current"], cs.boolean("held_out", False),
+                          given["truth"], cs.raw("observation_noise")))
         cs.finish()
     settings = lambda key: tuple(_settings(top, key))  # noqa: E731
     out = Cases(str(path), tuple(cases), settings("plan"), settings("reoptimize"),

@@ -60,7 +60,10 @@ def test_scenes_lists_what_is_shipped_and_copies_it_to_edit(tmp_path, capsys):
     assert "The paper's second experiment" in stdout  # each file's first comment line describes it
     dest = tmp_path / "mine"
     code, stdout, _ = _run(["scenes", "--copy", dest], capsys)
-    assert code == 0 and sorted(p.relative_to(dest) for p in dest.rglob("*.yaml")) == shipped.files()
+    assert code == 0 and sorted(p.relative_to(dest) for p in dest.rglob("*") if p.is_file()) == shipped.files()
+    assert (dest / "fields" / "vortex_pair.npz").is_file()  # the grid files scenes read come too
+    grid = load_scene(dest / "grid_vortex_pair.yaml").water.current.flow.parts[0].grid
+    assert grid.file == str(dest / "fields" / "vortex_pair.npz")  # read beside the copied scene
     scene = load_scene(dest / "paper_sharp.yaml")
     assert scene.agent.source == str(dest / "agents" / "jellyfish.yaml")  # the copies refer to each other
     assert {c.scene.parent for c in load_cases(dest / "cases" / "adaptive.yaml").cases} == {dest / "cases" / ".."}

@@ -45,7 +45,7 @@ def _current(sec: Section, name: str, default: "CurrentConfig | None" = None) ->
     raw = sec.raw(name, None if default is None else list(default.velocities[0]))
     key = sec.key(name)
     if is_field(raw):
-        vel, flow = fold_uniform(read_field(raw, sec.source, key))
+        vel, flow = fold_uniform(read_field(raw, sec.source, key, sec.base_dir))
         return CurrentConfig((0.0,), (tuple(vel.tolist()),), flow)
     if isinstance(raw, list) and raw and isinstance(raw[0], dict):
         times, vels = [], []

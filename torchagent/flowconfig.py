@@ -105,16 +105,17 @@ def is_field(raw) -> bool:
     return isinstance(raw, dict)
 
 
-def read_field(raw: dict, source: str, key: str) -> FlowConfig:
+def read_field(raw: dict, source: str, key: str, base_dir: Path | None = None) -> FlowConfig:
     """A field mapping (see the module) -> :class:`FlowConfig`; every problem a one-line
-    ConfigError naming ``source`` and the key (``water.current.parts[1].core_radius``)."""
+    ConfigError naming ``source`` and the key (``water.current.parts[1].core_radius``). A grid's
+    relative ``file`` lies in ``base_dir`` (the scene's folder; None: the working directory)."""
     parts, turbulence = [], []
-    _read(raw, source, key, (), parts, turbulence)
+    _read(raw, source, key, (), parts, turbulence, base_dir)
     return FlowConfig(tuple(parts), tuple(turbulence))
 
 
-def _read(raw, source: str, key: str, schedules: tuple, parts: list, turbulence: list) -> None:
-    sec = Section(raw, source, key)
+def _read(raw, source: str, key: str, schedules: tuple, parts: list, turbulence: list, base_dir=None) -> None:
+    sec = Section(raw, source, key, base_dir)
     kind = sec.choice("field", None, KINDS) if sec.has("field") else sec.fail("field", f"is required (one of {', '.join(KINDS)})")
     own = _schedule(sec) if sec.has("schedule") else None
     scheds = schedules + ((own,) if own is not None else ())
@@ -127,7 +128,7 @@ def _read(raw, source: str, key: str, schedules: tuple, parts: list, turbulence:
         for n, item in enumerate(items):
             if not isinstance(item, dict):
                 raise ConfigError(source, f"{sec.key('parts')}[{n}]", "must be a field mapping ({field: ...})")
-            _read(item, source, f"{sec.key('parts')}[{n}]", scheds, parts, turbulence)
+            _read(item, source, f"{sec.key('parts')}[{n}]", scheds, parts, turbulence, base_dir)
     elif kind == "grid":
         parts.append(_grid(sec, scheds))
     else:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+DATA = ("*.yaml", "*.npz")  # what the tree holds: YAML files and the grid files scenes read (scenes/fields)
 KINDS = {"scene": ".", "cases": "cases", "spec": "library", "strokes": "strokes", "agent": "agents"}
 WHAT = {"scene": "scenes", "cases": "evaluation cases", "spec": "library build specs", "strokes": "strokes",
         "agent": "agents"}
@@ -48,9 +49,9 @@ def resolve(arg: str | Path, kind: str) -> Path:
 
 
 def files() -> list[Path]:
-    """Every shipped file, relative to :func:`root`."""
+    """Every shipped file (:data:`DATA`: the YAML files and the grid files they read), relative to :func:`root`."""
     base = root()
-    return sorted(p.relative_to(base) for p in base.rglob("*.yaml"))
+    return sorted(p.relative_to(base) for pattern in DATA for p in base.rglob(pattern))
 
 
 def summary(path: Path) -> str:
