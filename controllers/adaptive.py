@@ -90,10 +90,9 @@ class AdaptiveConfig:
     fallback: int = FALLBACK  # rollouts an escalated cycle's search may spend at most (0: never escalate)
     fallback_sigma: float = 0.3  # the escalated search's first step, in the unit box (re-optimisation's)
     confidence: ConfidenceConfig = ConfidenceConfig()
-    trend: float = 0.0  # the believed current moved on by this times its change over the last cycle (0: off)
 
 
-VERIFY_OPTIONS = ("runners_up", "spin_weight", "estimator", "robust", "fallback", "trend")  # adapt's and evaluate's
+VERIFY_OPTIONS = ("runners_up", "spin_weight", "estimator", "robust", "fallback")  # adapt's and evaluate's
 
 
 def config_of(options, **kw) -> AdaptiveConfig:
@@ -118,8 +117,6 @@ class AdaptiveController:
             raise ConfigError("--estimator", "", f"must be one of {', '.join(ESTIMATORS)}, got {config.estimator!r}")
         if config.robust < 0:
             raise ConfigError("--robust", "", f"must be >= 0, got {config.robust}")
-        if not 0.0 <= config.trend <= 3.0:
-            raise ConfigError("--trend", "", f"must be in [0, 3], got {config.trend}")
         if config.fallback != 0 and config.fallback < POPULATION:
             raise ConfigError("--fallback", "", f"must be 0 (never escalate) or at least {POPULATION} rollouts "
                               f"(one generation of the search), got {config.fallback}")
@@ -144,7 +141,6 @@ class AdaptiveController:
         self.verify_step = step(n * self.candidates * self.draws)
         self.sense_step = step(n * (RUNS if self.filtered else 4))
         self.estimate = torch.zeros(n, 3, dtype=self.model.dtype, device=self.model.device)
-        self.last_believed = torch.zeros(n, 3, dtype=self.model.dtype, device=self.model.device)  # for ``trend``
         sensors = torch.stack([config.belief.sensor_sd(w.scene.observation_noise) for w in worlds])
         self.belief = Belief(self.model, self.water, self.sim, n, config.belief, sensors, step_fn=self.sense_step)
 
@@ -188,14 +184,13 @@ class AdaptiveController:
             obs, water, jumped, spent, record = self._filter(obs)
         else:
             (water, jumped, spent), record = self._believed(obs), {}
-        water, ahead = self._ahead(obs, water, jumped)
         ctx = context(model, obs.state, obs.path, obs.problem.u0, water, cycle_time=self.cycle_time)
         idx, dist = self.index.query(ctx, cfg.k)
         neighbours = self.index.strokes[idx]  # [B, k, K, 2]
         proposal = BLENDS[cfg.blend](neighbours, dist)
         evaluate = self._evaluator(obs, Current.constant(water))
         if cfg.verify and self.draws > 1:
-            evaluate_robust = self._robust_evaluator(obs, ahead)
+            evaluate_robust = self._robust_evaluator(obs)
         else:
             evaluate_robust = evaluate
         if cfg.verify:
@@ -252,30 +247,13 @@ class AdaptiveController:
                   "believed_velocity": v, "believed_spin": w}
         return obs, water, b.changed[rows.cpu()], spent, record
 
-    def _ahead(self, obs: Observation, water: torch.Tensor, jumped: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The current believed for the cycle ahead ``[B, 3]`` and its offset from the estimate
-        ``[B, 3]``. The estimate is the mean water of the cycle behind (and the filter's memory
-        lags it more); where the water varies along the swim, the next cycle meets water further
-        on by about one cycle's change, so with ``trend`` the estimate moves on by ``trend`` times
-        its change over the last cycle (MODEL.md, "The gradient the swim feels"). Not in the first
-        two cycles (the first change is still water to the first estimate), not at a sudden change
-        (a switch in time is not a gradient), not when told."""
-        rows = torch.tensor(obs.rows, device=water.device)
-        offset = torch.zeros_like(water)
-        if self.cfg.trend > 0 and not self.cfg.know_current:
-            if obs.cycle >= 2:
-                quiet = ~jumped.cpu().bool().to(water.device)
-                offset = torch.where(quiet[:, None], self.cfg.trend * (water - self.last_believed[rows]), offset)
-            self.last_believed[rows] = water
-        return water + offset, offset
-
     def _told(self, obs: Observation, t: float) -> torch.Tensor:
         if obs.told is None:
             raise ValueError("know_current needs the swim to tell the current: swim(..., tell_current=True)")
         at = torch.tensor([t], dtype=self.model.dtype, device=self.model.device)
         return obs.told.velocity_at(obs.state.x[:, None], at)[:, 0]  # in a field: the water at the centre
 
-    def _robust_evaluator(self, obs: Observation, ahead: torch.Tensor | None = None):
+    def _robust_evaluator(self, obs: Observation):
         """``evaluate(genes [B, n, 2K]) -> [B, n]``: the mean of each candidate's penalty (as
         :meth:`_evaluator`'s) over ``1 + 2 robust`` draws of the belief (start state, current,
         force scale); a draw whose rollout diverged makes the candidate's score inf. Rows of the
@@ -286,8 +264,6 @@ class AdaptiveController:
         z = torch.stack([torch.randn(m, BELIEF_SIZE, generator=self.generators[r], dtype=torch.float64)
                          for r in obs.rows])
         states, currents, scales = self.belief.samples(rows, z)  # [B*d], agent-major
-        if ahead is not None:  # the water of the cycle ahead (``trend``): every draw moved on alike
-            currents = currents + ahead.to(currents).repeat_interleave(d, 0)
         problem = shifted_problem(obs.problem, states.x, torch.arange(B, device=model.device).repeat_interleave(d))
         band = self.planner.return_band * model.body_length
 

@@ -133,26 +133,3 @@ def test_a_short_plan_in_the_jet_goes_towards_the_end_and_feels_the_jet(tmp_path
     end = np.array([3.2, 0.0, 0.0])
     assert np.linalg.norm(x[-1] - end) < np.linalg.norm(x[0] - end) - 0.04  # on its way (from rest)
     assert felt[-1, 1] > felt[0, 1] + 0.003 > 0.008  # into the jet: the side current it feels grows
-
-
-def test_trend_believes_the_water_one_cycle_on_but_not_at_the_start_nor_across_a_switch():
-    from types import SimpleNamespace
-
-    from controllers.adaptive import AdaptiveConfig, AdaptiveController
-    from controllers.library import load_library
-    world = build_world(load_scene(SCENES / "jet_across.yaml"))
-    lib = load_library(ROOT / "controllers" / "libraries" / "jellyfish.npz")
-    steps = [((0, 0, 0), False, (0, 0, 0)),  # the first cycle: still water
-             ((0, 0.01, 0), False, (0, 0.01, 0)),  # the first estimate: its change from still water is no trend
-             ((0, 0.02, 0), False, (0, 0.03, 0)),  # one cycle on: 0.02 + (0.02 - 0.01)
-             ((0, 0.05, 0), True, (0, 0.05, 0)),  # a sudden change is no gradient
-             ((0, 0.055, 0), False, (0, 0.06, 0)),  # the cycle after it goes on from it
-             ((0, 0.045, 0), False, (0, 0.035, 0))]
-    for trend in (1.0, 0.0):
-        ctl = AdaptiveController(world, lib, config=AdaptiveConfig(trend=trend, fallback=0))
-        for cycle, (est, jumped, ahead) in enumerate(steps):
-            water, offset = ctl._ahead(SimpleNamespace(rows=[0], cycle=cycle), torch.tensor([est], dtype=torch.float32),
-                                       torch.tensor([jumped]))
-            expect = np.array([ahead if trend else est])
-            np.testing.assert_allclose(water.numpy(), expect, atol=1e-7)
-            np.testing.assert_allclose((water - offset).numpy(), [est], atol=1e-7)

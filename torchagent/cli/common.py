@@ -90,10 +90,6 @@ def verify_args(p) -> None:
     p.add_argument("--robust", type=nonneg, default=1,
                    help="verify every candidate from 1 + 2N draws of the belief, scored by the mean "
                         "(default 1; 0: from the believed mean alone)")
-    p.add_argument("--trend", type=nonneg_float, default=0.0,
-                   help="believe the water of the cycle ahead: the estimate moved on by this times its change "
-                        "over the last cycle, where the water varies along the swim (default 0: off; 1: one "
-                        "cycle on)")
     fallback_option(p, "where the library does not cover the situation (lookup distance, verified penalty, "
                        "distance to the path, spin or current speed past the library's own spread), escalate to a "
                        f"warm-started search of up to N rollouts that cycle (default {FALLBACK}; 0: never; "
