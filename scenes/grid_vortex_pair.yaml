@@ -1,6 +1,7 @@
-# A straight path between two vortices given as a gridded field: fields/vortex_pair.npz, a
-# 23 x 13 x 3 lattice (0.2 m apart along the path and across it) of fields/vortex_pair.yaml, made by
-# tools/make_flow_grid.py; read trilinearly. The water runs along and across the path at up to 5 cm/s.
+# A straight path between two vortices given as a gridded field (fields/vortex_pair.npz).
+# The file is a 23 x 13 x 3 lattice (0.2 m apart along the path and across it) of
+# fields/vortex_pair.yaml, made by tools/make_flow_grid.py (its docstring has the command) and read
+# trilinearly. The water runs along and across the path at up to 5 cm/s.
 agent: agents/jellyfish.yaml
 water:
   density: 1020.0

@@ -1,6 +1,6 @@
-# A straight path through a jet across it: a Gaussian jet along +y (4.5 cm/s on its axis, width
-# 0.35 m, less than the body's length) crosses the path halfway, so the body feels the side current
-# rise and fall within a cycle or two, and its front and back feel different water.
+# A straight path through a jet across it (4.5 cm/s on its axis, across the path halfway).
+# A Gaussian jet along +y, width 0.35 m (less than the body's length): the body feels the side
+# current rise and fall within a cycle or two, and its front and back feel different water.
 agent: agents/jellyfish.yaml
 water:
   density: 1020.0

@@ -1,6 +1,7 @@
-# A straight path along a shear layer: a head current of 2 cm/s on the path that grows by 6 cm/s per
-# metre to one side (v_x = -0.02 + 0.06 y), and a side current that turns along the path, from
-# -2.4 cm/s at its start to +2.4 cm/s at its end (v_y = 0.015 (x - 1.6)).
+# A straight path along a shear layer (a head current that grows to one side, a side current that turns).
+# A head current of 2 cm/s on the path that grows by 6 cm/s per metre to one side
+# (v_x = -0.02 + 0.06 y), and a side current that turns along the path, from -2.4 cm/s at its
+# start to +2.4 cm/s at its end (v_y = 0.015 (x - 1.6)).
 agent: agents/jellyfish.yaml
 water:
   density: 1020.0

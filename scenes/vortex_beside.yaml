@@ -1,6 +1,7 @@
-# A straight path past a vortex beside it: a Lamb-Oseen vortex 0.7 m off the path (circulation
-# -0.18 m^2/s, core 0.4 m) turns the water into a head current of about 4 cm/s where the path
-# passes closest, drawing the agent towards it before and pushing it away after.
+# A straight path past a vortex beside it (a head current of about 4 cm/s where it passes closest).
+# A Lamb-Oseen vortex 0.7 m off the path (circulation -0.18 m^2/s, core 0.4 m): the water meets the
+# agent head on where the path passes closest, draws it towards the vortex before and pushes it
+# away after. The shipped library's currents go to 0.055 m/s.
 agent: agents/jellyfish.yaml
 water:
   density: 1020.0
