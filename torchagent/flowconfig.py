@@ -42,6 +42,8 @@ LAYOUT = {
 }
 NUMBERS = 16  # numbers a part holds at most (the C step's row)
 PART_CODES = {"shear": 1, "vortex": 2, "jet": 3, "grid": 4}  # the C step's numbering (uniform parts never reach it)
+MIN_LENGTH = 1e-6  # m: a vortex's core radius or a jet's width at least (1 / r^2 stays finite)
+MIN_TIMESCALE = 0.01  # s: a turbulence's correlation time at least (it is sampled 16 times per timescale)
 TRACE_TOLERANCE = 1e-9  # |trace G| allowed, relative to the largest |G_ij| (a shear must be divergence-free)
 
 Schedule = tuple[tuple[float, float], ...]  # (t, scale) points
@@ -144,6 +146,7 @@ def _read(raw, source: str, key: str, schedules: tuple, parts: list, turbulence:
         parts.append(_grid(sec, scheds))
     else:
         parts.append(PartConfig(kind, READERS[kind](sec), scheds))
+    sec.used.update({"schedule", "turbulence"})  # known to every kind: an unknown key's message lists them
     sec.finish()
 
 
@@ -162,7 +165,7 @@ def _schedule(sec: Section) -> Schedule:
 
 
 def _turbulence(sec: Section) -> TurbulenceConfig:
-    t = TurbulenceConfig(sec.number("intensity", lo=0.0, hi=10.0), sec.number("timescale", lo=0.0, lo_open=True, hi=1e6),
+    t = TurbulenceConfig(sec.number("intensity", lo=0.0, hi=10.0), sec.number("timescale", lo=MIN_TIMESCALE, hi=1e6),
                          sec.integer("seed", 0, lo=0, hi=2**63 - 1))
     sec.finish()
     return t
@@ -170,10 +173,11 @@ def _turbulence(sec: Section) -> TurbulenceConfig:
 
 def _unit(sec: Section, name: str) -> np.ndarray:
     v = sec.array(name, (3,))
-    n = float(np.linalg.norm(v))
-    if n < 1e-12:
+    big = float(np.abs(v).max())
+    if big < 1e-12:
         sec.fail(name, "must not be zero (it gives a direction)")
-    return v / n
+    v = v / big  # then no square overflows
+    return v / float(np.linalg.norm(v))
 
 
 def _uniform(sec: Section) -> tuple:
@@ -191,14 +195,14 @@ def _shear(sec: Section) -> tuple:
 def _vortex(sec: Section) -> tuple:
     c, a = sec.array("center", (3,)), _unit(sec, "axis")
     gamma = sec.number("circulation", lo=-100.0, hi=100.0)
-    r = sec.number("core_radius", lo=0.0, lo_open=True, hi=1e4)
+    r = sec.number("core_radius", lo=MIN_LENGTH, hi=1e4)
     return tuple(c.tolist() + a.tolist() + [gamma, r])
 
 
 def _jet(sec: Section) -> tuple:
     o, d = sec.array("origin", (3,)), _unit(sec, "direction")
     return tuple(o.tolist() + d.tolist() + [sec.number("speed", lo=-100.0, hi=100.0),
-                                            sec.number("width", lo=0.0, lo_open=True, hi=1e4)])
+                                            sec.number("width", lo=MIN_LENGTH, hi=1e4)])
 
 
 READERS = {"uniform": _uniform, "shear": _shear, "vortex": _vortex, "jet": _jet}
