@@ -30,13 +30,16 @@ def cmd_plan(args) -> int:
     from ..outputs import plan_outputs
     from ..runfile import save_run
     from ..runlog import Checkpoint
-    from ..scene import build_world
+    from ..agree import check_batch
+    from ..scene import build_world, truth_world
     from ..summary import swim_line
 
     overrides = list(args.overrides) + ([f"seed={args.seed}"] if args.seed is not None else [])
     scenes = [load_scene(resolve(s, "scene"), overrides) for s in args.scene]
     outputs = plan_outputs(args.output, scenes)
     worlds = [build_world(sc, dtype=args.dtype, device=device(args.device, sc)) for sc in scenes]
+    check_batch(worlds)  # before any progress bar: a refusal is the one line printed
+    check_batch([truth_world(w) for w in worlds])
     progress, close = search_bars(args.quiet, scenes[0].planner.max_cycles)
     checkpoint = Checkpoint(outputs)
 
