@@ -460,21 +460,23 @@ BAD = [
     (lambda p: {"field": "grid", "file": _npz(p, "neg.npz", velocity=np.zeros((2, 2, 2, 3)), origin=np.zeros(3),
                                               spacing=np.array([1.0, 0.0, 1.0]))}, "spacing must be positive"),
     (lambda p: {"field": "shear", "gradient": [[0.1, 0, 0], [0, 0.1, 0], [0, 0, 0]]}, "gradient: must have trace 0"),
-    (lambda p: dict(VORTEX, core_radius=0), "core_radius: must be > 0"),
-    (lambda p: dict(VORTEX, core_radius=-0.1), "core_radius: must be > 0"),
+    (lambda p: dict(VORTEX, core_radius=0), "core_radius: must be >= 1e-06"),
+    (lambda p: dict(VORTEX, core_radius=-0.1), "core_radius: must be >= 1e-06"),
     (lambda p: dict(VORTEX, axis=[0, 0, 0]), "axis: must not be zero"),
     (lambda p: dict(JET, direction=[0, 0, 0]), "direction: must not be zero"),
-    (lambda p: dict(JET, width=0), "width: must be > 0"),
+    (lambda p: dict(JET, width=0), "width: must be >= 1e-06"),
     (lambda p: {"field": "tornado"}, "field: must be one of"),
     (lambda p: {"velocity": [0, 0, 0]}, "field: is required"),
     (lambda p: dict(VORTEX, radius=1.0), "radius: unknown key"),
     (lambda p: {"field": "sum", "parts": []}, "parts: must be a non-empty list"),
     (lambda p: {"field": "sum", "parts": [JET, dict(VORTEX, core_radius=0)]},
-     "water.current.parts[1].core_radius: must be > 0"),
+     "water.current.parts[1].core_radius: must be >= 1e-06"),
     (lambda p: dict(JET, schedule=[{"t": 1.0, "scale": 1.0}, {"t": 1.0, "scale": 2.0}]), "times must increase"),
     (lambda p: dict(JET, schedule=[{"t": 1.0, "scale": 1.0}, {"t": 0.5, "scale": 2.0}]), "times must increase"),
     (lambda p: dict(JET, turbulence={"intensity": -0.1, "timescale": 1.0}), "turbulence.intensity: must be >= 0"),
-    (lambda p: dict(JET, turbulence={"intensity": 0.1, "timescale": 0.0}), "turbulence.timescale: must be > 0"),
+    (lambda p: dict(JET, turbulence={"intensity": 0.1, "timescale": 0.0}), "turbulence.timescale: must be >= 0.01"),
+    (lambda p: dict(VORTEX, core_radius=1e-200), "core_radius: must be >= 1e-06"),  # 1 / r^2 would overflow
+    (lambda p: dict(JET, turbulence={"intensity": 0.1, "timescale": 1e-9}), "turbulence.timescale: must be >= 0.01"),
     (lambda p: dict(JET, turbulence={"intensity": 0.1, "timescale": 1.0, "seed": -1}), "turbulence.seed"),
     (lambda p: dict(JET, turbulence={"intensity": 0.1, "timescale": 1.0, "seed": 1.5}), "turbulence.seed"),
     (lambda p: dict(JET, turbulence={"intensity": float("nan"), "timescale": 1.0}), "turbulence.intensity"),
@@ -535,3 +537,12 @@ def test_one_grid_named_by_two_paths_is_one_field(tmp_path, monkeypatch):
     c = _scene_with(tmp_path, water__current={"field": "grid", "file": "copy/flow.npz"})
     worlds = [build_world(load_scene(p), dtype="float64") for p in ("a.yaml", b, c)]
     check_together(worlds)
+
+
+def test_a_huge_direction_is_made_unit_not_zero():
+    """An axis whose squares overflow is scaled down before its norm is taken (it was silently 0)."""
+    from torchagent.flowconfig import read_field
+
+    raw = dict(VORTEX, axis=[1e200, 1e200, 0.0])
+    axis = read_field(raw, "s.yaml", "water.current").parts[0].value("axis")
+    np.testing.assert_allclose(axis, [2 ** -0.5, 2 ** -0.5, 0.0], rtol=1e-15)

@@ -225,7 +225,12 @@ static inline real exp_neg(real x)
                                 1.0 / 5040, 1.0 / 720, 1.0 / 120, 1.0 / 24, 1.0 / 6, 1.0 / 2, 1.0};
         for (int i = 0; i < 12; i++) p = p * r + (real)inv[i];
         p = p * r + 1;
-        const long long bits = ((long long)k + 1023) << 52;
+        /* 2^k without a float-to-integer conversion (AVX2 has none for 64 bits): k + 1023 lands in
+         * the low bits of 2^52 + k + 1023, and a shift moves it into the exponent */
+        const double t = (double)k + (4503599627370496.0 + 1023.0);
+        unsigned long long bits;
+        memcpy(&bits, &t, sizeof bits);
+        bits <<= 52;
         double two_k;
         memcpy(&two_k, &bits, sizeof two_k);
         return p * (real)two_k;
@@ -234,25 +239,30 @@ static inline real exp_neg(real x)
     const float inv[6] = {1.0f / 720, 1.0f / 120, 1.0f / 24, 1.0f / 6, 1.0f / 2, 1.0f};
     for (int i = 0; i < 6; i++) p = p * r + (real)inv[i];
     p = p * r + 1;
-    const int bits = ((int)k + 127) << 23;
+    const float t = (float)k + (8388608.0f + 127.0f); /* as in double: 2^23 + k + 127, shifted */
+    unsigned int bits;
+    memcpy(&bits, &t, sizeof bits);
+    bits <<= 23;
     float two_k;
     memcpy(&two_k, &bits, sizeof two_k);
     return p * (real)two_k;
 }
 
-/* (1 - exp(-u)) / u for u >= 0, the Lamb-Oseen factor (field._vortex's f), vectorisable: below 1/2
- * its series sum (-u)^k / (k+1)! (to k = 16 in double, 8 in float), else from exp_neg. */
+/* (1 - exp(-u)) / u for u >= 0, the Lamb-Oseen factor (field._vortex's f), vectorisable: below 1/10
+ * its series sum (-u)^k / (k+1)! (to k = 9 in double, 4 in float: the next term is below half a
+ * unit in the last place), else from exp_neg (where 1 - exp(-u) loses at most a factor 10 of the
+ * last place's precision). */
 static inline real lamb_oseen(real u)
 {
-    const int n = sizeof(real) == sizeof(double) ? 17 : 9;
+    const int n = sizeof(real) == sizeof(double) ? 10 : 5;
     real s = 0, term = 1;
     for (int k = 0; k < n; k++) { /* term = (-u)^k / (k+1)! */
         s += term;
         term = term * (-u) / (real)(k + 2);
     }
-    const real big = u > (real)0.5 ? u : (real)1;
+    const real big = u > (real)0.1 ? u : (real)1;
     const real f = (1 - exp_neg(-big)) / big;
-    return u > (real)0.5 ? f : s;
+    return u > (real)0.1 ? f : s;
 }
 
 /* Trilinear in one cell: vals[at] the component at the cell's first corner, sj and si the strides
