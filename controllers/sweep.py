@@ -260,11 +260,8 @@ def _fields(sw: Section, base_dir: Path) -> tuple[str, ...]:
     its grid files by absolute path, so the spec's text alone rebuilds it."""
     from torchagent.flowconfig import read_field, with_absolute_files
 
-    raw = sw.raw("fields", [])
-    if not isinstance(raw, list):
-        sw.fail("fields", "must be a list of field mappings ({field: vortex, ...})")
     out = []
-    for n, item in enumerate(raw):
+    for n, item in enumerate(sw.items("fields", "field mappings ({field: vortex, ...})")):
         key = f"{sw.key('fields')}[{n}]"
         if not isinstance(item, dict):
             raise ConfigError(sw.source, key, "must be a field mapping ({field: ...})")

@@ -170,7 +170,7 @@ def test_the_ray_engine_builds_the_same_library(tmp_path, small_library):
     ({"sweep.starts.cruise": {"roll": 10}}, "sweep.starts.cruise.roll: unknown key"),
     ({"sweep.starts.on_path": False, "sweep.starts.perturbed": 0}, "sweep.starts.on_path: no starts"),
     ({"sweep.fields": [{"field": "vortex", "center": [0, 0, 0], "axis": [0, 0, 1], "circulation": 0.1,
-                        "core_radius": -1}]}, "sweep.fields[0].core_radius: must be > 0"),
+                        "core_radius": -1}]}, "sweep.fields[0].core_radius: must be >= 1e-06"),
     ({"sweep.fields": {"field": "jet"}}, "sweep.fields: must be a list of field mappings"),
 ])
 def test_bad_specs_fail_with_one_line(tmp_path, capsys, change, message):

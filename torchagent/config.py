@@ -380,11 +380,8 @@ def _symmetries(sec: Section, patches: np.ndarray, groups: list, axis: np.ndarra
     its groups onto themselves (see :mod:`torchagent.symmetry`)."""
     from .symmetry import find_symmetry
 
-    raw = sec.raw("symmetries", [])
-    if not isinstance(raw, list):
-        sec.fail("symmetries", "must be a list of 3x3 matrices")
     out = []
-    for n, item in enumerate(raw):
+    for n, item in enumerate(sec.items("symmetries", "3x3 matrices")):
         key = f"symmetries[{n}]"
         T = array_of(item, (3, 3), sec.source, sec.key(key))
         try:

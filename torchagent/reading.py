@@ -107,6 +107,13 @@ class Section:
             self.fail(name, "is required")
         return array_of(value, shape, self.source, self.key(name))
 
+    def items(self, name: str, what: str) -> list:
+        """A list (empty when absent); anything else fails with ``must be a list of {what}``."""
+        raw = self.raw(name, [])
+        if not isinstance(raw, list):
+            self.fail(name, f"must be a list of {what}")
+        return raw
+
     def section(self, name: str) -> "Section":
         return Section(self.raw(name, {}), self.source, self.key(name), self.base_dir)
 
