@@ -58,7 +58,7 @@ def grown(small_library, cases_file, tmp_path_factory):
 
 
 def _same(a_path, b_path, exact: bool = True):
-    """The same library, bit for bit; not ``exact``: numbers to 1e-9, as a Ray worker's torch may
+    """The same library, bit for bit; not ``exact``: numbers to 1e-5, as a Ray worker's torch may
     round a matmul's last bit otherwise than this process (its kernel depends on the batch's size
     on some processors: an AVX2 machine)."""
     a, b = load_library(a_path), load_library(b_path)
@@ -67,7 +67,7 @@ def _same(a_path, b_path, exact: bool = True):
         if key in PLAIN:
             continue
         if not exact and np.issubdtype(np.asarray(a[key]).dtype, np.floating):
-            np.testing.assert_allclose(a[key], b[key], rtol=1e-9, atol=1e-12, err_msg=key)
+            np.testing.assert_allclose(a[key], b[key], rtol=1e-5, atol=1e-9, err_msg=key)  # float32 last bits
         else:
             assert np.array_equal(a[key], b[key]), key
 

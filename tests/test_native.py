@@ -331,7 +331,17 @@ def test_a_compiler_that_hangs_costs_the_time_limit_once_then_the_torch_step(wor
     assert 1.5 <= took < 25, took
     assert calls.read_text() == "run\n"  # no second attempt with other flags or in another place
     state = Path(f"/proc/{sleeper.read_text().strip()}/stat")
-    assert not state.exists() or state.read_text().split(") ")[1][0] == "Z"  # killed with its compiler
+
+    def alive() -> bool:
+        try:
+            return state.read_text().split(") ")[1][0] != "Z"
+        except (FileNotFoundError, ProcessLookupError):
+            return False
+
+    end = time.monotonic() + 5  # the kill is sent; its delivery may take a moment (CI saw state R once)
+    while alive() and time.monotonic() < end:
+        time.sleep(0.05)
+    assert not alive()  # killed with its compiler
     with pytest.warns(RuntimeWarning, match="took longer"):
         step = make_step(world64.model, world64.water, "heun", SimParams().dt, backend="auto")
     assert step.made_with == "torch.compile"
