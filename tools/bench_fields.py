@@ -23,7 +23,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -31,6 +30,9 @@ sys.path.insert(0, str(ROOT))
 from torchagent.config import load_scene  # noqa: E402
 from torchagent.rollout import make_step, rollout, step_nodes  # noqa: E402
 from torchagent.scene import build_world  # noqa: E402
+
+sys.path.insert(0, str(ROOT / "tools"))
+from make_flow_grid import sample, write_npz  # noqa: E402
 
 SCENE = ROOT / "scenes" / "straight.yaml"
 VORTEX = "{field: vortex, center: [2, 1, 0], axis: [0, 0, 1], circulation: 0.3, core_radius: 0.5}"
@@ -47,14 +49,12 @@ FIELDS = {
 
 
 def write_grid(folder: Path) -> Path:
-    """The vortex of :data:`VORTEX` sampled every 0.25 m over x in [-2, 14], y in [-4, 4], z in [-2, 2]."""
-    world = build_world(load_scene(SCENE, [f"water.current={VORTEX}"]), dtype="float64")
-    axes = [np.arange(-2.0, 14.01, 0.25), np.arange(-4.0, 4.01, 0.25), np.arange(-2.0, 2.01, 0.25)]
-    X, Y, Z = np.meshgrid(*axes, indexing="ij")
-    pts = torch.as_tensor(np.stack([X.ravel(), Y.ravel(), Z.ravel()])[None])  # [1, 3, N]
-    v = world.current.field.velocity(pts, torch.ones(1, 1, dtype=torch.float64))[0].T.reshape(*X.shape, 3)
+    """The vortex of :data:`VORTEX` sampled every 0.25 m over x in [-2, 14], y in [-4, 4], z in [-2, 2]
+    (tools/make_flow_grid.py's sampling and writer)."""
+    current = build_world(load_scene(SCENE, [f"water.current={VORTEX}"]), dtype="float64").current
+    origin, spacing, shape = (-2.0, -4.0, -2.0), (0.25, 0.25, 0.25), (65, 33, 17)
     path = folder / "vortex_grid.npz"
-    np.savez(path, origin=np.array([a[0] for a in axes]), spacing=np.full(3, 0.25), velocity=v.numpy())
+    write_npz(path, origin, spacing, sample(current, origin, spacing, shape))
     return path
 
 

@@ -1,4 +1,4 @@
-"""Sample an analytic field on a regular lattice and write it as a grid file (MODEL.md section 9).
+"""Sample an analytic field on a regular lattice and write it as a grid file (MODEL.md section 4.1).
 
 The field is a YAML file holding either a field mapping (``{field: vortex, ...}``, as a scene's
 ``water.current`` takes it) or a scene (its ``water.current`` is sampled). It is evaluated with

@@ -45,9 +45,7 @@ class Field:
 
     def weights(self, t: torch.Tensor) -> torch.Tensor:
         """Each part's scale at times ``t: [T]`` -> ``[T, P]``, in ``t``'s dtype and device."""
-        tt = t.detach().to("cpu", torch.float64).numpy()
-        w = np.stack([schedule_at(s, tt) for s in self.schedules], -1)
-        return torch.as_tensor(w).to(dtype=t.dtype, device=t.device)
+        return scales(self.schedules, t)
 
     def velocity(self, points: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
         """The water velocity at ``points: [M, 3, N]`` (world, m) with the parts scaled by
@@ -75,6 +73,14 @@ class Field:
         out = (torch.tensor(info, dtype=torch.int32), self.numbers.to("cpu", dtype).contiguous(), grid.contiguous())
         self._packed[dtype] = out  # made once: a large grid is not copied at every call
         return out
+
+
+def scales(schedules: tuple[tuple[Schedule, ...], ...], t: torch.Tensor) -> torch.Tensor:
+    """Each part's scale, the product of its ``schedules``, at times ``t: [T]`` -> ``[T, P]`` in
+    ``t``'s dtype and device."""
+    tt = t.detach().to("cpu", torch.float64).numpy()
+    w = np.stack([schedule_at(s, tt) for s in schedules], -1)
+    return torch.as_tensor(w).to(dtype=t.dtype, device=t.device)
 
 
 def _shear(n, px, py, pz, _):
@@ -192,9 +198,7 @@ class Flow:
         """The part that is the same at every point, at ``t: [T]`` -> ``[T, 3]``."""
         out = torch.zeros(t.numel(), 3, dtype=t.dtype, device=t.device)
         if self.uniform_schedules:
-            tt = t.detach().to("cpu", torch.float64).numpy()
-            w = torch.as_tensor(np.stack([schedule_at(s, tt) for s in self.uniform_schedules], -1))
-            out = out + w.to(t) @ self.uniform.to(t)
+            out = out + scales(self.uniform_schedules, t) @ self.uniform.to(t)
         for turb in self.turbulence:
             out = out + turb.at(t)
         return out

@@ -48,7 +48,7 @@ from .backends import NativeStep
 from .config import env_seconds
 from .deform import Geometry
 from .durable import write_file
-from .field import SMALL_U, Field
+from .field import Field
 from .flowconfig import NUMBERS, PART_CODES
 from .rollout import step_nodes
 from . import water as water_model
@@ -81,10 +81,9 @@ class Args(ctypes.Structure):
 def defines() -> list[str]:
     """The constants native_step.c shares with the torch step, as -D flags: their one source is
     :mod:`torchagent.water` (``TINY``, ``LIFT_CUTOFF``), :data:`INTEGRATORS`, and the field's
-    :data:`~torchagent.flowconfig.NUMBERS`, :data:`~torchagent.flowconfig.PART_CODES` and
-    :data:`~torchagent.field.SMALL_U`."""
+    :data:`~torchagent.flowconfig.NUMBERS` and :data:`~torchagent.flowconfig.PART_CODES`."""
     shared = {"TA_TINY": water_model.TINY, "TA_LIFT_CUTOFF": water_model.LIFT_CUTOFF,
-              "TA_NUMBERS": NUMBERS, "TA_SMALL_U": SMALL_U}
+              "TA_NUMBERS": NUMBERS}
     shared |= {f"TA_{name.upper()}": code for name, code in INTEGRATORS.items()}
     shared |= {f"TA_{name.upper()}": code for name, code in PART_CODES.items()}
     return [f"-D{name}={value!r}" for name, value in shared.items()]

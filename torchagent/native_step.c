@@ -26,8 +26,8 @@ typedef REAL real;
 #if !defined(TA_TINY) || !defined(TA_LIFT_CUTOFF) || !defined(TA_EULER) || !defined(TA_HEUN) || !defined(TA_RK4)
 #error "built by torchagent/native.py, which defines TA_TINY, TA_LIFT_CUTOFF, TA_EULER, TA_HEUN and TA_RK4"
 #endif
-#if !defined(TA_NUMBERS) || !defined(TA_SMALL_U) || !defined(TA_SHEAR) || !defined(TA_VORTEX) || !defined(TA_JET) || !defined(TA_GRID)
-#error "built by torchagent/native.py, which defines the field's TA_NUMBERS, TA_SMALL_U and part codes"
+#if !defined(TA_NUMBERS) || !defined(TA_SHEAR) || !defined(TA_VORTEX) || !defined(TA_JET) || !defined(TA_GRID)
+#error "built by torchagent/native.py, which defines the field's TA_NUMBERS and part codes"
 #endif
 #define TINY ((real)TA_TINY)               /* water.TINY: 1 / (s + TINY) */
 #define LIFT_CUTOFF ((real)TA_LIFT_CUTOFF) /* water.LIFT_CUTOFF: lift dropped below |v_t| / |v| */

@@ -99,7 +99,7 @@ class Current:
         if self.field is None:
             return v
         w = self.field.weights(t).to(points.dtype)  # [T, P]
-        felt = self.field.velocity(points.transpose(0, 1).transpose(1, 2), w)  # [T, 3, B]
+        felt = self.field.velocity(points.permute(1, 2, 0), w)  # [T, 3, B]
         return v + felt.permute(2, 0, 1)
 
     def plain(self) -> "Current":
@@ -442,10 +442,8 @@ def _rollout(model, water, strokes, start, current, *, sim, record_forces, t0, s
             if record_forces:
                 forces.append(derivative(model, water, g, y, v0[:, 0], True, scale=scale, field=field)[1:])
             args = (g, z[:, i + 1: i + U * D + 1], zdot[:, i + 1: i + U * D + 1], v0, y)
-            if field is not None:
-                states, g = step(*args, scale, field)
-            else:
-                states, g = step(*args) if scale is None else step(*args, scale)
+            extra = (scale, field) if field is not None else () if scale is None else (scale,)
+            states, g = step(*args, *extra)  # the arguments given, as each backend's graphs were made
             y = states[-1]
             if record:  # the C step's states come packed so already
                 rows.append(states.packed if hasattr(states, "packed") else

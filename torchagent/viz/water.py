@@ -4,7 +4,7 @@ A run file keeps its scene's text; :func:`run_water` reads the current from it a
 scene's ``water.current`` or its ``truth.current``, whichever the run felt) and
 :func:`sample` evaluates it on a regular lattice (:func:`lattice`) covering the region of the
 path and the trajectory. :class:`LatticeWater` keeps, once per lattice, each spatial part's
-velocity at every point: a field is linear in its parts' scales (MODEL.md section 9), so the
+velocity at every point: a field is linear in its parts' scales (MODEL.md section 4.1), so the
 water at time t is ``u(t) + sum_p w_p(t) f_p(points)``, a few multiplications per frame,
 exactly what :func:`sample` gives.
 """
