@@ -53,7 +53,8 @@ def cycle_evaluator(model, water, sim, problem: CycleProblem, start: State, curr
     are scenes), with ``step`` (None: ``step_fn``; :func:`~controllers.base.minimize` gives each
     ask the step that takes it). ``end_cost(final) -> [S*n]``,
     if given, is added to eq. (13): a cost of the state each candidate's cycle ends in.
-    ``force_scale: [S]`` multiplies each scene's water forces (None: 1)."""
+    ``force_scale: [S]`` multiplies each scene's water forces (None: 1); ``[S, 2]`` with the lift's
+    own factor after it."""
     K = model.n_groups
 
     def evaluate(genes: torch.Tensor, step=None) -> torch.Tensor:

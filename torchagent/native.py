@@ -74,7 +74,8 @@ class Args(ctypes.Structure):
                 *((name, _P) for name in ("Iinv", "rest", "table")),
                 ("g_blocks", _I), *((name, _P) for name in ("g_start", "g_mode", "g_data")),
                 ("c_blocks", _I), *((name, _P) for name in ("c_start", "c_mode", "c_data")),
-                *((name, _P) for name in ("g0", "z", "zdot", "v0", "y0", "scale", "states", "g_end")),
+                *((name, _P) for name in ("g0", "z", "zdot", "v0", "y0", "scale")), ("scale_cols", _I),
+                *((name, _P) for name in ("states", "g_end")),
                 ("P", _I), *((name, _P) for name in ("part_info", "part_numbers", "grid_data"))]
 
 
@@ -396,8 +397,8 @@ def _batch_args(model_args: Args, dtype: torch.dtype, g: Geometry, z: torch.Tens
     v0 = v0.expand(B, -1, -1) if v0.dim() == 3 and v0.shape[0] == 1 else v0  # a shared current
     P = 0 if field is None else field.n_parts
     _check_shapes(B, U * a.D, a.K2, a.E, g, z, zdot, v0, y, P)
-    if scale is not None and tuple(scale.shape) != (B,):
-        raise ValueError(f"the C step needs scale of shape [{B}], got {list(scale.shape)}")
+    if scale is not None and tuple(scale.shape) not in ((B,), (B, 2)):
+        raise ValueError(f"the C step needs scale of shape [{B}] or [{B}, 2], got {list(scale.shape)}")
     g0 = torch.cat([g.centres, g.areas, g.area[:, None], g.velocities], 1)
     held = [t.to(**opts).contiguous() for t in (g0, z, zdot, v0, torch.cat(y, 1))]
     held += [] if scale is None else [scale.to(**opts).contiguous()]
@@ -406,6 +407,7 @@ def _batch_args(model_args: Args, dtype: torch.dtype, g: Geometry, z: torch.Tens
     args.U = U
     args.g0, args.z, args.zdot, args.v0, args.y0 = (t.data_ptr() for t in held[:5])
     args.scale = None if scale is None else held[5].data_ptr()
+    args.scale_cols = 1 if scale is None or scale.dim() == 1 else 2
     args.states, args.g_end = states.data_ptr(), g_end.data_ptr()
     if field is not None:
         packed = field.packed(dtype)

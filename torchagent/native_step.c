@@ -46,6 +46,7 @@ typedef struct {
     const int *c_start, *c_mode;
     const real *c_data;
     const real *g0, *z, *zdot, *v0, *y0, *scale; /* the batch in (see ta_steps) */
+    int scale_cols;                               /* scale [B, scale_cols]: 1, or 2 with the lift's factor */
     real *states, *g_end;                         /* and out */
     int P;                          /* the field's parts that vary in space (0: none; field.Field.packed) */
     const int *part_info;           /* [P, 2]: the part's code (TA_SHEAR ...), its grid's first number */
@@ -68,6 +69,7 @@ typedef struct {
     int E, R, facing_only;
     real mass, half_rho, step, inv_step;
     real scale;                     /* this agent's factor on all water forces (1: none) */
+    real lift;                      /* and on its lift alone (1: none) */
     real Iinv[9];                   /* I0^-1, row major */
     const real *rest;               /* [blocks * W] of the geometry's basis: 9E, zeros after */
     Basis basis;                    /* [K2, 9E]: centres and the two quad diagonals */
@@ -189,7 +191,7 @@ _Pragma("omp simd reduction(+ : Fx, Fy, Fz, Tx, Ty, Tz)")                       
         const real dx = mag - cell * step;                                                                                \
         const real cd = tab[4 * i] + tab[4 * i + 1] * dx;                                                                 \
         const real sg = un > 0 ? (real)1 : (un < 0 ? (real)-1 : (real)0);                                                 \
-        const real cl = (tab[4 * i + 2] + tab[4 * i + 3] * dx) * sg;                                                      \
+        const real cl = (tab[4 * i + 2] + tab[4 * i + 3] * dx) * sg * lift_k; /* lift_k: 1 (cl x 1 is cl) or a factor */ \
         const real speed = sqrt(uu);                                                                                      \
         const real lifted = cl * speed / (ut > 0 ? ut : (real)1);                                                         \
         const real lift_over = ut > LIFT_CUTOFF * speed ? lifted : (real)0; /* eq. (8)-(10) */                            \
@@ -205,7 +207,7 @@ _Pragma("omp simd reduction(+ : Fx, Fy, Fz, Tx, Ty, Tz)")                       
     const real *cx = g, *cy = g + E, *cz = g + 2 * E, *ax = g + 3 * E, *ay = g + 4 * E, *az = g + 5 * E;  \
     const real *s = g + 6 * E, *vx = g + 7 * E, *vy = g + 8 * E, *vz = g + 9 * E, *inv_s = g + 10 * E;    \
     const real half_rho = m->half_rho, inv_step = m->inv_step, step = m->step, last = (real)(m->R - 1);   \
-    const real *tab = m->table;                                                                           \
+    const real *tab = m->table, lift_k = m->lift;                                                          \
     const int facing_only = m->facing_only;                                                              
 
 /* exp(x) for x <= 0, vectorisable (no call, no branch): x = k ln2 + r with |r| <= ln2 / 2, exp(r)
@@ -450,14 +452,14 @@ int ta_args_size(void) { return (int)sizeof(Args); }
 /* Steps agents [b0, b1) of a batch through a->U steps of a->integrator (a->D nodes a step), as
  * rollout.make_step's step: g0 [B, 10, E] the geometry at the first step's start, z, zdot
  * [B, U*D, K2] the modal coefficients at every later node, v0 [B, U*D+1, 3 + P] the current at
- * every node (the water the same everywhere, then each field part's scale), y0 [B, 13] the state, scale [B] a factor on each agent's water forces (NULL: 1);
+ * every node (the water the same everywhere, then each field part's scale), y0 [B, 13] the state, scale [B, scale_cols] a factor on each agent's water forces (NULL: 1) and, in a second column, one on its lift alone;
  * writes states [B, U, 13] (after every step, q normalised) and g_end [B, 10, E] (the geometry at
  * the last node). Returns 0, or 1 if out of memory. */
 int ta_steps(const Args *a, int b0, int b1)
 {
     const int E = a->E, K2 = a->K2, U = a->U, D = a->D, integrator = a->integrator, nodes = U * D;
     Model m = {a, E, a->R, a->facing_only, (real)a->mass, (real)a->half_rho, (real)a->step, (real)(1.0 / a->step),
-               (real)1, {0}, a->rest, {9 * E, a->g_blocks, a->g_start, a->g_mode, a->g_data},
+               (real)1, (real)1, {0}, a->rest, {9 * E, a->g_blocks, a->g_start, a->g_mode, a->g_data},
                {3 * E, a->c_blocks, a->c_start, a->c_mode, a->c_data}, a->table, NULL};
     for (int i = 0; i < 9; i++) m.Iinv[i] = a->Iinv[i];
     const real *g0 = a->g0, *z = a->z, *zdot = a->zdot, *v0 = a->v0, *y0 = a->y0, *scale = a->scale;
@@ -471,7 +473,8 @@ int ta_steps(const Args *a, int b0, int b1)
     const real h = (real)a->dt;
     const derivative_fn derivative = a->P ? derivative_in_field : derivative_uniform;
     for (int b = b0; b < b1; b++) {
-        m.scale = scale ? scale[b] : (real)1;
+        m.scale = scale ? scale[(size_t)b * a->scale_cols] : (real)1;
+        m.lift = scale && a->scale_cols == 2 ? scale[(size_t)b * 2 + 1] : (real)1;
         real *gn[3] = {buf, buf + stride, buf + 2 * stride};
         memcpy(gn[0], g0 + (size_t)b * G, G * sizeof(real));
         inverse_areas(E, gn[0]);

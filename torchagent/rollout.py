@@ -165,10 +165,14 @@ def derivative(model: AgentModel, water: Water, geom: Geometry, y: State4, v0: t
     velocity that is the same everywhere; in a ``field`` of P parts ``v0: [B, 3 + P]``, with each
     part's scale after it, and the water at element i is ``v0 + field(x + R x_i)`` (MODEL.md
     section 4.1); ``scale: [B]`` a factor on each agent's water forces (None: 1; a believed density
-    or table error, MODEL.md section 8).
+    or table error, MODEL.md section 8), or ``[B, 2]``: that factor and one more on the lift alone
+    (a lift table off by its own factor).
     ``fused``: force and torque as six sums of ``[B, E]`` planes (:func:`total_forces`, one loop
     per force pass when compiled), else the per-element forces stacked to ``[B, 3, E]`` and summed
     (:func:`sum_forces`), which compiles to faster code at small batches. Same numbers."""
+    lift = None
+    if scale is not None and scale.dim() == 2:
+        scale, lift = scale[:, 0], scale[:, 1]
     x, q, P, L = y
     R = quat.to_matrix(quat.normalize(q))  # [B, 3, 3]
     Rt = R.transpose(1, 2)
@@ -180,10 +184,10 @@ def derivative(model: AgentModel, water: Water, geom: Geometry, y: State4, v0: t
         felt = field.velocity(R @ geom.centres + x[..., None], v0[:, 3:])
         flow_b = Rt @ ((v0[:, :3] - v)[..., None] + felt)
     if fused:
-        F_b, tau_b = total_forces(water, flow_b, omega_b, geom.centres, geom.areas, geom.area, geom.velocities)
+        F_b, tau_b = total_forces(water, flow_b, omega_b, geom.centres, geom.areas, geom.area, geom.velocities, lift)
     else:
         F_b, tau_b = sum_forces(element_forces(water, flow_b, omega_b, geom.centres, geom.areas, geom.area,
-                                               geom.velocities), geom.centres)  # eq. (6)-(12)
+                                               geom.velocities, lift), geom.centres)  # eq. (6)-(12)
     if scale is not None:
         F_b, tau_b = F_b * scale[:, None], tau_b * scale[:, None]
     F = (R @ F_b[..., None])[..., 0]
@@ -191,7 +195,7 @@ def derivative(model: AgentModel, water: Water, geom: Geometry, y: State4, v0: t
     omega = (R @ omega_b[..., None])[..., 0]
     dy = (v, 0.5 * quat.omega_times(omega, q), F, tau)  # eq. (4)
     if want_forces:  # per-element forces and element centres, [B, 3, E], world
-        f = element_forces(water, flow_b, omega_b, geom.centres, geom.areas, geom.area, geom.velocities)
+        f = element_forces(water, flow_b, omega_b, geom.centres, geom.areas, geom.area, geom.velocities, lift)
         f = f if scale is None else f * scale[:, None, None]
         return dy, R @ f, R @ geom.centres + x[..., None]
     return dy
@@ -215,7 +219,7 @@ def make_step(model: AgentModel, water: Water, integrator: str, dt: float, backe
     start; ``z, zdot: [B, unroll*D, 2K]`` the stroke coefficients at every later node of those
     steps (node times are multiples of ``dt / D``, see :func:`step_nodes`); ``v0: [B,
     unroll*D + 1, 3]`` the current at all their nodes; ``scale: [B]`` a factor on each agent's
-    water forces (None: 1); ``states`` the state after each step
+    water forces (None: 1), or ``[B, 2]`` with a factor on the lift alone after it; ``states`` the state after each step
     (``unroll`` of them). The geometry at the last step's end is returned so the next call
     starts from it. Unrolling several steps into one compiled call removes most of the per-step
     overhead at small batches.
@@ -375,7 +379,7 @@ def rollout(model: AgentModel, water: Water, strokes: torch.Tensor, start: State
     step too: the cycle's stroke coefficients of 10,000 agents are 150 MB; in chunks x 1.1).
     With ``record=False`` only the start and the final sample are kept (T = 2), as an
     optimiser needs. ``force_scale: [B]`` multiplies each agent's water forces (None: 1, bit for
-    bit as without it). ``stroke_repeats``: ``strokes`` holds one row for every ``stroke_repeats``
+    bit as without it); ``[B, 2]``: that factor, then one on the lift alone (:func:`derivative`). ``stroke_repeats``: ``strokes`` holds one row for every ``stroke_repeats``
     consecutive agents (as ``strokes.repeat_interleave(stroke_repeats, 0)`` would, with the same
     numbers), so a cycle's stroke coefficients are computed once for them all.
     """
@@ -383,7 +387,7 @@ def rollout(model: AgentModel, water: Water, strokes: torch.Tensor, start: State
         strokes, stroke_repeats = strokes.repeat_interleave(stroke_repeats, 0), 1
     B = strokes.shape[0] * stroke_repeats
     if force_scale is not None:
-        force_scale = force_scale.expand(B)
+        force_scale = force_scale.expand(B, *force_scale.shape[1:])
     if B > chunk and model.device.type == "cpu":
         parts = []
         for i in range(0, B, chunk):
@@ -410,7 +414,7 @@ def _rollout(model, water, strokes, start, current, *, sim, record_forces, t0, s
         raise ValueError(f"strokes have {K} groups, the agent has {model.n_groups}")
     opts = dict(dtype=model.dtype, device=model.device)
     strokes = strokes.to(**opts)
-    scale = None if scale is None else scale.to(**opts).expand(B).contiguous()
+    scale = None if scale is None else scale.to(**opts).expand(B, *scale.shape[1:]).contiguous()
     step = step_fn or make_step(model, water, sim.integrator, sim.dt)
     if record_forces:  # forces are sampled at every step's start: one step per call
         step = make_step(model, water, sim.integrator, sim.dt)

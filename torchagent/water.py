@@ -149,28 +149,31 @@ class Water:
 
 
 def element_forces(water: Water, flow: torch.Tensor, omega: torch.Tensor, centres: torch.Tensor,
-                   areas: torch.Tensor, area: torch.Tensor, velocities: torch.Tensor) -> torch.Tensor:
+                   areas: torch.Tensor, area: torch.Tensor, velocities: torch.Tensor,
+                   lift: torch.Tensor | None = None) -> torch.Tensor:
     """Drag plus lift on every element, body frame, in component planes.
 
     ``flow: [B, 3]`` water velocity relative to the centre of mass (``v0 - v``, body frame), or
     ``[B, 3, E]`` in a field (``v0(x_i) - v``, each element's own);
     ``omega: [B, 3]`` angular velocity (body frame); ``centres: [B, 3, E]`` element positions
     ``x_i`` relative to the centre of mass; ``areas: [B, 3, E]`` vector areas ``s_i n_i``;
-    ``area: [B, E]`` ``s_i``; ``velocities: [B, 3, E]`` deformation velocities ``xdot_i``.
-    Returns ``D_i + L_i: [B, 3, E]``.
+    ``area: [B, E]`` ``s_i``; ``velocities: [B, 3, E]`` deformation velocities ``xdot_i``;
+    ``lift: [B]`` a factor on each agent's lift alone (None: 1; a believed lift table's error,
+    MODEL.md section 8). Returns ``D_i + L_i: [B, 3, E]``.
     """
-    return torch.stack(_element_forces(water, flow, omega, centres, areas, area, velocities), dim=1)
+    return torch.stack(_element_forces(water, flow, omega, centres, areas, area, velocities, lift), dim=1)
 
 
 def total_forces(water: Water, flow: torch.Tensor, omega: torch.Tensor, centres: torch.Tensor,
-                 areas: torch.Tensor, area: torch.Tensor, velocities: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+                 areas: torch.Tensor, area: torch.Tensor, velocities: torch.Tensor,
+                 lift: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Total force and torque about the centre of mass, eq. (11)-(12), of :func:`element_forces`
     without storing them: six sums over the elements of ``[B, E]`` planes, each a reduction over
     the same rows, so a compiler fuses the whole force pass into one loop over the elements
     (stacking to ``[B, 3, E]`` first split it into several loops with buffers between them).
     Same numbers as ``sum_forces(element_forces(...), centres)``. Arguments as there ->
     ``(F [B, 3], tau [B, 3])``, body frame."""
-    fx, fy, fz = _element_forces(water, flow, omega, centres, areas, area, velocities)
+    fx, fy, fz = _element_forces(water, flow, omega, centres, areas, area, velocities, lift)
     cx, cy, cz = centres.unbind(1)
     F = torch.stack([fx.sum(-1), fy.sum(-1), fz.sum(-1)], dim=1)  # eq. (11)
     tau = torch.stack([(cy * fz - cz * fy).sum(-1), (cz * fx - cx * fz).sum(-1), (cx * fy - cy * fx).sum(-1)],
@@ -178,7 +181,7 @@ def total_forces(water: Water, flow: torch.Tensor, omega: torch.Tensor, centres:
     return F, tau
 
 
-def _element_forces(water, flow, omega, centres, areas, area, velocities):
+def _element_forces(water, flow, omega, centres, areas, area, velocities, lift=None):
     """:func:`element_forces` as three ``[B, E]`` planes (x, y, z)."""
     cx, cy, cz = centres.unbind(1)
     ax, ay, az = areas.unbind(1)
@@ -192,6 +195,8 @@ def _element_forces(water, flow, omega, centres, areas, area, velocities):
     uu = ux * ux + uy * uy + uz * uz  # |v_i|^2
     ut = sqrt0((uu - un * un).clamp_min(0.0))  # |v_t| (sqrt0: a finite gradient at 0, the same values)
     cd, cl = water.coefficients.of_flow(un, ut)  # eq. (7) and the tables
+    if lift is not None:  # the lift table off by a factor of its own (c_l x 1 is c_l, bit for bit)
+        cl = cl * lift[:, None]
     speed = sqrt0(uu)
     # eq. (8)-(10): D = 1/2 c_d rho s |v|^2 d with d = v/|v|;  L = 1/2 c_l rho s |v|^2 l with
     # l = (n - (d.n) d) / |d x n|, which gives s |v|^2 l = |v| (|v|^2 s n - (v.n) s v) / |v_t|.
