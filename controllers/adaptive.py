@@ -4,9 +4,10 @@ in water it senses for itself (the paper's future work, MODEL.md section 8).
 Every cycle, per agent:
 
 1. **believe**: with ``estimator: filter`` (the default), fuse the observed state with what the
-   model predicts for the cycle just swum, and estimate the current and a force scale with
-   their covariances (:mod:`controllers.estimator`; the first cycle believes still water and
-   the observation); with ``estimator: last-cycle`` (before issue #20), sense the current alone
+   model predicts for the cycle just swum, and estimate the current, a force scale and the
+   lift's own factor with their covariances (:mod:`controllers.estimator`; the first cycle
+   believes still water and the observation); ``estimator: force-scale`` is the same filter
+   with the lift factor held at 1; with ``estimator: last-cycle`` (before issue #20), sense the current alone
    from the previous cycle's observed start and end, taken as exact (:mod:`controllers.sensing`).
    ``know_current`` reads the current the swim tells instead (the filter still estimates the
    state and the scale);
@@ -38,7 +39,8 @@ chose), ``current_change`` (a sudden change: the filter's innovation test, or th
 by more than ``change_threshold``), ``rollouts`` and ``controller_ms`` (this agent's share of
 the time ``choose`` took for its batch, sensing included: the call's time divided by the number
 of agents); with the filter also ``current_std [3]``, ``force_scale_estimate``,
-``force_scale_std``, ``innovation_nis`` and the believed state (``believed_position [3]``,
+``force_scale_std``, ``lift_factor_estimate`` and ``lift_factor_std`` (the lift's own factor on
+top of the force scale), ``innovation_nis`` and the believed state (``believed_position [3]``,
 ``believed_orientation [4]``, ``believed_velocity [3]``, ``believed_spin [3]``, world axes);
 with escalation (``fallback`` > 0) ``coverage_ratio [5]`` (the five ratios, ``SIGNALS`` order:
 above 1 is short), ``escalated`` (1 where it searched) and ``escalation_rollouts``.
@@ -65,7 +67,7 @@ from .search import cycle_evaluator, make_optimizer
 from .sensing import estimate_current
 from .swim import Choice, Observation, check_together, observation_rows
 
-ESTIMATORS = ("filter", "last-cycle")
+ESTIMATORS = ("filter", "force-scale", "last-cycle")  # the belief; with one force scale (no lift factor); before #20
 FALLBACK = 1000  # the default cap on an escalated cycle's rollouts
 POPULATION = 20  # candidates per generation of the escalated search (as re-optimisation's CMA-ES, half)
 REFINE_POPULATION = 10  # and of the refine search, at most
@@ -84,7 +86,7 @@ class AdaptiveConfig:
     change_threshold: float = 0.01  # m/s: a larger jump of the estimate counts as a sudden change
     symmetries: bool = True  # fold the library out by the agent's symmetries
     know_current: bool = False  # read the true current (Observation.told) instead of sensing it
-    estimator: str = "filter"  # ESTIMATORS: the belief across cycles, or the last cycle alone (before #20)
+    estimator: str = "filter"  # ESTIMATORS: the belief, the same with one force scale, or the last cycle alone
     robust: int = 1  # antithetic pairs of belief draws each candidate is verified from (0: the mean alone)
     belief: BeliefConfig = BeliefConfig()
     fallback: int = FALLBACK  # rollouts an escalated cycle's search may spend at most (0: never escalate)
@@ -136,13 +138,15 @@ class AdaptiveController:
         backend = backend or w0.scene.sim.backend
         step = lambda batch: step_for(self.model, self.water, self.sim, backend, batch)  # noqa: E731
         self.candidates = 1 + config.k + config.runners_up * self.lib["runners_up"].shape[1]
-        self.filtered = config.estimator == "filter"
+        self.filtered = config.estimator != "last-cycle"
+        belief_cfg = replace(config.belief, lift_prior=0.0, lift_walk=0.0) if config.estimator == "force-scale" \
+            else config.belief
         self.draws = 1 + 2 * config.robust if self.filtered else 1
         self.verify_step = step(n * self.candidates * self.draws)
-        self.sense_step = step(n * (RUNS if self.filtered else 4))
+        self.sense_step = step(n * (RUNS - belief_cfg.lift_held if self.filtered else 4))
         self.estimate = torch.zeros(n, 3, dtype=self.model.dtype, device=self.model.device)
         sensors = torch.stack([config.belief.sensor_sd(w.scene.observation_noise) for w in worlds])
-        self.belief = Belief(self.model, self.water, self.sim, n, config.belief, sensors, step_fn=self.sense_step)
+        self.belief = Belief(self.model, self.water, self.sim, n, belief_cfg, sensors, step_fn=self.sense_step)
 
     def _reference(self) -> Reference:
         """The library's own spread (:class:`Reference`), computed once per loaded library and
@@ -237,11 +241,12 @@ class AdaptiveController:
             b.update(rows, predicted, F, obs.state)
         if self.cfg.know_current:
             b.pin_current(rows, self._told(obs, obs.t0))
-        state, water, scale, _ = b.rows(rows)
-        c_std, s_std = b.std(rows)
+        state, water, forces, _ = b.rows(rows)
+        c_std, s_std, l_std = b.std(rows)
         v, w = velocities(self.model, state)
         obs = replace(obs, state=state, problem=shifted_problem(obs.problem, state.x))
-        record = {"current_std": c_std, "force_scale_estimate": scale, "force_scale_std": s_std,
+        record = {"current_std": c_std, "force_scale_estimate": forces[:, 0], "force_scale_std": s_std,
+                  "lift_factor_estimate": forces[:, 1], "lift_factor_std": l_std,
                   "innovation_nis": b.nis[rows.cpu()], "believed_position": state.x, "believed_orientation": state.q,
                   "believed_velocity": v, "believed_spin": w}
         return obs, water, b.changed[rows.cpu()], spent, record
@@ -286,7 +291,7 @@ class AdaptiveController:
         current state in the believed water, plus ``spin_weight`` times the squared spin (rad per
         cycle) it leaves the body with."""
         model = self.model
-        scale = self.belief.scale[torch.tensor(obs.rows, device=model.device)] if self.filtered else None
+        scale = self.belief.forces(torch.tensor(obs.rows, device=model.device)) if self.filtered else None
         return cycle_evaluator(model, self.water, self.sim, obs.problem, obs.state, believed, t0=obs.t0,
                                step_fn=self.verify_step, weights=self.planner.weights,
                                band=self.planner.return_band * model.body_length,

@@ -1,26 +1,31 @@
-"""The adaptive controller's belief across cycles: its own state, the current and a force scale,
-each with a covariance (MODEL.md section 8, "The belief").
+"""The adaptive controller's belief across cycles: its own state, the current, a force scale and
+the lift's own factor, each with a covariance (MODEL.md section 8, "The belief").
 
-An extended Kalman filter over one cycle at a time. The filter's vector has 16 numbers per agent:
+An extended Kalman filter over one cycle at a time. The filter's vector has 17 numbers per agent:
 the body's state at the cycle start as a change of a reference state (``[dx, r, dv, dw]``,
-:mod:`torchagent.observation`), the constant current ``c`` (m/s, world) and the force scale
-``s`` (one factor on all water forces: a density or a coefficient table off by a factor).
+:mod:`torchagent.observation`), the constant current ``c`` (m/s, world), the force scale ``s``
+(one factor on all water forces: a density or both tables off by a factor) and the lift factor
+``l`` (one more on the lift alone), so the drag table is believed ``s`` times its value and the
+lift table ``s l`` times: a density, a drag and a lift table each off by its own factor are
+three numbers the filter holds in two (``s = density x drag``, ``l = lift / drag``).
 
 - **Predict** (:meth:`Belief.predict`): the cycle just swum, simulated from the believed start
   with its strokes in the believed water, moves the mean; its Jacobian moves the covariance,
   plus the process noise ``Q`` (the model's error per cycle and a random walk of ``c``, ``s``).
-  The Jacobian takes 11 rollouts, not 17: a shift of the start shifts the end by the same
+  The Jacobian takes 12 rollouts, not 18: a shift of the start shifts the end by the same
   (translation invariance, no rollout), and a start velocity ``u`` is a current ``-u`` seen from
   a frame moving with ``u`` (Galilean invariance: ``J_v = boost - J_c``, no rollout); the
-  heading, the spin, the current and the scale take forward differences.
+  heading, the spin, the current, the scale and the lift factor take forward differences (the
+  lift factor's none where it is held at 1: ``lift_prior = 0``).
 - **Update** (:meth:`Belief.update`): the observed state at the new cycle start against the
   prediction, with the sensors' noise ``R``. The normalised innovation squared, above
   ``change_nis`` (chi-square, 12 degrees of freedom), means a sudden change: the current's and
   the scale's covariance are re-opened to their priors and the update is made again, so a
   switch is followed within a cycle or two.
 
-Where a cycle cannot tell the current from the scale (a body that barely moves), the
-Jacobian's columns are nearly parallel, the gain along that direction is small and the mean
+Where a cycle cannot tell the current from the scale, or the drag from the lift (a body that
+barely moves, or one whose elements meet the water face on), the Jacobian's columns are nearly
+parallel, the gain along that direction is small and the mean
 stays where it was: the covariance, not the mean, takes the doubt.
 """
 from __future__ import annotations
@@ -33,18 +38,20 @@ import torch
 from torchagent.observation import TANGENT, difference, noise_sd, perturb
 from torchagent.rollout import Current, State, rollout
 
-N = TANGENT + 4  # state change, current, force scale
-RUNS = 11  # rollouts of a prediction per agent: nominal, 3 heading, 3 spin, 3 current, 1 scale
-CUR, SCALE = slice(TANGENT, TANGENT + 3), TANGENT + 3
+N = TANGENT + 5  # state change, current, force scale, lift factor
+RUNS = 12  # rollouts of a prediction per agent: nominal, 3 heading, 3 spin, 3 current, 1 scale, 1 lift
+CUR, SCALE, LIFT = slice(TANGENT, TANGENT + 3), TANGENT + 3, TANGENT + 4
 
 
 @dataclass(frozen=True)
 class BeliefConfig:
     """The filter's settings. Standard deviations: ``sensor_*`` the floor of the sensors' noise
     (added in quadrature to the scene's ``observation_noise``, which the controller believes);
-    ``process_*`` the model's error per cycle; ``current_prior`` (m/s per axis) and
-    ``scale_prior`` where a swim starts (and where a change re-opens them); ``current_walk`` and
-    ``scale_walk`` their drift per cycle; ``change_nis``: the innovation test's threshold."""
+    ``process_*`` the model's error per cycle; ``current_prior`` (m/s per axis), ``scale_prior``
+    and ``lift_prior`` where a swim starts (and where a change re-opens them); ``current_walk``,
+    ``scale_walk`` and ``lift_walk`` their drift per cycle (``lift_prior = lift_walk = 0``: the
+    lift factor held at 1, one force scale alone); ``change_nis``: the innovation test's
+    threshold."""
 
     sensor_position: float = 0.001  # m
     sensor_heading: float = 0.1  # degrees
@@ -58,6 +65,8 @@ class BeliefConfig:
     scale_prior: float = 0.15
     current_walk: float = 0.002  # m/s per cycle
     scale_walk: float = 0.005  # per cycle
+    lift_prior: float = 0.1
+    lift_walk: float = 0.002  # per cycle
     change_nis: float = 40.0  # chi-square(12) exceeds 32.9 with probability 0.001
 
     def sensor_sd(self, noise) -> torch.Tensor:
@@ -67,27 +76,34 @@ class BeliefConfig:
         return (noise_sd(noise) ** 2 + floor ** 2).sqrt()
 
     def process_var(self) -> torch.Tensor:
-        """Diagonal of ``Q`` per cycle. -> ``[16]``."""
+        """Diagonal of ``Q`` per cycle. -> ``[17]``."""
         sd = ([self.process_position] * 3 + [math.radians(self.process_heading)] * 3 + [self.process_velocity] * 3
-              + [self.process_spin] * 3 + [self.current_walk] * 3 + [self.scale_walk])
+              + [self.process_spin] * 3 + [self.current_walk] * 3 + [self.scale_walk, self.lift_walk])
         return torch.tensor(sd, dtype=torch.float64) ** 2
 
     def prior_var(self) -> torch.Tensor:
-        """Diagonal of the parameters' prior covariance. -> ``[4]``."""
-        return torch.tensor([self.current_prior ** 2] * 3 + [self.scale_prior ** 2], dtype=torch.float64)
+        """Diagonal of the parameters' prior covariance. -> ``[5]``."""
+        return torch.tensor([self.current_prior ** 2] * 3 + [self.scale_prior ** 2, self.lift_prior ** 2],
+                            dtype=torch.float64)
+
+    @property
+    def lift_held(self) -> bool:
+        """Whether the lift factor is held at 1 (no prior and no walk: one force scale)."""
+        return self.lift_prior == 0 and self.lift_walk == 0
 
 
-# forward-difference steps: heading (rad), spin (rad/s), current (m/s), scale
-STEPS = (0.002, 0.002, 0.001, 0.005)
+# forward-difference steps: heading (rad), spin (rad/s), current (m/s), scale, lift factor
+STEPS = (0.002, 0.002, 0.001, 0.005, 0.01)
 
 
 class Belief:
     """The belief of ``n`` agents (rows), kept between cycles by the adaptive controller.
 
     ``state``: the believed state ``[n]`` at the latest cycle start; ``current: [n, 3]``;
-    ``scale: [n]``; ``cov: [n, 16, 16]`` float64 over ``[state change, current, scale]``;
+    ``scale: [n]``; ``lift: [n]`` the lift factor; ``cov: [n, 17, 17]`` float64 over ``[state
+    change, current, scale, lift]``;
     ``nis: [n]`` the last normalised innovation squared; ``changed: [n]`` whether the last
-    update re-opened the covariance (a sudden change). The covariance bookkeeping (16 x 16 per
+    update re-opened the covariance (a sudden change). The covariance bookkeeping (17 x 17 per
     agent) is float64 on the CPU whatever the model's device; the state, current and scale are
     on the model's device and dtype."""
 
@@ -98,6 +114,8 @@ class Belief:
         self.state = State(z.clone(), torch.tensor([1.0, 0, 0, 0], **opts).repeat(n, 1), z.clone(), z.clone())
         self.current = z.clone()
         self.scale = torch.ones(n, **opts)
+        self.lift = torch.ones(n, **opts)
+        self.runs = RUNS - cfg.lift_held  # rollouts a prediction spends per agent
         self.cov = torch.zeros(n, N, N, dtype=torch.float64)
         self.nis = torch.zeros(n, dtype=torch.float64)
         self.changed = torch.zeros(n, dtype=torch.bool)
@@ -107,11 +125,12 @@ class Belief:
 
     def reset(self, rows: torch.Tensor, seen: State) -> None:
         """A new swim for ``rows``: the state as observed (its covariance the sensors'), still
-        water and a scale of 1 with the priors' covariance."""
+        water, a scale and a lift factor of 1 with the priors' covariance."""
         for t, s in zip(self.state.astuple(), seen.astuple()):
             t[rows] = s.to(t)
         self.current[rows] = 0.0
         self.scale[rows] = 1.0
+        self.lift[rows] = 1.0
         cr = rows.cpu()
         cov = torch.zeros(len(rows), N, N, dtype=torch.float64)
         cov[:, :TANGENT, :TANGENT] = self.R[cr]
@@ -132,19 +151,24 @@ class Belief:
         self.pinned[cr] = True
 
     def rows(self, rows: torch.Tensor) -> tuple[State, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """``(state [B], current [B, 3], scale [B], cov [B, 16, 16])`` of ``rows``."""
-        return self.state[rows], self.current[rows], self.scale[rows], self.cov[rows.cpu()]
+        """``(state [B], current [B, 3], forces [B, 2], cov [B, 17, 17])`` of ``rows``: ``forces``
+        the force scale and the lift factor, as a rollout's ``force_scale`` takes them."""
+        return self.state[rows], self.current[rows], self.forces(rows), self.cov[rows.cpu()]
+
+    def forces(self, rows: torch.Tensor) -> torch.Tensor:
+        """``[B, 2]``: the force scale and the lift factor of ``rows`` (a rollout's ``force_scale``)."""
+        return torch.stack([self.scale[rows], self.lift[rows]], 1)
 
     def predict(self, rows: torch.Tensor, strokes: torch.Tensor, t0: float) -> tuple[State, torch.Tensor, int]:
         """The cycle from the believed start of ``rows`` with ``strokes: [B, K, 2]`` (starting at
-        time ``t0``): ``(predicted end state [B], F [B, 16, 16], rollouts spent per agent)``."""
+        time ``t0``): ``(predicted end state [B], F [B, 17, 17], rollouts spent per agent)``."""
         model, T = self.model, self.sim.dt * self.sim.steps_per_cycle
         start, c, s, _ = self.rows(rows)
-        B = len(rows)
+        B, RUNS = len(rows), self.runs
         opts = dict(dtype=model.dtype, device=model.device)
-        h_r, h_w, h_c, h_s = STEPS
+        h_r, h_w, h_c, h_s, h_l = STEPS
         eye = torch.eye(3, **opts)
-        # RUNS per agent: nominal, 3 heading, 3 spin, 3 current, 1 scale
+        # RUNS per agent: nominal, 3 heading, 3 spin, 3 current, 1 scale, 1 lift (where it is not held)
         d_state = torch.zeros(B, RUNS, TANGENT, **opts)
         d_state[:, 1:4, 3:6] = h_r * eye
         d_state[:, 4:7, 9:12] = h_w * eye
@@ -152,10 +176,12 @@ class Belief:
                          d_state.reshape(B * RUNS, TANGENT))
         cur = c[:, None].repeat(1, RUNS, 1)
         cur[:, 7:10] += h_c * eye
-        sc = s[:, None].repeat(1, RUNS)
-        sc[:, 10] += h_s
+        sc = s[:, None].repeat(1, RUNS, 1)  # [B, RUNS, 2]
+        sc[:, 10, 0] += h_s
+        if RUNS > 11:
+            sc[:, 11, 1] += h_l
         traj = rollout(model, self.water, strokes[:, None].to(**opts), starts, Current.constant(cur.reshape(B * RUNS, 3)),
-                       sim=self.sim, t0=t0, step_fn=self.step_fn, record=False, force_scale=sc.reshape(B * RUNS),
+                       sim=self.sim, t0=t0, step_fn=self.step_fn, record=False, force_scale=sc.reshape(B * RUNS, 2),
                        stroke_repeats=RUNS)
         end = traj.final()
         nominal = end[torch.arange(B, device=model.device) * RUNS]
@@ -163,13 +189,14 @@ class Belief:
         diff = diff.view(B, RUNS, TANGENT).to(dtype=torch.float64, device="cpu")
         J_r, J_w = diff[:, 1:4] / h_r, diff[:, 4:7] / h_w  # [B, 3 columns, 12]
         J_c, J_s = diff[:, 7:10] / h_c, diff[:, 10:11] / h_s
+        J_l = diff[:, 11:12] / h_l if RUNS > 11 else torch.zeros_like(J_s)  # a held lift factor moves nothing
         boost = torch.zeros(B, 3, TANGENT, dtype=torch.float64)  # d end / d u of a frame moving with u
         boost[:, :, 0:3] = T * torch.eye(3, dtype=torch.float64)
         boost[:, :, 6:9] = torch.eye(3, dtype=torch.float64)
         J_x = torch.zeros(B, 3, TANGENT, dtype=torch.float64)
         J_x[:, :, 0:3] = torch.eye(3, dtype=torch.float64)  # translation invariance
         J_v = boost - J_c  # Galilean invariance
-        cols = torch.cat([J_x, J_r, J_v, J_w, J_c, J_s], 1)  # [B, 16 columns, 12]
+        cols = torch.cat([J_x, J_r, J_v, J_w, J_c, J_s, J_l], 1)  # [B, 17 columns, 12]
         F = torch.eye(N, dtype=torch.float64).repeat(B, 1, 1)
         F[:, :TANGENT, :] = cols.transpose(1, 2)
         return nominal, F, RUNS
@@ -185,6 +212,7 @@ class Belief:
             predicted = State(*(torch.where(lost.to(p.device)[:, None], q.to(p), p)
                                 for p, q in zip(predicted.astuple(), seen.astuple())))
         _, c, s, cov = self.rows(rows)
+        l, s = s[:, 1], s[:, 0]
         cr = rows.cpu()
         y = difference(self.model, seen, predicted).to(dtype=torch.float64, device="cpu")  # innovation [B, 12]
         R = self.R[cr]
@@ -211,34 +239,37 @@ class Belief:
             t[rows] = v.to(t)
         self.current[rows] = c + delta[:, CUR].to(c)
         self.scale[rows] = (s + delta[:, SCALE].to(s)).clamp(0.2, 5.0)
+        self.lift[rows] = (l + delta[:, LIFT].to(l)).clamp(0.2, 5.0)
         self.cov[cr] = P_new
         self.nis[cr] = nis
         self.changed[cr] = changed
 
-    def std(self, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Standard deviations of the current ``[B, 3]`` and the scale ``[B]`` of ``rows``."""
+    def std(self, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Standard deviations of the current ``[B, 3]``, the scale ``[B]`` and the lift factor
+        ``[B]`` of ``rows``."""
         d = torch.diagonal(self.cov[rows.cpu()], dim1=1, dim2=2).clamp_min(0).sqrt().to(self.current.device)
-        return d[:, CUR], d[:, SCALE]
+        return d[:, CUR], d[:, SCALE], d[:, LIFT]
 
     def samples(self, rows: torch.Tensor, z: torch.Tensor) -> tuple[State, torch.Tensor, torch.Tensor]:
         """``1 + 2m`` draws per agent of ``rows`` from the belief: the mean, then ``m`` antithetic
-        pairs ``mean +- L z`` (``L L^T = cov``) for ``z: [B, m, 16]`` standard normal numbers.
-        -> ``(states [B*(1+2m)], currents [B*(1+2m), 3], scales [B*(1+2m)])``, rows grouped by agent."""
+        pairs ``mean +- L z`` (``L L^T = cov``) for ``z: [B, m, 17]`` standard normal numbers.
+        -> ``(states [B*(1+2m)], currents [B*(1+2m), 3], forces [B*(1+2m), 2])`` (the force scale
+        and the lift factor), rows grouped by agent."""
         state, c, s, cov = self.rows(rows)
         B, n = len(rows), 1 + 2 * z.shape[1]
         eig, vec = torch.linalg.eigh(cov)  # a square root that a singular covariance does not break
         L = vec * eig.clamp_min(0).sqrt()[:, None, :]
-        d = (L[:, None] @ z.to(torch.float64)[..., None])[..., 0]  # [B, m, 16]
-        d = torch.cat([torch.zeros(B, 1, N, dtype=torch.float64), d, -d], 1).to(c)  # [B, n, 16], on c's device
+        d = (L[:, None] @ z.to(torch.float64)[..., None])[..., 0]  # [B, m, 17]
+        d = torch.cat([torch.zeros(B, 1, N, dtype=torch.float64), d, -d], 1).to(c)  # [B, n, 17], on c's device
         rep = State(*(t.repeat_interleave(n, 0) for t in state.astuple()))
         states = perturb(self.model, rep, d[..., :TANGENT].reshape(B * n, TANGENT))
         currents = (c[:, None] + d[..., CUR]).reshape(B * n, 3)
-        scales = (s[:, None] + d[..., SCALE]).clamp_min(0.05).reshape(B * n)
+        scales = (s[:, None] + d[..., SCALE:LIFT + 1]).clamp_min(0.05).reshape(B * n, 2)
         return states, currents, scales
 
 
 def _current_block() -> torch.Tensor:
-    """``[16, 16]`` True on the current's rows and columns."""
+    """``[17, 17]`` True on the current's rows and columns."""
     m = torch.zeros(N, N, dtype=torch.bool)
     m[CUR, :] = True
     m[:, CUR] = True
@@ -246,7 +277,7 @@ def _current_block() -> torch.Tensor:
 
 
 def _kalman(P: torch.Tensor, y: torch.Tensor, R: torch.Tensor):
-    """One measurement update of the first 12 numbers: ``(delta [B, 16], P_new [B, 16, 16],
+    """One measurement update of the first 12 numbers: ``(delta [B, 17], P_new [B, 17, 17],
     nis [B])``, Joseph form."""
     H = torch.zeros(TANGENT, N, dtype=P.dtype)
     H[:, :TANGENT] = torch.eye(TANGENT, dtype=P.dtype)

@@ -21,7 +21,7 @@ Cases whose scenes share their settings swim together, as one batch. ``DIR/table
 per case and method: reached, mean / max distance to the path (body lengths), cycles, rollouts
 and milliseconds per cycle (the controller's own time: search, lookup, sensing), the current
 estimate's error (mean, m/s; relative after two cycles; the median relative error from cycle 4
-on), the force-scale estimate (median from cycle 6 on; the filter's), and after a switch of the
+on), the force-scale and lift-factor estimates (medians from cycle 6 on; the filter's), and after a switch of the
 current, the cycles until the agent is back within 0.1 body lengths. Every run is kept in
 ``DIR/runs/``.
 """
@@ -53,7 +53,7 @@ from .swim import Choice, swim
 METHODS = ("replay", "adaptive", "adaptive+refine", "reoptimize")
 COLUMNS = ("case", "method", "held_out", "reached", "mean_distance_bl", "max_distance_bl", "cycles",
            "rollouts_per_cycle", "ms_per_cycle", "escalated_share", "rollouts_not_escalated", "ms_not_escalated", "estimate_error_m_s", "estimate_error_cycle2",
-           "estimate_rel_error_c4", "force_scale_c6", "recovery_cycles")
+           "estimate_rel_error_c4", "force_scale_c6", "lift_factor_c6", "recovery_cycles")
 
 
 @dataclass(frozen=True)
@@ -222,7 +222,7 @@ def row(case: Case, method: str, run: dict) -> dict:
          "ms_per_cycle": float(np.median(run["controller_ms"][1:] if len(starts) > 1 else run["controller_ms"])),
          "escalated_share": None, "rollouts_not_escalated": None, "ms_not_escalated": None,
          "estimate_error_m_s": None, "estimate_error_cycle2": None, "estimate_rel_error_c4": None,
-         "force_scale_c6": None, "recovery_cycles": None}
+         "force_scale_c6": None, "lift_factor_c6": None, "recovery_cycles": None}
     if "escalated" in run:  # the adaptive controller's escalation (issue #16): the cycles it searched, and the rest
         calm = run["escalated"] == 0
         r["escalated_share"] = float(1.0 - calm.mean())
@@ -240,6 +240,8 @@ def row(case: Case, method: str, run: dict) -> dict:
             r["estimate_rel_error_c4"] = float(np.median(err[4:] / np.maximum(speed[4:], 0.005)))
     if "force_scale_estimate" in run and len(run["force_scale_estimate"]) > 6:
         r["force_scale_c6"] = float(np.median(run["force_scale_estimate"][6:]))
+    if "lift_factor_estimate" in run and len(run["lift_factor_estimate"]) > 6:
+        r["lift_factor_c6"] = float(np.median(run["lift_factor_estimate"][6:]))
     jumps = np.nonzero(np.linalg.norm(np.diff(truth, axis=0), axis=1) > 0.01)[0]
     if len(jumps):
         first = jumps[-1] + 1  # the first cycle that starts in the new water

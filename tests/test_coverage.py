@@ -102,7 +102,7 @@ def test_fallback_0_is_the_controller_without_escalation_bit_for_bit(lib):
         assert np.array_equal(off[key], never[key]), key
     assert "escalated" not in off and "coverage_ratio" not in off
     assert np.all(never["escalated"] == 0)
-    assert np.array_equal(off["rollouts"], [27, 38, 38])
+    assert np.array_equal(off["rollouts"], [27, 39, 39])
 
 
 def test_an_escalated_cycle_searches_from_the_verified_choice_and_keeps_a_better_one(lib):

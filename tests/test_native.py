@@ -418,3 +418,35 @@ def test_a_water_parameter_the_c_step_does_not_take_is_refused_not_ignored(world
     from torchagent.rollout import resolve_backend
     assert resolve_backend("auto", m, wet, "heun", SimParams().dt) == "compiled"  # what auto would make: no C step
     assert native.native_step(m, w, "heun", SimParams().dt)[0] is not None
+
+
+@pytest.mark.parametrize("backend", ["eager", "native"])
+def test_a_force_scale_and_a_lift_factor_swim_as_the_tables_they_scale(world64, backend):
+    """``force_scale [B, 2] = (s, l)`` is the drag table times s and the lift table times s l
+    (MODEL.md section 8, the belief), in the torch step and the C step; ``(s, 1)`` is the
+    ``[B]`` scale ``s`` bit for bit."""
+    from torchagent.agent import coefficient_tables
+    from torchagent.water import Coefficients, Water
+
+    m, density = world64.model, world64.scene.water.density
+    s, start, cur = _case(m, 3, torch.Generator().manual_seed(8))
+    sim = SimParams()
+    drag, lift = (torch.from_numpy(t) for t in coefficient_tables(m.config))
+    w = make_water(m, density)
+    scales = torch.tensor([[1.2, 0.8], [0.9, 1.15], [1.0, 1.3]], dtype=F64)
+    step = make_step(m, w, "heun", sim.dt, backend=backend)
+    both = rollout(m, w, s, start, cur, sim=sim, step_fn=step, force_scale=scales, record=False).final()
+    for b in range(3):
+        d, li = drag.clone(), lift.clone()
+        d[:, 1] *= scales[b, 0]
+        li[:, 1] *= scales[b, 0] * scales[b, 1]
+        truth = Water(density, Coefficients.from_tables(d, li, dtype=F64))
+        one = rollout(m, truth, s[b:b + 1], start[b:b + 1], cur.select(slice(b, b + 1)), sim=sim,
+                      step_fn=make_step(m, truth, "heun", sim.dt, backend=backend), record=False).final()
+        np.testing.assert_allclose(both.x[b].numpy(), one.x[0].numpy(), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(both.L[b].numpy(), one.L[0].numpy(), rtol=1e-10, atol=1e-12)
+    plain = rollout(m, w, s, start, cur, sim=sim, step_fn=step, force_scale=scales[:, 0], record=False).final()
+    ones = rollout(m, w, s, start, cur, sim=sim, step_fn=step, record=False,
+                   force_scale=torch.stack([scales[:, 0], torch.ones(3, dtype=F64)], 1)).final()
+    assert torch.equal(plain.x, ones.x) and torch.equal(plain.L, ones.L)
+    assert not torch.allclose(plain.x, both.x)  # the lift factor moves the agents

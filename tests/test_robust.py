@@ -111,7 +111,7 @@ def test_the_filter_converges_to_the_exact_current_in_a_closed_loop(lib):
     err = np.linalg.norm(run["current_estimate"] - truth, axis=1)
     assert np.allclose(run["current_estimate"][0], 0)
     assert err[3] < 0.1 * np.linalg.norm(truth) and err[-1] < 1e-3, err
-    assert abs(run["force_scale_estimate"][-1] - 1) < 0.01
+    assert abs(run["force_scale_estimate"][-1] - 1) < 0.01 and abs(run["lift_factor_estimate"][-1] - 1) < 0.02
     std = run["current_std"][:, 0]
     assert std[0] == BeliefConfig().current_prior and std[-1] < 0.1 * std[0]  # the walk keeps it from zero
 
@@ -120,9 +120,34 @@ def test_a_known_density_error_is_identified(lib):
     run = _adapt(lib, ["water.current=[0, 0.02, 0]", "truth.density=1173"], 9)
     s = run["force_scale_estimate"]
     assert abs(s[-1] - 1173 / 1020) < 0.01, s
+    assert abs(run["lift_factor_estimate"][-1] - 1) < 0.02, run["lift_factor_estimate"]  # a density is no lift error
     assert run["force_scale_std"][-1] < run["force_scale_std"][1]
     later = np.linalg.norm(run["current_estimate"][4:] - [0, 0.02, 0], axis=1)
     assert later.max() < 0.003, later
+
+
+@pytest.mark.parametrize("truth, scale, lift", [("truth.drag_scale=1.2", 1.2, 1 / 1.2),
+                                                 ("truth.lift_scale=0.85", 1.0, 0.85)])
+def test_a_known_table_error_is_identified_as_a_scale_and_a_lift_factor(lib, truth, scale, lift):
+    """A drag table off by 20% is a force scale of 1.2 and a lift factor of 1/1.2 (the lift table
+    is right); a lift table off by 15% is a lift factor of 0.85 alone. Held at one force scale,
+    the filter cannot hold either (MODEL.md section 8)."""
+    run = _adapt(lib, ["water.current=[0, 0.02, 0]", truth], 9, dtype="float64")
+    s, l = run["force_scale_estimate"], run["lift_factor_estimate"]
+    assert abs(s[-1] - scale) < 0.03 and abs(l[-1] - lift) < 0.04, (s, l)
+    assert run["lift_factor_std"][-1] < 0.5 * run["lift_factor_std"][0]
+    later = np.linalg.norm(run["current_estimate"][5:] - [0, 0.02, 0], axis=1)
+    assert later.max() < 0.003, later
+
+
+def test_the_force_scale_estimator_holds_the_lift_factor_at_one(lib):
+    over = ["water.current=[0, 0.02, 0]", "truth.lift_scale=0.85"]
+    run = _adapt(lib, over, 3, AdaptiveConfig(estimator="force-scale", fallback=0))
+    full = _adapt(lib, over, 3, AdaptiveConfig(fallback=0))
+    assert np.all(run["lift_factor_estimate"] == 1) and np.all(run["lift_factor_std"] == 0)
+    assert np.any(full["lift_factor_estimate"][1:] != 1)
+    # one rollout fewer a cycle in the prediction (no lift column)
+    assert run["rollouts"][1] == full["rollouts"][1] - 1
 
 
 def test_told_the_current_the_filter_keeps_it_and_filters_the_state(lib):
@@ -139,8 +164,9 @@ def test_told_the_current_the_filter_keeps_it_and_filters_the_state(lib):
 
 
 def test_the_invariance_jacobian_equals_finite_differences_of_every_column(world64):
-    """Translation and Galilean invariance give 6 of the 16 columns without a rollout: they must
-    equal brute-force differences (a sign error in either would show here)."""
+    """Translation and Galilean invariance give 6 of the 17 columns without a rollout: they must
+    equal brute-force differences (a sign error in either would show here); the scale's and the
+    lift factor's columns too."""
     model, water, sim = world64.model, world64.water, world64.sim
     belief = Belief(model, water, sim, 1, BeliefConfig(), torch.ones(12, dtype=torch.float64))
     g = torch.Generator().manual_seed(3)
@@ -150,15 +176,16 @@ def test_the_invariance_jacobian_equals_finite_differences_of_every_column(world
     belief.reset(torch.tensor([0]), st)
     belief.current[0] = torch.tensor([0.01, 0.03, -0.005], dtype=torch.float64)
     belief.scale[0] = 1.1
+    belief.lift[0] = 0.8
     strokes = random_strokes(g, 1, 1, model.n_groups)[:, 0]
     nominal, F, spent = belief.predict(torch.tensor([0]), strokes, 0.0)
-    assert spent == 11
+    assert spent == 12
 
     def end(delta: torch.Tensor) -> torch.Tensor:
         s = perturb(model, st, delta[None, :TANGENT])
         c = belief.current[0] + delta[TANGENT:TANGENT + 3]
         traj = rollout(model, water, strokes[:, None], s, Current.constant(c[None]), sim=sim, record=False,
-                       force_scale=(belief.scale[0] + delta[-1]).reshape(1))
+                       force_scale=torch.stack([belief.scale[0] + delta[-2], belief.lift[0] + delta[-1]])[None])
         return difference(model, traj.final(), nominal)[0]
 
     h = 1e-6
@@ -175,7 +202,7 @@ def test_robust_verification_spends_its_draws_and_zero_is_the_point_choice(lib):
     over = ["water.current=[0, 0.02, 0]"]
     robust = _adapt(lib, over, 2, AdaptiveConfig(robust=1))
     point = _adapt(lib, over, 2, AdaptiveConfig(robust=0))
-    assert robust["rollouts"][1] == 11 + 3 * 9 and point["rollouts"][1] == 11 + 9
+    assert robust["rollouts"][1] == 12 + 3 * 9 and point["rollouts"][1] == 12 + 9  # 12: the prediction's
 
 
 @pytest.mark.parametrize("setting, key", [
@@ -254,3 +281,21 @@ def test_a_told_current_stays_told_through_a_change(world64):
     assert bool(b.changed[0])
     np.testing.assert_allclose(b.current[0].numpy(), [0.0, 0.02, 0.0], atol=1e-12)
     assert torch.linalg.eigvalsh(b.cov[0]).min() > -1e-12  # still a covariance
+
+
+def test_report_and_the_overlay_show_the_lift_factor(tmp_path, capsys):
+    from torchagent.runfile import load_run
+    from torchagent.viz.frames import Playback
+
+    out = tmp_path / "a.npz"
+    assert main(["adapt", str(SCENES / "straight.yaml"), "-o", str(out), "--set", "water.current=[0, 0.02, 0]",
+                 "--set", "truth.lift_scale=0.85", "--set", "planner.max_cycles=3", "--fallback", "0", "-q"]) == 0
+    capsys.readouterr()
+    assert main(["report", str(out)]) == 0
+    text = capsys.readouterr().out
+    run = load_run(out)
+    last = run["lift_factor_estimate"][-1]
+    assert f"lift factor believed (on the lift, on top of the force scale): {last:.3f} +- " in text
+    assert "the truth differed from the scene: lift_scale 0.85" in text
+    last_cycle = int(run["cycle_start"][-2])  # a frame of the last cycle
+    assert f"lift factor {last:.3f} +- " in Playback(run, resolution=3).info(last_cycle + 1).text()

@@ -188,6 +188,9 @@ def belief_errors(run) -> dict:
     if "force_scale_estimate" in run:
         out["force_scale_estimate"] = [float(v) for v in run["force_scale_estimate"]]
         out["force_scale_std"] = [float(v) for v in run["force_scale_std"]]
+    if "lift_factor_estimate" in run:
+        out["lift_factor_estimate"] = [float(v) for v in run["lift_factor_estimate"]]
+        out["lift_factor_std"] = [float(v) for v in run["lift_factor_std"]]
     return out
 
 

@@ -133,6 +133,10 @@ def report_lines(s: dict) -> list[str]:
         f = s["force_scale_estimate"]
         lines.append(f"  force scale believed: {f[-1]:.3f} +- {s['force_scale_std'][-1]:.3f} at the last cycle; "
                      "per cycle: " + " ".join(f"{e:.3f}" for e in f))
+    if "lift_factor_estimate" in s:
+        f = s["lift_factor_estimate"]
+        lines.append(f"  lift factor believed (on the lift, on top of the force scale): {f[-1]:.3f} +- "
+                     f"{s['lift_factor_std'][-1]:.3f} at the last cycle; per cycle: " + " ".join(f"{e:.3f}" for e in f))
     if "escalated_cycles" in s:
         lines.append(escalation_line(s))
     for what in ("belief", "observation"):

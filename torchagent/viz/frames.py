@@ -46,6 +46,7 @@ class FrameInfo:
     estimate: tuple | None = None  # the controller's belief in this cycle (adaptive runs)
     estimate_std: tuple | None = None  # its standard deviation per axis (the filter's)
     force_scale: tuple | None = None  # (estimate, standard deviation) of the force scale (the filter's)
+    lift_factor: tuple | None = None  # and of the lift's own factor (the filter's, from issue #20's two scales)
     coverage: str | None = None  # whether the library covered this cycle or the controller escalated
 
     def text(self, speed: float | None = None) -> str:
@@ -60,6 +61,8 @@ class FrameInfo:
             parts.append(f"current {vec(self.current)} m/s, estimate {vec(self.estimate)}{sd}")
         if self.force_scale is not None:
             parts.append(f"force scale {self.force_scale[0]:.3f} +- {self.force_scale[1]:.3f}")
+        if self.lift_factor is not None:
+            parts.append(f"lift factor {self.lift_factor[0]:.3f} +- {self.lift_factor[1]:.3f}")
         if self.coverage is not None:
             parts.append(self.coverage)
         if speed is not None:
@@ -137,8 +140,10 @@ class Playback:
         std = tuple(run["current_std"][cycle]) if "current_std" in run else None
         scale = ((float(run["force_scale_estimate"][cycle]), float(run["force_scale_std"][cycle]))
                  if "force_scale_estimate" in run else None)
+        lift = ((float(run["lift_factor_estimate"][cycle]), float(run["lift_factor_std"][cycle]))
+                if "lift_factor_estimate" in run else None)
         return FrameInfo(float(self.time[frame]), cycle + 1, pen, dist, tuple(self.current[frame]), est, std, scale,
-                         escalation_text(run, cycle))
+                         lift, escalation_text(run, cycle))
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         pts = [self.position]

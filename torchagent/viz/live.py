@@ -147,6 +147,9 @@ class LivePlayer:
         if "force_scale_estimate" in run:
             lines.append(f"force scale  {float(run['force_scale_estimate'][cycle]):.3f} "
                          f"+- {float(run['force_scale_std'][cycle]):.3f}")
+        if "lift_factor_estimate" in run:
+            lines.append(f"lift factor  {float(run['lift_factor_estimate'][cycle]):.3f} "
+                         f"+- {float(run['lift_factor_std'][cycle]):.3f}")
         coverage = escalation_text(run, cycle)
         if coverage is not None:
             lines.append(coverage)

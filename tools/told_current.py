@@ -1,0 +1,68 @@
+"""The adaptive controller told the current, on the noise cases of a cases file: issue #20's
+"told the current, position noise alone (1 cm) and the full noise" rows (docs/benchmarks.md,
+"Robust adaptation").
+
+    python tools/told_current.py [scenes/cases/robust.yaml] -o runs/told [--position-only] \
+        [--estimator filter|force-scale|last-cycle] [--fallback N]
+
+Keeps the cases with an ``observation_noise`` section (with ``--position-only`` their noise
+reduced to its position part and seed), swims each with the adaptive controller given the true
+current (``know_current``: the filter still estimates the state and the force scales), and
+writes the evaluate tables (``DIR/table.md``, ``DIR/table.json``) and runs as ``torchagent
+evaluate`` does. Prints a summary: cases reached, and those with mean <= 0.05 BL.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from controllers.adaptive import ESTIMATORS, FALLBACK, AdaptiveConfig  # noqa: E402
+from controllers.evaluate import load_cases, run_cases  # noqa: E402
+from controllers.library import load_library  # noqa: E402
+from torchagent.shipped import resolve  # noqa: E402
+
+LIBRARY = ROOT / "controllers" / "libraries" / "jellyfish.npz"
+
+
+def noise_cases(cases, position_only: bool):
+    """``cases`` with only its cases that have observation noise, their noise reduced to the
+    position's where ``position_only``."""
+    kept = []
+    for c in cases.cases:
+        if not c.observation_noise:
+            continue
+        noise = c.observation_noise
+        if position_only:
+            noise = {k: v for k, v in noise.items() if k in ("position", "seed")}
+        kept.append(replace(c, observation_noise=noise))
+    if not kept:
+        raise SystemExit(f"{cases.source}: no case has an observation_noise section")
+    return replace(cases, cases=tuple(kept))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("cases", nargs="?", default="robust", help="cases file or a shipped one's name (default robust)")
+    ap.add_argument("-o", "--output", required=True, help="output folder")
+    ap.add_argument("--position-only", action="store_true", help="the noise on the position alone")
+    ap.add_argument("--estimator", default="filter", choices=ESTIMATORS)
+    ap.add_argument("--fallback", type=int, default=FALLBACK, help=f"escalation's cap (default {FALLBACK}; 0: never)")
+    ap.add_argument("--library", default=str(LIBRARY))
+    args = ap.parse_args()
+    cases = noise_cases(load_cases(resolve(args.cases, "cases")), args.position_only)
+    config = AdaptiveConfig(know_current=True, estimator=args.estimator, fallback=args.fallback)
+    rows = run_cases(cases, load_library(args.library), args.output, methods=("adaptive",), adaptive=config)
+    within = [r for r in rows if r["reached"] and r["mean_distance_bl"] <= 0.05]
+    print(f"told the current{', position noise alone' if args.position_only else ''}: "
+          f"{sum(r['reached'] for r in rows)} of {len(rows)} reached, {len(within)} within mean 0.05 BL")
+    for r in rows:
+        print(f"  {r['case']:24s} {'reached' if r['reached'] else 'NOT reached':12s} "
+              f"mean {r['mean_distance_bl']:.3f} max {r['max_distance_bl']:.3f} BL")
+
+
+if __name__ == "__main__":
+    main()
