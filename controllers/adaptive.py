@@ -10,7 +10,7 @@ Every cycle, per agent:
    with the lift factor held at 1; with ``estimator: last-cycle`` (before issue #20), sense the current alone
    from the previous cycle's observed start and end, taken as exact (:mod:`controllers.sensing`).
    ``know_current`` reads the current the swim tells instead (the filter still estimates the
-   state and the scale);
+   state, the force scale and the lift factor);
 2. compute the **context** of the believed state in the believed water
    (:func:`controllers.context.context`) and find the ``k`` nearest library entries, symmetric
    images included (:mod:`controllers.lookup`);
@@ -22,7 +22,7 @@ Every cycle, per agent:
    the cycle leaves the body with: the library holds bodies that turn slowly, and a choice that
    sets the body tumbling takes it where no entry helps. With ``robust: m > 0`` (and the
    filter) every candidate is simulated from ``1 + 2m`` draws of the belief (the mean and ``m``
-   antithetic pairs of start state, current and scale) and scored by the mean penalty;
+   antithetic pairs of start state, current, force scale and lift factor) and scored by the mean penalty;
 4. **escalate** where the library does not cover the situation (``fallback`` > 0, the
    default): five ratios (:mod:`controllers.confidence`: the lookup distance, the verified
    penalty, the distance to the path, the spin and the current's speed, each against the
@@ -40,7 +40,7 @@ by more than ``change_threshold``), ``rollouts`` and ``controller_ms`` (this age
 the time ``choose`` took for its batch, sensing included: the call's time divided by the number
 of agents); with the filter also ``current_std [3]``, ``force_scale_estimate``,
 ``force_scale_std``, ``lift_factor_estimate`` and ``lift_factor_std`` (the lift's own factor on
-top of the force scale), ``innovation_nis`` and the believed state (``believed_position [3]``,
+top of the force scale; not with ``estimator: force-scale``), ``innovation_nis`` and the believed state (``believed_position [3]``,
 ``believed_orientation [4]``, ``believed_velocity [3]``, ``believed_spin [3]``, world axes);
 with escalation (``fallback`` > 0) ``coverage_ratio [5]`` (the five ratios, ``SIGNALS`` order:
 above 1 is short), ``escalated`` (1 where it searched) and ``escalation_rollouts``.
@@ -246,9 +246,10 @@ class AdaptiveController:
         v, w = velocities(self.model, state)
         obs = replace(obs, state=state, problem=shifted_problem(obs.problem, state.x))
         record = {"current_std": c_std, "force_scale_estimate": forces[:, 0], "force_scale_std": s_std,
-                  "lift_factor_estimate": forces[:, 1], "lift_factor_std": l_std,
                   "innovation_nis": b.nis[rows.cpu()], "believed_position": state.x, "believed_orientation": state.q,
                   "believed_velocity": v, "believed_spin": w}
+        if not b.cfg.lift_held:  # a held lift factor is no estimate: nothing recorded
+            record |= {"lift_factor_estimate": forces[:, 1], "lift_factor_std": l_std}
         return obs, water, b.changed[rows.cpu()], spent, record
 
     def _told(self, obs: Observation, t: float) -> torch.Tensor:

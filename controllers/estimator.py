@@ -11,7 +11,7 @@ three numbers the filter holds in two (``s = density x drag``, ``l = lift / drag
 
 - **Predict** (:meth:`Belief.predict`): the cycle just swum, simulated from the believed start
   with its strokes in the believed water, moves the mean; its Jacobian moves the covariance,
-  plus the process noise ``Q`` (the model's error per cycle and a random walk of ``c``, ``s``).
+  plus the process noise ``Q`` (the model's error per cycle and a random walk of ``c``, ``s``, ``l``).
   The Jacobian takes 12 rollouts, not 18: a shift of the start shifts the end by the same
   (translation invariance, no rollout), and a start velocity ``u`` is a current ``-u`` seen from
   a frame moving with ``u`` (Galilean invariance: ``J_v = boost - J_c``, no rollout); the
@@ -19,8 +19,8 @@ three numbers the filter holds in two (``s = density x drag``, ``l = lift / drag
   lift factor's none where it is held at 1: ``lift_prior = 0``).
 - **Update** (:meth:`Belief.update`): the observed state at the new cycle start against the
   prediction, with the sensors' noise ``R``. The normalised innovation squared, above
-  ``change_nis`` (chi-square, 12 degrees of freedom), means a sudden change: the current's and
-  the scale's covariance are re-opened to their priors and the update is made again, so a
+  ``change_nis`` (chi-square, 12 degrees of freedom), means a sudden change: the current's, the
+  scale's and the lift factor's covariance are re-opened to their priors and the update is made again, so a
   switch is followed within a cycle or two.
 
 Where a cycle cannot tell the current from the scale, or the drag from the lift (a body that

@@ -141,6 +141,29 @@ def test_the_compiled_step_in_a_field_is_the_eager_step(world64, monkeypatch):
     _close(got, eager, 1e-9)
 
 
+def test_a_lift_factor_in_a_field_is_the_same_in_every_step(world64, monkeypatch):
+    """A ``[B, 2]`` force scale (the belief's force scale and lift factor) in a field: the C step
+    and the compiled step (aot_eager, as above) equal the eager step, and the lift factor acts."""
+    from torchagent import backends
+
+    monkeypatch.setattr(backends, "_compile", lambda fn: torch.compile(fn, backend="aot_eager"))
+    m, w = world64.model, world64.water
+    cur = _flow_current(VORTEX)
+    s, start = _case(m, 2, 6)
+    sim = replace(QUICK, steps_per_cycle=4, integrator="euler")
+    scale = torch.tensor([[1.1, 0.7], [0.9, 1.3]], dtype=F64)
+    eager = rollout(m, w, s, start, cur, sim=sim, record=False, force_scale=scale)
+    native = rollout(m, w, s, start, cur, sim=sim, record=False, force_scale=scale,
+                     step_fn=make_step(m, w, "euler", sim.dt, backend="native"))
+    _close(native, eager, 1e-12)
+    step = make_step(m, w, "euler", sim.dt, backend="compiled", unroll=1)
+    compiled = rollout(m, w, s, start, cur, sim=sim, step_fn=step, record=False, force_scale=scale)
+    if not step.failures:
+        _close(compiled, eager, 1e-9)
+    plain = rollout(m, w, s, start, cur, sim=sim, record=False, force_scale=scale[:, 0])
+    assert float((plain.x - eager.x).abs().max()) > 1e-7
+
+
 # --------------------------------------------------------------------------- uniform water, symmetries
 
 

@@ -141,10 +141,14 @@ def test_a_known_table_error_is_identified_as_a_scale_and_a_lift_factor(lib, tru
 
 
 def test_the_force_scale_estimator_holds_the_lift_factor_at_one(lib):
-    over = ["water.current=[0, 0.02, 0]", "truth.lift_scale=0.85"]
-    run = _adapt(lib, over, 3, AdaptiveConfig(estimator="force-scale", fallback=0))
-    full = _adapt(lib, over, 3, AdaptiveConfig(fallback=0))
-    assert np.all(run["lift_factor_estimate"] == 1) and np.all(run["lift_factor_std"] == 0)
+    over = ["water.current=[0, 0.02, 0]", "truth.lift_scale=0.85", "planner.max_cycles=3"]
+    world = build_world(load_scene(SCENES / "straight.yaml", over))
+    held = AdaptiveController(world, lib, config=AdaptiveConfig(estimator="force-scale", fallback=0))
+    run = swim(world, held).runs[0]
+    full = _adapt(lib, over[:2], 3, AdaptiveConfig(fallback=0))
+    assert held.belief.lift.item() == 1 and held.belief.cov[0, -1].abs().max().item() == 0
+    assert held.belief.cov[0, :-1, :-1].diagonal().min().item() > 0
+    assert "lift_factor_estimate" not in run and "lift_factor_std" not in run  # held: no estimate to record
     assert np.any(full["lift_factor_estimate"][1:] != 1)
     # one rollout fewer a cycle in the prediction (no lift column)
     assert run["rollouts"][1] == full["rollouts"][1] - 1
