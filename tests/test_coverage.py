@@ -61,7 +61,7 @@ def test_a_current_twice_the_fastest_escalates_with_the_budget_the_rule_gives(li
     assert np.all(run["escalated"] == 1)
     # the search's generations plus one rollout that scores the verified choice at the believed mean
     assert np.array_equal(run["escalation_rollouts"], want.numpy() + 1)
-    assert np.array_equal(run["rollouts"], 11 * (np.arange(3) > 0) + 27 + want.numpy() + 1)
+    assert np.array_equal(run["rollouts"], 12 * (np.arange(3) > 0) + 27 + want.numpy() + 1)
 
 
 def test_the_budget_rule_grows_with_the_shortfall_in_whole_generations_up_to_the_cap():

@@ -12,6 +12,7 @@ import pytest
 import torch
 import yaml
 
+from controllers.build import build_backend
 from controllers.grow import BAND, collect_shard, grow_library, load_job
 from controllers.library import load_library
 from torchagent.bezier import split3
@@ -83,7 +84,8 @@ def test_the_grown_library_holds_the_library_and_cells_from_the_collected_states
         assert np.array_equal(lib[key][:old.n_cells], old[key])
     # the collected situations, made again: every grown cell's first entry starts from one, bit for bit
     groups = job.groups()
-    shards = [collect_shard(job.library, g, False, job.fallback) for g in groups]
+    kind = build_backend(job.base)  # the step the grow collected with (eager here: the spec does not compile);
+    shards = [collect_shard(job.library, g, kind, job.fallback) for g in groups]  # another one rounds otherwise
     origins = [f"grow:{job.cases.source}:{c.name}" for c, s in zip(job.cases.cases, shards) for _ in s["time"]]
     assert list(lib["cell_origin"][new]) == origins
     first = np.nonzero((lib["cycle"] == 0) & new[lib["cell"]])[0]
