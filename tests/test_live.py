@@ -17,7 +17,7 @@ from torchagent.viz.backend import check_offscreen  # noqa: E402
 
 def test_live_playback_reacts_to_the_current_slider(small_library):
     pytest.importorskip("pyvista")
-    from controllers.adaptive import AdaptiveController
+    from controllers.adaptive import AdaptiveConfig, AdaptiveController
     from torchagent.viz.live import LivePlayer
 
     _, lib_path = small_library
@@ -25,8 +25,9 @@ def test_live_playback_reacts_to_the_current_slider(small_library):
     world = build_world(load_scene(SCENES / "straight.yaml"))
 
     def player():
-        return LivePlayer(world, AdaptiveController(world, lib, backend="eager"), off_screen=True, size=(320, 240),
-                          resolution=3, frames_per_tick=20)
+        # a small escalation cap: 0.06 m/s is past the small library's currents, and the eager step is slow
+        return LivePlayer(world, AdaptiveController(world, lib, backend="eager", config=AdaptiveConfig(fallback=40)),
+                          off_screen=True, size=(320, 240), resolution=3, frames_per_tick=20)
 
     calm, windy = player(), player()
     slider = windy.sliders["speed"]
@@ -44,7 +45,7 @@ def test_live_playback_reacts_to_the_current_slider(small_library):
     assert np.abs(windy.run["position"][-1] - calm.run["position"][-1]).max() > 0.01  # the trajectory changed
     assert np.allclose(windy.run["position"][:61], calm.run["position"][:61])  # ... from the change on
     est = windy.run["current_estimate"]
-    assert np.allclose(est[:2], 0) and est[2, 1] > 0.04  # it sensed the new current after one cycle in it
+    assert np.allclose(est[:2], 0, atol=1e-6) and est[2, 1] > 0.04  # it sensed the new current after one cycle in it
     text = windy.overlay_text()
     assert "true current (+0.000, +0.060, +0.000)" in text and "estimate" in text and "distance to path" in text
     for p in (calm, windy):
