@@ -7,7 +7,8 @@ Every cycle, per agent:
    model predicts for the cycle just swum, and estimate the current, a force scale and the
    lift's own factor with their covariances (:mod:`controllers.estimator`; the first cycle
    believes still water and the observation); ``estimator: force-scale`` is the same filter
-   with the lift factor held at 1; with ``estimator: last-cycle`` (before issue #20), sense the current alone
+   with the lift factor held at 1; with ``estimator: last-cycle`` (before issue #20), sense the
+   current alone
    from the previous cycle's observed start and end, taken as exact (:mod:`controllers.sensing`).
    ``know_current`` reads the current the swim tells instead (the filter still estimates the
    state, the force scale and the lift factor);
@@ -22,7 +23,8 @@ Every cycle, per agent:
    the cycle leaves the body with: the library holds bodies that turn slowly, and a choice that
    sets the body tumbling takes it where no entry helps. With ``robust: m > 0`` (and the
    filter) every candidate is simulated from ``1 + 2m`` draws of the belief (the mean and ``m``
-   antithetic pairs of start state, current, force scale and lift factor) and scored by the mean penalty;
+   antithetic pairs of start state, current, force scale and lift factor) and scored by the
+   mean penalty;
 4. **escalate** where the library does not cover the situation (``fallback`` > 0, the
    default): five ratios (:mod:`controllers.confidence`: the lookup distance, the verified
    penalty, the distance to the path, the spin and the current's speed, each against the
@@ -40,7 +42,8 @@ by more than ``change_threshold``), ``rollouts`` and ``controller_ms`` (this age
 the time ``choose`` took for its batch, sensing included: the call's time divided by the number
 of agents); with the filter also ``current_std [3]``, ``force_scale_estimate``,
 ``force_scale_std``, ``lift_factor_estimate`` and ``lift_factor_std`` (the lift's own factor on
-top of the force scale; not with ``estimator: force-scale``), ``innovation_nis`` and the believed state (``believed_position [3]``,
+top of the force scale; not with ``estimator: force-scale``), ``innovation_nis`` and the
+believed state (``believed_position [3]``,
 ``believed_orientation [4]``, ``believed_velocity [3]``, ``believed_spin [3]``, world axes);
 with escalation (``fallback`` > 0) ``coverage_ratio [5]`` (the five ratios, ``SIGNALS`` order:
 above 1 is short), ``escalated`` (1 where it searched) and ``escalation_rollouts``.
@@ -60,7 +63,7 @@ from torchagent.scene import World
 from .confidence import ConfidenceConfig, Reference, budget, ratios, shortfall
 from .context import block_slices, body_spin, context
 from .cycle import penalty_of, problem_rows, shifted_problem
-from .estimator import N as BELIEF_SIZE, RUNS, Belief, BeliefConfig
+from .estimator import N as BELIEF_SIZE, Belief, BeliefConfig
 from .library import Library, load_library
 from .lookup import BLENDS, LibraryIndex
 from .search import cycle_evaluator, make_optimizer
@@ -143,7 +146,7 @@ class AdaptiveController:
             else config.belief
         self.draws = 1 + 2 * config.robust if self.filtered else 1
         self.verify_step = step(n * self.candidates * self.draws)
-        self.sense_step = step(n * (RUNS - belief_cfg.lift_held if self.filtered else 4))
+        self.sense_step = step(n * (belief_cfg.runs if self.filtered else 4))
         self.estimate = torch.zeros(n, 3, dtype=self.model.dtype, device=self.model.device)
         sensors = torch.stack([config.belief.sensor_sd(w.scene.observation_noise) for w in worlds])
         self.belief = Belief(self.model, self.water, self.sim, n, belief_cfg, sensors, step_fn=self.sense_step)
@@ -292,7 +295,7 @@ class AdaptiveController:
         current state in the believed water, plus ``spin_weight`` times the squared spin (rad per
         cycle) it leaves the body with."""
         model = self.model
-        scale = self.belief.forces(torch.tensor(obs.rows, device=model.device)) if self.filtered else None
+        scale = self.belief.forces[torch.tensor(obs.rows, device=model.device)] if self.filtered else None
         return cycle_evaluator(model, self.water, self.sim, obs.problem, obs.state, believed, t0=obs.t0,
                                step_fn=self.verify_step, weights=self.planner.weights,
                                band=self.planner.return_band * model.body_length,

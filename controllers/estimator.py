@@ -91,6 +91,11 @@ class BeliefConfig:
         """Whether the lift factor is held at 1 (no prior and no walk: one force scale)."""
         return self.lift_prior == 0 and self.lift_walk == 0
 
+    @property
+    def runs(self) -> int:
+        """Rollouts a prediction spends per agent: :data:`RUNS`, one fewer with the lift factor held."""
+        return RUNS - self.lift_held
+
 
 # forward-difference steps: heading (rad), spin (rad/s), current (m/s), scale, lift factor
 STEPS = (0.002, 0.002, 0.001, 0.005, 0.01)
@@ -100,8 +105,8 @@ class Belief:
     """The belief of ``n`` agents (rows), kept between cycles by the adaptive controller.
 
     ``state``: the believed state ``[n]`` at the latest cycle start; ``current: [n, 3]``;
-    ``scale: [n]``; ``lift: [n]`` the lift factor; ``cov: [n, 17, 17]`` float64 over ``[state
-    change, current, scale, lift]``;
+    ``forces: [n, 2]`` the force scale and the lift factor (as a rollout's ``force_scale`` takes
+    them); ``cov: [n, 17, 17]`` float64 over ``[state change, current, scale, lift]``;
     ``nis: [n]`` the last normalised innovation squared; ``changed: [n]`` whether the last
     update re-opened the covariance (a sudden change). The covariance bookkeeping (17 x 17 per
     agent) is float64 on the CPU whatever the model's device; the state, current and scale are
@@ -113,9 +118,7 @@ class Belief:
         z = torch.zeros(n, 3, **opts)
         self.state = State(z.clone(), torch.tensor([1.0, 0, 0, 0], **opts).repeat(n, 1), z.clone(), z.clone())
         self.current = z.clone()
-        self.scale = torch.ones(n, **opts)
-        self.lift = torch.ones(n, **opts)
-        self.runs = RUNS - cfg.lift_held  # rollouts a prediction spends per agent
+        self.forces = torch.ones(n, 2, **opts)
         self.cov = torch.zeros(n, N, N, dtype=torch.float64)
         self.nis = torch.zeros(n, dtype=torch.float64)
         self.changed = torch.zeros(n, dtype=torch.bool)
@@ -129,8 +132,7 @@ class Belief:
         for t, s in zip(self.state.astuple(), seen.astuple()):
             t[rows] = s.to(t)
         self.current[rows] = 0.0
-        self.scale[rows] = 1.0
-        self.lift[rows] = 1.0
+        self.forces[rows] = 1.0
         cr = rows.cpu()
         cov = torch.zeros(len(rows), N, N, dtype=torch.float64)
         cov[:, :TANGENT, :TANGENT] = self.R[cr]
@@ -151,20 +153,15 @@ class Belief:
         self.pinned[cr] = True
 
     def rows(self, rows: torch.Tensor) -> tuple[State, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """``(state [B], current [B, 3], forces [B, 2], cov [B, 17, 17])`` of ``rows``: ``forces``
-        the force scale and the lift factor, as a rollout's ``force_scale`` takes them."""
-        return self.state[rows], self.current[rows], self.forces(rows), self.cov[rows.cpu()]
-
-    def forces(self, rows: torch.Tensor) -> torch.Tensor:
-        """``[B, 2]``: the force scale and the lift factor of ``rows`` (a rollout's ``force_scale``)."""
-        return torch.stack([self.scale[rows], self.lift[rows]], 1)
+        """``(state [B], current [B, 3], forces [B, 2], cov [B, 17, 17])`` of ``rows``."""
+        return self.state[rows], self.current[rows], self.forces[rows], self.cov[rows.cpu()]
 
     def predict(self, rows: torch.Tensor, strokes: torch.Tensor, t0: float) -> tuple[State, torch.Tensor, int]:
         """The cycle from the believed start of ``rows`` with ``strokes: [B, K, 2]`` (starting at
         time ``t0``): ``(predicted end state [B], F [B, 17, 17], rollouts spent per agent)``."""
         model, T = self.model, self.sim.dt * self.sim.steps_per_cycle
         start, c, s, _ = self.rows(rows)
-        B, RUNS = len(rows), self.runs
+        B, RUNS, lifted = len(rows), self.cfg.runs, not self.cfg.lift_held
         opts = dict(dtype=model.dtype, device=model.device)
         h_r, h_w, h_c, h_s, h_l = STEPS
         eye = torch.eye(3, **opts)
@@ -178,7 +175,7 @@ class Belief:
         cur[:, 7:10] += h_c * eye
         sc = s[:, None].repeat(1, RUNS, 1)  # [B, RUNS, 2]
         sc[:, 10, 0] += h_s
-        if RUNS > 11:
+        if lifted:
             sc[:, 11, 1] += h_l
         traj = rollout(model, self.water, strokes[:, None].to(**opts), starts, Current.constant(cur.reshape(B * RUNS, 3)),
                        sim=self.sim, t0=t0, step_fn=self.step_fn, record=False, force_scale=sc.reshape(B * RUNS, 2),
@@ -189,7 +186,7 @@ class Belief:
         diff = diff.view(B, RUNS, TANGENT).to(dtype=torch.float64, device="cpu")
         J_r, J_w = diff[:, 1:4] / h_r, diff[:, 4:7] / h_w  # [B, 3 columns, 12]
         J_c, J_s = diff[:, 7:10] / h_c, diff[:, 10:11] / h_s
-        J_l = diff[:, 11:12] / h_l if RUNS > 11 else torch.zeros_like(J_s)  # a held lift factor moves nothing
+        J_l = diff[:, 11:12] / h_l if lifted else torch.zeros_like(J_s)  # a held lift factor moves nothing
         boost = torch.zeros(B, 3, TANGENT, dtype=torch.float64)  # d end / d u of a frame moving with u
         boost[:, :, 0:3] = T * torch.eye(3, dtype=torch.float64)
         boost[:, :, 6:9] = torch.eye(3, dtype=torch.float64)
@@ -212,7 +209,6 @@ class Belief:
             predicted = State(*(torch.where(lost.to(p.device)[:, None], q.to(p), p)
                                 for p, q in zip(predicted.astuple(), seen.astuple())))
         _, c, s, cov = self.rows(rows)
-        l, s = s[:, 1], s[:, 0]
         cr = rows.cpu()
         y = difference(self.model, seen, predicted).to(dtype=torch.float64, device="cpu")  # innovation [B, 12]
         R = self.R[cr]
@@ -238,8 +234,7 @@ class Belief:
         for t, v in zip(self.state.astuple(), new_state.astuple()):
             t[rows] = v.to(t)
         self.current[rows] = c + delta[:, CUR].to(c)
-        self.scale[rows] = (s + delta[:, SCALE].to(s)).clamp(0.2, 5.0)
-        self.lift[rows] = (l + delta[:, LIFT].to(l)).clamp(0.2, 5.0)
+        self.forces[rows] = (s + delta[:, SCALE:LIFT + 1].to(s)).clamp(0.2, 5.0)
         self.cov[cr] = P_new
         self.nis[cr] = nis
         self.changed[cr] = changed

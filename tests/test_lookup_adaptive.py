@@ -81,8 +81,9 @@ def test_evaluate_writes_both_tables_with_every_column(tmp_path, small_library, 
                   {"name": "switch", "scene": str(SCENES / "straight.yaml"), "held_out": True,
                    "current": [{"t": 0, "velocity": [0, 0.03, 0]}, {"t": 2, "velocity": [0, 0.03, 0]},
                                {"t": 2.5, "velocity": [0, -0.03, 0]}]}]}))
+    # a small escalation cap: the eager step is slow
     code = main(["evaluate", str(cases), "--library", str(lib_path), "-o", str(tmp_path / "ev"), "--no-compile",
-                 "-q", "--set", "planner.max_cycles=3", "--fallback", "40"])  # a small escalation: the eager step is slow
+                 "-q", "--set", "planner.max_cycles=3", "--fallback", "40"])
     assert code == 0, capsys.readouterr().err
     table = json.loads((tmp_path / "ev" / "table.json").read_text())["rows"]
     assert len(table) == 8 and {r["method"] for r in table} == {"replay", "adaptive", "adaptive+refine", "reoptimize"}

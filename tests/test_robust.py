@@ -146,7 +146,7 @@ def test_the_force_scale_estimator_holds_the_lift_factor_at_one(lib):
     held = AdaptiveController(world, lib, config=AdaptiveConfig(estimator="force-scale", fallback=0))
     run = swim(world, held).runs[0]
     full = _adapt(lib, over[:2], 3, AdaptiveConfig(fallback=0))
-    assert held.belief.lift.item() == 1 and held.belief.cov[0, -1].abs().max().item() == 0
+    assert held.belief.forces[0, 1].item() == 1 and held.belief.cov[0, -1].abs().max().item() == 0
     assert held.belief.cov[0, :-1, :-1].diagonal().min().item() > 0
     assert "lift_factor_estimate" not in run and "lift_factor_std" not in run  # held: no estimate to record
     assert np.any(full["lift_factor_estimate"][1:] != 1)
@@ -179,8 +179,7 @@ def test_the_invariance_jacobian_equals_finite_differences_of_every_column(world
                torch.tensor([[2.0, -1.0, 0.5]], dtype=torch.float64))
     belief.reset(torch.tensor([0]), st)
     belief.current[0] = torch.tensor([0.01, 0.03, -0.005], dtype=torch.float64)
-    belief.scale[0] = 1.1
-    belief.lift[0] = 0.8
+    belief.forces[0] = torch.tensor([1.1, 0.8])
     strokes = random_strokes(g, 1, 1, model.n_groups)[:, 0]
     nominal, F, spent = belief.predict(torch.tensor([0]), strokes, 0.0)
     assert spent == 12
@@ -189,7 +188,7 @@ def test_the_invariance_jacobian_equals_finite_differences_of_every_column(world
         s = perturb(model, st, delta[None, :TANGENT])
         c = belief.current[0] + delta[TANGENT:TANGENT + 3]
         traj = rollout(model, water, strokes[:, None], s, Current.constant(c[None]), sim=sim, record=False,
-                       force_scale=torch.stack([belief.scale[0] + delta[-2], belief.lift[0] + delta[-1]])[None])
+                       force_scale=(belief.forces[0] + delta[-2:])[None])
         return difference(model, traj.final(), nominal)[0]
 
     h = 1e-6

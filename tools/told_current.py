@@ -47,7 +47,8 @@ def noise_cases(cases, position_only: bool):
             noise = {k: v for k, v in noise.items() if k in ("position", "seed")}
         kept.append(replace(c, observation_noise=noise))
     if not kept:
-        raise SystemExit(f"{cases.source}: no case has {'position noise' if position_only else 'an observation_noise section'}")
+        what = "position noise" if position_only else "an observation_noise section"
+        raise SystemExit(f"{cases.source}: no case has {what}")
     return replace(cases, cases=tuple(kept))
 
 
@@ -57,7 +58,8 @@ def main() -> None:
     ap.add_argument("-o", "--output", required=True, help="output folder")
     ap.add_argument("--position-only", action="store_true", help="the noise on the position alone")
     ap.add_argument("--estimator", default="filter", choices=ESTIMATORS)
-    ap.add_argument("--fallback", type=nonneg, default=FALLBACK, help=f"escalation's cap (default {FALLBACK}; 0: never)")
+    ap.add_argument("--fallback", type=nonneg, default=FALLBACK,
+                    help=f"escalation's cap (default {FALLBACK}; 0: never)")
     ap.add_argument("--library", default=str(LIBRARY), help="library file (default: the shipped jellyfish.npz)")
     args = ap.parse_args()
     try:

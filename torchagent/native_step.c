@@ -191,7 +191,7 @@ _Pragma("omp simd reduction(+ : Fx, Fy, Fz, Tx, Ty, Tz)")                       
         const real dx = mag - cell * step;                                                                                \
         const real cd = tab[4 * i] + tab[4 * i + 1] * dx;                                                                 \
         const real sg = un > 0 ? (real)1 : (un < 0 ? (real)-1 : (real)0);                                                 \
-        const real cl = (tab[4 * i + 2] + tab[4 * i + 3] * dx) * sg * lift_k; /* lift_k: 1 (cl x 1 is cl) or a factor */ \
+        const real cl = (tab[4 * i + 2] + tab[4 * i + 3] * dx) * sg * lift_k; /* lift_k 1: cl, bit for bit */  \
         const real speed = sqrt(uu);                                                                                      \
         const real lifted = cl * speed / (ut > 0 ? ut : (real)1);                                                         \
         const real lift_over = ut > LIFT_CUTOFF * speed ? lifted : (real)0; /* eq. (8)-(10) */                            \
@@ -452,7 +452,9 @@ int ta_args_size(void) { return (int)sizeof(Args); }
 /* Steps agents [b0, b1) of a batch through a->U steps of a->integrator (a->D nodes a step), as
  * rollout.make_step's step: g0 [B, 10, E] the geometry at the first step's start, z, zdot
  * [B, U*D, K2] the modal coefficients at every later node, v0 [B, U*D+1, 3 + P] the current at
- * every node (the water the same everywhere, then each field part's scale), y0 [B, 13] the state, scale [B, scale_cols] a factor on each agent's water forces (NULL: 1) and, in a second column, one on its lift alone;
+ * every node (the water the same everywhere, then each field part's scale), y0 [B, 13] the state,
+ * scale [B, scale_cols] a factor on each agent's water forces (NULL: 1) and, in a second column,
+ * one on its lift alone;
  * writes states [B, U, 13] (after every step, q normalised) and g_end [B, 10, E] (the geometry at
  * the last node). Returns 0, or 1 if out of memory. */
 int ta_steps(const Args *a, int b0, int b1)

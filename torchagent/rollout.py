@@ -219,8 +219,8 @@ def make_step(model: AgentModel, water: Water, integrator: str, dt: float, backe
     start; ``z, zdot: [B, unroll*D, 2K]`` the stroke coefficients at every later node of those
     steps (node times are multiples of ``dt / D``, see :func:`step_nodes`); ``v0: [B,
     unroll*D + 1, 3]`` the current at all their nodes; ``scale: [B]`` a factor on each agent's
-    water forces (None: 1), or ``[B, 2]`` with a factor on the lift alone after it; ``states`` the state after each step
-    (``unroll`` of them). The geometry at the last step's end is returned so the next call
+    water forces (None: 1), or ``[B, 2]`` with a factor on the lift alone after it; ``states``
+    the state after each step (``unroll`` of them). The geometry at the last step's end is returned so the next call
     starts from it. Unrolling several steps into one compiled call removes most of the per-step
     overhead at small batches.
 
@@ -379,9 +379,10 @@ def rollout(model: AgentModel, water: Water, strokes: torch.Tensor, start: State
     step too: the cycle's stroke coefficients of 10,000 agents are 150 MB; in chunks x 1.1).
     With ``record=False`` only the start and the final sample are kept (T = 2), as an
     optimiser needs. ``force_scale: [B]`` multiplies each agent's water forces (None: 1, bit for
-    bit as without it); ``[B, 2]``: that factor, then one on the lift alone (:func:`derivative`). ``stroke_repeats``: ``strokes`` holds one row for every ``stroke_repeats``
-    consecutive agents (as ``strokes.repeat_interleave(stroke_repeats, 0)`` would, with the same
-    numbers), so a cycle's stroke coefficients are computed once for them all.
+    bit as without it); ``[B, 2]``: that factor, then one on the lift alone (:func:`derivative`).
+    ``stroke_repeats``: ``strokes`` holds one row for every ``stroke_repeats`` consecutive agents
+    (as ``strokes.repeat_interleave(stroke_repeats, 0)`` would, with the same numbers), so a
+    cycle's stroke coefficients are computed once for them all.
     """
     if stroke_repeats > 1 and strokes.shape[0] * stroke_repeats > chunk:
         strokes, stroke_repeats = strokes.repeat_interleave(stroke_repeats, 0), 1
