@@ -48,7 +48,7 @@ def noise_cases(cases, position_only: bool):
         kept.append(replace(c, observation_noise=noise))
     if not kept:
         what = "position noise" if position_only else "an observation_noise section"
-        raise SystemExit(f"{cases.source}: no case has {what}")
+        raise ConfigError(cases.source, "cases", f"no case has {what}")
     return replace(cases, cases=tuple(kept))
 
 
@@ -66,8 +66,8 @@ def main() -> None:
         cases = noise_cases(load_cases(resolve(args.cases, "cases")), args.position_only)
         config = AdaptiveConfig(know_current=True, estimator=args.estimator, fallback=args.fallback)
         rows = run_cases(cases, load_library(args.library), args.output, methods=("adaptive",), adaptive=config)
-    except ConfigError as err:
-        raise SystemExit(f"error: {err}") from None
+    except ConfigError as err:  # one line and exit 2, as torchagent's commands
+        ap.exit(2, f"{ap.prog}: error: {err}\n")
     within = [r for r in rows if r["reached"] and r["mean_distance_bl"] <= 0.05]
     band = [r for r in within if r["max_distance_bl"] <= 0.25]
     print(f"told the current{', position noise alone' if args.position_only else ''}: "
