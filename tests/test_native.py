@@ -143,11 +143,11 @@ def test_the_c_library_is_built_once_and_kept(world64, tmp_path, monkeypatch):
 @pytest.mark.parametrize("resolution", [3, 5])
 @pytest.mark.parametrize("dtype", [F64, torch.float32])
 def test_the_c_step_at_other_resolutions(world64, resolution, dtype):
-    """E = 72 and 200 elements: the bases' last blocks are partial (native_step.c's combine)."""
+    """E = 72 and 200 elements. At this machine's width the bases' last blocks may be partial
+    (with 64-byte vectors they are) or not (with 16-byte ones, whose blocks of 4 or 8 numbers divide
+    9E and 3E): tests/test_widths.py tests combine's partial last block directly at every width."""
     m = AgentModel(world64.model.config, resolution=resolution, dtype=dtype)
     w = make_water(m, world64.scene.water.density)
-    width = native.build(dtype)[0].ta_block()
-    assert (9 * m.n_elements) % width != 0 and (3 * m.n_elements) % width != 0
     s, start, cur = _case(m, 3, torch.Generator().manual_seed(4))
     eager = rollout(m, w, s, start, cur, record=False).final()
     c = rollout(m, w, s, start, cur, record=False, step_fn=make_step(m, w, "heun", SimParams().dt, backend="native")).final()

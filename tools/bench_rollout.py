@@ -2,7 +2,16 @@
 
     python tools/bench_rollout.py [--device cpu] [--batches 1 40 1000 10000] [--no-compile]
                                   [--no-baseline] [--baseline REV] [--no-roofline]
-                                  [--dtypes float32 float64]
+                                  [--dtypes float32 float64] [--march native x86-64-v3 ...]
+                                  [--widths 16 32 64] [--baseline-march x86-64-v3]
+
+``--march`` and ``--widths`` build the C step once per target and vector width (bytes; default:
+the target's own) and time each beside the others, rows ``native@TARGET/WIDTH``; on an AVX-512
+machine, run with ``ATEN_CPU_CAPABILITY=avx2 MKL_ENABLE_INSTRUCTIONS=AVX2`` and ``--march
+x86-64-v3`` to see what an AVX2 user gets (torch's kernels and its matmul then run AVX2 too: the
+roofline's matmul rate falls; the header prints both settings). ``--baseline-march`` patches the
+baseline worktree's ``-march=native`` to that target (its vectors as they were written), so a
+baseline from before ``$TORCHAGENT_MARCH`` is measured for the same target.
 
 For each dtype and batch size it times one cycle (60 steps) of random strokes with the eager
 step, with the torch.compile'd step (``compiled``: 10 steps unrolled per call below batch 256;
@@ -26,8 +35,9 @@ compiled agent-step needs, counted from the code (see :func:`step_cost` and
 from __future__ import annotations
 
 import argparse
+import os
 import sys
-from contextlib import nullcontext
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 import torch
@@ -35,6 +45,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from torchagent.config import load_scene  # noqa: E402
+from torchagent.native import MARCH_ENV, VEC_BYTES, VEC_ENV  # noqa: E402
 from torchagent.rollout import make_step, pick_unroll, rollout  # noqa: E402
 from torchagent.scene import build_world  # noqa: E402
 
@@ -56,17 +67,31 @@ def main() -> None:
     ap.add_argument("--no-native", action="store_true", help="skip the C step")
     ap.add_argument("--no-roofline", action="store_true")
     ap.add_argument("--no-breakdown", action="store_true")
+    ap.add_argument("--march", nargs="+", default=None, metavar="TARGET",
+                    help="the C step's compiler targets to time side by side (default: $TORCHAGENT_MARCH or native)")
+    ap.add_argument("--widths", nargs="+", type=int, default=None, choices=VEC_BYTES, metavar="BYTES",
+                    help="the C step's vector widths in bytes, 16 32 64 (default: each target's own)")
+    ap.add_argument("--baseline-march", default=None, metavar="TARGET",
+                    help="build the baseline's C step for TARGET instead of its -march=native")
     args = ap.parse_args()
     scene = load_scene(SCENE)
     print(f"torch {torch.__version__}, device {args.device}, threads {torch.get_num_threads()}, "
           f"resolution {scene.sim.resolution}, integrator {scene.sim.integrator}, {scene.sim.steps_per_cycle} steps")
+    print(f"CPU {cpu_name()}; torch's kernels {torch.backends.cpu.get_cpu_capability()} "
+          f"(ATEN_CPU_CAPABILITY={os.environ.get('ATEN_CPU_CAPABILITY', '')!s}, "
+          f"MKL_ENABLE_INSTRUCTIONS={os.environ.get('MKL_ENABLE_INSTRUCTIONS', '')!s})")
     base = not args.no_baseline and not (args.no_compile and args.baseline_backend == "compiled")
-    modes = (["eager"] + (["baseline"] if base else []) + ([] if args.no_compile else ["compiled"])
-             + ([] if args.no_native or args.device != "cpu" else ["native"]))
+    natives = [] if args.no_native or args.device != "cpu" else native_modes(args.march, args.widths)
+    modes = (["eager"] + (["baseline"] if base else []) + ([] if args.no_compile else ["compiled"]) + natives)
     with checkout(args.baseline) if "baseline" in modes else nullcontext() as tree:
         if tree is not None:
-            print(f"baseline: {args.baseline} (a worktree at {tree})")
-        header = (f"{'dtype':8} {'batch':>6} {'mode':9} {'agent-steps/s':>14} {'x loop':>8} {'x base':>7} "
+            if args.baseline_march:
+                patch_march(tree, args.baseline_march)
+            print(f"baseline: {args.baseline} (a worktree at {tree})"
+                  + (f", its -march=native patched to -march={args.baseline_march}" if args.baseline_march else ""))
+        for mode in natives:
+            print(f"{mode}: {describe_native(mode)}")
+        header = (f"{'dtype':8} {'batch':>6} {'mode':20} {'agent-steps/s':>14} {'x loop':>8} {'x base':>7} "
                   f"{'peak MB':>8} {'compile s':>9}")
         print(header)
         print("-" * len(header))
@@ -77,7 +102,60 @@ def main() -> None:
         breakdown(scene, args.device)
     if not args.no_roofline and args.device == "cpu":
         world = build_world(scene, dtype="float32")
-        roofline(world, fast32 if not args.no_compile and "float32" in args.dtypes else {})
+        roofline(world, fast32 if "float32" in args.dtypes else {})
+
+
+def cpu_name() -> str:
+    from torchagent.native import _cpu_name
+    return _cpu_name()
+
+
+def native_modes(marches: list[str] | None, widths: list[int] | None) -> list[str]:
+    """The C step's rows: ``native`` alone (the environment's target and width), else
+    ``native@TARGET/WIDTH`` (``/own``: the target's own width) for every choice."""
+    if marches is None and widths is None:
+        return ["native"]
+    return [f"native@{m}/{w or 'own'}" for m in (marches or [None]) for w in (widths or [None])]
+
+
+@contextmanager
+def native_target(mode: str):
+    """``$TORCHAGENT_MARCH`` and ``$TORCHAGENT_VEC_BYTES`` set for ``mode``'s C step while it is
+    made (the build reads them), as they were afterwards."""
+    keep = {k: os.environ.get(k) for k in (MARCH_ENV, VEC_ENV)}
+    if "@" in mode:
+        march, width = mode.split("@", 1)[1].split("/")
+        if march != "None":
+            os.environ[MARCH_ENV] = march
+        if width != "own":
+            os.environ[VEC_ENV] = width
+    try:
+        yield
+    finally:
+        for k, v in keep.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def describe_native(mode: str) -> str:
+    """What ``mode``'s C step is built for, or why it cannot be (a target this CPU cannot run)."""
+    from torchagent.native import build
+
+    with native_target(mode):
+        lib, why = build(torch.float32)
+    return f"{lib.target.describe()}, build key {lib.key}" if lib is not None else f"cannot be built: {why}"
+
+
+def patch_march(tree: Path, march: str) -> None:
+    """The baseline worktree's C step built for ``march``: its native.py's ``-march=native``
+    replaced (the rest, its vectors included, as they were)."""
+    path = tree / "torchagent" / "native.py"
+    text = path.read_text()
+    if '"-march=native"' not in text:
+        raise SystemExit(f"--baseline-march: {path} has no -march=native to patch")
+    path.write_text(text.replace('"-march=native"', f'"-march={march}"'))
 
 
 def bench_dtype(args, scene, dname: str, modes: list[str], tree: Path | None) -> dict[tuple[int, str], float]:
@@ -103,20 +181,24 @@ def bench_dtype(args, scene, dname: str, modes: list[str], tree: Path | None) ->
     for B in args.batches:
         base_rate = None
         for mode in modes:
-            backend = args.baseline_backend if mode == "baseline" else mode
+            backend = args.baseline_backend if mode == "baseline" else mode.split("@")[0]
             at = dict(dtype=dname, device=args.device, batch=B, backend=backend,
                       unroll=pick_unroll(N, B) if backend != "eager" else 1)
             if mode == "baseline":
                 row = measure_at(tree, "measure_rollout", scene=str(tree / SCENE.relative_to(ROOT)), **at)
                 base_rate = row["rate"]
+            elif backend == "native" and describe_native(mode).startswith("cannot"):
+                print(f"{dname:8} {B:>6} {mode:20} {'(cannot run here)':>14}")
+                continue
             else:
-                row = measure_rollout(str(SCENE), world=world, **at)
+                with native_target(mode):
+                    row = measure_rollout(str(SCENE), world=world, **at)
             rate = row["rate"]
             ratio = f"{rate / base_rate:.2f}" if base_rate and mode != "baseline" else ""
-            if mode in ("compiled", "native") and dname == "float32":
+            if (mode == "compiled" or backend == "native") and dname == "float32":
                 fast32[(B, mode)] = rate
             compile_s = "" if row["compile"] is None else f"{row['compile']:.1f}"
-            print(f"{dname:8} {B:>6} {mode:9} {rate:>14,.0f} {rate / loop_rate:>8.1f} {ratio:>7} {row['peak']:>8.0f} "
+            print(f"{dname:8} {B:>6} {mode:20} {rate:>14,.0f} {rate / loop_rate:>8.1f} {ratio:>7} {row['peak']:>8.0f} "
                   f"{compile_s:>9}")
             sys.stdout.flush()
     return fast32
@@ -156,7 +238,7 @@ def native_cost(world) -> tuple[float, float]:
 
     m = world.model
     E, K = m.n_elements, m.n_groups
-    width = 2 * 64 // 4  # native_step.c's block W in float32
+    width = 32  # the block W of native_step.c at 8afb1af in float32: fixed, so that fractions compare across widths
     kept = sum(block_basis(b, width)[2].numel() * width for b in (m.geom_basis, m.centre_basis))
     ops = kept + 19 * E + 2 * E * (66 + 30 + 4)
     return (4 * K + 3 + 13) * 4.0, float(ops)
@@ -174,7 +256,8 @@ def roofline(world, rates: dict[tuple[int, str], float]) -> None:
     lane_ops = flops / 2  # one fused multiply-add per lane and instruction
     print(f"\nroofline (float32, {world.model.n_elements} elements, {torch.get_num_threads()} thread(s)): "
           f"copy {bandwidth / 1e9:.1f} GB/s, matmul {flops / 1e9:.1f} GFLOP/s = {lane_ops / 1e9:.1f} G lane-ops/s")
-    for mode, cost in (("compiled", step_cost), ("native", native_cost)):
+    natives = sorted({m for _, m in rates if m.startswith("native")})
+    for mode, cost in [("compiled", step_cost)] + [(m, native_cost) for m in natives or ["native"]]:
         nbytes, ops = cost(world)
         mem_limit, ops_limit = bandwidth / nbytes, lane_ops / ops
         limit = min(mem_limit, ops_limit)
@@ -183,7 +266,7 @@ def roofline(world, rates: dict[tuple[int, str], float]) -> None:
               f"{ops_limit:,.0f} by arithmetic")
         for (B, m), rate in sorted(rates.items()):
             if m == mode:
-                print(f"  batch {B:>6} {mode:8}: {rate:>10,.0f} agent-steps/s = {rate / limit:.0%} of the roofline "
+                print(f"  batch {B:>6} {mode:20}: {rate:>10,.0f} agent-steps/s = {rate / limit:.0%} of the roofline "
                       f"({rate * nbytes / 1e9:.2f} GB/s, {rate * ops / 1e9:.1f} G lane-ops/s)")
 
 

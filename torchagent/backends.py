@@ -39,6 +39,12 @@ class EagerStep:
     def __call__(self, *args):
         return self.fn(*args)
 
+    @property
+    def build(self) -> dict:
+        """What made this step, as run, library and shard files record it (``step``,
+        ``step_target``, ``step_vec_bytes``): a torch step has no C target."""
+        return {"step": self.made_with, "step_target": "", "step_vec_bytes": 0}
+
     def batch(self, genes: torch.Tensor, width: int | None) -> tuple[torch.Tensor, "EagerStep"]:
         """``(genes, step)`` to evaluate an optimiser's ask ``genes: [S, n, G]`` with, whose
         regular asks hold ``width`` candidates a problem at most (None: an ask made once, see
@@ -62,9 +68,16 @@ class NativeStep(EagerStep):
 
     made_with = "native"
 
-    def __init__(self, fn: Callable, held: list[torch.Tensor]):
+    def __init__(self, fn: Callable, held: list[torch.Tensor], target=None, key: str = ""):
         super().__init__(fn, None)
-        self.held = held
+        self.held, self.target, self.key = held, target, key
+
+    @property
+    def build(self) -> dict:
+        """What made this step, as files record it: the backend, the C step's target (``native
+        (its CPU)`` or a compiler target such as ``x86-64-v3``) and its vector width in bytes."""
+        return {"step": self.made_with, "step_target": self.target.name if self.target else "",
+                "step_vec_bytes": self.target.vec_bytes if self.target else 0}
 
 
 class CompiledStep(EagerStep):

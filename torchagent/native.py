@@ -29,7 +29,9 @@ import ctypes
 import dataclasses
 import hashlib
 import os
+import functools
 import platform
+import re
 import shlex
 import shutil
 import signal
@@ -45,7 +47,7 @@ import torch
 
 from .agent import AgentModel
 from .backends import NativeStep
-from .config import env_seconds
+from .config import ConfigError, env_seconds
 from .deform import Geometry
 from .durable import write_file
 from .field import Field
@@ -157,16 +159,152 @@ def _compiler() -> list[str] | None:
 
 
 BUILD_SECONDS = 60.0  # the whole build's time limit, all attempts together ($TORCHAGENT_CC_TIMEOUT)
+MARCH_ENV, VEC_ENV = "TORCHAGENT_MARCH", "TORCHAGENT_VEC_BYTES"
+VEC_BYTES = (16, 32, 64)  # the widths native_step.c takes (TA_VEC_BYTES)
 
 
-def build(dtype: torch.dtype, seconds: float | None = None) -> tuple[ctypes.CDLL | None, str]:
-    """``(library, "")`` for ``dtype``, or ``(None, why)``. The library is loaded from (or first
-    built in) :func:`cache_dir`, else :func:`temporary_cache`, whichever can be written and is
-    private (this user's, writable by no one else: :func:`_not_private`; a cache that is not
+@dataclasses.dataclass(frozen=True)
+class Target:
+    """What the C step is built for: ``march`` (``$TORCHAGENT_MARCH``: ``native``, this CPU; a
+    compiler target such as ``x86-64-v3``; or ``default``, the compiler's own, where it knows no
+    ``native``), the vector width in bytes (the target's own, from the compiler's predefined
+    macros: 64 with AVX-512, 32 with AVX, 16 else; or ``$TORCHAGENT_VEC_BYTES``), the flags that
+    pick the target, the compiler's version and, for ``native``, the processor (whose code it is).
+    ``unfit``: why this CPU cannot run the target's code ("" if it can, or if that cannot be told)."""
+
+    march: str
+    vec_bytes: int
+    forced: bool  # the width given, not the target's own
+    arch: tuple[str, ...]
+    x86: bool
+    compiler: str
+    cpu: str
+    unfit: str = ""
+
+    def flags(self) -> list[str]:
+        """The target's compiler flags: ``-march``, ``-mprefer-vector-width`` at the width (x86:
+        the loops GCC vectorises by itself take it too) and ``-DTA_VEC_BYTES``."""
+        prefer = [f"-mprefer-vector-width={8 * self.vec_bytes}"] if self.x86 else []
+        return [*self.arch, *prefer, f"-DTA_VEC_BYTES={self.vec_bytes}"]
+
+    def describe(self) -> str:
+        """One line: ``x86-64-v3, 32-byte vectors``."""
+        return f"{self.name}, {self.vec_bytes}-byte vectors" + (" (set)" if self.forced else "")
+
+    @property
+    def name(self) -> str:
+        """The target as files record it: ``native`` with the processor's name, else the target."""
+        return f"native ({self.cpu})" if self.march == "native" else self.march
+
+
+def target_from_environment() -> tuple[str, int | None]:
+    """``($TORCHAGENT_MARCH or "native", $TORCHAGENT_VEC_BYTES or None)``; anything but a
+    compiler target's name, or a width of 16, 32 or 64, is a ConfigError naming the variable."""
+    march = os.environ.get(MARCH_ENV, "").strip() or "native"
+    if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._+-]*", march):
+        raise ConfigError(f"${MARCH_ENV}", "", f"must be a compiler target such as native or x86-64-v3, got {march!r}")
+    text = os.environ.get(VEC_ENV, "").strip()
+    if not text:
+        return march, None
+    if text not in {str(b) for b in VEC_BYTES}:
+        raise ConfigError(f"${VEC_ENV}", "", f"must be one of {', '.join(map(str, VEC_BYTES))} (bytes), got {text!r}")
+    return march, int(text)
+
+
+def _arch_flags(march: str) -> list[str]:
+    """The flags that pick ``march``: ``-march=`` (``native`` off x86: ``-mcpu=native``), none
+    for ``default``."""
+    if march == "default":
+        return []
+    if march == "native" and platform.machine().lower() not in ("x86_64", "amd64"):
+        return ["-mcpu=native"]
+    return [f"-march={march}"]
+
+
+def _macros(cc: tuple[str, ...], arch: tuple[str, ...], deadline: float, seconds: float) -> dict[str, str]:
+    """The compiler's predefined macros for ``arch`` (``cc -dM -E``): what it targets."""
+    out = _run_compiler([*cc, *arch, "-dM", "-E", "-x", "c", os.devnull], deadline, seconds)
+    return dict(line.split(" ", 2)[1:3] for line in out.splitlines() if line.count(" ") >= 2)
+
+
+_known: dict[tuple, dict[str, str]] = {}  # (cc, arch) -> macros: a fact of the compiler, asked once a process
+
+
+def _macros_once(cc, arch, deadline, seconds) -> dict[str, str]:
+    key = (tuple(cc), tuple(arch))
+    if key not in _known:
+        _known[key] = _macros(tuple(cc), tuple(arch), deadline, seconds)
+    return _known[key]
+
+
+def _features(macros: dict[str, str]) -> set[str]:
+    """The instruction sets the macros say the target has (``__AVX2__``, ``__ARM_NEON``, ...)."""
+    return {k.strip("_") for k, v in macros.items() if v == "1" and re.fullmatch(r"__[A-Z][A-Z0-9_]*", k)
+            and not k.startswith(("__STDC", "__GCC", "__ELF", "__LP64", "__OPTIMIZE", "__NO_INLINE", "__CHAR"))}
+
+
+def resolve_target(march: str | None = None, vec_bytes: int | None = None, *, cc: list[str] | None = None,
+                   deadline: float | None = None, seconds: float = BUILD_SECONDS) -> Target:
+    """The :class:`Target` of ``march`` and ``vec_bytes`` (default :func:`target_from_environment`)
+    as the compiler ``cc`` sees it, asking it for its macros (once a process). Raises
+    :class:`_Failed` where the compiler cannot be run or does not know the target."""
+    env_march, env_bytes = target_from_environment()
+    march = march or env_march
+    vec_bytes = vec_bytes or env_bytes
+    if vec_bytes is not None and vec_bytes not in VEC_BYTES:
+        raise ValueError(f"the C step's vectors are {', '.join(map(str, VEC_BYTES))} bytes wide, not {vec_bytes}")
+    cc = cc or _compiler()
+    if not cc:
+        raise _Failed("no C compiler (cc, gcc or clang; or set CC)", "missing")
+    deadline = time.monotonic() + seconds if deadline is None else deadline
+    arch = tuple(_arch_flags(march))
+    macros = _macros_once(cc, arch, deadline, seconds)
+    own = 64 if "__AVX512F__" in macros else 32 if "__AVX__" in macros else 16
+    x86 = "__x86_64__" in macros or "__i386__" in macros
+    unfit = ""
+    if march not in ("native", "default"):
+        try:
+            here = _features(_macros_once(cc, tuple(_arch_flags("native")), deadline, seconds))
+        except _Failed as failed:
+            if failed.fault != "failed":
+                raise
+            here = None  # a compiler that knows no native: cannot be told
+        lacks = sorted(_features(macros) - here) if here is not None else []
+        if lacks:
+            unfit = f"this CPU lacks {', '.join(lacks)}"
+    return Target(march, vec_bytes or own, vec_bytes is not None, arch, x86,
+                  macros.get("__VERSION__", "").strip('"'), _cpu_name() if march == "native" else "", unfit)
+
+
+def build_flags(dtype: torch.dtype, target: Target) -> list[str]:
+    """Every flag the C step of ``dtype`` is compiled with for ``target``."""
+    return FLAGS + target.flags() + [f"-DREAL={REALS[dtype]}"] + defines()
+
+
+def build_key(dtype: torch.dtype, target: Target, cc: list[str], src: bytes) -> str:
+    """The build's cache key: a hash of the source, the compiler (its command and version), every
+    flag (the target and the shared constants with them), :class:`Args` and, for ``native``, the
+    processor, so that a changed source, constant or target is never loaded from an old build and
+    a library built for another processor (a shared home directory) is never loaded here; a
+    common target (``x86-64-v3``) has one key on every machine with the same compiler."""
+    parts = [src, " ".join(cc).encode(), target.compiler.encode(), " ".join(build_flags(dtype, target)).encode(),
+             repr(Args._fields_).encode()] + ([_cpu().encode()] if target.march == "native" else [])
+    return hashlib.sha256(b"\0".join(parts)).hexdigest()[:16]
+
+
+def build(dtype: torch.dtype, seconds: float | None = None, *, march: str | None = None,
+          vec_bytes: int | None = None) -> tuple[ctypes.CDLL | None, str]:
+    """``(library, "")`` for ``dtype`` and the target ``march`` with vectors of ``vec_bytes``
+    (defaults: :func:`target_from_environment`; the library's ``target`` is its :class:`Target`),
+    or ``(None, why)``. A target this CPU cannot run (an AVX2 build on a CPU without AVX2) is
+    refused, never loaded. ``native`` falls back to the compiler's default target where the
+    compiler knows no ``native``; a target given by name does not. The library is loaded from (or
+    first built in) :func:`cache_dir`, else :func:`temporary_cache`, whichever can be written and
+    is private (this user's, writable by no one else: :func:`_not_private`; a cache that is not
     private is warned about), else a fresh private temporary folder, removed once it is loaded.
     The compiler gets ``seconds`` in all (default ``$TORCHAGENT_CC_TIMEOUT``, else
-    :data:`BUILD_SECONDS`), however many attempts it takes, so a compiler that hangs costs that
-    long and no more."""
+    :data:`BUILD_SECONDS`), however many attempts it takes (its macros asked included), so a
+    compiler that hangs costs that long and no more."""
     if dtype not in REALS:
         return None, f"no C step for {dtype}"
     cc = _compiler()
@@ -178,19 +316,29 @@ def build(dtype: torch.dtype, seconds: float | None = None) -> tuple[ctypes.CDLL
         return None, f"cannot read {SOURCE}: {err}"
     if seconds is None:
         seconds = env_seconds("TORCHAGENT_CC_TIMEOUT", BUILD_SECONDS)
+    march = march or target_from_environment()[0]
     deadline = time.monotonic() + seconds
-    x86 = platform.machine().lower() in ("x86_64", "amd64")
-    tuned = ["-march=native", "-mprefer-vector-width=512"] if x86 else ["-mcpu=native"]  # AVX-512's full width
     fresh: list[Path] = []  # the last resort, made only if it comes to that
+    why = ""
     try:
-        for arch in (tuned, []):  # the machine's vector units, else the compiler's defaults
-            flags = FLAGS + arch + [f"-DREAL={REALS[dtype]}"] + defines()
-            key = hashlib.sha256(b"\0".join([src, " ".join(cc).encode(), " ".join(flags).encode(),
-                                             repr(Args._fields_).encode(), _cpu().encode()])).hexdigest()[:16]
+        for arch in ((march, "default") if march == "native" else (march,)):  # native, else the compiler's own
+            try:
+                target = resolve_target(arch, vec_bytes, cc=cc, deadline=deadline, seconds=seconds)
+            except _Failed as failed:
+                why = (f"{cc[0]} does not know the target {arch!r} ({MARCH_ENV}): {str(failed).splitlines()[0]}"
+                       if failed.fault == "failed" and arch != "native" else str(failed))
+                if failed.fault in ("missing", "late"):
+                    break
+                continue
+            if target.unfit:
+                return None, f"the C step's target {arch} ({MARCH_ENV}) cannot run here: {target.unfit}"
+            flags = build_flags(dtype, target)
+            key = build_key(dtype, target, cc, src)
             for place in _places(fresh):
                 lib, why, fault = _built(place / f"native_step_{REALS[dtype]}_{key}.so", cc, flags, deadline,
                                          seconds)
                 if lib is not None:
+                    lib.target, lib.key = target, key
                     return lib, ""
                 if fault:
                     break  # the compiler's: another place will not help
@@ -235,6 +383,7 @@ def _built(path: Path, cc: list[str], flags: list[str], deadline: float,
     except OSError as err:  # e.g. a cache on a noexec mount
         return None, f"could not load {path}: {err}", ""
     lib.ta_args_size.restype = lib.ta_block.restype = lib.ta_steps.restype = ctypes.c_int
+    lib.ta_vec_bytes.restype = ctypes.c_int
     if lib.ta_args_size() != ctypes.sizeof(Args):
         return None, (f"{path} declares Args in {lib.ta_args_size()} bytes, native.py in {ctypes.sizeof(Args)}: "
                       "the two declarations differ"), "failed"
@@ -259,21 +408,27 @@ class _Failed(Exception):
 
 
 def _compile(cc: list[str], flags: list[str], out: Path, deadline: float, seconds: float) -> None:
-    """Compile the C step to ``out`` before ``deadline`` (``time.monotonic``). The compiler runs
-    in a session of its own, so that on time-out all it started (cc1, as, ld, or whatever a
+    """Compile the C step to ``out`` before ``deadline`` (``time.monotonic``)."""
+    _run_compiler([*cc, *flags, "-o", str(out), str(SOURCE), "-lm"], deadline, seconds)
+
+
+def _run_compiler(command: list[str], deadline: float, seconds: float) -> str:
+    """Run the compiler's ``command`` before ``deadline``: its output, else :class:`_Failed`. It
+    runs in a session of its own, so that on time-out all it started (cc1, as, ld, or whatever a
     ``$CC`` script runs) is killed, not the driver alone."""
+    cc = command[0]
     left = deadline - time.monotonic()
-    late = _Failed(f"{cc[0]} took longer than the {seconds:g} s the C step's build may take "
+    late = _Failed(f"{cc} took longer than the {seconds:g} s the C step's build may take "
                    "($TORCHAGENT_CC_TIMEOUT)", "late")
     if left <= 0:
         raise late
     try:
-        proc = subprocess.Popen([*cc, *flags, "-o", str(out), str(SOURCE), "-lm"], stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True, start_new_session=True)
+        proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                start_new_session=True)
     except OSError as err:
-        raise _Failed(f"could not run {' '.join(cc)}: {err}", "missing") from None
+        raise _Failed(f"could not run {cc}: {err}", "missing") from None
     try:
-        _, err = proc.communicate(timeout=left)
+        out, err = proc.communicate(timeout=left)
     except subprocess.TimeoutExpired:
         _kill_session(proc)
         proc.communicate()
@@ -283,7 +438,8 @@ def _compile(cc: list[str], flags: list[str], out: Path, deadline: float, second
             _kill_session(proc)
             proc.wait()
     if proc.returncode != 0:
-        raise _Failed(f"{cc[0]} failed: {err.strip()[:300]}", "failed")
+        raise _Failed(f"{cc} failed: {err.strip()[:300]}", "failed")
+    return out
 
 
 def _cpu() -> str:
@@ -298,6 +454,17 @@ def _cpu() -> str:
     except OSError:
         pass
     return f"{platform.machine()} {platform.processor()}"
+
+
+def _cpu_name() -> str:
+    """The processor's name (``model name``; the machine's architecture where there is none)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 class _States:
@@ -417,11 +584,13 @@ def _batch_args(model_args: Args, dtype: torch.dtype, g: Geometry, z: torch.Tens
     return args, held, states, g_end
 
 
-def native_step(model: AgentModel, water: Water, integrator: str, dt: float):
+def native_step(model: AgentModel, water: Water, integrator: str, dt: float, *, march: str | None = None,
+                vec_bytes: int | None = None):
     """``(step, "")``: the C step as a :class:`~torchagent.backends.NativeStep`, with
     :func:`torchagent.rollout.make_step`'s interface, taking any number of steps per call
-    (``unroll`` is None: the rollout gives it a whole cycle at once), or ``(None, why)`` where
-    it cannot be had (not the CPU, another dtype, no C compiler)."""
+    (``unroll`` is None: the rollout gives it a whole cycle at once), built for ``march`` with
+    vectors of ``vec_bytes`` (:func:`build`), or ``(None, why)`` where it cannot be had (not the
+    CPU, another dtype, no C compiler, a target this CPU cannot run)."""
     if model.device.type != "cpu":
         return None, f"the C step runs on the CPU, not {model.device.type}"
     if integrator not in INTEGRATORS:
@@ -430,7 +599,7 @@ def native_step(model: AgentModel, water: Water, integrator: str, dt: float):
         water_parameters(water)
     except ValueError as err:
         return None, str(err)
-    lib, why = build(model.dtype)
+    lib, why = build(model.dtype, march=march, vec_bytes=vec_bytes)
     if lib is None:
         return None, why
     kernel = lib.ta_steps
@@ -455,4 +624,4 @@ def native_step(model: AgentModel, water: Water, integrator: str, dt: float):
             raise MemoryError("the C step could not allocate its scratch space")
         return _States(states), Geometry(g_end[:, 0:3], g_end[:, 3:6], g_end[:, 6], g_end[:, 7:10])
 
-    return NativeStep(step, held), ""  # held: the tables the kernel reads through ptrs
+    return NativeStep(step, held, lib.target, lib.key), ""  # held: the tables the kernel reads through ptrs

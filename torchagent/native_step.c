@@ -78,10 +78,28 @@ typedef struct {
     real *scratch;                  /* [6E]: world positions and the field's velocities there */
 } Model;
 
+/* The vector width in bytes: what the compiler targets (its predefined macros: 64 with AVX-512,
+ * 32 with AVX or AVX2, 16 with SSE or NEON), unless native.py passes -DTA_VEC_BYTES=16|32|64 (its
+ * TORCHAGENT_VEC_BYTES, for tests and benchmarks). GCC's and Clang's vector extension lowers any
+ * width to what the CPU has, so every width runs everywhere; one wider than the registers is split
+ * and spilled (a 64-byte vector on AVX2 ran 3.7x slower than a 32-byte one). */
+#ifndef TA_VEC_BYTES
+#if defined(__AVX512F__)
+#define TA_VEC_BYTES 64
+#elif defined(__AVX__)
+#define TA_VEC_BYTES 32
+#else
+#define TA_VEC_BYTES 16
+#endif
+#endif
+#if TA_VEC_BYTES != 16 && TA_VEC_BYTES != 32 && TA_VEC_BYTES != 64
+#error "TA_VEC_BYTES must be 16, 32 or 64"
+#endif
+
 /* out[n] = (add ? add[n] : 0) + sum_k z[k] basis[k, n] for n < N, block by block, the sum held in
  * registers (GCC's and Clang's vector extension). add: blocks * W numbers. */
-typedef real vec __attribute__((vector_size(64), aligned(sizeof(real)))); /* unaligned loads and stores */
-#define VL ((int)(64 / sizeof(real)))
+typedef real vec __attribute__((vector_size(TA_VEC_BYTES), aligned(sizeof(real)))); /* unaligned loads and stores */
+#define VL ((int)(TA_VEC_BYTES / sizeof(real)))
 #define W (2 * VL)
 static void combine(const Basis *b, const real *restrict z, const real *restrict add, real *restrict out)
 {
@@ -443,8 +461,18 @@ void ta_abs_atan2(int n, const real *a, const real *c, real *out)
     for (int i = 0; i < n; i++) out[i] = abs_atan2(a[i], c[i]);
 }
 
-/* W, the block of the bases in numbers (native.py reads it) */
+/* W, the block of the bases in numbers (native.py reads it), and the vector width in bytes */
 int ta_block(void) { return W; }
+int ta_vec_bytes(void) { return TA_VEC_BYTES; }
+
+/* combine for the tests: out [N] = (add ? add : 0) + z [K2] times the basis by blocks (native.py's
+ * block_basis), blocks = ceil(N / W), the last one partial where W does not divide N. */
+void ta_combine(int N, int blocks, const int *start, const int *mode, const real *data, const real *z,
+                const real *add, real *out)
+{
+    const Basis b = {N, blocks, start, mode, data};
+    combine(&b, z, add, out);
+}
 
 /* The size of Args, which native.py checks against its own declaration before any call. */
 int ta_args_size(void) { return (int)sizeof(Args); }
