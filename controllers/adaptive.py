@@ -151,6 +151,11 @@ class AdaptiveController:
         sensors = torch.stack([config.belief.sensor_sd(w.scene.observation_noise) for w in worlds])
         self.belief = Belief(self.model, self.water, self.sim, n, belief_cfg, sensors, step_fn=self.sense_step)
 
+    @property
+    def build(self) -> dict:
+        """What makes this controller's choices: its step's build (:attr:`EagerStep.build`)."""
+        return self.verify_step.build
+
     def _reference(self) -> Reference:
         """The library's own spread (:class:`Reference`), computed once per loaded library and
         kept with it (about a second and a half for the shipped one)."""

@@ -28,7 +28,7 @@ import yaml
 
 import torchagent
 from torchagent.config import ConfigError
-from torchagent.backends import check_backend
+from torchagent.backends import BUILD_FIELDS, check_backend
 from torchagent.rollout import State, resolve_backend
 from torchagent.runfile import agent_to_yaml
 from torchagent.scene import build_world
@@ -37,7 +37,7 @@ from .context import CONTEXT_NAMES, LOOKAHEAD, context
 from .library import FORMAT, VERSION, save_library, settings_of
 from .search import SearchController, search_batch
 from .shards import (ENGINES, check_version, load_shard, plan_shards, prepare_parts, run_shards, save_shard,
-                     shard_problem)
+                     shard_problem, step_build)
 from .sweep import LibrarySpec, parse_spec
 from .swim import swim
 
@@ -88,10 +88,11 @@ def search_cells(worlds: list, cell_ids: list[int], *, batch: int, backend: str,
     """Swim the cells ``worlds`` (numbered ``cell_ids``) with the search controller told the
     true current, as one batch (its step compiled for ``batch`` cells, so every shard of a job
     makes the same step), every cycle an entry: the entry fields (N rows) with ``cell_reached``
-    and ``cell_cycles`` (C), ``step`` and ``torchagent_version``; and the swim's result."""
+    and ``cell_cycles`` (C), the step's build (``step``, ``step_target``, ``step_vec_bytes``) and
+    ``torchagent_version``; and the swim's result."""
     full = search_batch(worlds[0].scene.optimizer, batch)
     controller = SearchController(worlds, backend=backend, progress=progress, batch=full)
-    ran = controller.step.made_with
+    ran = controller.step.build
     result = swim(worlds, controller, tell_current=True, progress=progress, max_cycles=max_cycles)
     cycle_time = worlds[0].sim.dt * worlds[0].sim.steps_per_cycle
     model = worlds[0].model
@@ -113,7 +114,7 @@ def search_cells(worlds: list, cell_ids: list[int], *, batch: int, backend: str,
     out.update({
         "cell_reached": np.array([bool(r["reached"]) for r in result.runs]),
         "cell_cycles": np.array([len(r["strokes"]) for r in result.runs], dtype=np.int64),
-        "step": np.array(ran),
+        **{k: np.array(v) for k, v in ran.items()},
         "torchagent_version": np.array(torchagent.__version__),
     })
     return out, result
@@ -133,7 +134,8 @@ def build_library(spec: LibrarySpec, out: str | Path, *, engine: str = "local", 
     parts = prepare_parts(out, spec.text)
     shards = spec.shards()
     kind = build_backend(spec, backend)  # every shard runs this one
-    todo, redo = plan_shards(parts, spec.digest, len(shards), kind)
+    runs = step_build(kind, spec.probe_scene().sim.dtype)
+    todo, redo = plan_shards(parts, spec.digest, len(shards), runs)
     if progress:
         progress("build_start", {"shards": len(shards), "done": len(shards) - len(todo),
                                  "cells": sum(len(s) for s in shards),
@@ -141,7 +143,7 @@ def build_library(spec: LibrarySpec, out: str | Path, *, engine: str = "local", 
                                  "redo": redo})
 
     def saved(i: int, fields: dict) -> None:
-        check_version(f"shard {i}", fields)
+        check_version(f"shard {i}", fields, runs)
         save_shard(parts, spec.digest, i, fields)
         if progress:
             progress("shard_done", {"shard": i, "cells": len(shards[i]), "entries": len(fields["penalty"])})
@@ -150,7 +152,7 @@ def build_library(spec: LibrarySpec, out: str | Path, *, engine: str = "local", 
                              cpus_per_task=cpus_per_task, dtype=spec.probe_scene().sim.dtype,
                              local=lambda i: build_shard(spec, i, backend=kind, progress=progress),
                              remote=lambda i: (_ray_shard, (spec.text, spec.source, i, kind)))
-    done = sum(not shard_problem(parts, spec.digest, i, kind) for i in range(len(shards)))
+    done = sum(not shard_problem(parts, spec.digest, i, runs) for i in range(len(shards)))
     result = {"path": out, "done": done, "shards": len(shards), "interrupted": interrupted,
               "seconds": time.perf_counter() - t0}
     if done == len(shards):
@@ -183,6 +185,7 @@ def merge(spec: LibrarySpec, parts: Path, out: Path) -> Path:
         "built": np.array(_dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")),
         "build_seconds": np.float64(sum(float(s["seconds"]) for s in shards)),
     })
+    fields.update({k: np.array(shards[0][k]) for k in BUILD_FIELDS})  # every shard's (plan_shards saw to it)
     return save_library(out, fields)
 
 

@@ -42,6 +42,7 @@ import torch
 import yaml
 
 import torchagent
+from torchagent.backends import BUILD_FIELDS
 from torchagent.bezier import split3
 from torchagent.config import ConfigError, SceneConfig, parse_scene
 from torchagent.path import CubicPath
@@ -52,7 +53,8 @@ from .build import build_backend, search_cells
 from .cycle import Windows
 from .evaluate import Cases, case_scene, load_cases
 from .library import ENTRY_FIELDS, Library, load_library, merge_libraries, save_library, specs
-from .shards import check_version, digest, load_shard, plan_shards, prepare_parts, run_shards, save_shard
+from .shards import (check_version, digest, load_shard, plan_shards, prepare_parts, run_shards, save_shard,
+                     step_build)
 from .sweep import LibrarySpec, _perpendicular, _tilted, parse_spec
 from .swim import swim
 
@@ -214,7 +216,8 @@ def collect_shard(lib: Library, scenes: list[SceneConfig], backend: str, fallbac
               "path": (4, 3)}
     out = {k: np.array(v, dtype=np.int64 if k in ("member", "cycle", "escalated") else np.float64).reshape(-1, *shapes.get(k, ()))
            for k, v in rows.items()}
-    return out | {"step": np.array(controller.verify_step.made_with), "torchagent_version": np.array(torchagent.__version__),
+    return out | {k: np.array(v) for k, v in controller.build.items()} | {
+                  "torchagent_version": np.array(torchagent.__version__),
                   "seconds": np.float64(time.perf_counter() - t_start)}
 
 
@@ -258,16 +261,17 @@ def grow_library(job: GrowJob, out: str | Path, *, engine: str = "local", addres
     parts = prepare_parts(out, job.text)
     kind = build_backend(job.base, backend)
     dtype = job.base.probe_scene().sim.dtype
+    runs = step_build(kind, dtype)
     groups = job.groups()
 
     def run(step: str, n: int, sizes: list[int], local, remote, shared) -> tuple[bool, int]:
-        todo, redo = plan_shards(parts, job.digest, n, kind, step)
+        todo, redo = plan_shards(parts, job.digest, n, runs, step)
         if progress:
             progress(f"{step}_start", {"shards": n, "done": n - len(todo), "cells": sum(sizes), "redo": redo,
                                        "done_cells": sum(s for i, s in enumerate(sizes) if i not in todo)})
 
         def saved(i: int, fields: dict) -> None:
-            check_version(f"{step} shard {i}", fields)
+            check_version(f"{step} shard {i}", fields, runs)
             save_shard(parts, job.digest, i, fields, step)
             if progress:
                 progress("shard_done", {"step": step, "shard": i, "cells": sizes[i],
@@ -275,7 +279,7 @@ def grow_library(job: GrowJob, out: str | Path, *, engine: str = "local", addres
 
         stopped = run_shards(todo, saved, engine=engine, address=address, kind=kind, dtype=dtype, stop=stop,
                              cpus_per_task=cpus_per_task, local=local, remote=remote, shared=shared)
-        return stopped, n - len(plan_shards(parts, job.digest, n, kind, step)[0])
+        return stopped, n - len(plan_shards(parts, job.digest, n, runs, step)[0])
 
     common = dict(path=out, seconds=0.0, cells=0)
     stopped, done = run("collect", len(groups), [len(g) for g in groups],
@@ -332,6 +336,7 @@ def grown_fields(job: GrowJob, collected: list[dict], searched: list[dict], situ
     record |= {"optimizer": job.base.base.get("optimizer", {}), "collected": n}
     grown.update({k: lib[k] for k in ("format", "version", "agent", "agent_checksum", "settings", "context_names",
                                       "body_length", "lookahead")})
+    grown.update({k: searched[0][k] for k in BUILD_FIELDS if searched and k in searched[0]})  # what made the new cells
     grown.update({
         "spec": yaml.safe_dump({"grow": record}, sort_keys=True),
         "built": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),

@@ -17,6 +17,7 @@ import numpy as np
 import yaml
 
 from torchagent.agree import check_library, library_settings
+from torchagent.backends import build_difference, build_of, describe_build
 from torchagent.config import AgentConfig, ConfigError, parse_agent
 from torchagent.runfile import save_npz
 
@@ -151,6 +152,7 @@ def merge_libraries(libs: list[Library]) -> dict:
         if lib["runners_up"].shape[1] != first["runners_up"].shape[1]:
             raise ConfigError(lib.source, "runners_up", f"keeps {lib['runners_up'].shape[1]} runners-up per entry, "
                               f"{first.source} {first['runners_up'].shape[1]}")
+    made = merged_build(libs)
     offsets = np.cumsum([0] + [lib.n_cells for lib in libs[:-1]])
     def column(lib, k):  # an optional cell field a library lacks reads as its default
         return lib[k] if k in lib else np.full(len(lib["cell_seed"]), OPTIONAL_CELL_FIELDS[k])
@@ -162,6 +164,7 @@ def merge_libraries(libs: list[Library]) -> dict:
     fields["cell"] = np.concatenate([lib["cell"] + off for lib, off in zip(libs, offsets)])
     merged = [sp for lib in libs for sp in specs(lib)]
     fields.update({k: np.array(first[k]) for k in ("format", "agent", "agent_checksum", "settings", "context_names")})
+    fields.update({k: np.array(v) for k, v in (made or {}).items()})
     fields.update({
         "version": np.int64(VERSION), "body_length": np.float64(first["body_length"]),
         "lookahead": np.float64(first["lookahead"]),
@@ -170,6 +173,28 @@ def merge_libraries(libs: list[Library]) -> dict:
         "build_seconds": np.float64(sum(float(lib["build_seconds"]) for lib in libs)),
     })
     return fields
+
+
+def merged_build(libs: list[Library]) -> dict | None:
+    """The step build (:func:`torchagent.backends.build_of`) every library of ``libs`` records, for
+    the merged file; None (and a warning naming the file) where one records none (a library from
+    before builds were recorded: its entries' step cannot be told). Two that record different
+    builds (another backend, or a C step for another target or width: entries that differ in their
+    last bits) are a ConfigError naming the file and the key."""
+    import warnings
+
+    builds = [(lib, build_of(lib)) for lib in libs]
+    known = [(lib, b) for lib, b in builds if b is not None and b["step_target"] is not None]
+    for lib, b in known[1:]:
+        if build_difference(b, known[0][1]):
+            raise ConfigError(lib.source, "step_target", f"was made with {describe_build(b)}, {known[0][0].source} "
+                              f"with {describe_build(known[0][1])}: entries made by different code are not mixed; "
+                              "build both for one target (TORCHAGENT_MARCH, docs/library.md)")
+    unknown = [lib.source for lib, b in builds if b is None or b["step_target"] is None]
+    if unknown and known:
+        warnings.warn(f"{', '.join(map(str, unknown))} records no step build: the merged library records none "
+                      f"(the others' is {describe_build(known[0][1])})", RuntimeWarning)
+    return None if unknown or not known else known[0][1]
 
 
 def summary(lib: Library) -> dict:
@@ -215,6 +240,7 @@ def summary(lib: Library) -> dict:
         "grown_from": by_case,
         "built": lib["built"],
         "build_seconds": float(lib["build_seconds"]),
+        "made_with": describe_build(build_of(lib)),
     }
 
 
@@ -224,6 +250,7 @@ def info_lines(s: dict) -> list[str]:
              f"in {s['build_seconds']:.0f} s of shard work"
              + (f", merged from {s['merged_from']} libraries" if s["merged_from"] > 1 else ""),
              f"  agent {s['agent']} (checksum {s['agent_checksum']}, {s['symmetries']} symmetries)",
+             f"  made with {s['made_with']}",
              f"  {s['entries']} entries from {s['cells']} cells ({s['cells_reached_end']} swam to their path's "
              f"end); context of {s['context_size']}, {s['runners_up']} runners-up per entry; mean penalty "
              f"{s['mean_penalty']:.4f}",

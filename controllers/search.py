@@ -108,6 +108,11 @@ class SearchController:
             self.step.in_background(lambda: compile_in_background(self.model, self.water, batch, self.step.unroll,
                                                                   sim=self.sim))
 
+    @property
+    def build(self) -> dict:
+        """What makes this controller's choices: its step's build (:attr:`EagerStep.build`)."""
+        return self.step.build
+
     def choose(self, obs: Observation) -> Choice:
         if obs.told is None:
             raise ValueError("the search controller searches in the water it is told: swim(..., tell_current=True)")

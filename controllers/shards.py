@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 import torchagent
-from torchagent.backends import BACKENDS
+from torchagent.backends import BACKENDS, build_difference, build_of, describe_build
 from torchagent.config import ConfigError, MissingExtra
 from torchagent.durable import write_text
 
@@ -39,27 +39,43 @@ def shard_path(parts: Path, index: int, prefix: str = "shard") -> Path:
     return parts / f"{prefix}-{index:05d}.npz"
 
 
-def shard_problem(parts: Path, job_digest: str, index: int, kind: str, prefix: str = "shard") -> str:
+def step_build(kind: str, dtype: str = "float32") -> dict:
+    """The build (:attr:`torchagent.backends.EagerStep.build`) of the step a job of the step
+    backend ``kind`` (``"eager"``, ``"native"`` or ``"compiled"``) runs in ``dtype``: for the C
+    step its target and width, as ``$TORCHAGENT_MARCH`` and ``$TORCHAGENT_VEC_BYTES`` pick them
+    (the library is built, or found in its cache)."""
+    if kind != "native":
+        return {"step": BACKENDS[kind].made_with, "step_target": "", "step_vec_bytes": 0}
+    from torchagent.native import build
+
+    lib, why = build(getattr(torch, dtype))
+    if lib is None:
+        raise ConfigError("--backend native", "", f"the C step cannot be had: {why}")
+    return {"step": "native", "step_target": lib.target.name, "step_vec_bytes": lib.target.vec_bytes}
+
+
+def shard_problem(parts: Path, job_digest: str, index: int, runs: dict, prefix: str = "shard") -> str:
     """"" if shard ``index``'s file is there, loads, and was made by the job of ``job_digest``,
-    with the step backend ``kind`` (``"eager"``, ``"native"`` or ``"compiled"``, whose files
-    record ``made_with``: :data:`torchagent.backends.BACKENDS`), by this torchagent version;
-    else why it is to be made (again): the steps differ in the last bits, and so may two versions
-    of the code. A shard from before the C step says only whether it was compiled (with
-    torch.compile); one from before shards recorded the version cannot say which code made it,
-    so it is made again too."""
+    with the step build ``runs`` (:func:`step_build`: the backend and, for the C step, its target
+    and width), by this torchagent version; else why it is to be made (again): the steps differ
+    in the last bits, and so may two versions of the code or two targets of the C step. A shard
+    from before the C step says only whether it was compiled (with torch.compile); one from before
+    shards recorded the version, or the C step's target, cannot say which code made it, so it is
+    made again too."""
     p = shard_path(parts, index, prefix)
     if not p.is_file():
         return "missing"
     try:
         with np.load(p, allow_pickle=False) as d:
-            made = str(d["step"]) if "step" in d.files else ("torch.compile" if bool(d["compiled"]) else "eager")
+            made = build_of(d)
             version = str(d["torchagent_version"]) if "torchagent_version" in d.files else None
             if str(d["spec_digest"]) != job_digest or int(d["shard"]) != index:
                 return "made by another spec"
     except Exception:  # noqa: BLE001 - an unreadable shard is simply made again
         return "unreadable"
-    if made != BACKENDS[kind].made_with:
-        return f"made with the {made} step, this build runs the {BACKENDS[kind].made_with} step"
+    differs = build_difference(made, runs)
+    if differs:
+        return differs
     if version != torchagent.__version__:
         return (f"made by torchagent {version}" if version else "made by a torchagent that recorded no version"
                 ) + f", this is {torchagent.__version__}"
@@ -89,10 +105,11 @@ def prepare_parts(out: Path, text: str) -> Path:
     return parts
 
 
-def plan_shards(parts: Path, job_digest: str, n: int, kind: str, prefix: str = "shard"
+def plan_shards(parts: Path, job_digest: str, n: int, runs: dict, prefix: str = "shard"
                 ) -> tuple[list[int], dict[str, list[int]]]:
-    """The shards of ``n`` to make, and those there that are made again, by why."""
-    problems = {i: shard_problem(parts, job_digest, i, kind, prefix) for i in range(n)}
+    """The shards of ``n`` to make, and those there that are made again, by why (``runs``: the
+    step build the job runs, :func:`step_build`)."""
+    problems = {i: shard_problem(parts, job_digest, i, runs, prefix) for i in range(n)}
     redo: dict[str, list[int]] = {}
     for i, why in problems.items():
         if why and why != "missing":
@@ -100,11 +117,16 @@ def plan_shards(parts: Path, job_digest: str, n: int, kind: str, prefix: str = "
     return [i for i, why in problems.items() if why], redo
 
 
-def check_version(name: str, fields: dict) -> None:
-    """A shard made by another torchagent (a Ray node that joined late) is refused."""
+def check_version(name: str, fields: dict, runs: dict | None = None) -> None:
+    """A shard made by another torchagent, or by another step build than ``runs`` (a Ray node
+    that joined late, or one whose C step was built for another target), is refused."""
     if str(fields["torchagent_version"]) != torchagent.__version__:
         raise ConfigError(name, "", f"was made by torchagent {fields['torchagent_version']} on a Ray "
                           f"node; this is {torchagent.__version__}: every node must run the same code")
+    differs = "" if runs is None else build_difference(build_of(fields), runs)
+    if differs:
+        raise ConfigError(name, "", f"was {differs}: every node must build the same step "
+                          "(set TORCHAGENT_MARCH to one target, e.g. x86-64-v3, on every node)")
 
 
 def run_shards(todo: list[int], saved: Callable[[int, dict], None], *, engine: str,
@@ -179,11 +201,16 @@ def ray_init_options(address: str | None) -> dict:
     that its nodes run this code whatever they have installed."""
     import controllers
 
+    from torchagent.native import MARCH_ENV, VEC_ENV
+
     opts: dict = {"address": address, "include_dashboard": False, "log_to_driver": False}
+    env = {k: os.environ[k] for k in (MARCH_ENV, VEC_ENV) if os.environ.get(k)}  # the C step's target, everywhere
     if address:
-        opts["runtime_env"] = {"py_modules": [torchagent, controllers]}
+        opts["runtime_env"] = {"py_modules": [torchagent, controllers]} | ({"env_vars": env} if env else {})
     else:
         opts["num_cpus"] = os.cpu_count()
+        if env:
+            opts["runtime_env"] = {"env_vars": env}
     return opts
 
 
@@ -193,11 +220,12 @@ def node_facts(kind: str, dtype: str) -> dict:
     import platform
 
     facts = {"python": ".".join(platform.python_version_tuple()[:2]), "torch": torch.__version__,
-             "torchagent": torchagent.__version__, "C step": ""}
+             "torchagent": torchagent.__version__, "C step": "", "C target": ""}
     if kind == "native":
         from torchagent.native import build
 
-        facts["C step"] = build(getattr(torch, dtype))[1]
+        lib, facts["C step"] = build(getattr(torch, dtype))
+        facts["C target"] = describe_build(step_build(kind, dtype)) if lib is not None else ""
     return facts
 
 
@@ -206,6 +234,9 @@ def node_mismatch(head: dict, node: dict, name: str) -> str:
     one line saying what differs."""
     if node["C step"]:
         return f"node {name} cannot build the C step this build runs ({node['C step']})"
+    if node.get("C target", "") != head.get("C target", ""):
+        return (f"node {name} runs {node.get('C target') or 'a C step of unknown target'}, this machine "
+                f"{head['C target']}: set TORCHAGENT_MARCH to one target (e.g. x86-64-v3) on every node")
     for key in ("torchagent", "torch", "python"):
         if node[key] != head[key]:
             return f"node {name} runs {key} {node[key]}, this machine {head[key]}"

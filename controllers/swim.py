@@ -174,7 +174,8 @@ class Swim:
         self.band = self.pcfg.return_band * self.model.body_length
         self.state = State.cat([w.start(1) for w in self.truths])
         self.u_prog = torch.zeros(S, **opts)
-        self.runs = [GrowingRun(w) for w in self.truths]  # each scene's run so far
+        made = getattr(controller, "build", None) or self.real_step.build  # a replay chooses with no step
+        self.runs = [GrowingRun(w, made) for w in self.truths]  # each scene's run so far
         self.records: list[CycleRecord] = []
         self.previous: dict[int, tuple[State, torch.Tensor, float]] = {}  # observed start, strokes, t0
         self.noise_sd = torch.stack([noise_sd(w.scene.observation_noise) for w in worlds])  # [S, 12]

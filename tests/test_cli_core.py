@@ -34,6 +34,7 @@ def test_simulate_writes_a_documented_run_file(tmp_path, capsys):
         assert yaml.safe_load(str(data["scene"]))["path"]["control_points"][3] == [2.4, 0, 0]
         np.testing.assert_allclose(np.linalg.norm(data["orientation"], axis=1), 1.0, atol=1e-6)
         assert data["position"][-1, 0] > 0.3  # the symmetric stroke swims forward along +x
+        assert str(data["step"]) == "eager" and str(data["step_target"]) == "" and int(data["step_vec_bytes"]) == 0
     run = load_run(out)
     assert run.agent_config().patches.shape == (8, 4, 4, 3)
 

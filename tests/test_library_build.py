@@ -79,22 +79,37 @@ def test_a_shard_made_with_another_step_is_made_again(tmp_path):
     resumes only the shards its own step made (a shard from before the C step says only whether
     it was compiled), and names the step in each shard."""
     from controllers.build import build_backend
-    from controllers.shards import save_shard, shard_problem
+    from controllers.shards import save_shard, shard_problem, step_build
 
     spec = load_spec(_spec_file(tmp_path))
+    eager, native, compiled = (step_build(k) for k in ("eager", "native", "compiled"))
     assert build_backend(spec) == "eager" and build_backend(spec, "auto") == "native"
     assert build_backend(spec, "compiled") == "compiled"
     parts = tmp_path / "parts"
     parts.mkdir()
     fields = build_shard(spec, 0)
-    assert str(fields["step"]) == "eager"
+    assert str(fields["step"]) == "eager" and str(fields["step_target"]) == "" and int(fields["step_vec_bytes"]) == 0
     save_shard(parts, spec.digest, 0, fields)
-    assert not shard_problem(parts, spec.digest, 0, "eager") and shard_problem(parts, spec.digest, 0, "native")
-    old = {k: v for k, v in fields.items() if k != "step"}
+    assert not shard_problem(parts, spec.digest, 0, eager) and shard_problem(parts, spec.digest, 0, native)
+    old = {k: v for k, v in fields.items() if k not in ("step", "step_target", "step_vec_bytes")}
     save_library(parts / "shard-00000.npz", old | {"spec_digest": np.array(spec.digest), "shard": np.int64(0),
                                                    "compiled": np.bool_(True)})
-    assert not shard_problem(parts, spec.digest, 0, "compiled") and shard_problem(parts, spec.digest, 0, "native")
-    assert shard_problem(parts, spec.digest, 0, "eager") == "made with the torch.compile step, this build runs the eager step"
+    assert not shard_problem(parts, spec.digest, 0, compiled) and shard_problem(parts, spec.digest, 0, native)
+    assert shard_problem(parts, spec.digest, 0, eager) == "made with the torch.compile step, this build runs the eager step"
+    # a C step's shard is made again where this build's C step has another target or width, or
+    # where it recorded none (before targets were recorded)
+    assert native["step"] == "native" and native["step_vec_bytes"] in (16, 32, 64)
+    other = {"step": "native", "step_target": "x86-64-v3", "step_vec_bytes": 32}
+    if (native["step_target"], native["step_vec_bytes"]) == ("x86-64-v3", 32):
+        other = {"step": "native", "step_target": "x86-64-v2", "step_vec_bytes": 16}
+    save_shard(parts, spec.digest, 0, old | {k: np.array(v) for k, v in other.items()})
+    assert not shard_problem(parts, spec.digest, 0, other)
+    assert shard_problem(parts, spec.digest, 0, native) == (
+        f"made with the native step for {other['step_target']} with {other['step_vec_bytes']}-byte vectors, this "
+        f"build runs the native step for {native['step_target']} with {native['step_vec_bytes']}-byte vectors")
+    save_shard(parts, spec.digest, 0, old | {"step": np.array("native")})
+    assert shard_problem(parts, spec.digest, 0, native).startswith(
+        "made with the native step for a target it did not record, this build runs")
 
 
 def test_a_resumed_build_makes_again_the_shards_of_another_torchagent_version(tmp_path, capsys):
@@ -133,6 +148,25 @@ def test_ray_nodes_get_this_code_and_are_checked_before_the_build():
         f"node 10.0.0.2 runs torch 2.12.0, this machine {torch.__version__}"
     assert node_mismatch(head, head | {"C step": "no C compiler (cc, gcc or clang; or set CC)"}, "n3").startswith(
         "node n3 cannot build the C step this build runs (no C compiler")
+    assert head["C target"].startswith("the native step for ")
+    node = head | {"C target": "the native step for native (Another CPU) with 32-byte vectors"}
+    assert node_mismatch(head, node, "n4") == (
+        f"node n4 runs the native step for native (Another CPU) with 32-byte vectors, this machine {head['C target']}: "
+        "set TORCHAGENT_MARCH to one target (e.g. x86-64-v3) on every node")
+
+
+def test_the_c_steps_target_travels_to_ray_workers(monkeypatch):
+    """TORCHAGENT_MARCH and TORCHAGENT_VEC_BYTES set here are set on every Ray worker, local or
+    on a cluster, so that every node builds the target the head checks."""
+    import torchagent
+    import controllers
+    from controllers.shards import ray_init_options
+
+    monkeypatch.setenv("TORCHAGENT_MARCH", "x86-64-v3")
+    monkeypatch.delenv("TORCHAGENT_VEC_BYTES", raising=False)
+    assert ray_init_options(None)["runtime_env"] == {"env_vars": {"TORCHAGENT_MARCH": "x86-64-v3"}}
+    assert ray_init_options("ray://head:10001")["runtime_env"] == {
+        "py_modules": [torchagent, controllers], "env_vars": {"TORCHAGENT_MARCH": "x86-64-v3"}}
 
 
 def test_shards_of_another_spec_are_never_mixed_in(tmp_path, capsys):

@@ -85,6 +85,34 @@ def test_merged_libraries_hold_every_entry_with_its_own_cell(tmp_path, small_lib
     assert main(["library", "info", str(out), "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
     assert info["starts"] == {"cruise": 2, "on_path": 4, "perturbed": 4} and info["merged_from"] == 2
+    assert str(a["step"]) == str(m["step"]) == "eager" and info["made_with"] == "the eager step"  # what built both
+
+
+def test_libraries_made_by_different_steps_are_not_mixed(tmp_path, small_library, cruise_library, capsys):
+    """Entries of a C step built for another target or width differ in their last bits: such
+    libraries are refused in one line naming the key; one that records no build (from before
+    builds were recorded) is merged with a warning, and the merged file records none."""
+    import warnings
+    from controllers.library import merge_libraries
+
+    def saved(name, lib_path, **changes):
+        (tmp_path / name).mkdir()
+        return _tampered(tmp_path / name, lib_path, **changes)
+
+    c_step = {"step": np.array("native"), "step_target": np.array("x86-64-v3"), "step_vec_bytes": np.int64(32)}
+    mine = saved("mine", small_library[1], **c_step)
+    other = saved("other", cruise_library[1], **(c_step | {"step_vec_bytes": np.int64(64)}))
+    code = main(["library", "merge", str(mine), str(other), "-o", str(tmp_path / "m.npz")])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "step_target: was made with the native step for " \
+        "x86-64-v3 with 64-byte vectors" in err and "with 32-byte vectors: entries made by different code" in err
+    same = saved("same", cruise_library[1], **c_step)
+    assert str(merge_libraries([load_library(mine), load_library(same)])["step_target"]) == "x86-64-v3"
+    old = saved("old", cruise_library[1], step=None, step_target=None, step_vec_bytes=None)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        fields = merge_libraries([load_library(mine), load_library(old)])
+    assert "step" not in fields and any(f"{old} records no step build" in str(w.message) for w in caught)
 
 
 def test_libraries_of_other_settings_or_onto_themselves_are_not_merged(tmp_path, small_library, cruise_library, capsys):

@@ -60,6 +60,17 @@ def test_several_scenes_plan_in_one_batch():
     assert not np.array_equal(runs[0]["position"], runs[1]["position"])
 
 
+def test_a_run_file_records_the_c_step_that_chose_its_strokes():
+    import torch
+    from torchagent import native
+    world = _world(extra=["planner.max_cycles=1"])
+    res = plan(world, backend="native")
+    target = native.build(getattr(torch, world.scene.sim.dtype))[0].target
+    run = res.runs[0]
+    assert (str(run["step"]), str(run["step_target"]), int(run["step_vec_bytes"])) == (
+        "native", target.name, target.vec_bytes)
+
+
 def test_stop_ends_after_the_current_cycle():
     res = plan(_world(extra=["planner.max_cycles=5"]), backend="eager", stop=lambda: True)
     assert res.interrupted and len(res.runs[0]["strokes"]) == 1 and bool(res.runs[0]["interrupted"])
@@ -74,6 +85,7 @@ def test_a_cycle_limit_says_the_end_was_not_reached(tmp_path, capsys):
     code = main(["report", str(out), "--json"])
     rep = json.loads(capsys.readouterr().out)
     assert rep["reached"] is False and rep["cycles"] == 1 and len(rep["penalty"]) == 1
+    assert rep["step"] == "the eager step"  # --no-compile: what chose the strokes
     assert rep["max_distance_bl"] >= rep["mean_distance_bl"] >= 0
 
 

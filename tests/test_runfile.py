@@ -56,7 +56,7 @@ def appended(monkeypatch):
     def rebuilt(run: GrowingRun, interrupted: bool) -> dict:
         g = given[id(run)]
         return swim_fields(run.world, g["trajs"], g["strokes"], g["penalty"], g["record"], reached=run.reached,
-                           interrupted=interrupted)
+                           interrupted=interrupted, build=run.build)
 
     return rebuilt
 

@@ -23,6 +23,7 @@ import torch
 
 from .config import BACKEND_NAMES
 
+EAGER_BUILD = {"step": "eager", "step_target": "", "step_vec_bytes": 0}  # what files record of the eager step
 COMPILE_WAIT = 900  # seconds a search waits at most for a background compile before compiling itself
 
 
@@ -43,7 +44,7 @@ class EagerStep:
     def build(self) -> dict:
         """What made this step, as run, library and shard files record it (``step``,
         ``step_target``, ``step_vec_bytes``): a torch step has no C target."""
-        return {"step": self.made_with, "step_target": "", "step_vec_bytes": 0}
+        return EAGER_BUILD | {"step": self.made_with}
 
     def batch(self, genes: torch.Tensor, width: int | None) -> tuple[torch.Tensor, "EagerStep"]:
         """``(genes, step)`` to evaluate an optimiser's ask ``genes: [S, n, G]`` with, whose
@@ -140,6 +141,44 @@ class CompiledStep(EagerStep):
 
 
 BACKENDS = {"eager": EagerStep, "compiled": CompiledStep, "native": NativeStep}  # BACKEND_NAMES but auto
+
+
+BUILD_FIELDS = ("step", "step_target", "step_vec_bytes")  # what run, library and shard files record of a step
+
+
+def build_of(fields) -> dict | None:
+    """The step build a file's ``fields`` record (:attr:`EagerStep.build`), None where they record
+    none (a file from before builds were recorded; a shard from before the C step says only
+    whether it was compiled)."""
+    if "step" not in fields:
+        return {"step": "torch.compile" if bool(fields["compiled"]) else "eager", "step_target": None,
+                "step_vec_bytes": None} if "compiled" in fields else None
+    return {"step": str(fields["step"]),
+            "step_target": str(fields["step_target"]) if "step_target" in fields else None,
+            "step_vec_bytes": int(fields["step_vec_bytes"]) if "step_vec_bytes" in fields else None}
+
+
+def describe_build(build: dict | None) -> str:
+    """``the native step for x86-64-v3 with 32-byte vectors``, ``the eager step``, ``a step it did
+    not record``."""
+    if build is None:
+        return "a step it did not record"
+    if build["step"] != NativeStep.made_with:
+        return f"the {build['step']} step"
+    if build["step_target"] is None:
+        return "the native step for a target it did not record"
+    return f"the native step for {build['step_target']} with {build['step_vec_bytes']}-byte vectors"
+
+
+def build_difference(made: dict | None, runs: dict) -> str:
+    """"" if a file made by ``made`` (:func:`build_of`) holds what the step ``runs`` makes (the same
+    backend and, for the C step, the same target and width), else why not: the steps differ in the
+    last bits, and so does a C step built for another target or width."""
+    if made is not None and made["step"] == runs["step"] and (
+            runs["step"] != NativeStep.made_with or (made["step_target"], made["step_vec_bytes"])
+            == (runs["step_target"], runs["step_vec_bytes"])):
+        return ""
+    return f"made with {describe_build(made)}, this build runs {describe_build(runs)}"
 
 
 def check_backend(name: str) -> str:

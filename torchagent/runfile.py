@@ -81,11 +81,13 @@ def trajectory_fields(world, traj, row: int = 0) -> dict:
 
 
 def swim_fields(world, trajs: list[dict], strokes: list, penalty: list, record: dict[str, list], *,
-                reached: bool, interrupted: bool) -> dict:
+                reached: bool, interrupted: bool, build: dict | None = None) -> dict:
     """Run-file fields of one swum scene: the per-cycle trajectories (dicts of ``x, q, P, L, phi,
-    current`` ``[N+1, ...]`` and ``time``) joined, plus the per-cycle strokes ``[K, 2]``, real
-    penalties, and the controller's per-cycle records (each stacked to ``[C, ...]``; histories of
-    different lengths are padded with their last value)."""
+    current`` ``[N+1, ...]`` and ``time``) joined, what made the controller's choices (``build``:
+    ``step``, ``step_target``, ``step_vec_bytes``, :attr:`torchagent.backends.EagerStep.build`),
+    plus the per-cycle strokes ``[K, 2]``, real penalties, and the controller's per-cycle records
+    (each stacked to ``[C, ...]``; histories of different lengths are padded with their last
+    value)."""
     import torch
 
     from .path import CubicPath
@@ -94,7 +96,7 @@ def swim_fields(world, trajs: list[dict], strokes: list, penalty: list, record: 
     cat = lambda key: torch.cat([trajs[0][key][:1]] + [p[key][1:] for p in trajs], 0)
     traj = Trajectory(time=cat("time"), x=cat("x")[None], q=cat("q")[None], P=cat("P")[None], L=cat("L")[None],
                       phi=cat("phi")[None], current=cat("current")[None])
-    fields = trajectory_fields(world, traj)
+    fields = trajectory_fields(world, traj) | {k: np.array(v) for k, v in (build or {}).items()}
     path = CubicPath(world.path_tensor())
     fields.update({
         "strokes": np.stack(strokes),

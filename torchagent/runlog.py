@@ -50,12 +50,15 @@ class Rows:
 
 
 class GrowingRun:
-    """One scene's run so far (``world``: the world that was simulated, the truth)."""
+    """One scene's run so far (``world``: the world that was simulated, the truth; ``build``: what
+    made the controller's choices, ``step``, ``step_target`` and ``step_vec_bytes``, as
+    :attr:`torchagent.backends.EagerStep.build` gives them)."""
 
-    def __init__(self, world):
+    def __init__(self, world, build: dict | None = None):
         self.world = world
         self.path = CubicPath(world.path_tensor())
-        self.constants = run_constants(world)
+        self.build = build or {}
+        self.constants = run_constants(world) | {k: np.array(v) for k, v in self.build.items()}
         self.rows = {key: Rows() for key in (*SAMPLES, "strokes", "penalty", "distance", "cycle_start")}
         self.records: dict[str, list[np.ndarray]] = {}  # per key the cycles' arrays, as given
         self.record_rows: dict[str, Rows] = {}  # per key the stacked, padded rows

@@ -143,6 +143,8 @@ def simulate(world: World, strokes: np.ndarray, *, record_forces: bool = False) 
     check_finite(world, traj)
     from .runfile import trajectory_fields
 
-    fields = trajectory_fields(world, traj)
+    from .backends import EAGER_BUILD
+
+    fields = trajectory_fields(world, traj) | EAGER_BUILD  # rollout's own step
     fields["strokes"] = np.asarray(strokes, dtype=np.float64)
     return fields

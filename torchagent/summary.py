@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import yaml
 
+from .backends import build_of, describe_build
 from .config import SimConfig
 from .runfile import belief_errors, escalation_summary, estimate_errors
 
@@ -38,6 +39,7 @@ def run_summary(run) -> dict:
         "duration_s": float(run["time"][-1] - run["time"][0]),
         "body_length_m": bl,
         "moved_m": float(np.linalg.norm(run["position"][-1] - run["position"][0])),
+        "step": describe_build(build_of(run)),  # what chose the strokes (simulate: what swam them)
     }
     starts = run["position"][cycle_starts(run)]
     if len(starts) > 1:
@@ -111,6 +113,7 @@ def report_lines(s: dict) -> list[str]:
     lines = [f"{s['file']}: {s['cycles']} cycles, {s['steps']} steps, {s['duration_s']:.1f} s simulated, "
              f"moved {s['moved_m']:.3f} m ({s['moved_m'] / s['body_length_m']:.2f} body lengths)"
              + (f", {s['advance_per_cycle_bl']:.3f} body lengths per cycle" if "advance_per_cycle_bl" in s else "")]
+    lines.append(f"  made with {s['step']}")
     if "reached" in s:
         lines.append(f"  reached the end: {'yes' if s['reached'] else 'NO'}"
                      + ("  (interrupted)" if s["interrupted"] else ""))
