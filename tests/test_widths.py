@@ -192,3 +192,19 @@ def test_a_common_targets_key_is_the_same_on_every_processor(monkeypatch):
     keys.append((native.build_key(F64, common, cc, src), native.build_key(F64, here, cc, src)))
     assert keys[0][0] == keys[1][0] and keys[0][1] != keys[1][1]
     assert native.build_key(F64, replace(common, vec_bytes=16), cc, src) != keys[0][0]  # the width is in it
+
+
+def test_version_says_what_the_c_step_is_built_for(monkeypatch, capsys):
+    from torchagent.cli import main
+    with pytest.raises(SystemExit) as done:
+        main(["--version"])
+    out = capsys.readouterr().out
+    target = native.build(torch.float32)[0]
+    assert done.value.code == 0 and out.startswith("torchagent ")
+    assert f"C step: {target.target.describe()}; float32 build key {target.key}, built" in out
+    assert "auto picks: the C step (native)" in out
+    monkeypatch.setenv("TORCHAGENT_MARCH", "no-such-cpu-9")
+    with pytest.raises(SystemExit):
+        main(["--version"])
+    out = capsys.readouterr().out
+    assert "C step: cannot be had here (" in out and "no-such-cpu-9" in out and "auto picks: torch.compile" in out

@@ -350,6 +350,25 @@ def build(dtype: torch.dtype, seconds: float | None = None, *, march: str | None
     return None, why
 
 
+def describe_here(dtype: torch.dtype = torch.float32) -> dict:
+    """What ``torchagent --version`` says of the C step of ``dtype``, without building it (the
+    compiler is asked for its macros, a few milliseconds): ``target`` (:meth:`Target.describe`),
+    ``key`` (:func:`build_key`), ``built`` (the library is in :func:`cache_dir`) and ``why`` it
+    cannot be had ("" if it can: then ``auto`` picks it)."""
+    out = {"target": "", "key": "", "built": False, "why": ""}
+    cc = _compiler()
+    if not cc:
+        return out | {"why": "no C compiler (cc, gcc or clang; or set CC)"}
+    try:
+        target = resolve_target(cc=cc, seconds=env_seconds("TORCHAGENT_CC_TIMEOUT", BUILD_SECONDS))
+    except _Failed as failed:
+        return out | {"why": str(failed).splitlines()[0]}
+    key = build_key(dtype, target, cc, SOURCE.read_bytes())
+    built = (cache_dir() / f"native_step_{REALS[dtype]}_{key}.so").is_file()
+    why = f"the target {target.march} cannot run here: {target.unfit}" if target.unfit else ""
+    return out | {"target": target.describe(), "key": key, "built": built, "why": why}
+
+
 def _places(fresh: list[Path]):
     """The folders to build in, best first: :func:`cache_dir` and :func:`temporary_cache` where
     they are private (each made if missing; one that is there but not private is warned about),

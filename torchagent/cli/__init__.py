@@ -20,6 +20,8 @@ EXIT_BAD_INPUT = 2
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every command, in the order ``torchagent --help`` lists them."""
     ap = argparse.ArgumentParser(prog="torchagent", description="Soft Bezier swimmers that follow a path.")
+    ap.add_argument("--version", action=_Version, help="print the version, the C step's target, vector width and "
+                    "build key, and the step the auto backend picks here; then exit")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     swim.add_commands(sub)
@@ -29,6 +31,43 @@ def build_parser() -> argparse.ArgumentParser:
     look.add_play(sub)
     look.add_files(sub)
     return ap
+
+
+def version_lines() -> list[str]:
+    """What ``torchagent --version`` prints: the toolkit's and torch's versions, the C step's
+    target (``$TORCHAGENT_MARCH``), vector width and build key for float32, whether it is built, and
+    the step ``auto`` picks on the CPU, as far as known without building anything."""
+    import platform
+
+    import torch
+
+    from .. import __version__
+    from ..config import ConfigError
+    from ..native import MARCH_ENV, VEC_ENV, describe_here
+
+    lines = [f"torchagent {__version__} (Python {platform.python_version()}, torch {torch.__version__}, "
+             f"torch's CPU kernels {torch.backends.cpu.get_cpu_capability()})"]
+    try:
+        c = describe_here()
+    except ConfigError as err:
+        return lines + [f"C step: {err}", "auto picks: nothing until that is fixed (a command that steps exits "
+                                          "with this error)"]
+    if c["why"]:
+        return lines + [f"C step: cannot be had here ({c['why']})",
+                        "auto picks: torch.compile (the C step cannot be had)"]
+    state = "built" if c["built"] else "built at its first use (about a second)"
+    return lines + [f"C step: {c['target']}; float32 build key {c['key']}, {state} "
+                    f"(${MARCH_ENV}, ${VEC_ENV} change it)",
+                    "auto picks: the C step (native) on the CPU, torch.compile on a GPU"]
+
+
+class _Version(argparse.Action):
+    def __init__(self, option_strings, dest, **kw):
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kw)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print("\n".join(version_lines()))
+        parser.exit()
 
 
 def main(argv: list[str] | None = None) -> int:
