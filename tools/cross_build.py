@@ -30,11 +30,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from torchagent import native  # noqa: E402
 
-HOT = {  # a function of native_step.c -> what its loops are
-    "derivative_uniform": "the element forces, uniform water (eq. 6-12)",
-    "field_forces": "the element forces in a field",
-    "geometry": "the area pass (s n, s)",
-    "field_velocity": "the field's velocities (shear, vortex, jet, grid)",
+HOT = {  # a function of native_step.c -> what its hot loop is, and the text of that loop's line
+    "derivative_uniform": ("the element forces, uniform water (eq. 6-12)", "ELEMENT_FORCES(fx, fy, fz)"),
+    "field_forces": ("the element forces in a field", "ELEMENT_FORCES(px[e], py[e], pz[e])"),
+    "geometry": ("the area pass (s n, s)", "for (int e = 0; e < E; e++) {"),
+    "field_velocity": ("the field's velocities (shear, vortex, jet, grid)", "for (int e = 0; e < E; e++) {"),
 }
 
 
@@ -77,7 +77,7 @@ def main() -> int:
     version = subprocess.run([*cc, "--version"], capture_output=True, text=True).stdout.splitlines()[0]
     print(f"{version}\ntarget {target.describe()} ({' '.join(target.flags())})")
     source = native.SOURCE.read_text()
-    funcs = functions_by_line(source)
+    funcs, lines = functions_by_line(source), source.splitlines()
     bad = 0
     with tempfile.TemporaryDirectory() as tmp:
         for dname in args.dtypes:
@@ -94,19 +94,21 @@ def main() -> int:
                 m = re.match(r".*native_step\.c:(\d+):\d+: (?:optimized|note): (.*)", line)
                 if m and "vectorized" in m.group(2):
                     how = re.search(r"using (\d+) byte vectors", m.group(2))
+                    text = lines[int(m.group(1)) - 1].strip()
                     vectorised.setdefault(owner(int(m.group(1)), funcs), set()).add(
-                        f"line {m.group(1)}" + (f", {how.group(1)}-byte vectors" if how else ""))
+                        (text, f"line {m.group(1)} `{text[:40]}`" + (f" at {how.group(1)} bytes" if how else "")))
                 elif "vector operation will be expanded" in line:
                     split.append(line.strip())
             print(f"\n{dname}: {out.stat().st_size:,} bytes, W = {2 * target.vec_bytes // (4 if dname == 'float32' else 8)}"
                   " numbers a block")
-            for name, what in HOT.items():
+            for name, (what, hot) in HOT.items():
                 got = vectorised.get(name) or set()
                 # the uniform loop is inlined from derivative_of's ELEMENT_FORCES: its lines are there
                 got |= vectorised.get("derivative_of", set()) if name == "derivative_uniform" else set()
-                print(f"  {'vectorised' if got else 'NOT VECTORISED':>14}  {name}: {what}"
-                      + (f" ({'; '.join(sorted(got))})" if got else ""))
-                bad += not got
+                shown = sorted({note for text, note in got if text == hot})
+                print(f"  {'vectorised' if shown else 'NOT VECTORISED':>14}  {name}: {what}"
+                      + (f" ({'; '.join(shown)})" if shown else ""))
+                bad += not shown
             print(f"  {'vector code' if not split else 'SPLIT':>14}  combine: the bases' block sums (vector "
                   f"extension){'' if not split else ': ' + split[0]}")
             bad += bool(split)
