@@ -1,5 +1,5 @@
 """The C step at every vector width and for several compiler targets, on whatever machine runs the
-suite (issue #27): GCC's and Clang's vector extension lowers a 16-, 32- or 64-byte vector to what
+suite: GCC's and Clang's vector extension lowers a 16-, 32- or 64-byte vector to what
 the CPU has, so each width is the eager step's physics here as on the machine it is meant for."""
 from __future__ import annotations
 

@@ -13,12 +13,18 @@ bases are kept by blocks of outputs with only the modes that move each block
 (:func:`block_basis`): a group swings only some patches, so three quarters of the paper
 agent's basis is zero and skipped.
 
+It is built for a :class:`Target` (:func:`resolve_target`): ``$TORCHAGENT_MARCH`` (``native``, this
+CPU, by default; or a compiler target such as ``x86-64-v3``), with vectors as wide as that target's
+registers as the compiler's predefined macros give them (64 bytes with AVX-512, 32 with AVX, 16
+else), or ``$TORCHAGENT_VEC_BYTES``. A target this CPU cannot run is refused, never loaded.
+
 The boundary is one structure, :class:`Args` (sizes, the model's arrays, the batch's buffers),
 declared here and as ``Args`` in the C file (its size is checked when the library is loaded);
 the constants the two steps share come from the torch side as ``-D`` flags (:func:`defines`),
 and the water's parameters by name (:func:`water_parameters`). The library is cached under a
-hash of the source, the compiler, the flags (the constants with them), the structure and the
-processor, so a changed source or constant is never loaded from an old build.
+hash of the source, the compiler and its version, the flags (the target and the constants with
+them), the structure and, for ``native``, the processor (:func:`build_key`), so a changed source,
+constant or target is never loaded from an old build.
 
 :func:`native_step` returns None with a reason where no C compiler is found or the build fails;
 ``make_step`` then goes on with torch.compile (the ``auto`` backend).
