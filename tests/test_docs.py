@@ -103,3 +103,31 @@ def test_the_readmes_python_example_runs(tmp_path):
     lines = done.stdout.splitlines()
     assert lines[0].startswith("(3, 8, 2)") and lines[1] == "torch.Size([1000, 61, 3])"
     assert abs(float(lines[2].strip("[]").split()[1]) - 0.03) < 0.003  # the sensed side current, m/s
+
+
+def _code_lines(path) -> set[str]:
+    """The lines of a source file, stripped, a C macro's line continuations taken off."""
+    return {line.strip().rstrip("\\").strip() for line in path.read_text().splitlines()}
+
+
+def test_extendings_worked_example_matches_the_source():
+    """docs/extending.md names functions and macros as ``path:NAME`` and shows its edits as diffs:
+    every name is defined in that file, and every line a diff keeps or removes is a line of the
+    file it edits, so the example cannot drift from the code it tells a reader to change."""
+    text = (ROOT / "docs" / "extending.md").read_text()
+    named = re.findall(r"`((?:torchagent|controllers)/[\w/]+\.(?:py|c)):(\w+)`", text)
+    assert len(named) >= 5
+    for rel, name in named:
+        source = (ROOT / rel).read_text()
+        defined = (rf"^(#define {name}\b|[^;/*]*\b{name}\([^;]*$)" if rel.endswith(".c")  # a macro, a function's head
+                   else rf"^\s*(def |class ){name}\b|^{name}\s*[:=]")
+        assert re.search(defined, source, re.M), f"{rel} defines no {name} (docs/extending.md)"
+    blocks = list(re.finditer(r"```diff\n(.*?)```", text, re.S))
+    assert len(blocks) >= 2
+    for block in blocks:
+        before = re.findall(r"`((?:torchagent|controllers)/[\w/]+\.(?:py|c))(?::\w+)?`", text[:block.start()])
+        lines = _code_lines(ROOT / before[-1])
+        for line in block.group(1).splitlines():
+            kept = line[1:].strip()
+            if line[:1] in (" ", "-") and kept and kept != "...":
+                assert kept in lines, f"{before[-1]} has no line {kept!r} (docs/extending.md's diff)"

@@ -399,6 +399,35 @@ def test_a_library_whose_args_differ_from_native_pys_is_refused(tmp_path, monkey
     assert lib is None and "declares Args in" in why and "the two declarations differ" in why
 
 
+def test_args_are_checked_field_by_field_not_only_by_size(tmp_path, monkeypatch):
+    """Two doubles swapped, or a double where C has a pointer, keep the size: the layout check (by
+    name, kind and offset, native_step.c's ta_args_field) refuses them."""
+    import ctypes
+    monkeypatch.setenv("TORCHAGENT_CACHE", str(tmp_path))
+    lib = native.build(F64)[0]
+    assert native.args_difference(lib) == ""
+    layout = native.args_layout(lib)
+    assert [name for name, _, _ in layout] == [name for name, _ in native.Args._fields_]
+    assert dict((n, k) for n, _, k in layout)["dt"] == "d" and dict((n, k) for n, _, k in layout)["table"] == "p"
+    original = list(native.Args._fields_)
+    fields = list(original)
+    i, j = [n for n, _ in fields].index("dt"), [n for n, _ in fields].index("mass")
+    fields[i], fields[j] = fields[j], fields[i]
+
+    class Swapped(ctypes.Structure):
+        _fields_ = fields
+
+    monkeypatch.setattr(native, "Args", Swapped)
+    lib, why = native.build(F64)
+    assert lib is None and "declare Args differently: native.py has mass (d) at offset" in why and "dt (d)" in why
+    class Retyped(ctypes.Structure):  # a double where C has one: the same size, another kind
+        _fields_ = [(n, ctypes.c_void_p if n == "step" else t) for n, t in original]
+
+    monkeypatch.setattr(native, "Args", Retyped)
+    lib, why = native.build(F64)
+    assert lib is None and "native.py has step (p)" in why
+
+
 def test_a_water_parameter_the_c_step_does_not_take_is_refused_not_ignored(world64):
     """A field added to Water but not to Args would be physics the C step leaves out: it is
     refused with the reason (make_step then falls back, or raises for backend="native")."""

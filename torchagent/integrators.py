@@ -59,3 +59,14 @@ def get_integrator(name: str) -> Integrator:
         return INTEGRATORS[name]
     except KeyError:
         raise ValueError(f"unknown integrator {name!r}; choose one of {', '.join(INTEGRATORS)}") from None
+
+
+def step_nodes(integrator: str) -> tuple[int, list[int]]:
+    """``(D, offsets)``: node times are multiples of ``dt / D``; ``offsets`` (in those units) of
+    the integrator's nodes after the first, then the step's end if it is not a node already."""
+    nodes = get_integrator(integrator).nodes
+    D = 2 if any(0 < f < 1 for f in nodes) else 1
+    later = [round(f * D) for f in nodes[1:]]
+    if not later or later[-1] != D:
+        later.append(D)
+    return D, later

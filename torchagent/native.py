@@ -58,7 +58,7 @@ from .deform import Geometry
 from .durable import write_file
 from .field import Field
 from .flowconfig import NUMBERS, PART_CODES
-from .rollout import step_nodes
+from .integrators import step_nodes
 from . import water as water_model
 from .water import Water
 
@@ -412,8 +412,42 @@ def _built(path: Path, cc: list[str], flags: list[str], deadline: float,
     if lib.ta_args_size() != ctypes.sizeof(Args):
         return None, (f"{path} declares Args in {lib.ta_args_size()} bytes, native.py in {ctypes.sizeof(Args)}: "
                       "the two declarations differ"), "failed"
+    differs = args_difference(lib)
+    if differs:
+        return None, f"{path} and native.py declare Args differently: {differs}", "failed"
     lib.ta_steps.argtypes = [ctypes.POINTER(Args), _I, _I]
     return lib, "", ""
+
+
+KINDS = {_I: "i", _D: "d", _P: "p"}  # ctypes' type -> the C side's kind (native_step.c's ta_args_field)
+
+
+def args_layout(lib: ctypes.CDLL) -> list[tuple[str, int, str]]:
+    """The C side's ``Args`` field by field, ``(name, offset, kind)``, kind ``i`` (int), ``d``
+    (double) or ``p`` (a pointer)."""
+    lib.ta_args_fields.restype = ctypes.c_int
+    lib.ta_args_field.restype = ctypes.c_char_p
+    lib.ta_args_field.argtypes = [ctypes.c_int, ctypes.POINTER(ctypes.c_int), ctypes.c_char_p]
+    out = []
+    for i in range(lib.ta_args_fields()):
+        offset, kind = ctypes.c_int(), ctypes.create_string_buffer(1)
+        name = lib.ta_args_field(i, ctypes.byref(offset), kind)
+        out.append((name.decode(), offset.value, kind.raw.decode()))
+    return out
+
+
+def args_difference(lib: ctypes.CDLL) -> str:
+    """"" if :class:`Args` and the library's ``Args`` hold the same fields in the same order, each
+    of the same kind at the same offset; else the first that differs."""
+    mine = [(name, getattr(Args, name).offset, KINDS[kind]) for name, kind in Args._fields_]
+    theirs = args_layout(lib)
+    for a, b in zip(mine, theirs):
+        if a != b:
+            return (f"native.py has {a[0]} ({a[2]}) at offset {a[1]}, native_step.c {b[0]} ({b[2]}) at "
+                    f"offset {b[1]}")
+    if len(mine) != len(theirs):
+        return f"native.py declares {len(mine)} fields, native_step.c {len(theirs)}"
+    return ""
 
 
 def _kill_session(proc: subprocess.Popen) -> None:

@@ -13,6 +13,7 @@
  * velocities xdot (3), body frame, relative to the rest centre of mass.
  */
 #include <tgmath.h> /* sqrt, floor, fabs of the type given: float stays float */
+#include <stddef.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -476,6 +477,25 @@ void ta_combine(int N, int blocks, const int *start, const int *mode, const real
 
 /* The size of Args, which native.py checks against its own declaration before any call. */
 int ta_args_size(void) { return (int)sizeof(Args); }
+
+/* Args field by field, in declaration order, for native.py to check against its own by name,
+ * kind (i: int, d: double, p: pointer) and offset before any call: two fields swapped, or one
+ * given another type, on one side alone would otherwise pass the size check. */
+#define TA_FIELD(name) {#name, (int)offsetof(Args, name), _Generic(((Args *)0)->name, int: 'i', double: 'd', default: 'p')}
+static const struct { const char *name; int offset; char kind; } ARGS_LAYOUT[] = {
+    TA_FIELD(U), TA_FIELD(integrator), TA_FIELD(D), TA_FIELD(E), TA_FIELD(K2), TA_FIELD(R), TA_FIELD(facing_only),
+    TA_FIELD(dt), TA_FIELD(mass), TA_FIELD(half_rho), TA_FIELD(step), TA_FIELD(Iinv), TA_FIELD(rest), TA_FIELD(table),
+    TA_FIELD(g_blocks), TA_FIELD(g_start), TA_FIELD(g_mode), TA_FIELD(g_data), TA_FIELD(c_blocks), TA_FIELD(c_start),
+    TA_FIELD(c_mode), TA_FIELD(c_data), TA_FIELD(g0), TA_FIELD(z), TA_FIELD(zdot), TA_FIELD(v0), TA_FIELD(y0),
+    TA_FIELD(scale), TA_FIELD(scale_cols), TA_FIELD(states), TA_FIELD(g_end), TA_FIELD(P), TA_FIELD(part_info),
+    TA_FIELD(part_numbers), TA_FIELD(grid_data)};
+int ta_args_fields(void) { return (int)(sizeof ARGS_LAYOUT / sizeof ARGS_LAYOUT[0]); }
+const char *ta_args_field(int i, int *offset, char *kind)
+{
+    *offset = ARGS_LAYOUT[i].offset;
+    *kind = ARGS_LAYOUT[i].kind;
+    return ARGS_LAYOUT[i].name;
+}
 
 /* Steps agents [b0, b1) of a batch through a->U steps of a->integrator (a->D nodes a step), as
  * rollout.make_step's step: g0 [B, 10, E] the geometry at the first step's start, z, zdot

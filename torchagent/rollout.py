@@ -16,7 +16,7 @@ from .backends import CompiledStep, EagerStep, check_backend
 from .config import SimConfig
 from .deform import Geometry, cycle_coefficients, geometry
 from .field import Field, Flow
-from .integrators import State4, get_integrator
+from .integrators import State4, get_integrator, step_nodes  # noqa: F401  (step_nodes: rollout's callers)
 from .water import Water, element_forces, sum_forces, total_forces
 
 
@@ -350,17 +350,6 @@ def pick_unroll(steps_per_cycle: int, batch: int, wanted: int = 10) -> int:
     if batch >= 256:
         return 1
     return max(u for u in range(1, min(wanted, steps_per_cycle) + 1) if steps_per_cycle % u == 0)
-
-
-def step_nodes(integrator: str) -> tuple[int, list[int]]:
-    """``(D, offsets)``: node times are multiples of ``dt / D``; ``offsets`` (in those units) of
-    the integrator's nodes after the first, then the step's end if it is not a node already."""
-    nodes = get_integrator(integrator).nodes
-    D = 2 if any(0 < f < 1 for f in nodes) else 1
-    later = [round(f * D) for f in nodes[1:]]
-    if not later or later[-1] != D:
-        later.append(D)
-    return D, later
 
 
 CHUNK = 1024  # agents stepped together; larger batches run chunk by chunk (cache locality)

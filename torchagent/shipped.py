@@ -35,7 +35,7 @@ def resolve(arg: str | Path, kind: str) -> Path:
     """The file a command-line argument means: ``arg`` itself where that is a file, else the
     shipped ``kind`` of that name (``paper_sharp`` or ``paper_sharp.yaml``, no folder). Neither:
     ConfigError naming the argument and the shipped names."""
-    from .config import ConfigError
+    from .reading import ConfigError
 
     path = Path(arg)
     if path.is_file():
@@ -66,7 +66,7 @@ def copy_to(folder: str | Path) -> list[Path]:
     copied: nothing is overwritten."""
     import shutil
 
-    from .config import ConfigError
+    from .reading import ConfigError
     from .durable import write_file
 
     folder, base = Path(folder), root()
