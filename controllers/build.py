@@ -28,7 +28,7 @@ import yaml
 
 import torchagent
 from torchagent.config import ConfigError
-from torchagent.backends import BUILD_FIELDS, check_backend
+from torchagent.backends import build_of, check_backend
 from torchagent.rollout import State, resolve_backend
 from torchagent.runfile import agent_to_yaml
 from torchagent.scene import build_world
@@ -185,7 +185,7 @@ def merge(spec: LibrarySpec, parts: Path, out: Path) -> Path:
         "built": np.array(_dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")),
         "build_seconds": np.float64(sum(float(s["seconds"]) for s in shards)),
     })
-    fields.update({k: np.array(shards[0][k]) for k in BUILD_FIELDS})  # every shard's (plan_shards saw to it)
+    fields.update({k: np.array(v) for k, v in build_of(shards[0]).items()})  # every shard's (plan_shards saw to it)
     return save_library(out, fields)
 
 

@@ -42,7 +42,7 @@ import torch
 import yaml
 
 import torchagent
-from torchagent.backends import BUILD_FIELDS
+from torchagent.backends import build_difference, build_of, describe_build
 from torchagent.bezier import split3
 from torchagent.config import ConfigError, SceneConfig, parse_scene
 from torchagent.path import CubicPath
@@ -262,6 +262,7 @@ def grow_library(job: GrowJob, out: str | Path, *, engine: str = "local", addres
     kind = build_backend(job.base, backend)
     dtype = job.base.probe_scene().sim.dtype
     runs = step_build(kind, dtype)
+    check_base_build(job.library, runs)
     groups = job.groups()
 
     def run(step: str, n: int, sizes: list[int], local, remote, shared) -> tuple[bool, int]:
@@ -305,15 +306,25 @@ def grow_library(job: GrowJob, out: str | Path, *, engine: str = "local", addres
                        "seconds": time.perf_counter() - t0, "cells": len(scenes)}
     if done == len(chunks):
         searched = [load_shard(parts, i, "search") for i in range(len(chunks))]
-        save_library(out, grown_fields(job, collected, searched, situations, origins, scenes))
+        save_library(out, grown_fields(job, collected, searched, situations, origins, scenes, runs))
         shutil.rmtree(parts, ignore_errors=True)
     return result
 
 
+def check_base_build(lib: Library, runs: dict) -> None:
+    """Before any shard: a library that records another step build than the grow's (``runs``,
+    :func:`~controllers.shards.step_build`) is a ConfigError naming the file, since its entries
+    and the grown ones would differ in their last bits (the merge would refuse them at the end)."""
+    base = build_of(lib)
+    if base is not None and base["step_target"] is not None and build_difference(base, runs):
+        raise ConfigError(lib.source, "step_target", f"was made with {describe_build(base)}, this grow runs "
+                          f"{describe_build(runs)}: grow it with the step that built it (--backend, TORCHAGENT_MARCH)")
+
+
 def grown_fields(job: GrowJob, collected: list[dict], searched: list[dict], situations: list[dict],
-                 origins: list[str], scenes: list[SceneConfig]) -> dict:
+                 origins: list[str], scenes: list[SceneConfig], made: dict) -> dict:
     """The output library: the job's library and the grown cells merged, the grow's record last
-    in its specs."""
+    in its specs; ``made``: the step build that searched the grown cells."""
     lib = job.library
     empty = {k: lib[k][:0] for k in ENTRY_FIELDS}
     cat = lambda key: np.concatenate([empty[key]] + [s[key] for s in searched])  # noqa: E731
@@ -336,7 +347,7 @@ def grown_fields(job: GrowJob, collected: list[dict], searched: list[dict], situ
     record |= {"optimizer": job.base.base.get("optimizer", {}), "collected": n}
     grown.update({k: lib[k] for k in ("format", "version", "agent", "agent_checksum", "settings", "context_names",
                                       "body_length", "lookahead")})
-    grown.update({k: searched[0][k] for k in BUILD_FIELDS if searched and k in searched[0]})  # what made the new cells
+    grown.update({k: np.array(v) for k, v in made.items()})  # what searched the new cells
     grown.update({
         "spec": yaml.safe_dump({"grow": record}, sort_keys=True),
         "built": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),

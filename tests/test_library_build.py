@@ -94,7 +94,16 @@ def test_a_shard_made_with_another_step_is_made_again(tmp_path):
     old = {k: v for k, v in fields.items() if k not in ("step", "step_target", "step_vec_bytes")}
     save_library(parts / "shard-00000.npz", old | {"spec_digest": np.array(spec.digest), "shard": np.int64(0),
                                                    "compiled": np.bool_(True)})
-    assert not shard_problem(parts, spec.digest, 0, compiled) and shard_problem(parts, spec.digest, 0, native)
+    # a shard from before steps recorded their target is made again whatever the step (its merge
+    # would have no target to record)
+    assert shard_problem(parts, spec.digest, 0, compiled) == ("made with the torch.compile step before files recorded "
+                                                              "the step's target, this build runs the torch.compile step")
+    assert shard_problem(parts, spec.digest, 0, eager).startswith("made with the torch.compile step before")
+    save_shard(parts, spec.digest, 0, old | {"step": np.array("eager")})  # a step, no target
+    assert shard_problem(parts, spec.digest, 0, eager).startswith("made with the eager step before files recorded")
+    save_shard(parts, spec.digest, 0, old | {"step": np.array("torch.compile"), "step_target": np.array(""),
+                                             "step_vec_bytes": np.int64(0)})
+    assert not shard_problem(parts, spec.digest, 0, compiled)
     assert shard_problem(parts, spec.digest, 0, eager) == "made with the torch.compile step, this build runs the eager step"
     # a C step's shard is made again where this build's C step has another target or width, or
     # where it recorded none (before targets were recorded)
@@ -109,7 +118,7 @@ def test_a_shard_made_with_another_step_is_made_again(tmp_path):
         f"build runs the native step for {native['step_target']} with {native['step_vec_bytes']}-byte vectors")
     save_shard(parts, spec.digest, 0, old | {"step": np.array("native")})
     assert shard_problem(parts, spec.digest, 0, native).startswith(
-        "made with the native step for a target it did not record, this build runs")
+        "made with the native step for a target it did not record before files recorded the step's target")
 
 
 def test_a_resumed_build_makes_again_the_shards_of_another_torchagent_version(tmp_path, capsys):

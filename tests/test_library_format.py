@@ -108,6 +108,12 @@ def test_libraries_made_by_different_steps_are_not_mixed(tmp_path, small_library
         "x86-64-v3 with 64-byte vectors" in err and "with 32-byte vectors: entries made by different code" in err
     same = saved("same", cruise_library[1], **c_step)
     assert str(merge_libraries([load_library(mine), load_library(same)])["step_target"]) == "x86-64-v3"
+    from controllers.grow import check_base_build
+    from torchagent.config import ConfigError
+    with pytest.raises(ConfigError, match=r"step_target: was made with the native step for x86-64-v3 with 32-byte "
+                       r"vectors, this grow runs the eager step: grow it with the step that built it"):
+        check_base_build(load_library(mine), {"step": "eager", "step_target": "", "step_vec_bytes": 0})
+    check_base_build(load_library(mine), {k: (v.item() if hasattr(v, "item") else v) for k, v in c_step.items()})
     old = saved("old", cruise_library[1], step=None, step_target=None, step_vec_bytes=None)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")

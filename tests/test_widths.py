@@ -153,7 +153,7 @@ def test_a_target_this_cpu_cannot_run_is_refused_not_loaded():
             continue
         if target.unfit:
             lib, why = native.build(F64, march=march)
-            assert lib is None and why.startswith(f"the C step's target {march} (TORCHAGENT_MARCH) cannot run here: "
+            assert lib is None and why.startswith(f"the C step's target {march} (given) cannot run here: "
                                                   "this CPU lacks ")
             return
     pytest.skip("this CPU runs every target tried")
@@ -161,7 +161,7 @@ def test_a_target_this_cpu_cannot_run_is_refused_not_loaded():
 
 def test_a_target_the_compiler_lacks_is_one_line(world64):
     lib, why = native.build(F64, march="no-such-cpu-9")
-    assert lib is None and "does not know the target 'no-such-cpu-9' (TORCHAGENT_MARCH)" in why
+    assert lib is None and "does not know the target no-such-cpu-9 (given)" in why
     assert "\n" not in why
     step, why = native.native_step(world64.model, world64.water, "heun", 0.03, march="no-such-cpu-9")
     assert step is None and "no-such-cpu-9" in why
@@ -185,6 +185,9 @@ def test_a_common_targets_key_is_the_same_on_every_processor(monkeypatch):
     """A Ray cluster building one target (TORCHAGENT_MARCH=x86-64-v3) has one build key on every
     node with the same compiler; a native build's key holds the processor, so a library built on
     another CPU (a shared home directory) is never loaded here."""
+    import platform
+    if platform.machine().lower() not in ("x86_64", "amd64"):
+        pytest.skip(f"x86-64-v3 is an x86 target; this machine is {platform.machine()}")
     cc, src = native._compiler(), native.SOURCE.read_bytes()
     common, here = native.resolve_target("x86-64-v3"), native.resolve_target("native")
     keys = [(native.build_key(F64, common, cc, src), native.build_key(F64, here, cc, src))]
@@ -201,10 +204,39 @@ def test_version_says_what_the_c_step_is_built_for(monkeypatch, capsys):
     out = capsys.readouterr().out
     target = native.build(torch.float32)[0]
     assert done.value.code == 0 and out.startswith("torchagent ")
-    assert f"C step: {target.target.describe()}; float32 build key {target.key}, built" in out
+    assert f"C step: {target.target.describe()}; float32 build key {target.key}, built ($TORCHAGENT_MARCH" in out
     assert "auto picks: the C step (native)" in out
     monkeypatch.setenv("TORCHAGENT_MARCH", "no-such-cpu-9")
     with pytest.raises(SystemExit):
         main(["--version"])
     out = capsys.readouterr().out
     assert "C step: cannot be had here (" in out and "no-such-cpu-9" in out and "auto picks: torch.compile" in out
+
+
+def test_a_compiler_without_native_builds_its_default_and_refuses_an_untold_target(tmp_path, monkeypatch, capsys):
+    """A compiler that knows no -march=native: the C step is built for the compiler's own target
+    (its width from its macros), ``--version`` says the same, and a named target is refused, since
+    whether this CPU runs it cannot be told (loading it could die with SIGILL)."""
+    import shutil
+    import tempfile
+    from torchagent.cli import main
+    real = shutil.which("cc") or shutil.which("gcc")
+    wrapper = tmp_path / "cc-without-native"
+    wrapper.write_text('#!/bin/sh\nfor a in "$@"; do case "$a" in -march=native|-mcpu=native) '
+                       'echo "unknown target native" >&2; exit 1;; esac; done\n' f'exec {real} "$@"\n')
+    wrapper.chmod(0o755)
+    monkeypatch.setenv("CC", str(wrapper))
+    monkeypatch.setenv("TORCHAGENT_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    with pytest.raises(SystemExit):
+        main(["--version"])
+    out = capsys.readouterr().out
+    assert "C step: default, " in out and "built at its first use" in out
+    lib, why = native.build(torch.float32)  # the dtype --version describes
+    assert lib is not None, why
+    assert lib.target.march == "default" and lib.target.flags()[-1] == f"-DTA_VEC_BYTES={lib.ta_vec_bytes()}"
+    with pytest.raises(SystemExit):
+        main(["--version"])
+    assert "built ($TORCHAGENT_MARCH" in capsys.readouterr().out
+    lib, why = native.build(F64, march="x86-64-v2")
+    assert lib is None and "knows no native target, so whether this CPU runs x86-64-v2 cannot be told" in why

@@ -129,6 +129,8 @@ def native_target(mode: str):
             os.environ[MARCH_ENV] = march
         if width != "own":
             os.environ[VEC_ENV] = width
+        else:
+            os.environ.pop(VEC_ENV, None)  # the target's own, whatever the shell set
     try:
         yield
     finally:

@@ -164,7 +164,7 @@ def describe_build(build: dict | None) -> str:
     if build is None:
         return "a step it did not record"
     if build["step"] != NativeStep.made_with:
-        return f"the {build['step']} step"
+        return f"the {build['step']} step"  # whether or not its (empty) target was recorded
     if build["step_target"] is None:
         return "the native step for a target it did not record"
     return f"the native step for {build['step_target']} with {build['step_vec_bytes']}-byte vectors"
@@ -173,7 +173,11 @@ def describe_build(build: dict | None) -> str:
 def build_difference(made: dict | None, runs: dict) -> str:
     """"" if a file made by ``made`` (:func:`build_of`) holds what the step ``runs`` makes (the same
     backend and, for the C step, the same target and width), else why not: the steps differ in the
-    last bits, and so does a C step built for another target or width."""
+    last bits, and so does a C step built for another target or width. A file from before steps
+    recorded their target (``step_target`` None) cannot say which code made it: it differs too."""
+    if made is not None and made["step_target"] is None:
+        return f"made with {describe_build(made)} before files recorded the step's target, this build runs " \
+               f"{describe_build(runs)}"
     if made is not None and made["step"] == runs["step"] and (
             runs["step"] != NativeStep.made_with or (made["step_target"], made["step_vec_bytes"])
             == (runs["step_target"], runs["step_vec_bytes"])):

@@ -199,7 +199,8 @@ class Target:
 
     @property
     def name(self) -> str:
-        """The target as files record it: ``native`` with the processor's name, else the target."""
+        """The target as files record it: ``native`` with the processor's name and a digest of its
+        instruction sets (``native (AMD EPYC; 1a2b3c4d)``), else the target."""
         return f"native ({self.cpu})" if self.march == "native" else self.march
 
 
@@ -254,9 +255,9 @@ def resolve_target(march: str | None = None, vec_bytes: int | None = None, *, cc
     """The :class:`Target` of ``march`` and ``vec_bytes`` (default :func:`target_from_environment`)
     as the compiler ``cc`` sees it, asking it for its macros (once a process). Raises
     :class:`_Failed` where the compiler cannot be run or does not know the target."""
-    env_march, env_bytes = target_from_environment()
-    march = march or env_march
-    vec_bytes = vec_bytes or env_bytes
+    if march is None or vec_bytes is None:
+        env_march, env_bytes = target_from_environment()
+        march, vec_bytes = march or env_march, vec_bytes or env_bytes
     if vec_bytes is not None and vec_bytes not in VEC_BYTES:
         raise ValueError(f"the C step's vectors are {', '.join(map(str, VEC_BYTES))} bytes wide, not {vec_bytes}")
     cc = cc or _compiler()
@@ -274,12 +275,17 @@ def resolve_target(march: str | None = None, vec_bytes: int | None = None, *, cc
         except _Failed as failed:
             if failed.fault != "failed":
                 raise
-            here = None  # a compiler that knows no native: cannot be told
+            here = None  # a compiler that knows no native cannot tell what this CPU has
         lacks = sorted(_features(macros) - here) if here is not None else []
-        if lacks:
+        if here is None:
+            unfit = f"{' '.join(cc)} knows no native target, so whether this CPU runs {march} cannot be told"
+        elif lacks:
             unfit = f"this CPU lacks {', '.join(lacks)}"
+    cpu = ""
+    if march == "native":  # its name and a digest of what it has: two CPUs of one name may differ
+        cpu = f"{_cpu_name()}; {hashlib.sha256(' '.join(sorted(_features(macros))).encode()).hexdigest()[:8]}"
     return Target(march, vec_bytes or own, vec_bytes is not None, arch, x86,
-                  macros.get("__VERSION__", "").strip('"'), _cpu_name() if march == "native" else "", unfit)
+                  macros.get("__VERSION__", "").strip('"'), cpu, unfit)
 
 
 def build_flags(dtype: torch.dtype, target: Target) -> list[str]:
@@ -322,7 +328,9 @@ def build(dtype: torch.dtype, seconds: float | None = None, *, march: str | None
         return None, f"cannot read {SOURCE}: {err}"
     if seconds is None:
         seconds = env_seconds("TORCHAGENT_CC_TIMEOUT", BUILD_SECONDS)
+    named = f"{march} (given)" if march else None
     march = march or target_from_environment()[0]
+    named = named or f"{march} ({MARCH_ENV})"
     deadline = time.monotonic() + seconds
     fresh: list[Path] = []  # the last resort, made only if it comes to that
     why = ""
@@ -331,13 +339,13 @@ def build(dtype: torch.dtype, seconds: float | None = None, *, march: str | None
             try:
                 target = resolve_target(arch, vec_bytes, cc=cc, deadline=deadline, seconds=seconds)
             except _Failed as failed:
-                why = (f"{cc[0]} does not know the target {arch!r} ({MARCH_ENV}): {str(failed).splitlines()[0]}"
+                why = (f"{' '.join(cc)} does not know the target {named}: {str(failed).splitlines()[0]}"
                        if failed.fault == "failed" and arch != "native" else str(failed))
                 if failed.fault in ("missing", "late"):
                     break
                 continue
             if target.unfit:
-                return None, f"the C step's target {arch} ({MARCH_ENV}) cannot run here: {target.unfit}"
+                return None, f"the C step's target {named} cannot run here: {target.unfit}"
             flags = build_flags(dtype, target)
             key = build_key(dtype, target, cc, src)
             for place in _places(fresh):
@@ -359,18 +367,27 @@ def build(dtype: torch.dtype, seconds: float | None = None, *, march: str | None
 def describe_here(dtype: torch.dtype = torch.float32) -> dict:
     """What ``torchagent --version`` says of the C step of ``dtype``, without building it (the
     compiler is asked for its macros, a few milliseconds): ``target`` (:meth:`Target.describe`),
-    ``key`` (:func:`build_key`), ``built`` (the library is in :func:`cache_dir`) and ``why`` it
-    cannot be had ("" if it can: then ``auto`` picks it)."""
+    ``key`` (:func:`build_key`), ``built`` (the library is in :func:`cache_dir` or
+    :func:`temporary_cache`) and ``why`` it cannot be had ("" if it can: then ``auto`` picks it).
+    ``native`` falls back to the compiler's default target as :func:`build` does."""
     out = {"target": "", "key": "", "built": False, "why": ""}
     cc = _compiler()
     if not cc:
         return out | {"why": "no C compiler (cc, gcc or clang; or set CC)"}
+    seconds = env_seconds("TORCHAGENT_CC_TIMEOUT", BUILD_SECONDS)
+    march = target_from_environment()[0]
     try:
-        target = resolve_target(cc=cc, seconds=env_seconds("TORCHAGENT_CC_TIMEOUT", BUILD_SECONDS))
+        try:
+            target = resolve_target(march, cc=cc, seconds=seconds)
+        except _Failed as failed:
+            if failed.fault != "failed" or march != "native":
+                raise
+            target = resolve_target("default", cc=cc, seconds=seconds)  # as build() falls back
     except _Failed as failed:
         return out | {"why": str(failed).splitlines()[0]}
     key = build_key(dtype, target, cc, SOURCE.read_bytes())
-    built = (cache_dir() / f"native_step_{REALS[dtype]}_{key}.so").is_file()
+    name = f"native_step_{REALS[dtype]}_{key}.so"
+    built = any((place / name).is_file() for place in (cache_dir(), temporary_cache()))
     why = f"the target {target.march} cannot run here: {target.unfit}" if target.unfit else ""
     return out | {"target": target.describe(), "key": key, "built": built, "why": why}
 
