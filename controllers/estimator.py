@@ -35,12 +35,15 @@ from dataclasses import dataclass
 
 import torch
 
-from torchagent.observation import TANGENT, difference, noise_sd, perturb
+from torchagent.observation import POSITION, ROTATION, SPIN, TANGENT, VELOCITY, difference, noise_sd, perturb
 from torchagent.rollout import Current, State, rollout
 
 N = TANGENT + 5  # state change, current, force scale, lift factor
 RUNS = 12  # rollouts of a prediction per agent: nominal, 3 heading, 3 spin, 3 current, 1 scale, 1 lift
-CUR, SCALE, LIFT = slice(TANGENT, TANGENT + 3), TANGENT + 3, TANGENT + 4
+NOMINAL, HEADING_RUNS, SPIN_RUNS, CURRENT_RUNS, SCALE_RUN, LIFT_RUN = 0, slice(1, 4), slice(4, 7), slice(7, 10), 10, 11
+CUR, SCALE, LIFT = slice(TANGENT, TANGENT + 3), TANGENT + 3, TANGENT + 4  # the belief's numbers after the state
+SCALE_RANGE = (0.2, 5.0)  # the believed force scale and lift factor are kept within these after an update
+DRAW_FLOOR = 0.05  # and a draw from the belief has them at least this (a draw far in the tail stays physical)
 
 
 @dataclass(frozen=True)
@@ -161,42 +164,43 @@ class Belief:
         time ``t0``): ``(predicted end state [B], F [B, 17, 17], rollouts spent per agent)``."""
         model, T = self.model, self.sim.dt * self.sim.steps_per_cycle
         start, c, s, _ = self.rows(rows)
-        B, RUNS, lifted = len(rows), self.cfg.runs, not self.cfg.lift_held
+        B, runs, lifted = len(rows), self.cfg.runs, not self.cfg.lift_held
         opts = dict(dtype=model.dtype, device=model.device)
         h_r, h_w, h_c, h_s, h_l = STEPS
         eye = torch.eye(3, **opts)
-        # RUNS per agent: nominal, 3 heading, 3 spin, 3 current, 1 scale, 1 lift (where it is not held)
-        d_state = torch.zeros(B, RUNS, TANGENT, **opts)
-        d_state[:, 1:4, 3:6] = h_r * eye
-        d_state[:, 4:7, 9:12] = h_w * eye
-        starts = perturb(model, State(*(t.repeat_interleave(RUNS, 0) for t in start.astuple())),
-                         d_state.reshape(B * RUNS, TANGENT))
-        cur = c[:, None].repeat(1, RUNS, 1)
-        cur[:, 7:10] += h_c * eye
-        sc = s[:, None].repeat(1, RUNS, 1)  # [B, RUNS, 2]
-        sc[:, 10, 0] += h_s
+        # runs per agent: NOMINAL, HEADING_RUNS, SPIN_RUNS, CURRENT_RUNS, SCALE_RUN, LIFT_RUN (where it is not held)
+        d_state = torch.zeros(B, runs, TANGENT, **opts)
+        d_state[:, HEADING_RUNS, ROTATION] = h_r * eye
+        d_state[:, SPIN_RUNS, SPIN] = h_w * eye
+        starts = perturb(model, State(*(t.repeat_interleave(runs, 0) for t in start.astuple())),
+                         d_state.reshape(B * runs, TANGENT))
+        cur = c[:, None].repeat(1, runs, 1)
+        cur[:, CURRENT_RUNS] += h_c * eye
+        sc = s[:, None].repeat(1, runs, 1)  # [B, runs, 2]
+        sc[:, SCALE_RUN, 0] += h_s
         if lifted:
-            sc[:, 11, 1] += h_l
-        traj = rollout(model, self.water, strokes[:, None].to(**opts), starts, Current.constant(cur.reshape(B * RUNS, 3)),
-                       sim=self.sim, t0=t0, step_fn=self.step_fn, record=False, force_scale=sc.reshape(B * RUNS, 2),
-                       stroke_repeats=RUNS)
+            sc[:, LIFT_RUN, 1] += h_l
+        traj = rollout(model, self.water, strokes[:, None].to(**opts), starts,
+                       Current.constant(cur.reshape(B * runs, 3)), sim=self.sim, t0=t0, step_fn=self.step_fn, record=False, force_scale=sc.reshape(B * runs, 2),
+                       stroke_repeats=runs)
         end = traj.final()
-        nominal = end[torch.arange(B, device=model.device) * RUNS]
-        diff = difference(model, end, State(*(t.repeat_interleave(RUNS, 0) for t in nominal.astuple())))
-        diff = diff.view(B, RUNS, TANGENT).to(dtype=torch.float64, device="cpu")
-        J_r, J_w = diff[:, 1:4] / h_r, diff[:, 4:7] / h_w  # [B, 3 columns, 12]
-        J_c, J_s = diff[:, 7:10] / h_c, diff[:, 10:11] / h_s
-        J_l = diff[:, 11:12] / h_l if lifted else torch.zeros_like(J_s)  # a held lift factor moves nothing
+        nominal = end[torch.arange(B, device=model.device) * runs + NOMINAL]
+        diff = difference(model, end, State(*(t.repeat_interleave(runs, 0) for t in nominal.astuple())))
+        diff = diff.view(B, runs, TANGENT).to(dtype=torch.float64, device="cpu")
+        J_r, J_w = diff[:, HEADING_RUNS] / h_r, diff[:, SPIN_RUNS] / h_w  # [B, 3 columns, 12]
+        J_c, J_s = diff[:, CURRENT_RUNS] / h_c, diff[:, SCALE_RUN:SCALE_RUN + 1] / h_s
+        # a held lift factor moves nothing
+        J_l = diff[:, LIFT_RUN:LIFT_RUN + 1] / h_l if lifted else torch.zeros_like(J_s)
         boost = torch.zeros(B, 3, TANGENT, dtype=torch.float64)  # d end / d u of a frame moving with u
-        boost[:, :, 0:3] = T * torch.eye(3, dtype=torch.float64)
-        boost[:, :, 6:9] = torch.eye(3, dtype=torch.float64)
+        boost[:, :, POSITION] = T * torch.eye(3, dtype=torch.float64)
+        boost[:, :, VELOCITY] = torch.eye(3, dtype=torch.float64)
         J_x = torch.zeros(B, 3, TANGENT, dtype=torch.float64)
-        J_x[:, :, 0:3] = torch.eye(3, dtype=torch.float64)  # translation invariance
+        J_x[:, :, POSITION] = torch.eye(3, dtype=torch.float64)  # translation invariance
         J_v = boost - J_c  # Galilean invariance
         cols = torch.cat([J_x, J_r, J_v, J_w, J_c, J_s, J_l], 1)  # [B, 17 columns, 12]
         F = torch.eye(N, dtype=torch.float64).repeat(B, 1, 1)
         F[:, :TANGENT, :] = cols.transpose(1, 2)
-        return nominal, F, RUNS
+        return nominal, F, runs
 
     def update(self, rows: torch.Tensor, predicted: State, F: torch.Tensor, seen: State) -> None:
         """Move the belief of ``rows`` to the new cycle start: the prediction ``predicted`` with
@@ -234,7 +238,7 @@ class Belief:
         for t, v in zip(self.state.astuple(), new_state.astuple()):
             t[rows] = v.to(t)
         self.current[rows] = c + delta[:, CUR].to(c)
-        self.forces[rows] = (s + delta[:, SCALE:LIFT + 1].to(s)).clamp(0.2, 5.0)
+        self.forces[rows] = (s + delta[:, SCALE:LIFT + 1].to(s)).clamp(*SCALE_RANGE)
         self.cov[cr] = P_new
         self.nis[cr] = nis
         self.changed[cr] = changed
@@ -259,7 +263,7 @@ class Belief:
         rep = State(*(t.repeat_interleave(n, 0) for t in state.astuple()))
         states = perturb(self.model, rep, d[..., :TANGENT].reshape(B * n, TANGENT))
         currents = (c[:, None] + d[..., CUR]).reshape(B * n, 3)
-        scales = (s[:, None] + d[..., SCALE:LIFT + 1]).clamp_min(0.05).reshape(B * n, 2)
+        scales = (s[:, None] + d[..., SCALE:LIFT + 1]).clamp_min(DRAW_FLOOR).reshape(B * n, 2)
         return states, currents, scales
 
 

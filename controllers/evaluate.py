@@ -51,6 +51,10 @@ from .search import SearchController
 from .swim import Choice, swim
 
 METHODS = ("replay", "adaptive", "adaptive+refine", "reoptimize")
+REFINE_ROLLOUTS = 2005  # a cases file's default refine: a tenth of the paper's GA budget a cycle (20,050 rollouts)
+SENSED_FROM, SETTLED_FROM, SCALE_SETTLED_FROM = 2, 4, 6  # cycles in the water before an estimate is read
+SLOW_WATER = 0.005  # m/s: a current estimate's relative error in slower water is taken against this
+BACK_ON_PATH = 0.1  # body lengths: back on the path after a change of the water
 COLUMNS = ("case", "method", "held_out", "reached", "mean_distance_bl", "max_distance_bl", "cycles",
            "rollouts_per_cycle", "ms_per_cycle", "escalated_share", "rollouts_not_escalated", "ms_not_escalated", "estimate_error_m_s", "estimate_error_cycle2",
            "estimate_rel_error_c4", "force_scale_c6", "lift_factor_c6", "recovery_cycles")
@@ -105,7 +109,7 @@ def load_cases(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) ->
         cs.finish()
     settings = lambda key: tuple(_settings(top, key))  # noqa: E731
     out = Cases(str(path), tuple(cases), settings("plan"), settings("reoptimize"),
-                top.integer("refine", 2005, lo=0), tuple(overrides))
+                top.integer("refine", REFINE_ROLLOUTS, lo=0), tuple(overrides))
     top.finish()
     for n, case in enumerate(out.cases):
         try:
@@ -234,19 +238,23 @@ def row(case: Case, method: str, run: dict) -> dict:
         err = estimate_errors(run)
         r["estimate_error_m_s"] = float(err[1:].mean())
         speed = np.linalg.norm(truth, axis=1)
-        if len(err) > 2 and speed[2] > 1e-9:
-            r["estimate_error_cycle2"] = float(err[2] / speed[2])  # relative, after two cycles in the water
-        if len(err) > 4:  # relative to the speed, or to 0.005 m/s in slow water (issue #20's tolerance)
-            r["estimate_rel_error_c4"] = float(np.median(err[4:] / np.maximum(speed[4:], 0.005)))
-    if "force_scale_estimate" in run and len(run["force_scale_estimate"]) > 6:
-        r["force_scale_c6"] = float(np.median(run["force_scale_estimate"][6:]))
-    if "lift_factor_estimate" in run and len(run["lift_factor_estimate"]) > 6:
-        r["lift_factor_c6"] = float(np.median(run["lift_factor_estimate"][6:]))
-    jumps = np.nonzero(np.linalg.norm(np.diff(truth, axis=0), axis=1) > 0.01)[0]
+        n = SENSED_FROM
+        if len(err) > n and speed[n] > 1e-9:
+            r["estimate_error_cycle2"] = float(err[n] / speed[n])  # relative, after two cycles in the water
+        n = SETTLED_FROM
+        if len(err) > n:  # relative to the speed, or to SLOW_WATER in slow water
+            r["estimate_rel_error_c4"] = float(np.median(err[n:] / np.maximum(speed[n:], SLOW_WATER)))
+    n = SCALE_SETTLED_FROM
+    if "force_scale_estimate" in run and len(run["force_scale_estimate"]) > n:
+        r["force_scale_c6"] = float(np.median(run["force_scale_estimate"][n:]))
+    if "lift_factor_estimate" in run and len(run["lift_factor_estimate"]) > n:
+        r["lift_factor_c6"] = float(np.median(run["lift_factor_estimate"][n:]))
+    change = AdaptiveConfig.change_threshold  # a jump of the true current that counts as a change
+    jumps = np.nonzero(np.linalg.norm(np.diff(truth, axis=0), axis=1) > change)[0]
     if len(jumps):
         first = jumps[-1] + 1  # the first cycle that starts in the new water
         d = run["distance"][starts[first:]] / bl
-        back = np.nonzero(d < 0.1)[0]
+        back = np.nonzero(d < BACK_ON_PATH)[0]
         r["recovery_cycles"] = int(back[0]) if len(back) else None
     return r
 

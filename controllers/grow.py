@@ -51,14 +51,14 @@ from torchagent.scene import build_world
 from .adaptive import FALLBACK, POPULATION, AdaptiveConfig, AdaptiveController
 from .build import build_backend, search_cells
 from .cycle import Windows
-from .evaluate import Cases, case_scene, load_cases
+from .evaluate import BACK_ON_PATH, Cases, case_scene, load_cases
 from .library import ENTRY_FIELDS, Library, load_library, merge_libraries, save_library, specs
 from .shards import (check_version, digest, load_shard, plan_shards, prepare_parts, run_shards, save_shard,
                      step_build)
 from .sweep import LibrarySpec, _perpendicular, _tilted, parse_spec
 from .swim import swim
 
-BAND = 0.1  # body lengths off the path at a cycle's start that make it a situation to grow from
+BAND = BACK_ON_PATH  # body lengths off the path at a cycle's start that make it a situation to grow from
 SPEED_SCALE = 0.2  # a perturbation scales the current's speed by up to this either way,
 TURN_DEGREES = 30.0  # turns its direction by up to this,
 START_OFFSET = 0.15  # moves the start up to this many BL aside

@@ -21,7 +21,7 @@ else), or ``$TORCHAGENT_VEC_BYTES``. A target this CPU cannot run is refused, ne
 The boundary is one structure, :class:`Args` (sizes, the model's arrays, the batch's buffers),
 declared here and as ``Args`` in the C file (its size is checked when the library is loaded);
 the constants the two steps share come from the torch side as ``-D`` flags (:func:`defines`),
-and the water's parameters by name (:func:`water_parameters`). The library is cached under a
+and the water's parameters by name (:func:`water_args`). The library is cached under a
 hash of the source, the compiler and its version, the flags (the target and the constants with
 them), the structure and, for ``native``, the processor (:func:`build_key`), so a changed source,
 constant or target is never loaded from an old build.
@@ -595,7 +595,7 @@ def _check_shapes(B: int, nodes: int, K2: int, E: int, g: Geometry, z, zdot, v0,
 DERIVED = {"density": "half_rho", "coefficients": "table"}  # Water's fields the C step takes in another form
 
 
-def water_parameters(water: Water) -> dict:
+def water_args(water: Water) -> dict:
     """The :class:`Water` fields that :class:`Args` holds under the same name (``facing_only``,
     and any water parameter added since): a new parameter needs its field in Water and in both
     declarations of Args, nothing here. ValueError where Args has no field for one."""
@@ -620,7 +620,7 @@ def _model_args(model: AgentModel, water: Water, integrator: str, dt: float, wid
     held = [t.to(**opts).contiguous() for t in (model.inertia_inv, rest, coef.columns)]
     held += [t.contiguous() for t in (*g_basis, *c_basis)]  # start and mode int32, data in the step's dtype
     p = [t.data_ptr() for t in held]
-    args = Args(**water_parameters(water), integrator=INTEGRATORS[integrator], D=step_nodes(integrator)[0],
+    args = Args(**water_args(water), integrator=INTEGRATORS[integrator], D=step_nodes(integrator)[0],
                 E=model.n_elements, K2=2 * model.n_groups, R=coef.cd0.numel(), dt=float(dt),
                 mass=model.mass, half_rho=0.5 * water.density, step=coef.step, Iinv=p[0], rest=p[1], table=p[2],
                 g_blocks=g_blocks, g_start=p[3], g_mode=p[4], g_data=p[5],
@@ -672,7 +672,7 @@ def native_step(model: AgentModel, water: Water, integrator: str, dt: float, *, 
     if integrator not in INTEGRATORS:
         return None, f"no C step for the integrator {integrator!r}"
     try:
-        water_parameters(water)
+        water_args(water)
     except ValueError as err:
         return None, str(err)
     lib, why = build(model.dtype, march=march, vec_bytes=vec_bytes)

@@ -18,7 +18,8 @@ import torch
 from . import quaternion as quat
 from .rollout import State
 
-TANGENT = 12  # numbers of a change of state
+TANGENT = 12  # numbers of a change of state: position, rotation (a rotation vector), velocity, spin
+POSITION, ROTATION, VELOCITY, SPIN = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)  # their places in it
 
 
 def world_inertia(model, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
