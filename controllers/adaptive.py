@@ -7,8 +7,7 @@ Every cycle, per agent:
    model predicts for the cycle just swum, and estimate the current, a force scale and the
    lift's own factor with their covariances (:mod:`controllers.estimator`; the first cycle
    believes still water and the observation); ``estimator: force-scale`` is the same filter
-   with the lift factor held at 1; with ``estimator: last-cycle`` (before issue #20), sense the
-   current alone
+   with the lift factor held at 1; with ``estimator: last-cycle``, sense the current alone
    from the previous cycle's observed start and end, taken as exact (:mod:`controllers.sensing`).
    ``know_current`` reads the current the swim tells instead (the filter still estimates the
    state, the force scale and the lift factor);
@@ -70,7 +69,8 @@ from .search import cycle_evaluator, make_optimizer
 from .sensing import estimate_current
 from .swim import Choice, Observation, check_together, observation_rows
 
-ESTIMATORS = ("filter", "force-scale", "last-cycle")  # the belief; with one force scale (no lift factor); before #20
+# the belief; the same with one force scale (no lift factor); the current alone from the last cycle
+ESTIMATORS = ("filter", "force-scale", "last-cycle")
 FALLBACK = 1000  # the default cap on an escalated cycle's rollouts
 POPULATION = 20  # candidates per generation of the escalated search (as re-optimisation's CMA-ES, half)
 REFINE_POPULATION = 10  # and of the refine search, at most

@@ -227,7 +227,7 @@ def row(case: Case, method: str, run: dict) -> dict:
          "escalated_share": None, "rollouts_not_escalated": None, "ms_not_escalated": None,
          "estimate_error_m_s": None, "estimate_error_cycle2": None, "estimate_rel_error_c4": None,
          "force_scale_c6": None, "lift_factor_c6": None, "recovery_cycles": None}
-    if "escalated" in run:  # the adaptive controller's escalation (issue #16): the cycles it searched, and the rest
+    if "escalated" in run:  # the adaptive controller's escalation: the cycles it searched, and the rest
         calm = run["escalated"] == 0
         r["escalated_share"] = float(1.0 - calm.mean())
         if calm.any():

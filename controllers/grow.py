@@ -126,7 +126,7 @@ def load_job(library: str | Path, cases: str | Path, *, perturbations: int = 2, 
               "agents": {c.name: case_scene(cs, c).agent.checksum() for c in cs.cases},
               "perturbations": perturbations, "cycles": cycles, "seed": seed,
               "shard_size": base.shard_size if shard_size is None else shard_size}
-    if fallback != FALLBACK:  # (the default is not written, so that jobs from before the setting keep their digest)
+    if fallback != FALLBACK:  # the default is not written: a job that does not set it keeps its digest
         record["fallback"] = fallback
     return GrowJob(lib, cs, perturbations, cycles, seed, record["shard_size"], base,
                    yaml.safe_dump(record, sort_keys=True), fallback)

@@ -20,7 +20,7 @@ def _have(rev: str) -> bool:
 @pytest.mark.skipif(not _have(baseline.BASELINE), reason="a clone without the baseline revision's history")
 def test_the_baseline_runs_the_revisions_own_code_and_leaves_no_worktree():
     with baseline.checkout(baseline.BASELINE) as tree:
-        assert not (tree / "torchagent" / "native.py").exists()  # the toolkit before issue #9: no C step
+        assert not (tree / "torchagent" / "native.py").exists()  # the toolkit before the C step
         row = baseline.measure_at(tree, "measure_rollout", scene=str(tree / "scenes" / "straight.yaml"),
                                   dtype="float64", device="cpu", batch=2, backend="eager", unroll=1)
         assert row["rate"] > 0 and row["compile"] is None

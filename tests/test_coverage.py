@@ -1,4 +1,4 @@
-"""Coverage (issue #16): the adaptive controller's confidence and its escalation to a search."""
+"""Coverage: the adaptive controller's confidence and its escalation to a search."""
 from __future__ import annotations
 
 import math

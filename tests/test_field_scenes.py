@@ -1,4 +1,4 @@
-"""The shipped field scenes (issue #18, item 5): what their water is, the grid file the tool makes,
+"""The shipped field scenes: what their water is, the grid file the tool makes,
 a case's grid file, and a short swim in one."""
 from __future__ import annotations
 

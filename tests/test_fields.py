@@ -1,4 +1,4 @@
-"""Water that varies in space (issue #18; torchagent/field.py, flowconfig.py): the physics of each
+"""Water that varies in space (torchagent/field.py, flowconfig.py): the physics of each
 field kind, the torch step against the C step in every kind, and every bad field value a one-line
 error."""
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The installed package runs on its own (issue #19, item 4): the sdist, a wheel built from it
+"""The installed package runs on its own: the sdist, a wheel built from it
 as pip builds one, installed into a fresh virtual environment, plans a shipped scene by name from
 an empty folder. About half a minute; the shipped names in a clone are tested in test_shipped."""
 from __future__ import annotations

@@ -48,7 +48,7 @@ def test_the_adaptive_controller_follows_a_straight_path_in_a_current_the_librar
     run = swim(world, AdaptiveController(world, lib, backend="eager")).runs[0]
     bl = run["body_length"]
     assert run["reached"] and run["distance"].max() < 0.25 * bl and run["distance"].mean() < 0.1 * bl
-    # the filter's 12 and 9 candidates from 3 draws of the belief: issue #20's budget is 50
+    # the filter's 12 and 9 candidates from 3 draws of the belief: the budget is 50
     assert run["rollouts"][0] == 27 and np.all(run["rollouts"][1:] == 39)
 
 

@@ -1,4 +1,4 @@
-"""Robust adaptation (issue #20): truth apart from belief, observation noise, the belief filter."""
+"""Robust adaptation: truth apart from belief, observation noise, the belief filter."""
 from __future__ import annotations
 
 import math

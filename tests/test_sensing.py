@@ -15,7 +15,7 @@ from .conftest import SCENES
 
 
 def test_sensing_converges_on_a_steady_current_in_a_closed_loop():
-    """The last-cycle sensing of before issue #20 (``estimator: last-cycle``)."""
+    """The last-cycle sensing (``estimator: last-cycle``): the current alone from the last cycle."""
     from controllers.adaptive import AdaptiveConfig, AdaptiveController
 
     lib = load_library(SHIPPED)

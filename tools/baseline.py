@@ -12,7 +12,7 @@ measures today's tree in-process and the revision's in the subprocess: the same 
 on both sides. A row measured so is the whole revision (its step, its rollout, its optimiser),
 which is what "before" means.
 
-:data:`BASELINE` is the last commit before issue #9 (the C step, the fused compiled step): its
+:data:`BASELINE` is the last commit before the C step and the fused compiled step: its
 step sums stacked per-element forces and reads the coefficient tables by ``take``. This file
 imports nothing of the toolkit at its top, so that the subprocess imports the revision's.
 """
@@ -32,15 +32,15 @@ from pathlib import Path
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
-BASELINE = "388ea5f"  # "search_bars returns only what its one caller uses": the step before issue #9
+BASELINE = "388ea5f"  # "search_bars returns only what its one caller uses": the step before the C step
 
 
 def add_baseline_argument(ap) -> None:
     """``--baseline REV`` on a benchmark's parser."""
     ap.add_argument("--baseline", metavar="REV", default=BASELINE,
-                    help=f"the git revision the baseline rows are measured at (default {BASELINE}, before issue #9)")
+                    help=f"the git revision the baseline rows are measured at (default {BASELINE}, before the C step)")
     ap.add_argument("--baseline-backend", default="compiled", choices=["eager", "compiled", "native"],
-                    help="the step the baseline rows run at that revision (default compiled, as before issue #9; "
+                    help="the step the baseline rows run at that revision (default compiled, as before the C step; "
                          "native for a revision that has the C step)")
 
 

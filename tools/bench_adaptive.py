@@ -9,11 +9,11 @@ elsewhere), in one run.
 Every agent swims ``scenes/long_straight.yaml`` in a 3 cm/s side current with the adaptive
 controller (defaults: k = 5, runners-up, spin weight 1), for each ``--configs`` entry
 ``ESTIMATOR:ROBUST[:FALLBACK]`` side by side (``filter:1`` the default, escalation on;
-``filter:1:0`` the same without escalation, the controller before issue #16; ``last-cycle:0:0``
-the controller before issue #20), in the scene's observation noise of issue #20 (position 1 cm, velocity
+``filter:1:0`` the same without escalation; ``last-cycle:0:0`` the current alone from the last
+cycle, no filter), in the scene's observation noise (position 1 cm, velocity
 3 mm/s, heading 2 degrees, spin 0.01 rad/s). The figure per batch is the median time
 of one ``choose`` call over the cycles after the first two (the first compiles, the second
-senses for the first time) that did not escalate (issue #16: the time target counts those; the
+senses for the first time) that did not escalate (the time target counts those; the
 count of escalated cycles is printed), and that divided by the batch (the time per agent). Lookup alone is
 the median of 200 ``LibraryIndex.query`` calls.
 """
@@ -75,7 +75,7 @@ def main() -> None:
                 calls = [ms * B / 1e3 for ms in run["controller_ms"]]  # each agent's share is the call over B
                 escalated = run["escalated"] if "escalated" in run else [0] * len(calls)
                 calm = [c for c, e in zip(calls[2:], escalated[2:]) if e == 0] or calls[2:]
-                med = statistics.median(calm) * 1e3  # the cycles that did not escalate (issue #16)
+                med = statistics.median(calm) * 1e3  # the cycles that did not escalate
                 rollouts = [r for r, e in zip(run["rollouts"], escalated) if e == 0] or list(run["rollouts"])
                 kind = ctrl.verify_step.made_with
                 print(f"  {setting:13} {kind:13} batch {B:3d}: first call {calls[0]:7.1f} s, "

@@ -6,7 +6,7 @@ For each dtype it times one cycle (60 heun steps) of random strokes of ``--batch
 step, in a uniform current and in each field kind (shear, vortex, jet, grid, a sum of the three
 analytic ones with a schedule and turbulence), the rounds interleaved so drift of the machine's
 speed hits all alike; it prints the fastest of ``--repeat`` rounds and the ratio to the uniform
-current (issue #18's target: at most 1.3 x; the grid apart). The grid is a vortex sampled every
+current (the target: at most 1.3 x; the grid apart). The grid is a vortex sampled every
 0.25 m over the path's region and written to a temporary .npz.
 
 ``given`` is the other design the C step could have had: being given every element's water

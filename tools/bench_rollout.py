@@ -17,7 +17,7 @@ For each dtype and batch size it times one cycle (60 steps) of random strokes wi
 step, with the torch.compile'd step (``compiled``: 10 steps unrolled per call below batch 256;
 compile time reported apart), with the C step (``native``, torchagent/native.py: a whole cycle
 per call; its build time under ``compile s``), and with the toolkit as it was at the git
-revision ``--baseline`` (``baseline``; by default the last commit before issue #9, whose step
+revision ``--baseline`` (``baseline``; by default the last commit before the C step, whose step
 was compiled as ``compiled`` is: tools/baseline.py checks it out in a temporary worktree and
 measures its step of ``--baseline-backend`` (default ``compiled``; ``native`` for a revision with
 the C step) there, in a subprocess, the same way), so ``x base`` is

@@ -7,7 +7,7 @@ Searches the first cycle of scenes/paper_sharp.yaml with the planner's own evalu
 prints wall time, rollouts (one agent, one cycle) per second and agent-steps per second, for
 each families setting, eager, torch.compile'd (``compiled``), with the C step (``native``,
 torchagent/native.py: what the planner uses on a CPU), and with the toolkit as it was at the git
-revision ``--baseline`` (``baseline``; by default the last commit before issue #9: its compiled
+revision ``--baseline`` (``baseline``; by default the last commit before the C step: its compiled
 step and one MGG round per batch, measured the same way by tools/baseline.py in a temporary
 worktree and a subprocess; ``x base`` is measured side by side in this run). ``look`` is the MGG
 lookahead (rounds per batch at most; the same search exactly), ``batches`` the rollout batches
@@ -41,7 +41,7 @@ def main() -> None:
     ap.add_argument("--modes", nargs="+", default=["eager", "baseline", "compiled", "native"],
                     choices=["eager", "baseline", "compiled", "native"])
     ap.add_argument("--lookahead", type=int, default=8,
-                    help="MGG rounds per batch at most for eager and compiled (baseline: 1, as before issue #9)")
+                    help="MGG rounds per batch at most for eager and compiled (baseline: 1, as before the C step)")
     add_baseline_argument(ap)
     ap.add_argument("--device", default="cpu")
     args = ap.parse_args()

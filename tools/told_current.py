@@ -1,5 +1,5 @@
-"""The adaptive controller told the current, on the noise cases of a cases file: issue #20's
-target "told the current, position noise alone (1 cm) and the full noise: every case reached,
+"""The adaptive controller told the current, on the noise cases of a cases file: the target
+"told the current, position noise alone (1 cm) and the full noise: every case reached,
 mean <= 0.05 BL" (docs/benchmarks.md, "Robust adaptation", "A lift factor beside the force
 scale": the defaults, with and without ``--position-only``).
 

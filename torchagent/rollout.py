@@ -224,12 +224,11 @@ def make_step(model: AgentModel, water: Water, integrator: str, dt: float, backe
     starts from it. Unrolling several steps into one compiled call removes most of the per-step
     overhead at small batches.
 
-    An unrolled step (the small batches) is compiled as the step was before issue #9: it reads
-    the coefficient tables by gathering, not by the select chain of :meth:`Coefficients.of_flow`
-    (in a 10-step graph that chain made compiling 2.6 x slower, 297 s against 114 s at batch 40
-    on an empty cache, for 5% more speed), and sums stacked element forces (the fused sums ran
-    at 0.68 x and 0.81 x of that at batches 1 and 10, but 1.21 x at batch 40, so they are used
-    from ``FUSED_FROM`` agents on). ``tools/bench_rollout.py`` measures both.
+    An unrolled step (the small batches) reads the coefficient tables by gathering, not by the
+    select chain of :meth:`Coefficients.of_flow` (in a 10-step graph that chain makes compiling
+    several times slower for little speed), and sums stacked element forces below ``FUSED_FROM``
+    agents, where the fused sums are slower. ``tools/bench_rollout.py`` measures both
+    (docs/benchmarks.md).
     """
     check_backend(backend)
     if backend in ("auto", "native"):

@@ -136,7 +136,7 @@ COVERAGE_SIGNALS = ("lookup", "penalty", "path", "spin", "current")  # controlle
 
 
 def escalation_summary(run) -> dict:
-    """How often an adaptive run escalated (issue #16): the cycles and their share, the search's
+    """How often an adaptive run escalated: the cycles and their share, the search's
     rollouts in an escalated cycle (mean), the rollouts of the cycles that did not escalate
     (mean, everything included), and per signal the cycles it was short in (ratio above 1).
     Empty for runs without escalation fields."""

@@ -86,8 +86,7 @@ def verify_args(p) -> None:
     p.add_argument("--estimator", default="filter", choices=names("controllers.adaptive", "ESTIMATORS"),
                    help="filter: a Kalman filter of the state, the current, a force scale and the lift's own "
                         "factor across cycles (default); force-scale: the same with one force scale alone; "
-                        "last-cycle: the current alone from the last cycle, the observation taken as exact "
-                        "(before issue #20)")
+                        "last-cycle: the current alone from the last cycle, the observation taken as exact")
     p.add_argument("--robust", type=nonneg, default=1,
                    help="verify every candidate from 1 + 2N draws of the belief, scored by the mean "
                         "(default 1; 0: from the believed mean alone)")

@@ -46,7 +46,7 @@ class FrameInfo:
     estimate: tuple | None = None  # the controller's belief in this cycle (adaptive runs)
     estimate_std: tuple | None = None  # its standard deviation per axis (the filter's)
     force_scale: tuple | None = None  # (estimate, standard deviation) of the force scale (the filter's)
-    lift_factor: tuple | None = None  # and of the lift's own factor (the filter's, from issue #20's two scales)
+    lift_factor: tuple | None = None  # and of the lift's own factor (the filter's second scale)
     coverage: str | None = None  # whether the library covered this cycle or the controller escalated
 
     def text(self, speed: float | None = None) -> str:
