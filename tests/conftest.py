@@ -145,3 +145,12 @@ def cruise_library(tmp_path_factory):
     out = d / "cruise.npz"
     build_library(spec, out)
     return spec, out
+
+
+def start_at_origin(model, batch: int = 1, direction=(1.0, 0.0, 0.0)):
+    """``batch`` agents at rest at the origin, heading along ``direction`` (float64)."""
+    from torchagent.rollout import start_state
+
+    pos = torch.zeros(batch, 3, dtype=torch.float64)
+    d = torch.tensor(direction, dtype=torch.float64).expand(batch, 3)
+    return start_state(model, pos, d)

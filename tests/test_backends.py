@@ -13,8 +13,7 @@ from torchagent.config import BACKEND_NAMES, load_scene
 from torchagent.rollout import Current, make_step, rollout
 from torchagent.scene import build_world
 
-from .conftest import SCENES
-from .test_dynamics import _start, random_strokes
+from .conftest import SCENES, random_strokes, start_at_origin
 
 F64 = torch.float64
 # how far each backend's float64 trajectory may be from the eager step's (as tests/test_native.py and
@@ -35,7 +34,7 @@ def test_the_registry_is_the_setting_s_values():
 def test_every_backend_steps_the_eager_trajectory_in_float64(world64, name):
     m, w = world64.model, world64.water
     s = random_strokes(torch.Generator().manual_seed(9), 3, 2, 8)
-    st = _start(m, 3)
+    st = start_at_origin(m, 3)
     cur = Current.constant(torch.tensor([[0.02, 0.01, 0.0]] * 3, dtype=F64))
     base = rollout(m, w, s, st, cur, record=False)
     step = make_step(m, w, "heun", 0.0333, backend=name, unroll=5)
@@ -73,6 +72,9 @@ def test_every_command_that_searches_takes_backend_and_no_compile(command):
 
 
 def test_the_scene_s_backend_is_the_search_s_step():
+    from torchagent.native import build
+    if build(torch.float32)[0] is None:
+        pytest.skip(f"the C step cannot be had here: {build(torch.float32)[1]}")
     eager = build_world(load_scene(SCENES / "straight.yaml", SHORT + ["sim.backend=eager"]))
     assert SearchController(eager).step.made_with == "eager"
     assert SearchController(eager, backend="native").step.made_with == "native"  # --backend wins

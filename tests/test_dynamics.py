@@ -14,15 +14,12 @@ from torchagent.rollout import Current, SimParams, State, rollout, start_state
 from torchagent.scene import make_water
 from torchagent.water import element_forces
 
-from .conftest import random_strokes, strokes_const
+from .conftest import random_strokes, start_at_origin, strokes_const
 
 F64 = torch.float64
 
 
-def _start(model, batch=1, direction=(1.0, 0.0, 0.0)):
-    pos = torch.zeros(batch, 3, dtype=F64)
-    d = torch.tensor(direction, dtype=F64).expand(batch, 3)
-    return start_state(model, pos, d)
+_start = start_at_origin
 
 
 def _still(batch=1):

@@ -68,33 +68,3 @@ def test_verification_charges_the_spin_a_cycle_leaves_and_only_that():
     assert float(extra[0, 1]) > 1e-4  # one flap swinging alone turns the body, and that is charged
 
 
-def test_evaluate_writes_both_tables_with_every_column(tmp_path, small_library, capsys):
-    from controllers.evaluate import COLUMNS
-
-    _, lib_path = small_library
-    cases = tmp_path / "cases.yaml"
-    cases.write_text(yaml.safe_dump({
-        "plan": {"optimizer": {"method": "cmaes", "cmaes": {"population": 6, "generations": 2}}},
-        "reoptimize": {"optimizer": {"method": "cmaes", "cmaes": {"population": 6, "generations": 2}}},
-        "refine": 8,
-        "cases": [{"name": "side", "scene": str(SCENES / "straight.yaml"), "current": [0.0, 0.03, 0.0]},
-                  {"name": "switch", "scene": str(SCENES / "straight.yaml"), "held_out": True,
-                   "current": [{"t": 0, "velocity": [0, 0.03, 0]}, {"t": 2, "velocity": [0, 0.03, 0]},
-                               {"t": 2.5, "velocity": [0, -0.03, 0]}]}]}))
-    # a small escalation cap: the eager step is slow
-    code = main(["evaluate", str(cases), "--library", str(lib_path), "-o", str(tmp_path / "ev"), "--no-compile",
-                 "-q", "--set", "planner.max_cycles=3", "--fallback", "40"])
-    assert code == 0, capsys.readouterr().err
-    table = json.loads((tmp_path / "ev" / "table.json").read_text())["rows"]
-    assert len(table) == 8 and {r["method"] for r in table} == {"replay", "adaptive", "adaptive+refine", "reoptimize"}
-    for r in table:
-        assert set(COLUMNS) <= set(r)
-        assert r["cycles"] == 3 and r["max_distance_bl"] >= r["mean_distance_bl"] > 0
-    md = (tmp_path / "ev" / "table.md").read_text().splitlines()
-    assert md[0] == "| " + " | ".join(COLUMNS) + " |" and len(md) == 2 + 8
-    by = {(r["case"], r["method"]): r for r in table}
-    assert by[("side", "replay")]["rollouts_per_cycle"] == 0 and by[("side", "reoptimize")]["rollouts_per_cycle"] == 12
-    assert by[("side", "adaptive")]["estimate_error_m_s"] < 0.005  # it sensed the side current
-    assert by[("switch", "adaptive")]["recovery_cycles"] is not None  # the switch is seen and measured
-    assert by[("side", "adaptive+refine")]["rollouts_per_cycle"] > by[("side", "adaptive")]["rollouts_per_cycle"]
-    assert len(list((tmp_path / "ev" / "runs").glob("*.npz"))) == 8

@@ -1,5 +1,5 @@
 """Sensing the current: the last-cycle estimate converges in a closed loop (the belief filter:
-tests/test_robust.py)."""
+tests/test_estimator.py)."""
 from __future__ import annotations
 
 import numpy as np

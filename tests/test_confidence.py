@@ -1,4 +1,5 @@
-"""Coverage: the adaptive controller's confidence and its escalation to a search."""
+"""Confidence (controllers/confidence.py): the adaptive controller's confidence and its escalation
+to a search."""
 from __future__ import annotations
 
 import math
@@ -10,7 +11,6 @@ import torch
 
 from controllers.adaptive import POPULATION, AdaptiveConfig, AdaptiveController
 from controllers.confidence import SIGNALS, ConfidenceConfig, Reference, budget, ratios, shortfall
-from controllers.library import load_library
 from controllers.lookup import LibraryIndex
 from controllers.swim import swim
 from torchagent.cli import main
@@ -18,20 +18,10 @@ from torchagent.config import load_scene
 from torchagent.runfile import escalation_summary, escalation_text
 from torchagent.scene import build_world
 
-from .conftest import ROOT, SCENES
+from .adaptive_helpers import SHIPPED, adapt_run, lib  # noqa: F401 (lib: a fixture)
+from .conftest import SCENES
 
-SHIPPED = ROOT / "controllers" / "libraries" / "jellyfish.npz"
 NEVER = ConfidenceConfig(lookup=math.inf, penalty=math.inf, path=math.inf, spin=math.inf, current=math.inf)
-
-
-@pytest.fixture(scope="module")
-def lib():
-    return load_library(SHIPPED)
-
-
-def _swim(lib, overrides, cycles, config=AdaptiveConfig(), tell=False):
-    world = build_world(load_scene(SCENES / "straight.yaml", list(overrides) + [f"planner.max_cycles={cycles}"]))
-    return swim(world, AdaptiveController(world, lib, config=config), tell_current=tell).runs[0]
 
 
 def test_a_situation_the_library_holds_does_not_escalate(lib):
@@ -40,7 +30,7 @@ def test_a_situation_the_library_holds_does_not_escalate(lib):
     entry = int(np.nonzero((lib["cell"] == cell) & (lib["cycle"] == 0))[0][0])
     assert np.linalg.norm(lib["cell_current"][cell]) == 0 and str(lib["cell_start"][cell]) == "on_path"
     path = lib["cell_path"][cell].tolist()
-    run = _swim(lib, [f"path.control_points={path}", "water.current=[0, 0, 0]"], 1)
+    run = adapt_run(lib, [f"path.control_points={path}", "water.current=[0, 0, 0]"], 1)
     ratio = run["coverage_ratio"][0]
     assert ratio[SIGNALS.index("lookup")] < 1e-3  # the very entry: the context matches
     assert ratio[SIGNALS.index("path")] == 0 and ratio[SIGNALS.index("current")] == 0
@@ -52,7 +42,7 @@ def test_a_situation_the_library_holds_does_not_escalate(lib):
 def test_a_current_twice_the_fastest_escalates_with_the_budget_the_rule_gives(lib):
     fastest = float(np.linalg.norm(lib["cell_current"], axis=1).max())
     cfg = AdaptiveConfig(know_current=True, fallback=200)
-    run = _swim(lib, [f"water.current=[0, {2 * fastest}, 0]"], 3, config=cfg, tell=True)
+    run = adapt_run(lib, [f"water.current=[0, {2 * fastest}, 0]"], 3, config=cfg, tell=True)
     ratio = torch.tensor(run["coverage_ratio"])
     assert torch.allclose(ratio[:, SIGNALS.index("current")], torch.full((3,), 2 / cfg.confidence.current,
                                                                             dtype=ratio.dtype), rtol=1e-5)
@@ -96,8 +86,8 @@ def test_the_lookup_reference_leaves_the_entrys_own_cell_out(lib):
 
 def test_fallback_0_is_the_controller_without_escalation_bit_for_bit(lib):
     over = ["water.current=[0, 0.03, 0]"]
-    off = _swim(lib, over, 3, config=AdaptiveConfig(fallback=0))
-    never = _swim(lib, over, 3, config=AdaptiveConfig(confidence=NEVER))
+    off = adapt_run(lib, over, 3, config=AdaptiveConfig(fallback=0))
+    never = adapt_run(lib, over, 3, config=AdaptiveConfig(confidence=NEVER))
     for key in ("position", "orientation", "momentum", "angular_momentum", "strokes", "rollouts"):
         assert np.array_equal(off[key], never[key]), key
     assert "escalated" not in off and "coverage_ratio" not in off
@@ -160,7 +150,7 @@ def test_bad_confidence_settings_are_refused_naming_the_setting(lib, change, key
 
 def test_escalation_without_verification_searches_from_the_blend(lib):
     cfg = AdaptiveConfig(know_current=True, fallback=40, verify=False)
-    run = _swim(lib, [f"water.current=[0, {2 * 0.055}, 0]"], 1, config=cfg, tell=True)
+    run = adapt_run(lib, [f"water.current=[0, {2 * 0.055}, 0]"], 1, config=cfg, tell=True)
     assert run["escalated"][0] == 1 and np.isfinite(run["strokes"]).all()
 
 

@@ -1,0 +1,30 @@
+"""What the adaptive controller's tests share: the shipped library (a module fixture), a noise
+setting, and one scene swum with the adaptive controller."""
+from __future__ import annotations
+
+import pytest
+
+from controllers.adaptive import AdaptiveConfig, AdaptiveController
+from controllers.library import load_library
+from controllers.swim import swim
+from torchagent.config import load_scene
+from torchagent.scene import build_world
+
+from .conftest import ROOT, SCENES
+
+SHIPPED = ROOT / "controllers" / "libraries" / "jellyfish.npz"
+NOISE = "observation_noise={position: 0.01, velocity: 0.003, heading: 2, spin: 0.01, seed: 4}"
+
+
+@pytest.fixture(scope="module")
+def lib():
+    """The shipped library, loaded once a test module."""
+    return load_library(SHIPPED)
+
+
+def adapt_run(lib, overrides, cycles, config=AdaptiveConfig(), dtype=None, tell=False):
+    """straight.yaml with ``overrides`` swum ``cycles`` cycles by the adaptive controller of ``lib``
+    (``tell``: told the current): the run's fields."""
+    world = build_world(load_scene(SCENES / "straight.yaml", list(overrides) + [f"planner.max_cycles={cycles}"]),
+                        dtype=dtype)
+    return swim(world, AdaptiveController(world, lib, config=config), tell_current=tell).runs[0]
