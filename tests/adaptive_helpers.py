@@ -1,4 +1,4 @@
-"""What the adaptive controller's tests share: the shipped library (a module fixture), a noise
+"""What the adaptive controller's tests share: the shipped library (a session fixture), a noise
 setting, and one scene swum with the adaptive controller."""
 from __future__ import annotations
 
@@ -16,9 +16,9 @@ SHIPPED = ROOT / "controllers" / "libraries" / "jellyfish.npz"
 NOISE = "observation_noise={position: 0.01, velocity: 0.003, heading: 2, spin: 0.01, seed: 4}"
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def lib():
-    """The shipped library, loaded once a test module."""
+    """The shipped library, loaded once a test run (its derived tables, built at first use, with it)."""
     return load_library(SHIPPED)
 
 
