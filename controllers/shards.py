@@ -20,7 +20,8 @@ import numpy as np
 import torch
 
 import torchagent
-from torchagent.backends import BACKENDS, build_difference, build_of, describe_build
+from torchagent.backends import (BACKENDS, EAGER_BUILD, build_difference, build_of, c_step_build,
+                                 describe_build)
 from torchagent.config import ConfigError, MissingExtra
 from torchagent.durable import write_text
 
@@ -45,13 +46,13 @@ def step_build(kind: str, dtype: str = "float32") -> dict:
     step its target and width, as ``$TORCHAGENT_MARCH`` and ``$TORCHAGENT_VEC_BYTES`` pick them
     (the library is built, or found in its cache)."""
     if kind != "native":
-        return {"step": BACKENDS[kind].made_with, "step_target": "", "step_vec_bytes": 0}
+        return EAGER_BUILD | {"step": BACKENDS[kind].made_with}
     from torchagent.native import build
 
     lib, why = build(getattr(torch, dtype))
     if lib is None:
         raise ConfigError("--backend native", "", f"the C step cannot be had: {why}")
-    return {"step": "native", "step_target": lib.target.name, "step_vec_bytes": lib.target.vec_bytes}
+    return c_step_build(lib.target)
 
 
 def shard_problem(parts: Path, job_digest: str, index: int, runs: dict, prefix: str = "shard") -> str:
@@ -225,7 +226,7 @@ def node_facts(kind: str, dtype: str) -> dict:
         from torchagent.native import build
 
         lib, facts["C step"] = build(getattr(torch, dtype))
-        facts["C target"] = describe_build(step_build(kind, dtype)) if lib is not None else ""
+        facts["C target"] = describe_build(c_step_build(lib.target)) if lib is not None else ""
     return facts
 
 

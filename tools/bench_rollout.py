@@ -82,6 +82,8 @@ def main() -> None:
           f"MKL_ENABLE_INSTRUCTIONS={os.environ.get('MKL_ENABLE_INSTRUCTIONS', '')!s})")
     base = not args.no_baseline and not (args.no_compile and args.baseline_backend == "compiled")
     natives = [] if args.no_native or args.device != "cpu" else native_modes(args.march, args.widths)
+    built = {mode: describe_native(mode) for mode in natives}  # each built once here; one that cannot is left out
+    natives = [mode for mode in natives if not built[mode].startswith("cannot")]
     modes = (["eager"] + (["baseline"] if base else []) + ([] if args.no_compile else ["compiled"]) + natives)
     with checkout(args.baseline) if "baseline" in modes else nullcontext() as tree:
         if tree is not None:
@@ -89,8 +91,8 @@ def main() -> None:
                 patch_march(tree, args.baseline_march)
             print(f"baseline: {args.baseline} (a worktree at {tree})"
                   + (f", its -march=native patched to -march={args.baseline_march}" if args.baseline_march else ""))
-        for mode in natives:
-            print(f"{mode}: {describe_native(mode)}")
+        for mode, what in built.items():
+            print(f"{mode}: {what}")
         header = (f"{'dtype':8} {'batch':>6} {'mode':20} {'agent-steps/s':>14} {'x loop':>8} {'x base':>7} "
                   f"{'peak MB':>8} {'compile s':>9}")
         print(header)
@@ -189,9 +191,6 @@ def bench_dtype(args, scene, dname: str, modes: list[str], tree: Path | None) ->
             if mode == "baseline":
                 row = measure_at(tree, "measure_rollout", scene=str(tree / SCENE.relative_to(ROOT)), **at)
                 base_rate = row["rate"]
-            elif backend == "native" and describe_native(mode).startswith("cannot"):
-                print(f"{dname:8} {B:>6} {mode:20} {'(cannot run here)':>14}")
-                continue
             else:
                 with native_target(mode):
                     row = measure_rollout(str(SCENE), world=world, **at)

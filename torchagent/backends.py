@@ -75,10 +75,15 @@ class NativeStep(EagerStep):
 
     @property
     def build(self) -> dict:
-        """What made this step, as files record it: the backend, the C step's target (``native
-        (its CPU)`` or a compiler target such as ``x86-64-v3``) and its vector width in bytes."""
-        return {"step": self.made_with, "step_target": self.target.name if self.target else "",
-                "step_vec_bytes": self.target.vec_bytes if self.target else 0}
+        """What made this step, as files record it (:func:`c_step_build`)."""
+        return c_step_build(self.target)
+
+
+def c_step_build(target) -> dict:
+    """What files record of a C step built for ``target`` (a :class:`torchagent.native.Target`):
+    ``native``, its target (``native (its CPU; ...)`` or a compiler target such as
+    ``x86-64-v3``) and its vector width in bytes."""
+    return {"step": NativeStep.made_with, "step_target": target.name, "step_vec_bytes": target.vec_bytes}
 
 
 class CompiledStep(EagerStep):
@@ -141,9 +146,6 @@ class CompiledStep(EagerStep):
 
 
 BACKENDS = {"eager": EagerStep, "compiled": CompiledStep, "native": NativeStep}  # BACKEND_NAMES but auto
-
-
-BUILD_FIELDS = ("step", "step_target", "step_vec_bytes")  # what run, library and shard files record of a step
 
 
 def build_of(fields) -> dict | None:

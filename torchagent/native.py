@@ -35,7 +35,6 @@ import ctypes
 import dataclasses
 import hashlib
 import os
-import functools
 import platform
 import re
 import shlex
@@ -204,6 +203,12 @@ class Target:
         return f"native ({self.cpu})" if self.march == "native" else self.march
 
 
+def _tried(march: str) -> tuple[str, ...]:
+    """The targets a build of ``march`` tries, in order: ``native``, else the compiler's own
+    (``default``, for a compiler that knows no ``native``); a target given by name alone."""
+    return (march, "default") if march == "native" else (march,)
+
+
 def target_from_environment() -> tuple[str, int | None]:
     """``($TORCHAGENT_MARCH or "native", $TORCHAGENT_VEC_BYTES or None)``; anything but a
     compiler target's name, or a width of 16, 32 or 64, is a ConfigError naming the variable."""
@@ -335,7 +340,7 @@ def build(dtype: torch.dtype, seconds: float | None = None, *, march: str | None
     fresh: list[Path] = []  # the last resort, made only if it comes to that
     why = ""
     try:
-        for arch in ((march, "default") if march == "native" else (march,)):  # native, else the compiler's own
+        for arch in _tried(march):
             try:
                 target = resolve_target(arch, vec_bytes, cc=cc, deadline=deadline, seconds=seconds)
             except _Failed as failed:
@@ -375,16 +380,17 @@ def describe_here(dtype: torch.dtype = torch.float32) -> dict:
     if not cc:
         return out | {"why": "no C compiler (cc, gcc or clang; or set CC)"}
     seconds = env_seconds("TORCHAGENT_CC_TIMEOUT", BUILD_SECONDS)
-    march = target_from_environment()[0]
-    try:
+    target, why = None, ""
+    for arch in _tried(target_from_environment()[0]):  # as build() falls back
         try:
-            target = resolve_target(march, cc=cc, seconds=seconds)
+            target = resolve_target(arch, cc=cc, seconds=seconds)
+            break
         except _Failed as failed:
-            if failed.fault != "failed" or march != "native":
-                raise
-            target = resolve_target("default", cc=cc, seconds=seconds)  # as build() falls back
-    except _Failed as failed:
-        return out | {"why": str(failed).splitlines()[0]}
+            why = str(failed).splitlines()[0]
+            if failed.fault != "failed":  # the compiler cannot be run, or hangs: no other target helps
+                break
+    if target is None:
+        return out | {"why": why}
     key = build_key(dtype, target, cc, SOURCE.read_bytes())
     name = f"native_step_{REALS[dtype]}_{key}.so"
     built = any((place / name).is_file() for place in (cache_dir(), temporary_cache()))
@@ -533,13 +539,11 @@ def _cpu() -> str:
 
 
 def _cpu_name() -> str:
-    """The processor's name (``model name``; the machine's architecture where there is none)."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
+    """The processor's name (:func:`_cpu`'s ``model name``; the machine's architecture where there
+    is none)."""
+    first = _cpu().split("\n", 1)[0]
+    if first.startswith("model name"):
+        return first.split(":", 1)[1].strip()
     return platform.processor() or platform.machine()
 
 
