@@ -153,7 +153,7 @@ class AdaptiveController:
 
     @property
     def build(self) -> dict:
-        """What makes this controller's choices: its step's build (:attr:`EagerStep.build`)."""
+        """What makes this controller's choices: its step's build (:attr:`~torchagent.backends.Step.build`)."""
         return self.verify_step.build
 
     def _reference(self) -> Reference:

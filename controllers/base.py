@@ -98,7 +98,7 @@ class Optimizer:
         """Candidates a problem that the pending ask's kind holds at most (an ask of that kind may
         hold fewer), or None where the pending ask is made once (the GA's initial population):
         what a step made for one batch size pads to or runs eagerly
-        (:meth:`torchagent.backends.EagerStep.batch`). Here: None."""
+        (:meth:`torchagent.backends.Step.batch`). Here: None."""
         return None
 
     @property
@@ -156,7 +156,7 @@ def minimize(opt: Optimizer, evaluate: Callable[..., torch.Tensor],
              progress: Callable[[Optimizer], None] | None = None, step=None) -> Optimizer:
     """Run ``opt`` to its budget: the one loop every optimiser runs. ``evaluate(x [S, n, G]) ->
     [S, n]``; with a rollout ``step`` (a :mod:`torchagent.backends` step) ``evaluate(x, step)``,
-    given each ask as that step takes it (:meth:`~torchagent.backends.EagerStep.batch`: padded,
+    given each ask as that step takes it (:meth:`~torchagent.backends.Step.batch`: padded,
     or with another step) and the step to run it with, of whose penalties the ask's are kept.
     ``progress(opt)`` after every tell."""
     while not opt.done:

@@ -27,9 +27,9 @@ import torch
 import yaml
 
 import torchagent
+from torchagent.backends import build_of, check_backend, resolve_backend
 from torchagent.config import ConfigError
-from torchagent.backends import build_of, check_backend
-from torchagent.rollout import State, resolve_backend
+from torchagent.rollout import State
 from torchagent.runfile import agent_to_yaml
 from torchagent.scene import build_world
 

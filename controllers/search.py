@@ -10,7 +10,7 @@ from typing import Callable
 import torch
 
 from torchagent.config import OptimizerConfig
-from torchagent.rollout import Current, State, compile_in_background, rollout, step_for
+from torchagent.rollout import Current, State, rollout, step_for
 from torchagent.scene import World
 
 from .base import Optimizer, Streams, minimize
@@ -103,14 +103,12 @@ class SearchController:
         self.generators = [torch.Generator().manual_seed(w.scene.seed if seed is None else seed) for w in worlds]
         self.init, self.progress, self.keep = init, progress, keep
         batch = batch or search_batch(self.cfg, len(worlds))
-        self.step = step_for(self.model, self.water, self.sim, backend or w0.scene.sim.backend, batch)
-        if background:
-            self.step.in_background(lambda: compile_in_background(self.model, self.water, batch, self.step.unroll,
-                                                                  sim=self.sim))
+        self.step = step_for(self.model, self.water, self.sim, backend or w0.scene.sim.backend, batch,
+                             background=background)
 
     @property
     def build(self) -> dict:
-        """What makes this controller's choices: its step's build (:attr:`EagerStep.build`)."""
+        """What makes this controller's choices: its step's build (:attr:`~torchagent.backends.Step.build`)."""
         return self.step.build
 
     def choose(self, obs: Observation) -> Choice:

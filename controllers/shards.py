@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 import torchagent
-from torchagent.backends import (BACKENDS, EAGER_BUILD, build_difference, build_of, c_step_build,
+from torchagent.backends import (EAGER_BUILD, REGISTRY, build_difference, build_of, c_step_build,
                                  describe_build)
 from torchagent.config import ConfigError, MissingExtra
 from torchagent.durable import write_text
@@ -41,12 +41,12 @@ def shard_path(parts: Path, index: int, prefix: str = "shard") -> Path:
 
 
 def step_build(kind: str, dtype: str = "float32") -> dict:
-    """The build (:attr:`torchagent.backends.EagerStep.build`) of the step a job of the step
+    """The build (:attr:`torchagent.backends.Step.build`) of the step a job of the step
     backend ``kind`` (``"eager"``, ``"native"`` or ``"compiled"``) runs in ``dtype``: for the C
     step its target and width, as ``$TORCHAGENT_MARCH`` and ``$TORCHAGENT_VEC_BYTES`` pick them
     (the library is built, or found in its cache)."""
     if kind != "native":
-        return EAGER_BUILD | {"step": BACKENDS[kind].made_with}
+        return EAGER_BUILD | {"step": REGISTRY[kind].made_with}
     from torchagent.native import build
 
     lib, why = build(getattr(torch, dtype))

@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import threading
@@ -12,6 +13,10 @@ import torch
 
 from torchagent.config import load_scene
 from torchagent.scene import build_world
+
+# auto's choice pinned, not calibrated (torchagent/backends.py): no test depends on a timing; the C step
+# where it builds, as the calibration finds on every machine measured (docs/benchmarks.md)
+os.environ.setdefault("TORCHAGENT_AUTO", "native")
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = ROOT / "scenes"

@@ -22,7 +22,8 @@ def test_background_compile_searches_the_first_cycle_eagerly_then_waits_for_the_
     step on one thread (beside that process), the second waits for the process and uses the
     controller's compiled step. The compiler is faked here (it takes most of a minute): a
     stand-in process, and the eager step in the compiled step's place."""
-    import controllers.search as search_mod
+    import importlib
+    rollout_mod = importlib.import_module("torchagent.rollout")  # the module: the package exports a function of its name
     monkeypatch.setenv("TORCHAGENT_CACHE", str(tmp_path))
     monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
     from controllers.search import search_batch
@@ -34,7 +35,7 @@ def test_background_compile_searches_the_first_cycle_eagerly_then_waits_for_the_
         def wait(self, timeout=None):
             events.append("joined")
 
-    monkeypatch.setattr(search_mod, "compile_in_background",
+    monkeypatch.setattr(rollout_mod, "compile_in_background",
                         lambda model, water, batch, unroll, sim: events.append(("started", batch, unroll)) or Started())
     world = build_world(load_scene(SCENES / "straight.yaml", SHORT + ["planner.max_cycles=2"]))
     with pytest.warns(RuntimeWarning, match="C step cannot be had"):

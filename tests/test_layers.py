@@ -8,7 +8,8 @@
    import both.
 
 No module imports one of a higher layer, and no two modules import each other, however
-indirectly (an import inside a function included: it runs one day)."""
+indirectly (an import inside a function included: it runs one day; one under ``if TYPE_CHECKING:``
+never runs and is left out)."""
 from __future__ import annotations
 
 import ast
@@ -36,7 +37,7 @@ def imports(root: Path) -> dict[str, set[str]]:
     graph: dict[str, set[str]] = {m: set() for m in mods}
     for name, path in mods.items():
         package = name.split(".") if path.name == "__init__.py" else name.split(".")[:-1]
-        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        for node in _run_imports(ast.parse(path.read_text(), str(path))):
             if isinstance(node, ast.Import):
                 targets = [a.name for a in node.names]
             elif isinstance(node, ast.ImportFrom):
@@ -51,6 +52,14 @@ def imports(root: Path) -> dict[str, set[str]]:
                 if target in mods and target != name:
                     graph[name].add(target)
     return graph
+
+
+def _run_imports(tree: ast.AST):
+    """Every import of ``tree`` that can run: all but those under ``if TYPE_CHECKING:`` (read by
+    type checkers only, for annotations)."""
+    skip = {id(n) for node in ast.walk(tree) if isinstance(node, ast.If) and ast.unparse(node.test) in
+            ("TYPE_CHECKING", "typing.TYPE_CHECKING") for child in node.body for n in ast.walk(child)}
+    return (node for node in ast.walk(tree) if isinstance(node, (ast.Import, ast.ImportFrom)) and id(node) not in skip)
 
 
 def layer(module: str) -> int:
@@ -122,8 +131,12 @@ def test_the_walk_finds_a_cycle_through_a_function_and_an_upward_import(tmp_path
     (tmp_path / "controllers").mkdir()
     (tmp_path / "torchagent" / "__init__.py").write_text("")
     (tmp_path / "controllers" / "__init__.py").write_text("")
-    (tmp_path / "torchagent" / "water.py").write_text("def f():\n    from controllers.penalty import g\n")
+    (tmp_path / "torchagent" / "water.py").write_text(
+        "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from controllers.base import B\n"
+        "def f():\n    from controllers.penalty import g\n")
     (tmp_path / "controllers" / "penalty.py").write_text("from torchagent.water import f\n")
+    (tmp_path / "controllers" / "base.py").write_text("from torchagent.water import f\n")
     graph = imports(tmp_path)
-    assert cycles(graph) == [["controllers.penalty", "torchagent.water"]]
+    assert cycles(graph) == [["controllers.penalty", "torchagent.water"]]  # base: only a type checker's import
+    assert graph["torchagent.water"] == {"controllers.penalty"}
     assert layer("torchagent.water") < layer("controllers.penalty") < layer("torchagent.cli.swim")

@@ -107,7 +107,7 @@ def test_auto_is_the_c_step_where_it_builds(world64):
     from torchagent.rollout import resolve_backend
     m, w = world64.model, world64.water
     assert resolve_backend("auto", m, w, "heun", SimParams().dt) == "native"
-    assert make_step(m, w, "heun", SimParams().dt, backend="auto", unroll=5).unroll is None  # a whole cycle a call
+    assert make_step(m, w, "heun", SimParams().dt, backend="auto", unroll=5).steps_per_call(60) == 60  # a whole cycle a call
     assert resolve_backend("eager", m, w, "heun", SimParams().dt) == "eager"
 
 
@@ -176,7 +176,7 @@ def test_the_c_step_refuses_shapes_it_would_read_past(world64):
     g = geometry(m, z[:, 0], zd[:, 0])
     v0 = torch.zeros(2, 7, 3, dtype=F64)
     states, _ = step(g, z[:, 1:], zd[:, 1:], v0, start.astuple())
-    assert len(states) == 6
+    assert states.shape == (2, 6, 13)  # x, q, P, L after each step
     with pytest.raises(ValueError, match=r"v0 of shape \[2, 7, 3\], got \[2, 6, 3\]"):
         step(g, z[:, 1:], zd[:, 1:], v0[:, :6], start.astuple())
     with pytest.raises(ValueError, match="zdot of shape"):

@@ -3,6 +3,8 @@ suite: GCC's and Clang's vector extension lowers a 16-, 32- or 64-byte vector to
 the CPU has, so each width is the eager step's physics here as on the machine it is meant for."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import ctypes
 from dataclasses import replace
 
@@ -11,6 +13,7 @@ import pytest
 import torch
 
 from torchagent import native
+from torchagent.backends import NativeStep
 from torchagent.config import ConfigError
 from torchagent.rollout import Current, SimParams, rollout, start_state
 
@@ -26,7 +29,7 @@ def _step(m, w, integrator, dt, **target):
     if step is None and "cannot run here" in why or step is None and "does not know the target" in why:
         pytest.skip(why)
     assert step is not None, why
-    return step
+    return NativeStep(step)
 
 
 def _swim(model, batch: int, seed: int, cycles: int = 2):
@@ -197,6 +200,12 @@ def test_a_common_targets_key_is_the_same_on_every_processor(monkeypatch):
     assert native.build_key(F64, replace(common, vec_bytes=16), cc, src) != keys[0][0]  # the width is in it
 
 
+def _version(main, capsys) -> str:
+    with pytest.raises(SystemExit):
+        main(["--version"])
+    return capsys.readouterr().out
+
+
 def test_version_says_what_the_c_step_is_built_for(monkeypatch, capsys):
     from torchagent.cli import main
     with pytest.raises(SystemExit) as done:
@@ -205,7 +214,23 @@ def test_version_says_what_the_c_step_is_built_for(monkeypatch, capsys):
     target = native.build(torch.float32)[0]
     assert done.value.code == 0 and out.startswith("torchagent ")
     assert f"C step: {target.target.describe()}; float32 build key {target.key}, built ($TORCHAGENT_MARCH" in out
-    assert "auto picks: the C step (native)" in out
+    assert "auto picks: the C step (native) on the CPU (pinned by $TORCHAGENT_AUTO)" in out  # as the suite pins it
+    monkeypatch.delenv("TORCHAGENT_AUTO")
+    from torchagent.backends import Calibration, cached_calibration, calibration_file
+    folder = Path(target.folder)
+    path = calibration_file(torch.float32, target.key, folder)
+    had = path.read_text() if path.is_file() else None
+    try:
+        path.unlink(missing_ok=True)
+        main_out = _version(main, capsys)
+        assert "unless a short calibration at its first use finds the eager step faster" in main_out
+        path.write_text('{"native_s": 0.004, "eager_s": 0.002, "batch": 64, "steps": 10, "cpu": "a CPU"}')
+        assert cached_calibration(torch.float32) == Calibration(0.004, 0.002, cpu="a CPU")
+        assert "auto picks: the eager step on the CPU (calibrated on a CPU: the C step 4.00 ms" in _version(main, capsys)
+    finally:
+        path.unlink(missing_ok=True)
+        if had is not None:
+            path.write_text(had)
     monkeypatch.setenv("TORCHAGENT_MARCH", "no-such-cpu-9")
     with pytest.raises(SystemExit):
         main(["--version"])

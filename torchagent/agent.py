@@ -18,13 +18,17 @@ deformed geometry of a whole batch is one matmul (see :mod:`torchagent.deform`).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
 from .bezier import patch_weights
-from .config import AgentConfig, ConfigError
 from .mass import MassProperties, mass_properties
+from .reading import ConfigError
+
+if TYPE_CHECKING:
+    from .config import AgentConfig
 
 MASS_RESOLUTION = 24  # grid per patch for volume, centre of mass and inertia
 

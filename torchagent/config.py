@@ -18,6 +18,7 @@ import numpy as np
 import torch
 import yaml
 
+from .backends import BACKEND_NAMES
 from .flowconfig import FlowConfig, fold_uniform, is_field, read_field, with_absolute_files
 from .integrators import INTEGRATORS
 from .reading import (ConfigError, Section, apply_override, array_of, default_of, parse_section, read_mapping,
@@ -31,7 +32,6 @@ class MissingExtra(RuntimeError):
 
 
 DTYPES = {"float32": torch.float32, "float64": torch.float64}  # sim.dtype: the names and their torch dtypes
-BACKEND_NAMES = ("auto", "native", "compiled", "eager")  # sim.backend: torchagent.backends.BACKENDS and auto
 # Past a quarter turn a group swings its control points through the body (MODEL.md section 2).
 DEFAULT_AMPLITUDE_LIMIT = math.pi / 2
 
@@ -544,23 +544,3 @@ def check_replayed(strokes: np.ndarray, source: str | Path, groups: int, agent) 
     if past:
         raise ConfigError(source, "strokes", f"cycle {past[0]}, group {past[1]}: |a| must be <= "
                           f"{agent.amplitude_limit:g} rad (the agent's amplitude_limit)")
-
-
-# --------------------------------------------------------------------------- environment
-
-
-def env_seconds(name: str, default: float) -> float:
-    """A time limit in seconds from the environment variable ``name`` (``default`` if unset);
-    anything but a finite number > 0 is a ConfigError naming the variable."""
-    import os
-
-    text = os.environ.get(name, "").strip()
-    if not text:
-        return default
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and value > 0):
-        raise ConfigError(f"${name}", "", f"must be a number of seconds > 0, got {text!r}")
-    return value

@@ -47,12 +47,11 @@ import time
 import warnings
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import TYPE_CHECKING, Callable
 
 import torch
 
-from .agent import AgentModel
-from .backends import NativeStep
-from .config import ConfigError, env_seconds
+from .reading import ConfigError, env_seconds
 from .deform import Geometry
 from .durable import write_file
 from .field import Field
@@ -60,6 +59,9 @@ from .flowconfig import NUMBERS, PART_CODES
 from .integrators import step_nodes
 from . import water as water_model
 from .water import Water
+
+if TYPE_CHECKING:
+    from .agent import AgentModel
 
 SOURCE = Path(__file__).with_name("native_step.c")
 INTEGRATORS = {"euler": 0, "heun": 1, "rk4": 2}  # the C code's numbering (TA_EULER ...), passed to it as -D flags
@@ -358,6 +360,7 @@ def build(dtype: torch.dtype, seconds: float | None = None, *, march: str | None
                                          seconds)
                 if lib is not None:
                     lib.target, lib.key = target, key
+                    lib.folder = None if fresh and place == fresh[0] else place  # None: removed once loaded
                     return lib, ""
                 if fault:
                     break  # the compiler's: another place will not help
@@ -414,11 +417,16 @@ def _places(fresh: list[Path]):
     yield fresh[0]
 
 
+_loaded: dict[str, ctypes.CDLL] = {}  # path -> the library loaded from it: a build is loaded once a process
+
+
 def _built(path: Path, cc: list[str], flags: list[str], deadline: float,
            seconds: float) -> tuple[ctypes.CDLL | None, str, str]:
     """The library at ``path`` in a private folder, compiled there first if it is not there yet
     or is not private itself: ``(library, "", "")``, else ``(None, why, fault)`` with ``fault``
     the compiler's (:class:`_Failed`'s) or "" (the place's: unwritable, noexec)."""
+    if str(path) in _loaded and path.exists() and not _not_private(path, "file"):
+        return _loaded[str(path)], "", ""
     if not path.exists() or _not_private(path, "file"):
         try:
             write_file(path, lambda tmp: _compile(cc, flags, tmp, deadline, seconds), mode=0o700)
@@ -439,6 +447,7 @@ def _built(path: Path, cc: list[str], flags: list[str], deadline: float,
     if differs:
         return None, f"{path} and native.py declare Args differently: {differs}", "failed"
     lib.ta_steps.argtypes = [ctypes.POINTER(Args), _I, _I]
+    _loaded[str(path)] = lib
     return lib, "", ""
 
 
@@ -547,24 +556,6 @@ def _cpu_name() -> str:
     return platform.processor() or platform.machine()
 
 
-class _States:
-    """The states after each of a call's U steps, ``[B, U, 13]`` read as a sequence of
-    ``(x, q, P, L)`` tuples, made only when asked for (most callers want the last)."""
-
-    def __init__(self, packed: torch.Tensor):
-        self.packed = packed
-
-    def __len__(self) -> int:
-        return self.packed.shape[1]
-
-    def __getitem__(self, u: int):
-        s = self.packed[:, u]
-        return s[:, 0:3], s[:, 3:7], s[:, 7:10], s[:, 10:13]
-
-    def __iter__(self):
-        return (self[u] for u in range(len(self)))
-
-
 def block_basis(basis: torch.Tensor, width: int) -> tuple[int, torch.Tensor, torch.Tensor, torch.Tensor]:
     """``basis: [K2, N]`` by blocks of ``width`` outputs, as native_step.c's ``Basis`` reads it:
     ``(blocks, start [blocks + 1] int32, mode [M] int32, data [M, width])``, for block ``j`` the
@@ -664,21 +655,40 @@ def _batch_args(model_args: Args, dtype: torch.dtype, g: Geometry, z: torch.Tens
     return args, held, states, g_end
 
 
-def native_step(model: AgentModel, water: Water, integrator: str, dt: float, *, march: str | None = None,
-                vec_bytes: int | None = None):
-    """``(step, "")``: the C step as a :class:`~torchagent.backends.NativeStep`, with
-    :func:`torchagent.rollout.make_step`'s interface, taking any number of steps per call
-    (``unroll`` is None: the rollout gives it a whole cycle at once), built for ``march`` with
-    vectors of ``vec_bytes`` (:func:`build`), or ``(None, why)`` where it cannot be had (not the
-    CPU, another dtype, no C compiler, a target this CPU cannot run)."""
+@dataclasses.dataclass(frozen=True)
+class CKernel:
+    """A C step ready to run: ``fn(g0, z, zdot, v0, y, scale, field) -> (states [B, U, 13],
+    g_end)`` for any U steps a call (:class:`~torchagent.backends.NativeStep` runs it); ``held``:
+    the tables its kernel reads through pointers, kept alive with it; ``lib``: the library it runs
+    (its ``target``, ``key`` and ``folder``)."""
+
+    fn: Callable
+    held: list
+    lib: ctypes.CDLL
+
+
+def step_problem(model: AgentModel, water: Water, integrator: str) -> str:
+    """Why this model and water have no C step ("" if they can have one, given a library): not
+    the CPU, an integrator or a water parameter the C code lacks."""
     if model.device.type != "cpu":
-        return None, f"the C step runs on the CPU, not {model.device.type}"
+        return f"the C step runs on the CPU, not {model.device.type}"
     if integrator not in INTEGRATORS:
-        return None, f"no C step for the integrator {integrator!r}"
+        return f"no C step for the integrator {integrator!r}"
     try:
         water_args(water)
     except ValueError as err:
-        return None, str(err)
+        return str(err)
+    return ""
+
+
+def native_step(model: AgentModel, water: Water, integrator: str, dt: float, *, march: str | None = None,
+                vec_bytes: int | None = None) -> tuple[CKernel | None, str]:
+    """``(kernel, "")``: the C step of this model and water (:class:`CKernel`), built for
+    ``march`` with vectors of ``vec_bytes`` (:func:`build`), or ``(None, why)`` where it cannot be
+    had (not the CPU, another dtype, no C compiler, a target this CPU cannot run)."""
+    why = step_problem(model, water, integrator)
+    if why:
+        return None, why
     lib, why = build(model.dtype, march=march, vec_bytes=vec_bytes)
     if lib is None:
         return None, why
@@ -686,7 +696,7 @@ def native_step(model: AgentModel, water: Water, integrator: str, dt: float, *, 
     fixed, held = _model_args(model, water, integrator, dt, lib.ta_block())
     pool: list[tuple[ThreadPoolExecutor, int]] = []  # made at the first call that splits the batch
 
-    def step(g: Geometry, z: torch.Tensor, zdot: torch.Tensor, v0: torch.Tensor, y, scale=None, field=None):
+    def step(g: Geometry, z: torch.Tensor, zdot: torch.Tensor, v0: torch.Tensor, y, scale, field):
         args, _inputs, states, g_end = _batch_args(fixed, model.dtype, g, z, zdot, v0, y, scale, field)
         B, ref = z.shape[0], ctypes.byref(args)
         parts = max(1, min(torch.get_num_threads(), B // MIN_PER_THREAD))
@@ -702,6 +712,6 @@ def native_step(model: AgentModel, water: Water, integrator: str, dt: float, *, 
             failed = kernel(ref, edges[0], edges[1]) + sum(j.result() for j in jobs)
         if failed:
             raise MemoryError("the C step could not allocate its scratch space")
-        return _States(states), Geometry(g_end[:, 0:3], g_end[:, 3:6], g_end[:, 6], g_end[:, 7:10])
+        return states, Geometry(g_end[:, 0:3], g_end[:, 3:6], g_end[:, 6], g_end[:, 7:10])
 
-    return NativeStep(step, held, lib.target, lib.key), ""  # held: the tables the kernel reads through ptrs
+    return CKernel(step, held, lib), ""

@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import os
 import types
 import typing
 from pathlib import Path
@@ -296,3 +297,18 @@ def apply_override(data: dict, item: str, source: str) -> None:
             raise ConfigError(source, ".".join(parts[: i + 1]), "is not a section, cannot set a key inside it")
         node = nxt
     node[parts[-1]] = value
+
+
+def env_seconds(name: str, default: float) -> float:
+    """A time limit in seconds from the environment variable ``name`` (``default`` if unset);
+    anything but a finite number > 0 is a ConfigError naming the variable."""
+    text = os.environ.get(name, "").strip()
+    if not text:
+        return default
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise ConfigError(f"${name}", "", f"must be a number of seconds > 0, got {text!r}")
+    return value

@@ -6,18 +6,22 @@ All work per element is done in the body frame; only per-agent vectors are rotat
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import torch
 
 from . import quaternion as quat
-from .agent import AgentModel
-from .backends import CompiledStep, EagerStep, check_backend
+from .backends import Step, make_step, resolve_backend  # noqa: F401  (resolve_backend: rollout's callers)
 from .config import SimConfig
 from .deform import Geometry, cycle_coefficients, geometry
 from .field import Field, Flow
-from .integrators import State4, get_integrator, step_nodes  # noqa: F401  (step_nodes: rollout's callers)
-from .water import Water, element_forces, sum_forces, total_forces
+from .integrators import State4, step_nodes  # noqa: F401  (step_nodes: rollout's callers)
+from .physics import FUSED_FROM, derivative  # noqa: F401  (FUSED_FROM: rollout's callers)
+
+if TYPE_CHECKING:
+    from .agent import AgentModel
+    from .water import Water
 
 
 @dataclass(frozen=True)
@@ -158,142 +162,17 @@ class SimParams:
         return SimParams(cfg.dt, cfg.steps_per_cycle, cfg.integrator)
 
 
-def derivative(model: AgentModel, water: Water, geom: Geometry, y: State4, v0: torch.Tensor,
-               want_forces: bool = False, fused: bool = True, scale: torch.Tensor | None = None,
-               field: Field | None = None):
-    """``dY/dt`` of eq. (4) with eq. (5) and the water forces. ``v0: [B, 3]`` world frame, the water
-    velocity that is the same everywhere; in a ``field`` of P parts ``v0: [B, 3 + P]``, with each
-    part's scale after it, and the water at element i is ``v0 + field(x + R x_i)`` (MODEL.md
-    section 4.1); ``scale: [B]`` a factor on each agent's water forces (None: 1; a believed density
-    or table error, MODEL.md section 8), or ``[B, 2]``: that factor and one more on the lift alone
-    (a lift table off by its own factor).
-    ``fused``: force and torque as six sums of ``[B, E]`` planes (:func:`total_forces`, one loop
-    per force pass when compiled), else the per-element forces stacked to ``[B, 3, E]`` and summed
-    (:func:`sum_forces`), which compiles to faster code at small batches. Same numbers."""
-    lift = None
-    if scale is not None and scale.dim() == 2:
-        scale, lift = scale[:, 0], scale[:, 1]
-    x, q, P, L = y
-    R = quat.to_matrix(quat.normalize(q))  # [B, 3, 3]
-    Rt = R.transpose(1, 2)
-    v = P / model.mass  # eq. (5)
-    omega_b = model.angular_velocity(R, L)  # eq. (5), body axes
-    if field is None:
-        flow_b = (Rt @ (v0 - v)[..., None])[..., 0]  # [B, 3]
-    else:  # the water at every element centre, eq. (6) with v0 = v0(x_i): [B, 3, E]
-        felt = field.velocity(R @ geom.centres + x[..., None], v0[:, 3:])
-        flow_b = Rt @ ((v0[:, :3] - v)[..., None] + felt)
-    if fused:
-        F_b, tau_b = total_forces(water, flow_b, omega_b, geom.centres, geom.areas, geom.area, geom.velocities, lift)
-    else:
-        F_b, tau_b = sum_forces(element_forces(water, flow_b, omega_b, geom.centres, geom.areas, geom.area,
-                                               geom.velocities, lift), geom.centres)  # eq. (6)-(12)
-    if scale is not None:
-        F_b, tau_b = F_b * scale[:, None], tau_b * scale[:, None]
-    F = (R @ F_b[..., None])[..., 0]
-    tau = (R @ tau_b[..., None])[..., 0]
-    omega = (R @ omega_b[..., None])[..., 0]
-    dy = (v, 0.5 * quat.omega_times(omega, q), F, tau)  # eq. (4)
-    if want_forces:  # per-element forces and element centres, [B, 3, E], world
-        f = element_forces(water, flow_b, omega_b, geom.centres, geom.areas, geom.area, geom.velocities, lift)
-        f = f if scale is None else f * scale[:, None, None]
-        return dy, R @ f, R @ geom.centres + x[..., None]
-    return dy
-
-
-FUSED_FROM = 32  # batches from which a step sums the element forces fused (see make_step)
-
-
-def make_step(model: AgentModel, water: Water, integrator: str, dt: float, backend: str = "eager",
-              unroll: int = 1) -> EagerStep:
-    """``unroll`` integrator steps as one pure function of tensors, run by ``backend``
-    (:mod:`torchagent.backends`).
-
-    ``backend``: ``"eager"``, the torch step; ``"compiled"``, the step through torch.compile;
-    ``"native"``, the C step of :mod:`torchagent.native` (CPU only; an error where it cannot be
-    built); ``"auto"``, the fastest there is: the C step on the CPU, else (another device, no C
-    compiler: a warning says why) the compiled step. The C step takes any number of steps per call
-    (its ``unroll`` is None: :func:`rollout` gives it a whole cycle) and ignores ``unroll``.
-
-    ``step(g0, z, zdot, v0, y, scale=None) -> (states, g_end)``: ``g0`` the geometry at the first step's
-    start; ``z, zdot: [B, unroll*D, 2K]`` the stroke coefficients at every later node of those
-    steps (node times are multiples of ``dt / D``, see :func:`step_nodes`); ``v0: [B,
-    unroll*D + 1, 3]`` the current at all their nodes; ``scale: [B]`` a factor on each agent's
-    water forces (None: 1), or ``[B, 2]`` with a factor on the lift alone after it; ``states``
-    the state after each step (``unroll`` of them). The geometry at the last step's end is returned so the next call
-    starts from it. Unrolling several steps into one compiled call removes most of the per-step
-    overhead at small batches.
-
-    An unrolled step (the small batches) reads the coefficient tables by gathering, not by the
-    select chain of :meth:`Coefficients.of_flow` (in a 10-step graph that chain makes compiling
-    several times slower for little speed), and sums stacked element forces below ``FUSED_FROM``
-    agents, where the fused sums are slower. ``tools/bench_rollout.py`` measures both
-    (docs/benchmarks.md).
-    """
-    check_backend(backend)
-    if backend in ("auto", "native"):
-        from .native import native_step
-
-        native, why = native_step(model, water, integrator, dt)
-        if native is not None:
-            return native
-        if backend == "native":
-            raise RuntimeError(f"the C step cannot be had: {why}")
-        if model.device.type == "cpu":
-            import warnings
-
-            warnings.warn(f"the C step cannot be had ({why}); using torch.compile", RuntimeWarning)
-    if backend == "eager":
-        return EagerStep(_torch_step(model, water, integrator, dt, unroll), unroll)
-    return CompiledStep(_torch_step(model, water, integrator, dt, unroll), unroll,
-                        eager=make_step(model, water, integrator, dt))
-
-
-def _torch_step(model: AgentModel, water: Water, integrator: str, dt: float, unroll: int):
-    """The torch step of :func:`make_step` as a plain function."""
-    integ = get_integrator(integrator)
-    D, _ = step_nodes(integrator)
-    if unroll > 1 and water.coefficients.cells is not None:
-        water = replace(water, coefficients=replace(water.coefficients, cells=None))
-
-    def one(g0: Geometry, z: torch.Tensor, zdot: torch.Tensor, v0: torch.Tensor, y: State4, scale, field):
-        geoms = [g0] + [geometry(model, z[:, m], zdot[:, m]) for m in range(z.shape[1])]
-
-        def f(node: int, yy: State4) -> State4:
-            return derivative(model, water, geoms[node], yy, v0[:, node], fused=fused, scale=scale, field=field)
-
-        fused = unroll == 1 or y[0].shape[0] >= FUSED_FROM  # decided when a graph is traced
-        x, q, P, L = integ.step(f, y, dt)
-        return (x, quat.normalize(q), P, L), geoms[-1]
-
-    def step(g: Geometry, z: torch.Tensor, zdot: torch.Tensor, v0: torch.Tensor, y: State4, scale=None, field=None):
-        states = []
-        for u in range(unroll):
-            y, g = one(g, z[:, u * D:(u + 1) * D], zdot[:, u * D:(u + 1) * D], v0[:, u * D:(u + 1) * D + 1], y,
-                       scale, field)
-            states.append(y)
-        return states, g
-
-    return step
-
-
-def resolve_backend(backend: str, model: AgentModel, water: Water, integrator: str, dt: float) -> str:
-    """The backend ``backend`` stands for with this model and water: ``"auto"`` is ``"native"``
-    where :func:`make_step` would get the C step (the same question to
-    :func:`~torchagent.native.native_step`: the CPU, a C step for ``integrator`` and for every
-    water parameter, a C compiler that builds it), else ``"compiled"``; any other name is itself."""
-    if check_backend(backend) != "auto":
-        return backend
-    from .native import native_step
-
-    return "native" if native_step(model, water, integrator, dt)[0] is not None else "compiled"
-
-
-def step_for(model: AgentModel, water: Water, sim: "SimParams", backend: str, batch: int) -> EagerStep:
+def step_for(model: AgentModel, water: Water, sim: "SimParams", backend: str, batch: int, *,
+             background: bool = False) -> Step:
     """:func:`make_step` for batches of about ``batch`` agents: a compiled step unrolls
-    :func:`pick_unroll` steps a call, an eager one one step."""
+    :func:`pick_unroll` steps a call, an eager one one step. ``background``: where that is the
+    compiled step, it compiles in another process while the first search runs with the eager
+    step (:meth:`~torchagent.backends.CompiledStep.in_background`, :func:`compile_in_background`)."""
     unroll = 1 if backend == "eager" else pick_unroll(sim.steps_per_cycle, batch)
-    return make_step(model, water, sim.integrator, sim.dt, backend=backend, unroll=unroll)
+    step = make_step(model, water, sim.integrator, sim.dt, backend=backend, unroll=unroll)
+    if background:
+        step.in_background(lambda: compile_in_background(model, water, batch, step.unroll, sim=sim))
+    return step
 
 
 def compile_in_background(model: AgentModel, water: Water, batch: int, unroll: int, *, sim: SimParams = SimParams()):
@@ -395,33 +274,21 @@ def rollout(model: AgentModel, water: Water, strokes: torch.Tensor, start: State
 
 def _rollout(model, water, strokes, start, current, *, sim, record_forces, t0, step_fn, record,
              scale=None, repeats: int = 1) -> Trajectory:
-    _, C, K, _ = strokes.shape
-    B = start.x.shape[0]
-    if strokes.shape[0] * repeats != B:
-        raise ValueError(f"{strokes.shape[0]} strokes x {repeats} repeats for {B} agents")
-    if K != model.n_groups:
-        raise ValueError(f"strokes have {K} groups, the agent has {model.n_groups}")
+    B, C = start.x.shape[0], strokes.shape[1]
+    _check_strokes(model, strokes, B, repeats)
     opts = dict(dtype=model.dtype, device=model.device)
     strokes = strokes.to(**opts)
     scale = None if scale is None else scale.to(**opts).expand(B, *scale.shape[1:]).contiguous()
     step = step_fn or make_step(model, water, sim.integrator, sim.dt)
-    if record_forces:  # forces are sampled at every step's start: one step per call
-        step = make_step(model, water, sim.integrator, sim.dt)
     N, dt = sim.steps_per_cycle, sim.dt
-    U = step.unroll or N  # None: any number of steps a call, so a whole cycle
-    if N % U:
-        raise ValueError(f"the step function unrolls {U} steps, which does not divide steps_per_cycle = {N}")
-    D, later = step_nodes(sim.integrator)
-    assert later == list(range(1, D + 1)), "a step's nodes must be consecutive multiples of dt / D"
+    U = step.steps_per_call(N, record_forces)
+    D = step_nodes(sim.integrator)[0]
     node_times = torch.arange(N * D + 1, **opts) / (N * D)  # cycle times of every node
-    T = C * N + 1
     sample_t = t0 + torch.arange(C * N * D + 1, **opts) * (dt / D)
     v0_all = current.nodes(sample_t).to(**opts).expand(B, -1, -1).contiguous()  # [B, C*N*D+1, 3 (+ P)]
     field = current.field
-
-    y: State4 = tuple(s.to(**opts) for s in start.astuple())  # type: ignore[assignment]
-    rows = [torch.cat(y, 1)[:, None]]  # the states kept, [B, n, 13] each: x, q, P, L side by side
-    phis, forces = [], []
+    packed = torch.cat([s.to(**opts) for s in start.astuple()], 1)[:, None]  # [B, 1, 13]: x, q, P, L side by side
+    y, rows, phis, forces = _unpack(packed), [packed], [], []
     for c in range(C):
         ang, z, zdot = cycle_coefficients(strokes[:, c], node_times, N * dt)  # deformation of the cycle
         g = geometry(model, z[:, 0], zdot[:, 0])
@@ -429,30 +296,44 @@ def _rollout(model, water, strokes, start, current, *, sim, record_forces, t0, s
             ang, z, zdot = (t.repeat_interleave(repeats, 0) for t in (ang, z, zdot))
             g = Geometry(*(t.repeat_interleave(repeats, 0) for t in (g.centres, g.areas, g.area, g.velocities)))
         phis.append(ang[:, ::D][:, : N if c < C - 1 else N + 1])
-        for n in range(0, N, U):
-            i = n * D
+        for i in range(0, N * D, U * D):
             v0 = v0_all[:, c * N * D + i: c * N * D + i + U * D + 1]  # the steps' nodes are consecutive
             if record_forces:
                 forces.append(derivative(model, water, g, y, v0[:, 0], True, scale=scale, field=field)[1:])
-            args = (g, z[:, i + 1: i + U * D + 1], zdot[:, i + 1: i + U * D + 1], v0, y)
-            extra = (scale, field) if field is not None else () if scale is None else (scale,)
-            states, g = step(*args, *extra)  # the arguments given, as each backend's graphs were made
-            y = states[-1]
-            if record:  # the C step's states come packed so already
-                rows.append(states.packed if hasattr(states, "packed") else
-                            torch.stack([torch.cat(s, 1) for s in states], 1))
-            elif c == C - 1 and n == N - U:
-                rows.append(torch.cat(y, 1)[:, None])
+            states, g = step(g, z[:, i + 1: i + U * D + 1], zdot[:, i + 1: i + U * D + 1], v0, y, scale, field)
+            y = _unpack(states[:, -1:])
+            if record or (c == C - 1 and i == (N - U) * D):
+                rows.append(states if record else states[:, -1:])
     if record_forces:
         forces.append(derivative(model, water, g, y, v0_all[:, -1], True, scale=scale, field=field)[1:])
-    packed = torch.cat(rows, 1)
+    return _trajectory(torch.cat(rows, 1), phis, forces, v0_all, current, sample_t, t0, sim, record, record_forces)
+
+
+def _check_strokes(model, strokes: torch.Tensor, B: int, repeats: int) -> None:
+    """``strokes: [B / repeats, C, K, 2]`` for ``B`` agents and the model's K groups, else a ValueError."""
+    if strokes.shape[0] * repeats != B:
+        raise ValueError(f"{strokes.shape[0]} strokes x {repeats} repeats for {B} agents")
+    if strokes.shape[2] != model.n_groups:
+        raise ValueError(f"strokes have {strokes.shape[2]} groups, the agent has {model.n_groups}")
+
+
+def _unpack(packed: torch.Tensor) -> State4:
+    """``packed: [B, 1, 13]`` (x, q, P, L side by side) as the state ``(x, q, P, L)``, contiguous."""
+    s = packed[:, 0]
+    return tuple(s[:, a:b].contiguous() for a, b in ((0, 3), (3, 7), (7, 10), (10, 13)))  # type: ignore[return-value]
+
+
+def _trajectory(packed, phis, forces, v0_all, current, sample_t, t0, sim, record, record_forces) -> Trajectory:
+    """The :class:`Trajectory` of the states kept, ``packed: [B, T, 13]``, with the cycles'
+    stroke angles ``phis``, the forces recorded and the water at the centre of mass."""
+    D = step_nodes(sim.integrator)[0]
     x, q, P, L = (packed[..., a:b].contiguous() for a, b in ((0, 3), (3, 7), (7, 10), (10, 13)))
-    time = t0 + torch.arange(T, **opts) * dt
+    time = t0 + torch.arange(sample_t[::D].shape[0], dtype=x.dtype, device=x.device) * sim.dt  # every step's
     phi_all, cur_all = torch.cat(phis, 1), v0_all[:, ::D, :3]
     if not record:
         time, phi_all, cur_all = time[[0, -1]], phi_all[:, [0, -1]], cur_all[:, [0, -1]]
-    if field is not None:  # the water felt at the centre of mass
-        cur_all = current.velocity_at(x, sample_t[::D] if record else sample_t[[0, -1]]).to(**opts)
+    if current.field is not None:  # the water felt at the centre of mass
+        cur_all = current.velocity_at(x, sample_t[::D] if record else sample_t[[0, -1]]).to(x.dtype)
     return Trajectory(
         time=time, x=x, q=q, P=P, L=L, phi=phi_all, current=cur_all,
         forces=torch.stack([f for f, _ in forces], 1).transpose(2, 3) if record_forces else None,

@@ -84,7 +84,7 @@ def swim_fields(world, trajs: list[dict], strokes: list, penalty: list, record: 
                 reached: bool, interrupted: bool, build: dict | None = None) -> dict:
     """Run-file fields of one swum scene: the per-cycle trajectories (dicts of ``x, q, P, L, phi,
     current`` ``[N+1, ...]`` and ``time``) joined, what made the controller's choices (``build``:
-    ``step``, ``step_target``, ``step_vec_bytes``, :attr:`torchagent.backends.EagerStep.build`),
+    ``step``, ``step_target``, ``step_vec_bytes``, :attr:`torchagent.backends.Step.build`),
     plus the per-cycle strokes ``[K, 2]``, real penalties, and the controller's per-cycle records
     (each stacked to ``[C, ...]``; histories of different lengths are padded with their last
     value)."""

@@ -52,7 +52,7 @@ class Rows:
 class GrowingRun:
     """One scene's run so far (``world``: the world that was simulated, the truth; ``build``: what
     made the controller's choices, ``step``, ``step_target`` and ``step_vec_bytes``, as
-    :attr:`torchagent.backends.EagerStep.build` gives them)."""
+    :attr:`torchagent.backends.Step.build` gives them)."""
 
     def __init__(self, world, build: dict | None = None):
         self.world = world

@@ -57,8 +57,27 @@ def version_lines() -> list[str]:
                         "auto picks: torch.compile (the C step cannot be had)"]
     state = "built" if c["built"] else "built at its first use (about a second)"
     return lines + [f"C step: {c['target']}; float32 build key {c['key']}, {state} "
-                    f"(${MARCH_ENV}, ${VEC_ENV} change it)",
-                    "auto picks: the C step (native) on the CPU, torch.compile on a GPU"]
+                    f"(${MARCH_ENV}, ${VEC_ENV} change it)", _auto_line(c["key"])]
+
+
+def _auto_line(key: str) -> str:
+    """What ``auto`` picks on the CPU as far as known without measuring: the pin, the cached
+    calibration of the C build ``key``, or that it is calibrated at its first use."""
+    import os
+
+    import torch
+
+    from ..backends import AUTO_ENV, cached_calibration
+
+    names = {"native": "the C step (native)", "eager": "the eager step", "compiled": "torch.compile"}
+    pinned = os.environ.get(AUTO_ENV, "").strip()
+    if pinned:
+        return f"auto picks: {names.get(pinned, pinned)} on the CPU (pinned by ${AUTO_ENV}), torch.compile on a GPU"
+    cal = cached_calibration(torch.float32, key)
+    if cal is None:
+        return ("auto picks: the C step (native) on the CPU unless a short calibration at its first use finds the "
+                "eager step faster; torch.compile on a GPU")
+    return f"auto picks: {names[cal.faster]} on the CPU ({cal.describe()}), torch.compile on a GPU"
 
 
 class _Version(argparse.Action):
