@@ -1,4 +1,4 @@
-"""Path-following quality on every shipped scene: the table in docs/benchmarks.md ("Path following").
+"""Path-following quality on every shipped scene: the table in docs/benchmarks/planner.md ("Path following").
 
     python tools/quality_table.py [--set optimizer.mgg.families=25] [--out runs/quality]
 

@@ -1,7 +1,7 @@
 """The adaptive controller told the current, on the noise cases of a cases file: the target
 "told the current, position noise alone (1 cm) and the full noise: every case reached,
-mean <= 0.05 BL" (docs/benchmarks.md, "Robust adaptation", "A lift factor beside the force
-scale": the defaults, with and without ``--position-only``).
+mean <= 0.05 BL" (docs/benchmarks/robust.md: the defaults, with and without
+``--position-only``).
 
     python tools/told_current.py [scenes/cases/robust.yaml] -o runs/told [--position-only] \
         [--estimator filter|force-scale|last-cycle] [--fallback N] [--library LIB]

@@ -200,7 +200,7 @@ class MGGConfig:
 class CMAESConfig:
     """CMA-ES: ``generations`` of ``population`` (lambda) candidates; ``sigma0`` the initial step
     in the unit box. The default budget (1,000 rollouts) reaches a lower penalty than the paper
-    GA's 20,050 (docs/benchmarks.md, "GA against CMA-ES"; ``tools/bench_optimizers.py``)."""
+    GA's 20,050 (docs/benchmarks/planner.md, "GA against CMA-ES"; ``tools/bench_optimizers.py``)."""
 
     population: int = setting(40, lo=4)
     generations: int = setting(25, lo=1)

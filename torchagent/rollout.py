@@ -228,7 +228,7 @@ def make_step(model: AgentModel, water: Water, integrator: str, dt: float, backe
     select chain of :meth:`Coefficients.of_flow` (in a 10-step graph that chain makes compiling
     several times slower for little speed), and sums stacked element forces below ``FUSED_FROM``
     agents, where the fused sums are slower. ``tools/bench_rollout.py`` measures both
-    (docs/benchmarks.md).
+    (docs/benchmarks/step.md).
     """
     check_backend(backend)
     if backend in ("auto", "native"):
