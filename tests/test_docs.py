@@ -1,6 +1,7 @@
 """The README and docs/: every relative link resolves (file and anchor), the README stays a short
-user's guide that holds the two quick-start commands CI and a new user run, and its Python
-example runs."""
+user's guide that holds the two quick-start commands CI and a new user run, its Python example
+runs, the benchmark pages stay short, and the docs describe the present (no issue numbers: the
+history is CHANGELOG.md's)."""
 from __future__ import annotations
 
 import os
@@ -15,7 +16,13 @@ import pytest
 from .conftest import ROOT
 
 README = ROOT / "README.md"
-PAGES = [README, *sorted((ROOT / "docs").glob("*.md"))]
+DOCS = sorted((ROOT / "docs").glob("*.md"))
+BENCHMARKS = ROOT / "docs" / "benchmarks.md"
+BENCHMARK_PAGES = sorted((ROOT / "docs" / "benchmarks").glob("*.md"))
+PAGES = [README, *DOCS, *BENCHMARK_PAGES]
+BENCHMARK_PAGE_LINES = 300
+# What `grep -rnI "issue #\|#1[0-9]\b\|#2[0-9]\b\|#9\b" README.md docs MODEL.md` must not find.
+ISSUE_NUMBER = re.compile(r"issue #|#1[0-9]\b|#2[0-9]\b|#9\b")
 PLAN = "bash tools/setup.sh && .venv/bin/torchagent plan scenes/paper_sharp.yaml -o runs/sharp.npz"
 SUITE = "bash tools/setup.sh && .venv/bin/python -m pytest -q"
 LINK = re.compile(r"(?<!!)\[[^\]]*\]\(([^)\s]+)\)")
@@ -89,8 +96,52 @@ def test_the_readme_is_a_short_guide_with_the_quick_start_commands():
 
 def test_every_docs_page_is_linked_from_the_readme():
     linked = {(README.parent / t.partition("#")[0]).resolve() for t in links(README)}
-    assert {p.resolve() for p in PAGES[1:]} <= linked
+    assert {p.resolve() for p in DOCS} <= linked
     assert (ROOT / "MODEL.md").resolve() in linked
+
+
+def test_every_benchmark_page_is_listed_in_the_index():
+    assert BENCHMARK_PAGES, "docs/benchmarks/ holds the benchmark pages"
+    linked = {(BENCHMARKS.parent / t.partition("#")[0]).resolve() for t in links(BENCHMARKS)}
+    assert {p.resolve() for p in BENCHMARK_PAGES} <= linked
+    assert len(BENCHMARKS.read_text().splitlines()) <= 60, "docs/benchmarks.md is a short index"
+
+
+@pytest.mark.parametrize("page", BENCHMARK_PAGES, ids=lambda p: p.relative_to(ROOT).as_posix())
+def test_every_benchmark_page_is_short(page):
+    lines = len(page.read_text().splitlines())
+    assert lines <= BENCHMARK_PAGE_LINES, f"{page.name}: {lines} lines; split it by topic"
+
+
+def issue_numbers(paths) -> list[str]:
+    """``file:line: text`` for every line of the text files under ``paths`` (files or folders)
+    that names an issue by number, as the grep of the docs' rule finds them."""
+    found = []
+    for path in paths:
+        for file in sorted(path.rglob("*")) if path.is_dir() else [path]:
+            try:
+                text = file.read_text()
+            except (UnicodeDecodeError, IsADirectoryError):
+                continue  # binary files, as grep -I skips them
+            found += [f"{file.relative_to(path.parent)}:{n}: {line.strip()}"
+                      for n, line in enumerate(text.splitlines(), 1) if ISSUE_NUMBER.search(line)]
+    return found
+
+
+def test_an_issue_number_is_found(tmp_path):
+    docs = tmp_path / "docs"
+    docs.mkdir()
+    (docs / "adaptive.md").write_text("# Adaptive\nThe filter (issue #12).\nSee #9, not #3 or #100.\n")
+    (docs / "fine.md").write_text("# Fine\n[a heading](#8-what-the-paper-leaves) and section 4.1 (#41-water)\n")
+    (docs / "image.png").write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe issue #12")
+    assert issue_numbers([docs]) == ["docs/adaptive.md:2: The filter (issue #12).",
+                                     "docs/adaptive.md:3: See #9, not #3 or #100."]
+
+
+def test_the_docs_name_no_issue_numbers():
+    """The docs describe the present; what changed, and when, is CHANGELOG.md's."""
+    found = issue_numbers([README, ROOT / "docs", ROOT / "MODEL.md"])
+    assert not found, "issue numbers (history belongs in CHANGELOG.md):\n" + "\n".join(found)
 
 
 def test_the_readmes_python_example_runs(tmp_path):
