@@ -74,7 +74,7 @@ def torch_step(model: AgentModel, water: Water, integrator: str, dt: float, unro
     select chain of :meth:`Coefficients.of_flow` (in a 10-step graph that chain makes compiling
     several times slower for little speed), and sums stacked element forces below
     :data:`FUSED_FROM` agents, where the fused sums are slower. ``tools/bench_rollout.py`` measures
-    both (docs/benchmarks.md)."""
+    both (docs/benchmarks/step.md)."""
     integ = get_integrator(integrator)
     D, _ = step_nodes(integrator)
     if unroll > 1 and water.coefficients.cells is not None:
