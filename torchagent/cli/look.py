@@ -65,9 +65,19 @@ def cmd_export(args) -> int:
     from ..config import ConfigError
     from ..runfile import load_run
     from ..viz.export import export
+    from ..viz.usd import export_usd, is_usd, require_usd
 
     if args.every < 1:
         raise ConfigError("--every", "", "must be >= 1")
+    if args.resolution < 1:
+        raise ConfigError("--resolution", "", "must be >= 1")
+    if is_usd(args.output):
+        require_usd()  # before any work: a missing extra is one line
+        writable_file(args.output)
+        out = export_usd(load_run(args.run), args.output, every=args.every, resolution=args.resolution,
+                         progress=frame_bar("export"))
+        print(f"wrote {out}")
+        return 0
     writable_file(Path(args.output) / "agent.pvd", "-o DIR")
     files = export(load_run(args.run), args.output, every=args.every, progress=frame_bar("export"))
     print("wrote " + ", ".join(str(f) for f in files))
@@ -178,15 +188,25 @@ def add_files(sub) -> None:
     p.add_argument("--no-water", action="store_true", help="do not draw a field scene's water arrows")
     p.set_defaults(func=cmd_render)
 
-    p = sub.add_parser("export", help="export a run as a VTK time series for ParaView",
-                       description="Write DIR/agent.pvd (surface elements with cell data force and area), "
+    p = sub.add_parser("export", help="export a run as a USD stage (Blender, Houdini, Maya, Omniverse) or a VTK "
+                                      "time series for ParaView",
+                       description="-o FILE.usd, .usda or .usdc (the suffix picks USD; needs the usd extra): one "
+                                   "USD stage with the body as a mesh (points and normals time-sampled at every "
+                                   "step, at the display resolution), the control points (displayColor: each "
+                                   "actuated group's colour), the path as a cubic Bezier curve, the trail and, in a "
+                                   "field scene, the water as instanced arrows; time codes are steps, played at "
+                                   "1/dt a second, Z up, metres. -o DIR (anything else): DIR/agent.pvd (surface "
+                                   "elements with cell data force and area), "
                                    "DIR/control_points.pvd (point data group), DIR/trail.pvd, DIR/path.vtp and the "
                                    "water as VTK image data (point data velocity) over the region of the path and "
                                    "the trajectory: DIR/water.vti where it is steady, else DIR/water.pvd over "
                                    "per-frame .vti files. Open agent.pvd in ParaView and press play.")
     p.add_argument("run", help="run file (.npz)")
-    output_option(p, "output folder")
-    p.add_argument("--every", type=int, default=1, help="write every N-th frame (default 1)")
+    output_option(p, "output: a .usd, .usda or .usdc file, or a folder for the VTK series")
+    p.add_argument("--every", type=int, default=1, help="write every N-th frame (default 1) and the last")
+    p.add_argument("--resolution", type=int, default=10,
+                   help="USD: the body's tessellation per patch (default 10, as play shows it; the VTK series "
+                        "writes the simulation's elements)")
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("plot", help="plot penalty histories, distance to the path and the water felt (PNG)",

@@ -29,6 +29,30 @@ def quat_matrix(q: np.ndarray) -> np.ndarray:
     ], -1).reshape(q.shape[:-1] + (3, 3))
 
 
+def weld_index(points: np.ndarray, tol: float) -> np.ndarray:
+    """Which points coincide: ``points: [G, 3]`` -> ``[G]``, the same number for points closer than
+    about ``tol`` on every axis (the copies of a node on two patches' seams, a patch's collapsed
+    edge at the apex)."""
+    _, index = np.unique(np.round(np.asarray(points) / tol).astype(np.int64), axis=0, return_inverse=True)
+    return index.reshape(-1)
+
+
+def vertex_normals(nodes: np.ndarray, corners: np.ndarray, weld: np.ndarray) -> np.ndarray:
+    """Unit normals at a quad mesh's nodes, smooth across seams. ``nodes: [T, G, 3]``, ``corners:
+    [E, 4]`` (counter-clockwise seen from outside, as :class:`~torchagent.agent.Tessellation`'s),
+    ``weld: [G]`` (:func:`weld_index`) -> ``[T, G, 3]``: at each node the sum of the area vectors
+    of the quads around it and around every node welded to it, normalised (outward)."""
+    T, G = nodes.shape[:2]
+    a = nodes[:, corners]  # [T, E, 4, 3]
+    area = np.cross(a[:, :, 2] - a[:, :, 0], a[:, :, 3] - a[:, :, 1])  # [T, E, 3]
+    W = int(weld.max()) + 1
+    slots = (np.arange(T)[:, None, None] * W + weld[corners][None]).ravel()  # [T * E * 4]
+    per = np.repeat(area[:, :, None], 4, axis=2).reshape(-1, 3)
+    acc = np.stack([np.bincount(slots, per[:, c], minlength=T * W) for c in range(3)], -1).reshape(T, W, 3)
+    n = acc[:, weld]
+    return n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-300)
+
+
 def bezier_points(ctrl: np.ndarray, n: int = 200) -> np.ndarray:
     """Samples of the cubic Bezier with ``ctrl: [4, 3]``. -> ``[n, 3]``."""
     u = np.linspace(0, 1, n)[:, None]
@@ -121,6 +145,25 @@ class Playback:
     def surface(self, frame: int) -> np.ndarray:
         """Display surface nodes, world frame. -> ``[G, 3]``."""
         return self.to_world(frame, self.model.surface(self.phi[frame]).numpy())
+
+    def surfaces(self, frames) -> np.ndarray:
+        """:meth:`surface` of many frames at once. ``frames: [T]`` -> ``[T, G, 3]``."""
+        f = np.asarray(frames, dtype=np.int64)
+        body = self.model.surface(self.phi[torch.as_tensor(f)]).numpy()
+        return np.einsum("tij,tgj->tgi", self.rotation[f], body) + self.position[f][:, None]
+
+    def normals(self, nodes: np.ndarray) -> np.ndarray:
+        """Unit outward normals of display surfaces ``nodes: [T, G, 3]`` (:meth:`surfaces`) -> ``[T, G, 3]``."""
+        if not hasattr(self, "_weld"):
+            rest = self.model.surface(torch.zeros(self.model.n_groups, dtype=torch.float64)).numpy()
+            self._weld = weld_index(rest, 1e-9 * self.body_length)
+        return vertex_normals(nodes, self.model.tess.corners, self._weld)
+
+    def control_points_at(self, frames) -> np.ndarray:
+        """:meth:`control_points` of many frames at once. ``frames: [T]`` -> ``[T, P, 3]``."""
+        f = np.asarray(frames, dtype=np.int64)
+        body = self.model.control_points(self.phi[torch.as_tensor(f)]).numpy()
+        return np.einsum("tij,tpj->tpi", self.rotation[f], body) + self.position[f][:, None]
 
     def control_points(self, frame: int) -> np.ndarray:
         """``[P, 3]`` world frame."""
