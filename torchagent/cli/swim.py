@@ -85,19 +85,23 @@ def cmd_adapt(args) -> int:
     from controllers.adaptive import AdaptiveController, config_of
     from controllers.library import load_library
     from controllers.swim import swim
+    from ..agree import check_batch
     from ..config import load_scene
+    from ..outputs import plan_outputs
     from ..runfile import save_run
     from ..runlog import Checkpoint
-    from ..scene import build_world
+    from ..scene import build_world, truth_world
     from ..summary import adapt_line
 
-    scene = load_scene(resolve(args.scene, "scene"), args.overrides)
-    out = writable_file(args.output)
-    world = build_world(scene, dtype=args.dtype, device=device(args.device, scene))
+    scenes = [load_scene(resolve(s, "scene"), args.overrides) for s in args.scene]
+    outputs = plan_outputs(args.output, scenes)
+    worlds = [build_world(sc, dtype=args.dtype, device=device(args.device, sc)) for sc in scenes]
+    check_batch(worlds)  # before any progress bar: a refusal is the one line printed
+    check_batch([truth_world(w) for w in worlds])
     lib = load_library(args.library)
     cfg = config_of(args, k=args.k, blend=args.blend, refine=args.refine, know_current=args.know_current)
-    controller = AdaptiveController(world, lib, config=cfg, backend=args.backend)
-    bar = tqdm(total=scene.planner.max_cycles, desc="cycles", unit="cycle", disable=args.quiet)
+    controller = AdaptiveController(worlds, lib, config=cfg, backend=args.backend)
+    bar = tqdm(total=scenes[0].planner.max_cycles, desc="cycles", unit="cycle", disable=args.quiet)
 
     def progress(event, info):
         if event == "cycle_end":
@@ -105,13 +109,13 @@ def cmd_adapt(args) -> int:
 
     with StopOnSigint("Ctrl-C: stopping after this cycle and saving what was swum") as stop:
         try:
-            result = swim(world, controller, tell_current=args.know_current, progress=progress, stop=stop,
-                          after_cycle=Checkpoint([out]))
+            result = swim(worlds, controller, tell_current=args.know_current, progress=progress, stop=stop,
+                          after_cycle=Checkpoint(outputs))
         finally:
             close_at_count(bar)
-    run = result.runs[0]
-    save_run(out, run)
-    print(adapt_line(scene.source, run, out))
+    for scene, run, out in zip(scenes, result.runs, outputs):
+        save_run(out, run)
+        print(adapt_line(scene.source, run, out))
     return 0
 
 
@@ -161,10 +165,14 @@ def add_adapt(sub) -> None:
                                    "the current from the last cycle, look the situation up, verify the blend and the "
                                    "neighbours by simulation, optionally refine with a short search. The controller is "
                                    "not told the current unless --know-current. Writes a run file with "
-                                   "current_estimate, rollouts and controller_ms per cycle.")
-    scene_args(p)
+                                   "current_estimate, rollouts and controller_ms per cycle. Several scenes (sharing "
+                                   "the agent, water, sim and planner settings, as plan's) swim together in one "
+                                   "batch, each its own swimmer (they do not interact), into DIR/<scene name>.npz.")
+    p.add_argument("scene", nargs="+", help="scene file(s) or shipped scene names; several swim together in one batch")
+    set_option(p, scene_set("a scene value", "water.current=[0.1,0,0]"))
+    device_options(p)
     library_option(p)
-    output_option(p, "run file to write (.npz)")
+    output_option(p, "run file (.npz), or a folder for several scenes")
     p.add_argument("--refine", type=nonneg, default=0, help="rollouts of a warm-started search per cycle (default 0)")
     p.add_argument("--know-current", action="store_true", help="give the controller the true current")
     p.add_argument("--k", type=positive, default=5, help="neighbours looked up and verified (default 5)")
