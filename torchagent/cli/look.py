@@ -16,23 +16,25 @@ def cmd_play(args) -> int:
 
     if args.live:
         return _play_live(args)
-    run = load_run(args.run)
+    runs = [load_run(r) for r in args.run]
     if not has_display():
         raise MissingExtra("play needs a display (none found: DISPLAY is unset); "
                            "use `torchagent render RUN -o out.mp4` to render off-screen")
-    Player(run, size=args.size, resolution=args.resolution, water=not args.no_water).show()
+    Player(runs, size=args.size, resolution=args.resolution, water=not args.no_water).show()
     return 0
 
 
 def _play_live(args) -> int:
     from controllers.adaptive import AdaptiveController
     from controllers.library import load_library
-    from ..config import MissingExtra, load_scene
+    from ..config import ConfigError, MissingExtra, load_scene
     from ..scene import build_world
     from ..viz.backend import has_display
     from ..viz.live import LivePlayer
 
-    scene = load_scene(resolve(args.run, "scene"), args.overrides)
+    if len(args.run) > 1:
+        raise ConfigError(args.run[1], "", "play --live swims one scene: give one")
+    scene = load_scene(resolve(args.run[0], "scene"), args.overrides)
     world = build_world(scene)
     controller = AdaptiveController(world, load_library(args.library), backend=args.backend)
     if not has_display():
@@ -52,10 +54,11 @@ def cmd_render(args) -> int:
     from ..viz.render import render
 
     writable_file(args.output)
-    run = load_run(args.run)
-    if args.forces and "forces" not in run:
-        raise ConfigError(args.run, "forces", "the run holds no per-element forces (simulate with --forces)")
-    out = render(run, args.output, size=args.size, fps=args.fps, frame=args.frame, strip=args.strip,
+    runs = [load_run(r) for r in args.run]
+    for path, run in zip(args.run, runs):
+        if args.forces and "forces" not in run:
+            raise ConfigError(path, "forces", "the run holds no per-element forces (simulate with --forces)")
+    out = render(runs, args.output, size=args.size, fps=args.fps, frame=args.frame, strip=args.strip,
                  every=args.every, forces=args.forces, water=not args.no_water, progress=frame_bar("render"))
     print(f"wrote {out}")
     return 0
@@ -64,7 +67,7 @@ def cmd_render(args) -> int:
 def cmd_export(args) -> int:
     from ..config import ConfigError
     from ..runfile import load_run
-    from ..viz.export import export
+    from ..viz.export import export, export_runs
     from ..viz.usd import export_usd, is_usd, require_usd
 
     if args.every < 1:
@@ -74,12 +77,16 @@ def cmd_export(args) -> int:
     if is_usd(args.output):
         require_usd()  # before any work: a missing extra is one line
         writable_file(args.output)
-        out = export_usd(load_run(args.run), args.output, every=args.every, resolution=args.resolution,
+        out = export_usd([load_run(r) for r in args.run], args.output, every=args.every, resolution=args.resolution,
                          progress=frame_bar("export"))
         print(f"wrote {out}")
         return 0
     writable_file(Path(args.output) / "agent.pvd", "-o DIR")
-    files = export(load_run(args.run), args.output, every=args.every, progress=frame_bar("export"))
+    runs = [load_run(r) for r in args.run]
+    if len(runs) > 1:
+        files = export_runs(runs, args.output, every=args.every, progress=frame_bar("export"))
+    else:
+        files = export(runs[0], args.output, every=args.every, progress=frame_bar("export"))
     print("wrote " + ", ".join(str(f) for f in files))
     return 0
 
@@ -148,10 +155,15 @@ def add_play(sub) -> None:
                                    "of mass (an arrow), in a field scene the water around (arrows on a lattice, "
                                    "coloured by speed) and, if the run stored them (simulate --forces), force "
                                    "glyphs. A slider scrubs time, another sets the speed; check boxes toggle control "
-                                   "points, forces, trail, water and the follow camera. " + keys_help() +
+                                   "points, forces, trail, water and the follow camera. Several runs play "
+                                   "together on one timeline (they must share sim.dt; the swimmers do not "
+                                   "interact): each body and path in its own colour, a legend naming them, a run "
+                                   "that ended stays at its last frame, the follow camera frames them all or the "
+                                   "one picked with keys 1-9. " + keys_help() +
                                    ". Needs a display; use render for files.",
                        epilog=keys_help())
-    p.add_argument("run", help="run file (.npz); with --live, a scene file (YAML)")
+    p.add_argument("run", nargs="+", help="run file(s) (.npz), several shown together; with --live, one scene "
+                                         "file (YAML)")
     p.add_argument("--size", type=size, default=(1024, 768), help="window size, e.g. 1280x720")
     p.add_argument("--resolution", type=int, default=10, help="display tessellation per patch (default 10)")
     p.add_argument("--live", action="store_true",
@@ -175,12 +187,15 @@ def add_files(sub) -> None:
                                    "writes one frame (--frame, default the last) or, with --strip N, N snapshots "
                                    "of the body along its path in one picture, like the paper's Fig. 7. In a field "
                                    "scene the water is drawn as arrows on a lattice over the region, coloured by "
-                                   "speed (--no-water: not).")
-    p.add_argument("run", help="run file (.npz)")
+                                   "speed (--no-water: not). Several runs are drawn together on one timeline, each "
+                                   "in its own colour, with a legend naming them; a run that ended stays at its "
+                                   "last frame.")
+    p.add_argument("run", nargs="+", help="run file(s) (.npz), several drawn together")
     output_option(p, "output file: .mp4, .gif or .png")
     p.add_argument("--size", type=size, default=(640, 480), help="image size, e.g. 640x480 (.mp4: multiples of 16)")
     p.add_argument("--fps", type=float, default=30.0, help="video frame rate (default 30)")
-    p.add_argument("--frame", type=int, default=None, help="frame index for a .png (default: the last)")
+    p.add_argument("--frame", type=int, default=None,
+                   help="frame index for a .png (default: the last; negative: from the end)")
     p.add_argument("--strip", type=int, default=0, help=".png: overlay this many snapshots along the run")
     p.add_argument("--every", type=int, default=None,
                    help="video: write every N-th simulation step (default: real time at --fps)")
@@ -200,8 +215,11 @@ def add_files(sub) -> None:
                                    "DIR/control_points.pvd (point data group), DIR/trail.pvd, DIR/path.vtp and the "
                                    "water as VTK image data (point data velocity) over the region of the path and "
                                    "the trajectory: DIR/water.vti where it is steady, else DIR/water.pvd over "
-                                   "per-frame .vti files. Open agent.pvd in ParaView and press play.")
-    p.add_argument("run", help="run file (.npz)")
+                                   "per-frame .vti files. Open agent.pvd in ParaView and press play. Several runs: "
+                                   "in USD a prim each under /World, named by its file; in VTK DIR/<run name>/ each "
+                                   "and DIR/agents.pvd over all their bodies; on one timeline, a run that ended "
+                                   "held at its last frame.")
+    p.add_argument("run", nargs="+", help="run file(s) (.npz), several exported together")
     output_option(p, "output: a .usd, .usda or .usdc file, or a folder for the VTK series")
     p.add_argument("--every", type=int, default=1, help="write every N-th frame (default 1) and the last")
     p.add_argument("--resolution", type=int, default=10,

@@ -114,13 +114,14 @@ class Playback:
         water, self.water_note = read_run_water(run)
         self.set_water(water)
 
-    def set_water(self, current) -> None:
+    def set_water(self, current, bounds: tuple[np.ndarray, np.ndarray] | None = None) -> None:
         """The water to draw (a :class:`~torchagent.rollout.Current`, or None: none): ``self.water``,
-        a :class:`~torchagent.viz.water.LatticeWater` over :meth:`bounds`, or None where the water
-        is the same everywhere (the current's arrow shows it)."""
+        a :class:`~torchagent.viz.water.LatticeWater` over ``bounds`` (``(lo [3], hi [3])``, m;
+        default :meth:`bounds`), or None where the water is the same everywhere (the current's
+        arrow shows it)."""
         self.water_current, self.water = current, None
         if current is not None and current.field is not None:
-            self.water = LatticeWater(current, lattice(*self.bounds()))
+            self.water = LatticeWater(current, lattice(*(self.bounds() if bounds is None else bounds)))
 
     def set_run(self, run: Run) -> None:
         """Show ``run`` (the same agent)."""

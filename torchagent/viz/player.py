@@ -3,9 +3,10 @@
 Keys: ``space`` play / pause, ``Right`` / ``Left`` one frame forward / back, ``Up`` / ``Down``
 faster / slower, ``Home`` / ``End`` first / last frame, ``f`` camera follows the agent,
 ``c`` control points, ``g`` force glyphs, ``t`` trail, ``o`` the water (a field scene's arrows;
-``w`` is VTK's wireframe). A slider scrubs time, another sets the playback speed; check boxes
-toggle control points, forces, trail, water and the follow camera. Every control is a method of
-:class:`Player`, so the tests drive them on an off-screen plotter.
+``w`` is VTK's wireframe); with several runs (:class:`~torchagent.viz.view.View`) ``1`` .. ``9``
+follow that run and ``0`` all of them. A slider scrubs time, another sets the playback speed;
+check boxes toggle control points, forces, trail, water and the follow camera. Every control is
+a method of :class:`Player`, so the tests drive them on an off-screen plotter.
 """
 from __future__ import annotations
 
@@ -13,8 +14,7 @@ import numpy as np
 
 from ..runfile import Run
 from .backend import require_pyvista
-from .frames import Playback
-from .stage import Stage
+from .view import View
 
 KEYS = {
     "space": "play / pause",
@@ -29,44 +29,49 @@ KEYS = {
     "g": "force glyphs (toggle)",
     "t": "trail (toggle)",
     "o": "the water's arrows, in a field scene (toggle)",
+    "1 .. 9": "several runs: follow that run",
+    "0": "several runs: follow them all",
 }
 SPEEDS = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
 TICK_MS = 33
 
 
 class Player:
-    def __init__(self, run: Run, *, off_screen: bool = False, size=(1024, 768), resolution: int = 10,
+    def __init__(self, runs: Run | list[Run], *, off_screen: bool = False, size=(1024, 768), resolution: int = 10,
                  water: bool = True):
+        """``runs``: one run, or several shown together on one timeline."""
         pv = require_pyvista()
         self.pv = pv
         self.pl = pv.Plotter(off_screen=off_screen, window_size=list(size), title="torchagent play")
         self.pl.set_background("white")
-        self.pb = Playback(run, resolution=resolution)
-        self.stage = Stage(pv, self.pl, self.pb, show_forces=False, show_water=water)
-        self.stage.fit_camera()
+        self.view = View(pv, self.pl, runs, resolution=resolution, show_water=water)
+        self.stage, self.pb = self.view.stages[0], self.view.stages[0].pb  # the first run's
+        self.view.fit_camera()
+        self.n_frames = self.view.n_frames
         self.playing = False
         self.speed = 1.0
         self.following = False
         self._accum = 0.0
-        self.sim_dt = float(self.pb.time[1] - self.pb.time[0]) if self.pb.n_frames > 1 else TICK_MS / 1000
+        time = self.view.timeline.time
+        self.sim_dt = float(time[1] - time[0]) if self.n_frames > 1 else TICK_MS / 1000
         self._build_controls()
 
     # ------------------------------------------------------------------ state changes
     @property
     def frame(self) -> int:
-        return self.stage.frame
+        return self.view.frame
 
     def seek(self, frame: int) -> None:
-        self.stage.speed = self.speed
-        self.stage.update(int(np.clip(int(round(frame)), 0, self.pb.n_frames - 1)))
+        self.view.speed = self.speed
+        self.view.update(int(np.clip(int(round(frame)), 0, self.n_frames - 1)))
         if self.following:
-            self.stage.follow(self.frame)
+            self.view.follow(self.frame, self.view.followed)
         if self.time_slider is not None:
             self.time_slider.GetRepresentation().SetValue(self.frame)
 
     def toggle_play(self) -> None:
         self.playing = not self.playing
-        if self.playing and self.frame >= self.pb.n_frames - 1:
+        if self.playing and self.frame >= self.n_frames - 1:
             self.seek(0)
 
     def step(self, delta: int) -> None:
@@ -90,7 +95,15 @@ class Player:
             self.following = (not self.following) if on is None else bool(on)
             self.seek(self.frame)
             return
-        self.stage.set_visible(what, (not self.stage.show[what]) if on is None else on)
+        self.view.set_visible(what, (not self.view.show[what]) if on is None else on)
+
+    def follow_run(self, which: int | None) -> None:
+        """Follow run ``which`` (its index among the runs; None: all of them) from now on."""
+        if which is not None and not 0 <= which < len(self.view.stages):
+            return
+        self.view.followed = which
+        self.following = True
+        self.seek(self.frame)
 
     def tick(self, elapsed_s: float = TICK_MS / 1000) -> None:
         """Advance playback by ``elapsed_s`` of wall time (called by the window's timer)."""
@@ -101,8 +114,8 @@ class Player:
         if whole:
             self._accum -= whole
             nxt = self.frame + whole
-            if nxt >= self.pb.n_frames - 1:
-                nxt, self.playing = self.pb.n_frames - 1, False
+            if nxt >= self.n_frames - 1:
+                nxt, self.playing = self.n_frames - 1, False
             self.seek(nxt)
 
     # ------------------------------------------------------------------ widgets
@@ -110,7 +123,7 @@ class Player:
         pl = self.pl
         self.time_slider = None
         self.speed_slider = None
-        self.time_slider = pl.add_slider_widget(lambda v: self.seek(int(round(v))), [0, self.pb.n_frames - 1],
+        self.time_slider = pl.add_slider_widget(lambda v: self.seek(int(round(v))), [0, self.n_frames - 1],
                                                 value=0, title="frame", pointa=(0.35, 0.08), pointb=(0.95, 0.08),
                                                 fmt="%.0f", style="modern")
         self.speed_slider = pl.add_slider_widget(lambda v: self.set_speed(v), [SPEEDS[0], SPEEDS[-1]], value=1.0,
@@ -118,9 +131,9 @@ class Player:
                                                  style="modern")
         self.checkboxes = {}
         boxes = [("control_points", "control points", True), ("forces", "forces", False), ("trail", "trail", True),
-                 ("water", "water", self.stage.show["water"]), ("follow", "follow", False)]
-        boxes = [b for b in boxes if not (b[0] == "forces" and self.pb.forces is None)
-                 and not (b[0] == "water" and self.pb.water is None)]
+                 ("water", "water", self.view.show["water"]), ("follow", "follow", False)]
+        boxes = [b for b in boxes if not (b[0] == "forces" and not self.view.has_forces)
+                 and not (b[0] == "water" and self.view.water_stage.pb.water is None)]
         for i, (what, label, on) in enumerate(boxes):
             y = 10 + i * 45
             self.checkboxes[what] = pl.add_checkbox_button_widget(
@@ -128,9 +141,13 @@ class Player:
             pl.add_text(label, position=(52, y + 8), font_size=9, color="black", name=f"label_{what}")
         keymap = {"space": self.toggle_play, "Right": lambda: self.step(1), "Left": lambda: self.step(-1),
                   "Up": self.faster, "Down": self.slower, "Home": lambda: self.seek(0),
-                  "End": lambda: self.seek(self.pb.n_frames - 1), "f": lambda: self.toggle("follow"),
+                  "End": lambda: self.seek(self.n_frames - 1), "f": lambda: self.toggle("follow"),
                   "c": lambda: self.toggle("control_points"), "g": lambda: self.toggle("forces"),
                   "t": lambda: self.toggle("trail"), "o": lambda: self.toggle("water")}
+        if self.view.several:
+            keymap["0"] = lambda: self.follow_run(None)
+            for i in range(min(len(self.view.stages), 9)):
+                keymap[str(i + 1)] = lambda i=i: self.follow_run(i)
         for key, fn in keymap.items():
             pl.add_key_event(key, fn)
 

@@ -15,7 +15,8 @@ from ..durable import write_file
 from ..runfile import Run
 from .backend import check_offscreen, require_imageio, require_pyvista
 from .frames import Playback
-from .stage import AGENT_COLOR, Stage
+from .stage import Stage
+from .view import View
 
 FORMATS = (".mp4", ".gif", ".png")
 
@@ -35,6 +36,19 @@ def make_stage(run: Run, size: tuple[int, int], *, forces: bool = False, resolut
     return pl, stage
 
 
+def make_view(runs: Run | list[Run], size: tuple[int, int], *, forces: bool = False, resolution: int = 10,
+              water: bool = True):
+    """An off-screen plotter and the :class:`~torchagent.viz.view.View` of ``runs`` in it (one run:
+    what :func:`make_stage` shows)."""
+    pv = require_pyvista()
+    check_offscreen()
+    pl = pv.Plotter(off_screen=True, window_size=list(size))
+    pl.set_background("white")
+    view = View(pv, pl, runs, resolution=resolution, show_forces=forces, show_water=water)
+    view.fit_camera()
+    return pl, view
+
+
 def frame_list(n_frames: int, fps: float, sim_rate: float, every: int | None) -> list[int]:
     """Frames to write: every ``every``-th, or by default as many as play the run in real time at ``fps``."""
     if every is None:
@@ -45,16 +59,18 @@ def frame_list(n_frames: int, fps: float, sim_rate: float, every: int | None) ->
     return frames
 
 
-def render(run: Run, out: str | Path, *, size=(640, 480), fps: float = 30.0, frame: int | None = None,
+def render(runs: Run | list[Run], out: str | Path, *, size=(640, 480), fps: float = 30.0, frame: int | None = None,
            strip: int = 0, every: int | None = None, forces: bool = False, water: bool = True, progress=None,
            note=print) -> Path:
-    """Write ``out`` by its suffix. ``frame`` picks the frame of a ``.png`` (default the last);
-    ``strip > 1`` overlays that many snapshots on one ``.png`` (as the paper's Fig. 7); ``water``:
-    a field scene's water as arrows (:class:`~torchagent.viz.stage.Stage`)."""
+    """Write ``out`` by its suffix. ``runs``: one run, or several shown together on one timeline
+    (:class:`~torchagent.viz.view.View`). ``frame`` picks the frame of a ``.png`` (default the
+    last); ``strip > 1`` overlays that many snapshots on one ``.png`` (as the paper's Fig. 7);
+    ``water``: a field scene's water as arrows (:class:`~torchagent.viz.stage.Stage`)."""
     out = Path(out)
     if out.suffix.lower() not in FORMATS:
         raise ConfigError(str(out), "", f"unknown output format {out.suffix!r}: use one of {', '.join(FORMATS)}")
-    n = run.n_frames
+    runs = [runs] if isinstance(runs, Run) else list(runs)
+    n = max(r.n_frames for r in runs)
     if frame is not None and not (-n <= frame < n):
         raise ConfigError("--frame", "", f"frame {frame} is out of range: the run has frames 0..{n - 1}")
     size = (int(size[0]), int(size[1]))
@@ -64,18 +80,18 @@ def render(run: Run, out: str | Path, *, size=(640, 480), fps: float = 30.0, fra
             note(f"note: {size[0]}x{size[1]} rounded to {fixed[0]}x{fixed[1]} (the video codec needs multiples of 16)")
             size = fixed
     out.parent.mkdir(parents=True, exist_ok=True)
-    pl, stage = make_stage(run, size, forces=forces, water=water)
-    if water and stage.pb.water_note:
-        note(f"note: {stage.pb.water_note}")
+    pl, view = make_view(runs, size, forces=forces, water=water)
+    if water and view.water_stage.pb.water_note:
+        note(f"note: {view.water_stage.pb.water_note}")
     try:
         if out.suffix.lower() == ".png":
             if strip and strip > 1:
-                _strip(pl, stage, strip)
+                _strip(pl, view, strip)
             else:
-                stage.update(frame if frame is not None else n - 1)
+                view.update(frame % n if frame is not None else n - 1)
             return write_file(out, lambda tmp: pl.screenshot(str(tmp)))
         imageio = require_imageio()
-        dt = float(run["time"][1] - run["time"][0]) if n > 1 else 1.0
+        dt = view.timeline.dt if n > 1 else 1.0
         frames = frame_list(n, fps, 1.0 / dt, every)
 
         def video(tmp: Path) -> None:  # the temporary name keeps the suffix, which picks the format
@@ -85,7 +101,7 @@ def render(run: Run, out: str | Path, *, size=(640, 480), fps: float = 30.0, fra
                 writer = imageio.get_writer(str(tmp), mode="I", duration=1.0 / fps, loop=0)
             try:
                 for i, f in enumerate(frames):
-                    stage.update(f)
+                    view.update(f)
                     pl.render()
                     writer.append_data(pl.screenshot(return_img=True))
                     if progress:
@@ -98,16 +114,18 @@ def render(run: Run, out: str | Path, *, size=(640, 480), fps: float = 30.0, fra
         pl.close()
 
 
-def _strip(pl, stage: Stage, count: int) -> None:
-    """Snapshots of the agent at ``count`` evenly spaced times, the trail of the whole run."""
-    pv, pb = stage.pv, stage.pb
-    picks = np.linspace(0, pb.n_frames - 1, count).round().astype(int)
-    for k, f in enumerate(picks):
-        mesh = pv.PolyData(pb.surface(int(f)), pb.faces)
-        pl.add_mesh(mesh, color=AGENT_COLOR, opacity=0.35 + 0.65 * (k + 1) / count, smooth_shading=True,
-                    name=f"snapshot_{k}")
-    stage.update(pb.n_frames - 1)
-    stage.pl.remove_actor("agent")
+def _strip(pl, view: View, count: int) -> None:
+    """Snapshots of every agent at ``count`` evenly spaced times, the trails of the whole runs."""
+    picks = np.linspace(0, view.n_frames - 1, count).round().astype(int)
+    for i, stage in enumerate(view.stages):
+        pb = stage.pb
+        for k, f in enumerate(picks):
+            mesh = view.pv.PolyData(pb.surface(view.timeline.frame_of(i, int(f))), pb.faces)
+            pl.add_mesh(mesh, color=stage.color, opacity=0.35 + 0.65 * (k + 1) / count, smooth_shading=True,
+                        name=f"snapshot_{k}{stage.tag}")
+    view.update(view.n_frames - 1)
+    for stage in view.stages:
+        pl.remove_actor(f"agent{stage.tag}")
 
 
 def world_to_pixel(pl, point) -> tuple[int, int]:

@@ -6,16 +6,17 @@ far), ``current`` (an arrow, the water felt at the centre of mass, following it 
 ``water`` (in a field scene: arrows of the water's velocity on a lattice over the region of the
 path and the trajectory, coloured by speed; redrawn only when the water moved noticeably,
 :meth:`~torchagent.viz.water.LatticeWater.changed`), ``forces`` (per-element drag plus lift
-glyphs), ``overlay`` (time, cycle, penalty, distance).
+glyphs), ``overlay`` (time, cycle, penalty, distance). A stage among several in one plotter
+(:class:`~torchagent.viz.view.View`) adds its ``tag`` to every name (``agent:beside``) and takes
+its own colours.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from .frames import Playback
+from .swimmers import AGENT_COLOR, PATH_COLOR
 
-AGENT_COLOR = (0.23, 0.55, 0.85)
-PATH_COLOR = (1.0, 0.5, 0.05)
 TRAIL_COLOR = (0.1, 0.1, 0.1)
 CURRENT_COLOR = (0.1, 0.6, 0.3)
 FORCE_COLOR = (0.85, 0.1, 0.1)
@@ -29,8 +30,11 @@ REST_COLOR = (0.6, 0.6, 0.6)
 
 class Stage:
     def __init__(self, pv, plotter, playback: Playback, *, show_control_points=True, show_forces=False,
-                 show_trail=True, show_text=True, show_water=True):
+                 show_trail=True, show_text=True, show_water=True, show_current=True, tag: str = "",
+                 color=AGENT_COLOR, path_color=PATH_COLOR):
         self.pv, self.pl, self.pb = pv, plotter, playback
+        self.tag, self.color = tag, color
+        self.show_current = show_current
         self.show = {"control_points": show_control_points, "forces": show_forces, "trail": show_trail,
                      "water": show_water}
         self.show_text = show_text
@@ -38,7 +42,7 @@ class Stage:
         self.speed: float | None = None  # shown in the overlay by the player
         pb = playback
         self.surface = pv.PolyData(pb.surface(0), pb.faces)
-        self.pl.add_mesh(self.surface, color=AGENT_COLOR, smooth_shading=True, name="agent", ambient=0.35,
+        self.pl.add_mesh(self.surface, color=color, smooth_shading=True, name=f"agent{tag}", ambient=0.35,
                          specular=0.2)
         ctrl = pv.PolyData(pb.control_points(0))
         colors = np.array([GROUP_COLORS[g % len(GROUP_COLORS)] if g >= 0 else REST_COLOR for g in pb.group_of_point])
@@ -46,12 +50,13 @@ class Stage:
         self.ctrl = ctrl
         radius = 0.025 * pb.body_length
         self.ctrl_actor = self.pl.add_mesh(ctrl, scalars="rgb", rgb=True, render_points_as_spheres=True,
-                                           point_size=max(4.0, 10.0), name="control_points", lighting=False)
+                                           point_size=max(4.0, 10.0), name=f"control_points{tag}",
+                                           lighting=False)
         if pb.path_points is not None:
             tube = pv.lines_from_points(pb.path_points).tube(radius=radius * 0.6, n_sides=12)
-            self.pl.add_mesh(tube, color=PATH_COLOR, name="path", ambient=0.5, lighting=True)
+            self.pl.add_mesh(tube, color=path_color, name=f"path{tag}", ambient=0.5, lighting=True)
         self.trail = pv.lines_from_points(np.repeat(pb.position[:1], 2, axis=0))
-        self.trail_actor = self.pl.add_mesh(self.trail, color=TRAIL_COLOR, line_width=3, name="trail")
+        self.trail_actor = self.pl.add_mesh(self.trail, color=TRAIL_COLOR, line_width=3, name=f"trail{tag}")
         lo, hi = pb.bounds()
         # the current's arrow is centred half a body length inside the corner of the bounds that
         # the camera of fit_camera shows at the upper right: away from the overlay's text (upper
@@ -129,6 +134,8 @@ class Stage:
                                                font_size=10, name="overlay", color="black")
 
     def _update_current(self, frame: int) -> None:
+        if not self.show_current:
+            return
         v = self.pb.current[frame]
         key = tuple(np.round(v, 9))
         if key == self._current_shown:
@@ -137,12 +144,12 @@ class Stage:
         speed = float(np.linalg.norm(v))
         if speed < 1e-12:
             if self.arrow_actor is not None:
-                self.pl.remove_actor("current")
+                self.pl.remove_actor(f"current{self.tag}")
                 self.arrow_actor = None
             return
         arrow = self.pv.Arrow(start=self.arrow_centre - 0.5 * self.arrow_scale * v / speed, direction=v / speed,
                               scale=self.arrow_scale)
-        self.arrow_actor = self.pl.add_mesh(arrow, color=CURRENT_COLOR, name="current", render=False)
+        self.arrow_actor = self.pl.add_mesh(arrow, color=CURRENT_COLOR, name=f"current{self.tag}", render=False)
 
     def _update_water(self, frame: int) -> None:
         if self.water_actor is None:  # none (no field), or never shown
@@ -161,13 +168,13 @@ class Stage:
             return
         if not self.show["forces"]:
             if self.force_actor is not None:
-                self.pl.remove_actor("forces")
+                self.pl.remove_actor(f"forces{self.tag}")
                 self.force_actor = None
             return
         src = self.pv.PolyData(self.pb.element_centres(frame))
         src.point_data["force"] = self.pb.forces[frame]
         glyphs = src.glyph(orient="force", scale="force", factor=self.force_scale, geom=self.pv.Arrow())
-        self.force_actor = self.pl.add_mesh(glyphs, color=FORCE_COLOR, name="forces", render=False)
+        self.force_actor = self.pl.add_mesh(glyphs, color=FORCE_COLOR, name=f"forces{self.tag}", render=False)
 
     def set_visible(self, what: str, on: bool) -> None:
         self.show[what] = bool(on)
@@ -177,13 +184,7 @@ class Stage:
         self.update(self.frame)
 
     def fit_camera(self) -> None:
-        lo, hi = self.pb.bounds()
-        centre = (lo + hi) / 2
-        span = float(np.linalg.norm(hi - lo))
-        self.pl.camera.focal_point = centre
-        self.pl.camera.position = centre + np.array([0.0, -0.8, 1.0]) * span * 1.1
-        self.pl.camera.up = (0.0, 0.0, 1.0)
-        self.pl.reset_camera_clipping_range()
+        fit_camera(self.pl, *self.pb.bounds())
 
     def follow(self, frame: int) -> None:
         cam = self.pl.camera
@@ -192,3 +193,17 @@ class Stage:
         cam.focal_point = target
         cam.position = target + offset
         self.pl.reset_camera_clipping_range()
+
+
+CAMERA_DIRECTION = np.array([0.0, -0.8, 1.0])  # from the focal point, times the span seen and CAMERA_MARGIN
+CAMERA_MARGIN = 1.1
+
+
+def fit_camera(pl, lo: np.ndarray, hi: np.ndarray) -> None:
+    """Point ``pl``'s camera at the box ``lo .. hi`` (``[3]`` each, m) from above and behind, all of it in view."""
+    centre = (lo + hi) / 2
+    span = float(np.linalg.norm(hi - lo))
+    pl.camera.focal_point = centre
+    pl.camera.position = centre + CAMERA_DIRECTION * span * CAMERA_MARGIN
+    pl.camera.up = (0.0, 0.0, 1.0)
+    pl.reset_camera_clipping_range()
