@@ -110,8 +110,8 @@ class LivePlayer:
 
     def show_frame(self, frame: int) -> None:
         self.frame = int(np.clip(frame, 0, self.pb.n_frames - 1))
-        self.stage.update(self.frame)
-        self._overlay()
+        self.stage.update(self.frame, render=False)
+        self._overlay()  # and the one render of the frame
 
     def tick(self) -> None:
         """One timer tick: the next frame(s); past the last one, the next cycle."""
@@ -161,8 +161,10 @@ class LivePlayer:
 
     def _overlay(self) -> None:
         if hasattr(self, "pl"):
-            self.pl.add_text(self.overlay_text(), position="upper_left", font_size=10, name="overlay", color="black")
+            self.pl.add_text(self.overlay_text(), position="upper_left", font_size=10, name="overlay", color="black",
+                             render=False)
+            self.pl.render()
 
     def show(self) -> None:
-        self.pl.add_timer_event(max_steps=10**9, duration=TICK_MS, callback=lambda _step: (self.tick(), self.pl.render()))
+        self.pl.add_timer_event(max_steps=10**9, duration=TICK_MS, callback=lambda _step: self.tick())  # a frame shown renders
         self.pl.show()

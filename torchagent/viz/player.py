@@ -10,6 +10,8 @@ a method of :class:`Player`, so the tests drive them on an off-screen plotter.
 """
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from ..runfile import Run
@@ -52,8 +54,9 @@ class Player:
         self.speed = 1.0
         self.following = False
         self._accum = 0.0
-        time = self.view.timeline.time
-        self.sim_dt = float(time[1] - time[0]) if self.n_frames > 1 else TICK_MS / 1000
+        self.dropped = 0  # frames skipped to keep to the wall clock (shown in the overlay)
+        times = self.view.timeline.time
+        self.sim_dt = float(times[1] - times[0]) if self.n_frames > 1 else TICK_MS / 1000
         self._build_controls()
 
     # ------------------------------------------------------------------ state changes
@@ -62,7 +65,7 @@ class Player:
         return self.view.frame
 
     def seek(self, frame: int) -> None:
-        self.view.speed = self.speed
+        self.view.speed, self.view.dropped = self.speed, self.dropped
         self.view.update(int(np.clip(int(round(frame)), 0, self.n_frames - 1)))
         if self.following:
             self.view.follow(self.frame, self.view.followed)
@@ -71,6 +74,8 @@ class Player:
 
     def toggle_play(self) -> None:
         self.playing = not self.playing
+        if self.playing:
+            self.dropped = 0  # counted from each start
         if self.playing and self.frame >= self.n_frames - 1:
             self.seek(0)
 
@@ -106,7 +111,9 @@ class Player:
         self.seek(self.frame)
 
     def tick(self, elapsed_s: float = TICK_MS / 1000) -> None:
-        """Advance playback by ``elapsed_s`` of wall time (called by the window's timer)."""
+        """Advance playback by ``elapsed_s`` of wall time (the window's timer passes the time since
+        its last tick): the swim keeps to the clock at the chosen speed, and where drawing cannot
+        keep up the frames in between are skipped and counted in :attr:`dropped`."""
         if not self.playing:
             return
         self._accum += elapsed_s * self.speed / self.sim_dt
@@ -114,6 +121,7 @@ class Player:
         if whole:
             self._accum -= whole
             nxt = self.frame + whole
+            self.dropped += max(min(whole, self.n_frames - 1 - self.frame) - 1, 0)
             if nxt >= self.n_frames - 1:
                 nxt, self.playing = self.n_frames - 1, False
             self.seek(nxt)
@@ -152,7 +160,14 @@ class Player:
             pl.add_key_event(key, fn)
 
     def show(self) -> None:
-        self.pl.add_timer_event(max_steps=10**9, duration=TICK_MS, callback=lambda _step: (self.tick(), self.pl.render()))
+        clock = {"last": time.perf_counter()}
+
+        def on_timer(_step) -> None:  # the wall time since the last tick, however long drawing took
+            now = time.perf_counter()
+            elapsed, clock["last"] = now - clock["last"], now
+            self.tick(elapsed)  # a frame shown renders once
+
+        self.pl.add_timer_event(max_steps=10**9, duration=TICK_MS, callback=on_timer)
         self.pl.show()
 
 

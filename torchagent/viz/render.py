@@ -101,8 +101,7 @@ def render(runs: Run | list[Run], out: str | Path, *, size=(640, 480), fps: floa
                 writer = imageio.get_writer(str(tmp), mode="I", duration=1.0 / fps, loop=0)
             try:
                 for i, f in enumerate(frames):
-                    view.update(f)
-                    pl.render()
+                    view.update(f)  # one render
                     writer.append_data(pl.screenshot(return_img=True))
                     if progress:
                         progress(i + 1, len(frames))

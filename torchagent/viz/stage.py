@@ -40,6 +40,7 @@ class Stage:
         self.show_text = show_text
         self.frame = 0
         self.speed: float | None = None  # shown in the overlay by the player
+        self.dropped = 0  # and the frames it skipped to keep time
         pb = playback
         self.surface = pv.PolyData(pb.surface(0), pb.faces)
         self.pl.add_mesh(self.surface, color=color, smooth_shading=True, name=f"agent{tag}", ambient=0.35,
@@ -79,8 +80,8 @@ class Stage:
         :meth:`Playback.set_water`) and show the current frame."""
         pb, pv = self.pb, self.pv
         if self.water_actor is not None:
-            self.pl.remove_actor("water")
-            self.pl.remove_scalar_bar("water speed (m/s)")
+            self.pl.remove_actor("water", render=False)
+            self.pl.remove_scalar_bar("water speed (m/s)", render=False)
             self.water_actor = None
         self._water_state = None
         lw = pb.water
@@ -111,7 +112,9 @@ class Stage:
         self._water_state = state
 
     # ------------------------------------------------------------------ per frame
-    def update(self, frame: int) -> None:
+    def update(self, frame: int, render: bool = True) -> None:
+        """Show ``frame``: every actor updated in place, then one render (``render``; a caller that
+        changes more, as :class:`~torchagent.viz.view.View` does, renders once itself)."""
         pb = self.pb
         frame = int(np.clip(frame, 0, pb.n_frames - 1))
         self.frame = frame
@@ -130,8 +133,11 @@ class Stage:
         self._update_water(frame)
         self._update_forces(frame)
         if self.show_text:
-            self.text_actor = self.pl.add_text(pb.info(frame).text(self.speed), position="upper_left",
-                                               font_size=10, name="overlay", color="black")
+            text = pb.info(frame).text(self.speed) + (f"\ndropped {self.dropped} frames" if self.dropped else "")
+            self.text_actor = self.pl.add_text(text, position="upper_left", font_size=10, name="overlay",
+                                               color="black", render=False)
+        if render:
+            self.pl.render()
 
     def _update_current(self, frame: int) -> None:
         if not self.show_current:
@@ -144,7 +150,7 @@ class Stage:
         speed = float(np.linalg.norm(v))
         if speed < 1e-12:
             if self.arrow_actor is not None:
-                self.pl.remove_actor(f"current{self.tag}")
+                self.pl.remove_actor(f"current{self.tag}", render=False)
                 self.arrow_actor = None
             return
         arrow = self.pv.Arrow(start=self.arrow_centre - 0.5 * self.arrow_scale * v / speed, direction=v / speed,
@@ -168,7 +174,7 @@ class Stage:
             return
         if not self.show["forces"]:
             if self.force_actor is not None:
-                self.pl.remove_actor(f"forces{self.tag}")
+                self.pl.remove_actor(f"forces{self.tag}", render=False)
                 self.force_actor = None
             return
         src = self.pv.PolyData(self.pb.element_centres(frame))

@@ -43,6 +43,7 @@ class View:
         self.show_text = show_text
         self.frame = 0
         self.speed: float | None = None
+        self.dropped = 0  # frames the player skipped to keep time
         self.followed: int | None = None  # None: all
         if self.several:
             plotter.add_legend(labels=[[n, c[0]] for n, c in zip(self.names, self.colors)], bcolor="white",
@@ -67,13 +68,16 @@ class View:
         return any(st.pb.forces is not None for st in self.stages)
 
     def update(self, frame: int) -> None:
-        """Show timeline frame ``frame`` (each run its own frame, or its last once it ended)."""
+        """Show timeline frame ``frame`` (each run its own frame, or its last once it ended), in one
+        render."""
         self.frame = int(np.clip(frame, 0, self.n_frames - 1))
         for i, st in enumerate(self.stages):
-            st.speed = self.speed
-            st.update(self.timeline.frame_of(i, self.frame))
+            st.speed, st.dropped = self.speed, self.dropped
+            st.update(self.timeline.frame_of(i, self.frame), render=False)
         if self.several and self.show_text:
-            self.pl.add_text(self.overlay_text(), position="upper_left", font_size=10, name="overlay", color="black")
+            self.pl.add_text(self.overlay_text(), position="upper_left", font_size=10, name="overlay", color="black",
+                             render=False)
+        self.pl.render()
 
     def overlay_text(self) -> str:
         """Several runs: the time, and per run its cycle and distance to its path, or that it ended."""
@@ -88,14 +92,17 @@ class View:
             lines.append(f"following {self.names[self.followed]}")
         if self.speed is not None:
             lines.append(f"speed x{self.speed:g}")
+        if self.dropped:
+            lines.append(f"dropped {self.dropped} frames")
         return "\n".join(lines)
 
     def set_visible(self, what: str, on: bool) -> None:
         if what == "water":
             self.water_stage.set_visible("water", on)
-            return
-        for st in self.stages:
-            st.set_visible(what, on)
+        else:
+            for st in self.stages:
+                st.show[what] = bool(on)
+        self.update(self.frame)
 
     def set_water(self) -> None:
         self.water_stage.set_water()
