@@ -4,8 +4,9 @@
 1. simulation: ``torchagent`` without its command line and its live viewer (agent, water, rollout,
    the C step, run files, playback);
 2. ``controllers``: what chooses the strokes, built on the simulation;
-3. the command line (``torchagent.cli``) and the live viewer (``torchagent.viz.live``), which may
-   import both.
+3. the command line (``torchagent.cli``), the live viewer (``torchagent.viz.live``) and the
+   Gymnasium environments (``torchagent.envs``: an env's observation, reward and belief are the
+   controllers' context, penalty and filter), which may import both.
 
 No module imports one of a higher layer, and no two modules import each other, however
 indirectly (an import inside a function included: it runs one day)."""
@@ -17,7 +18,7 @@ from pathlib import Path
 from .conftest import ROOT
 
 PACKAGES = ("torchagent", "controllers")
-TOP = ("torchagent.cli", "torchagent.viz.live")
+TOP = ("torchagent.cli", "torchagent.viz.live", "torchagent.envs")
 
 
 def modules(root: Path) -> dict[str, Path]:
