@@ -62,17 +62,15 @@ class Recorder:
         return np.asarray(pl.screenshot(return_img=True))[..., :3].copy()
 
     def _start_frame(self, b: int) -> np.ndarray:
-        """Before the first cycle: a still of the start (one sample)."""
+        """Before the first cycle: the start, held for two samples, as a still (not kept)."""
         env = self.env
         st = env.state[b:b + 1]
-        zero = torch.zeros(1, 1, env.K, dtype=env.model.dtype)
-        run = self.runs[b]
-        run.append({"x": st.x, "q": st.q, "P": st.P, "L": st.L, "phi": zero[0].repeat(2, 1),
-                    "current": torch.zeros(2, 3, dtype=env.model.dtype), "time": torch.zeros(2, dtype=env.model.dtype)}
-                   | {k: torch.cat([v, v]) for k, v in zip("xqPL", st.astuple())},
-                   np.zeros((env.K, 2)), 0.0, {})
+        opts = dict(dtype=env.model.dtype, device=env.model.device)
+        held = {k: torch.cat([t, t]) for k, t in zip("xqPL", st.astuple())}
+        self.runs[b].append(held | {"phi": torch.zeros(2, env.K, **opts), "current": torch.zeros(2, 3, **opts),
+                                    "time": torch.zeros(2, **opts)}, np.zeros((env.K, 2)), 0.0, {})
         frame = self._frame(b)
-        self.start(np.array([b]))  # the still is not part of the episode
+        self.start(np.array([b]))  # the episode's run begins empty again
         return frame
 
     def _drop(self, b: int) -> None:

@@ -180,6 +180,8 @@ class SwimVectorEnv(VectorEnv):
         """One cycle of every env (see the module docstring). ``actions: [num_envs, 2K]``."""
         if self.now is None:
             raise RuntimeError("reset() the environment before its first step")
+        actions = np.array(actions, dtype=np.float64)
+        actions[self.ended] = 0.0  # an env about to be reset ignores its action
         strokes = self.scale.strokes(actions)
         B = self.num_envs
         going, starting = np.flatnonzero(~self.ended), np.flatnonzero(self.ended)
