@@ -78,6 +78,26 @@ def test_the_vector_env_follows_the_api_and_autoresets_at_the_next_step():
         env.step(np.array([[0.0] * 16, [np.nan] * 16, [0.0] * 16]))
 
 
+def test_same_step_autoreset_and_a_partial_reset_follow_gymnasiums_modes():
+    STROKE = np.tile([1.0, -1.0], (2, 8))  # full swings, quick power strokes: it moves
+    env = envs.SwimVectorEnv("straight", 2, overrides=SHORT, autoreset_mode="SameStep")
+    assert env.metadata["autoreset_mode"] == gymnasium.vector.AutoresetMode.SAME_STEP
+    first, _ = env.reset(seed=0)
+    env.step(STROKE)
+    obs, reward, terminated, truncated, info = env.step(STROKE)
+    assert truncated.all() and (reward < 0).all() and info["_final_obs"].all()
+    np.testing.assert_array_equal(obs, first)  # started again at once
+    assert not np.array_equal(info["final_obs"][0], first[0]) and list(info["final_info"]["cycle"]) == [2, 2]
+    assert list(info["cycle"]) == [0, 0]
+    off = envs.SwimVectorEnv("straight", 2, overrides=SHORT, autoreset_mode="Disabled")
+    off.reset(seed=0)
+    moved, *_ = off.step(STROKE)
+    again, _ = off.reset(options={"reset_mask": np.array([False, True])})
+    np.testing.assert_array_equal(again[0], moved[0])
+    np.testing.assert_array_equal(again[1], first[1])
+    assert list(off.cycle) == [1, 0]
+
+
 def test_a_seed_repeats_randomized_episodes_bit_for_bit_and_env_i_draws_as_seed_plus_i():
     actions = np.random.default_rng(0).uniform(-1, 1, (3, 2, 16))
     one = run_steps(envs.SwimVectorEnv("straight", 2, randomize=EVERYTHING, overrides=SHORT), actions, 11)
@@ -97,21 +117,25 @@ def test_a_seed_repeats_randomized_episodes_bit_for_bit_and_env_i_draws_as_seed_
     np.testing.assert_array_equal(single.vector.noise_sd[0], other.noise_sd[0])
 
 
-@pytest.mark.parametrize("sets", [["water.current=[0,0.02,0]"],
-                                  ["water.current=[0,0.03,0]", NOISE, "truth={drag_scale: 1.2, current: [0.01,0.03,0]}"]],
-                         ids=["current", "noise-and-truth"])
-def test_the_adaptive_controller_through_the_env_swims_as_torchagent_adapt_to_the_bit(tmp_path, lib, sets):  # noqa: F811
+@pytest.mark.parametrize("sets, estimator, cycles", [
+    (["water.current=[0,0.02,0]"], "filter", 3),
+    (["water.current=[0,0.03,0]", NOISE, "truth={drag_scale: 1.2, current: [0.01,0.03,0]}"], "filter", 3),
+    (["water.current=[0,0.03,0]", NOISE], "last-cycle", 2)],  # it senses from the previous cycle's start and end
+    ids=["current", "noise-and-truth", "last-cycle"])
+def test_the_adaptive_controller_through_the_env_swims_as_torchagent_adapt_to_the_bit(tmp_path, lib, sets,  # noqa: F811
+                                                                                       estimator, cycles):
+    from controllers.adaptive import AdaptiveConfig
     from torchagent.cli import main
     from torchagent.runfile import load_run
 
-    cycles = 3
     sets = sets + [f"planner.max_cycles={cycles}"]
-    assert main(["adapt", "straight", "-o", str(tmp_path / "a.npz"), "-q"] + [a for s in sets for a in ("--set", s)]) == 0
+    assert main(["adapt", "straight", "-o", str(tmp_path / "a.npz"), "-q", "--estimator", estimator]
+                + [a for s in sets for a in ("--set", s)]) == 0
     run = load_run(tmp_path / "a.npz")
     env = envs.SwimVectorEnv("straight", 1, overrides=sets)
     noise = env.base.observation_noise
     obs, info = env.reset(seed=env.base.seed if noise.seed is None else noise.seed)  # the swim's noise stream
-    controller = AdaptiveController([env.episode_world(0)], lib)
+    controller = AdaptiveController([env.episode_world(0)], lib, config=AdaptiveConfig(estimator=estimator))
     positions, orientations, rewards = [info["position"][0]], [info["orientation"][0]], []
     for _ in range(cycles):
         obs, reward, terminated, truncated, info = env.step(envs.controller_actions(env, controller))

@@ -1,6 +1,6 @@
 """One swimmer as a plain Gymnasium environment (``gymnasium.make("torchagent/Swim-v0")``): the
-vector environment of one env, without its autoreset (what ``check_env`` and single-env learners
-take). After an episode ends, call ``reset()``."""
+vector environment of one env with its autoreset disabled (what ``check_env`` and single-env
+learners take). After an episode ends, call ``reset()``."""
 from __future__ import annotations
 
 import gymnasium
@@ -16,7 +16,7 @@ class SwimEnv(gymnasium.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": SwimVectorEnv.metadata["render_fps"]}
 
     def __init__(self, scene=DEFAULT_SCENE, *, render_mode: str | None = None, **kwargs):
-        self.vector = SwimVectorEnv(scene, 1, render_mode=render_mode, **kwargs)
+        self.vector = SwimVectorEnv(scene, 1, render_mode=render_mode, autoreset_mode="Disabled", **kwargs)
         self.render_mode = render_mode
         self.observation_space = self.vector.single_observation_space
         self.action_space = self.vector.single_action_space

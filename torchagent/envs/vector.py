@@ -49,7 +49,7 @@ from torchagent.shipped import resolve
 
 from .clock import EpisodeCurrent
 from .randomize import Draw, Randomize, draw, load_randomize
-from .spaces import BELIEF_NAMES, OBSERVE, StrokeScale, action_names
+from .spaces import OBSERVE, StrokeScale, action_names
 
 SWIM_BACKEND = "eager"  # the step controllers.swim.Swim simulates the truth with (make_step's default)
 DEFAULT_SCENE = "paper_gentle"
@@ -88,7 +88,8 @@ class SwimVectorEnv(VectorEnv):
     def __init__(self, scene: str | SceneConfig = DEFAULT_SCENE, num_envs: int = 1, *, observe: str = "context",
                  randomize: Randomize | dict | str | None = None, backend: str = SWIM_BACKEND,
                  overrides: tuple[str, ...] | list[str] = (), dtype: str | None = None, render_mode: str | None = None,
-                 render_envs: int = 1, render_size: tuple[int, int] = (480, 360)):
+                 render_envs: int = 1, render_size: tuple[int, int] = (480, 360),
+                 autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP):
         if int(num_envs) < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         if observe not in OBSERVE:
@@ -96,6 +97,8 @@ class SwimVectorEnv(VectorEnv):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         B = self.num_envs = int(num_envs)
+        self.autoreset_mode = AutoresetMode(autoreset_mode)
+        self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode}
         self.base = scene if isinstance(scene, SceneConfig) else load_scene(resolve(scene, "scene"), list(overrides))
         self.world = build_world(self.base, dtype=dtype)  # what the scene believes
         self.truth = truth_world(self.world)  # what is simulated
@@ -166,25 +169,34 @@ class SwimVectorEnv(VectorEnv):
         return Belief(self.model, self.world.water, self.sim, self.num_envs, cfg, sensors, step_fn=step)
 
     # ------------------------------------------------------------------ Gymnasium's API
+    @torch.inference_mode()  # no autograd bookkeeping: the same numbers, a tenth faster
     def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None):
         """Every env starts a new episode; ``seed`` (an int: env ``i`` gets ``seed + i``; or one per
-        env) restarts the envs' streams, None goes on with them (fresh ones the first time)."""
+        env) restarts the envs' streams, None goes on with them (fresh ones the first time).
+        ``options={"reset_mask": mask}`` (``[num_envs]`` bool, Gymnasium's partial reset) starts
+        those envs alone; the others' observations come back as they were."""
+        mask = None if not options or options.get("reset_mask") is None else np.asarray(options["reset_mask"], bool)
+        if mask is not None and (mask.shape != (self.num_envs,) or self.now is None or seed is not None):
+            raise ValueError("reset_mask must be [num_envs] bool, given after a first reset and without a seed")
         if seed is not None or self._rngs is None:
             self._seed(seed)
-        self._start(np.arange(self.num_envs))
-        self.ended[:] = False
-        obs = self._cycle_start(np.arange(self.num_envs), np.arange(0), None)
-        return obs, self._info(None)
+        rows = np.arange(self.num_envs) if mask is None else np.flatnonzero(mask)
+        self._start(rows)
+        self.ended[rows] = False
+        return self._cycle_start(rows, rows, np.arange(0), None), self._info(None)
 
+    @torch.inference_mode()
     def step(self, actions):
         """One cycle of every env (see the module docstring). ``actions: [num_envs, 2K]``."""
         if self.now is None:
             raise RuntimeError("reset() the environment before its first step")
         actions = np.array(actions, dtype=np.float64)
-        actions[self.ended] = 0.0  # an env about to be reset ignores its action
+        next_step = self.autoreset_mode == AutoresetMode.NEXT_STEP
+        pending = self.ended & next_step
+        actions[pending] = 0.0  # an env about to be reset ignores its action
         strokes = self.scale.strokes(actions)
         B = self.num_envs
-        going, starting = np.flatnonzero(~self.ended), np.flatnonzero(self.ended)
+        going, starting = np.flatnonzero(~pending), np.flatnonzero(pending)
         reward = np.zeros(B)
         terminated, truncated = np.zeros(B, dtype=bool), np.zeros(B, dtype=bool)
         swum = None
@@ -195,8 +207,28 @@ class SwimVectorEnv(VectorEnv):
             self._start(starting)
         self.ended = terminated | truncated
         moved = going if swum is None else going[~swum["diverged"]]
-        obs = self._cycle_start(starting, moved, None if swum is None else strokes[torch.as_tensor(moved)])
-        return obs, reward, terminated, truncated, self._info(swum, going)
+        obs = self._cycle_start(np.arange(B), starting, moved, None if swum is None else strokes[torch.as_tensor(moved)])
+        info = self._info(swum, going)
+        if self.autoreset_mode == AutoresetMode.SAME_STEP and self.ended.any():
+            obs, info = self._same_step(obs, info)
+        return obs, reward, terminated, truncated, info
+
+    def _same_step(self, obs: np.ndarray, info: dict) -> tuple[np.ndarray, dict]:
+        """Gymnasium's same-step autoreset: the ended envs start again at once; their last
+        observations and infos go to ``info["final_obs"]`` and ``info["final_info"]``."""
+        rows = np.flatnonzero(self.ended)
+        final = np.full(self.num_envs, None, dtype=object)
+        for b in rows:
+            final[b] = obs[b]
+        self._start(rows)
+        self.ended[rows] = False
+        obs = self._cycle_start(rows, rows, np.arange(0), None)
+        mask = np.zeros(self.num_envs, dtype=bool)
+        mask[rows] = True
+        fresh = self._info(None)  # the new episodes' first, the others' as the step left them
+        for key in ("penalty", "_penalty", "reached", "diverged"):
+            fresh[key] = np.where(mask, fresh[key], info[key])
+        return obs, fresh | {"final_obs": final, "_final_obs": mask, "final_info": info, "_final_info": mask}
 
     def render(self):
         """The recorded envs' last frames, ``[H, W, 3]`` uint8 each (None without ``render_mode``)."""
@@ -322,31 +354,54 @@ class SwimVectorEnv(VectorEnv):
         return seen, kept
 
     # ------------------------------------------------------------------ what is observed
-    def _cycle_start(self, started: np.ndarray, moved: np.ndarray, strokes: torch.Tensor | None) -> np.ndarray:
-        """The batch's new cycle start (:class:`CycleStart`) and its observations ``[B, D]``;
-        ``started``: envs that began an episode, ``moved``: envs that swam a cycle with ``strokes``."""
-        st, path = self.state, CubicPath(self.ctrl)
-        true_problem = cycle_problem(path, st, self.u_prog, self.windows)
-        seen = self._seen(st)
-        problem = true_problem if seen is st else cycle_problem(path, seen, self.u_prog, self.windows)
-        clocks = EpisodeCurrent(self.believed.times, self.believed.velocities, self.believed.flow,
-                                tuple(float(c) * self.cycle_time for c in self.cycle))
+    def _cycle_start(self, rows: np.ndarray, started: np.ndarray, moved: np.ndarray,
+                     strokes: torch.Tensor | None) -> np.ndarray:
+        """The new cycle start of the envs ``rows`` (:class:`CycleStart`, the others' kept) and the
+        observations ``[B, D]``; ``started``: envs that began an episode, ``moved``: envs that swam
+        a cycle with ``strokes`` (both among ``rows``)."""
+        everyone = len(rows) == self.num_envs
+        idx = None if everyone else torch.as_tensor(rows, device=self.model.device)
+        pick = (lambda t: t) if everyone else (lambda t: t[idx])  # noqa: E731
+        st = State(*(t.clone() for t in self.state.astuple())) if everyone else self.state[idx]  # kept apart
+        path, u, windows = CubicPath(pick(self.ctrl)), pick(self.u_prog), pick(self.windows)
+        true_problem = cycle_problem(path, st, u, windows)
+        seen = self._seen(st, rows)
+        problem = true_problem if seen is st else cycle_problem(path, seen, u, windows)
+        vel = self.believed.velocities
+        clocks = EpisodeCurrent(self.believed.times, vel if vel.shape[0] == 1 else pick(vel), self.believed.flow,
+                                tuple(float(c) * self.cycle_time for c in self.cycle[rows]))
         water = clocks.velocity_at(seen.x[:, None], torch.zeros(1, dtype=seen.x.dtype, device=seen.x.device))[:, 0]
-        self.now = CycleStart(seen, problem, true_problem, water)
+        water = water.contiguous()  # [B, 3] of its own, not a shared row expanded
         ctx = context(self.model, seen, path, problem.u0, water, cycle_time=self.cycle_time)
         if self.belief is not None:
-            ctx = torch.cat([ctx, self._belief_block(seen, started, moved, strokes)], 1)
-        return ctx.detach().to("cpu", torch.float32).numpy()
+            ctx = torch.cat([ctx, self._belief_block(seen, rows, started, moved, strokes)], 1)
+        obs = ctx.detach().to("cpu", torch.float32).numpy()
+        if everyone:
+            self.now, self._obs = CycleStart(seen, problem, true_problem, water), obs
+            return obs.copy()
+        now = self.now
+        for t, v in zip(now.seen.astuple(), seen.astuple()):
+            t[idx] = v
+        for whole, part in ((now.problem, problem), (now.true_problem, true_problem)):
+            for name in ("x0", "p0", "pdot0", "u0"):
+                getattr(whole, name)[idx] = getattr(part, name)
+            whole.path.ctrl[idx], whole.windows.back[idx], whole.windows.ahead[idx] = \
+                path.ctrl, windows.back, windows.ahead
+        now.water[idx] = water
+        self._obs[rows] = obs
+        return self._obs.copy()
 
-    def _seen(self, st: State) -> State:
-        """What the envs' sensors report of the true states ``st``: ``st`` itself without noise,
-        else each noisy env's numbers drawn from its own stream (as :func:`~torchagent.observation.observe`
-        draws them); momenta held as the scene's believed body holds them (the swim's ``_observe``)."""
-        noisy = (self.noise_sd != 0).any(1)
+    def _seen(self, st: State, rows: np.ndarray) -> State:
+        """What the sensors of the envs ``rows`` report of their true states ``st``: ``st`` itself
+        without noise, else each noisy env's numbers drawn from its own stream (as
+        :func:`~torchagent.observation.observe` draws them); momenta held as the scene's believed
+        body holds them (the swim's ``_observe``)."""
+        sd = self.noise_sd[torch.as_tensor(rows)]
+        noisy = (sd != 0).any(1)
         if bool(noisy.any()):
-            delta = torch.zeros(self.num_envs, TANGENT, dtype=torch.float64)
-            for b in noisy.nonzero()[:, 0].tolist():
-                delta[b] = torch.randn(1, TANGENT, generator=self._noise[b], dtype=torch.float64)[0] * self.noise_sd[b]
+            delta = torch.zeros(len(rows), TANGENT, dtype=torch.float64)
+            for j in noisy.nonzero()[:, 0].tolist():
+                delta[j] = torch.randn(1, TANGENT, generator=self._noise[rows[j]], dtype=torch.float64)[0] * sd[j]
             moved = perturb(self.true_model, st, delta.to(device=st.x.device))
             quiet = (~noisy).to(st.x.device)
             st = State(*(torch.where(quiet.view(-1, *([1] * (t.dim() - 1))), t, n)
@@ -357,20 +412,21 @@ class SwimVectorEnv(VectorEnv):
         inertia, _ = world_inertia(self.model, st.q)
         return State(st.x, st.q, self.model.mass * v, (inertia @ w[..., None])[..., 0])
 
-    def _belief_block(self, seen: State, started: np.ndarray, moved: np.ndarray, strokes) -> torch.Tensor:
-        """The filter's belief after this cycle start's observation -> ``[B, 5]`` (:data:`BELIEF_NAMES`)."""
-        b = self.belief
+    def _belief_block(self, seen: State, rows: np.ndarray, started: np.ndarray, moved: np.ndarray,
+                      strokes) -> torch.Tensor:
+        """The filter's belief after the cycle start's observation ``seen`` of ``rows`` -> ``[n, 5]``
+        (:data:`BELIEF_NAMES`): started envs believe afresh, moved ones predict and update."""
+        b, at = self.belief, {r: j for j, r in enumerate(rows.tolist())}
         if len(started):
-            rows = torch.as_tensor(started, device=self.model.device)
-            b.reset(rows, seen[rows])
+            b.reset(torch.as_tensor(started, device=self.model.device), seen[torch.as_tensor([at[r] for r in started])])
         if len(moved):
-            rows = torch.as_tensor(moved, device=self.model.device)
-            predicted, F, _ = b.predict(rows, strokes.to(self.model.dtype), 0.0)  # a constant believed current
-            b.update(rows, predicted, F, seen[rows])
+            mine = torch.as_tensor(moved, device=self.model.device)
+            predicted, F, _ = b.predict(mine, strokes.to(self.model.dtype), 0.0)  # a constant believed current
+            b.update(mine, predicted, F, seen[torch.as_tensor([at[r] for r in moved])])
+        idx = torch.as_tensor(rows, device=self.model.device)
         R = quat.to_matrix(quat.normalize(seen.q))
-        c = (R.transpose(1, 2) @ b.current[..., None])[..., 0] * (self.cycle_time / self.body_length)
-        assert c.shape[1] + b.forces.shape[1] == len(BELIEF_NAMES)
-        return torch.cat([c, b.forces], 1)
+        c = (R.transpose(1, 2) @ b.current[idx][..., None])[..., 0] * (self.cycle_time / self.body_length)
+        return torch.cat([c, b.forces[idx]], 1)
 
     def _info(self, swum: dict | None, going: np.ndarray | None = None) -> dict:
         """``info`` (docs/rl.md): the true state and progress of every env at its cycle start; the
