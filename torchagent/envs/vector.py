@@ -12,9 +12,9 @@ diverged (its penalty is infinite) the episode terminates with the reward
 ``-bound * (cycles left)``, ``bound`` the most the penalty's direction and speed terms can
 cost a cycle (``4 w2 + 4 w3 + w4``, 1.9 with the paper's weights), for every cycle to
 ``planner.max_cycles``, this one included: finite, and never better than swimming on; the state
-stays the one the cycle started from. Autoreset is Gymnasium's next-step mode: the step after an
-episode ends ignores that env's action and returns its new episode's first observation, with
-reward 0 and neither flag set.
+stays the one the cycle started from. Autoreset is Gymnasium's next-step mode by default: the
+step after an episode ends ignores that env's action and returns its new episode's first
+observation, with reward 0 and neither flag set (same-step and disabled on request).
 
 With the default ``backend`` (``eager``, the torch step the swim loop simulates the truth with)
 an env swims the bits ``torchagent adapt`` or ``plan`` swim for the same strokes; ``auto`` (the
@@ -81,7 +81,9 @@ class SwimVectorEnv(VectorEnv):
     (:mod:`torchagent.envs.randomize`); ``backend``: the step (``eager``, ``auto``, ``native``,
     ``compiled``); ``dtype``: the scene's ``sim.dtype`` by default; ``render_mode``:
     ``"rgb_array"`` records the first ``render_envs`` envs' episodes and :meth:`render` draws
-    their last frames off screen (``render_size`` pixels)."""
+    their last frames off screen (``render_size`` pixels); ``autoreset_mode``: Gymnasium's
+    ``NextStep`` (default), ``SameStep`` (the last observation and info in ``info["final_obs"]``
+    and ``info["final_info"]``) or ``Disabled`` (``reset(options={"reset_mask": ...})``)."""
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": ["rgb_array"], "render_fps": 4}
 
@@ -131,6 +133,7 @@ class SwimVectorEnv(VectorEnv):
         self._rngs: list[np.random.Generator] | None = None
         self._noise: list[torch.Generator] = []
         self.now: CycleStart | None = None
+        self._obs: np.ndarray | None = None  # the latest observations [B, D]
 
     # ------------------------------------------------------------------ the batch's buffers
     def _buffers(self) -> None:
