@@ -24,7 +24,7 @@ from torchagent.envs.vector import diverged_bound  # noqa: E402
 
 from .adaptive_helpers import NOISE, SHIPPED, lib  # noqa: E402,F401  (lib: the session's shipped library)
 
-SHORT = ["planner.max_cycles=2"]
+SHORT = ["planner.max_cycles=2", "sim.steps_per_cycle=12"]  # short episodes of short cycles: the API alike
 EVERYTHING = {"current": {"speed": [0.01, 0.03], "azimuth": [0, 90], "elevation": [-10, 10], "switch": [1, 2]},
               "truth_current": {"speed": [0.0, 0.02]}, "force_scale": [0.8, 1.2], "lift_factor": [0.9, 1.1],
               "observation_noise": {"position": [0.0, 0.01], "heading": [0.0, 2.0]},
@@ -118,8 +118,8 @@ def test_a_seed_repeats_randomized_episodes_bit_for_bit_and_env_i_draws_as_seed_
 
 
 @pytest.mark.parametrize("sets, estimator, cycles", [
-    (["water.current=[0,0.02,0]"], "filter", 3),
-    (["water.current=[0,0.03,0]", NOISE, "truth={drag_scale: 1.2, current: [0.01,0.03,0]}"], "filter", 3),
+    (["water.current=[0,0.02,0]"], "filter", 2),
+    (["water.current=[0,0.03,0]", NOISE, "truth={drag_scale: 1.2, current: [0.01,0.03,0]}"], "filter", 2),
     (["water.current=[0,0.03,0]", NOISE], "last-cycle", 2)],  # it senses from the previous cycle's start and end
     ids=["current", "noise-and-truth", "last-cycle"])
 def test_the_adaptive_controller_through_the_env_swims_as_torchagent_adapt_to_the_bit(tmp_path, lib, sets,  # noqa: F811

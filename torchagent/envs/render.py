@@ -8,6 +8,7 @@ import torch
 
 from torchagent.runfile import Run
 from torchagent.runlog import GrowingRun
+from torchagent.scene import World
 
 
 class Recorder:
@@ -21,9 +22,8 @@ class Recorder:
     def start(self, rows: np.ndarray) -> None:
         env = self.env
         for b in set(rows.tolist()) & set(self.rows):
-            world = env.episode_world(b)
-            self.runs[b] = GrowingRun(type(world)(world.scene, env.true_model, env.water, env.current, env.sim),
-                                      env.step_fn.build)
+            truth = World(env.scenes[b], env.true_model, env.water, env.current, env.sim)  # what is simulated
+            self.runs[b] = GrowingRun(truth, env.step_fn.build)
             self._drop(b)
 
     def append(self, rows: np.ndarray, traj, strokes: torch.Tensor, penalty: np.ndarray, t0: np.ndarray) -> None:
