@@ -1,6 +1,6 @@
 """The rollout step as C on the CPU: ``native_step.c``, built by the system C compiler.
 
-The torch step (:func:`torchagent.rollout.derivative`, :mod:`torchagent.water`, the integrators)
+The torch step (:func:`torchagent.physics.derivative`, :mod:`torchagent.water`, the integrators)
 is the reference; the C step mirrors it (tests/test_native.py: within 1e-12 in float64),
 computed one agent at a time through a whole cycle: an agent's element data (10 planes of E numbers, a few kB) stays in
 the L1 cache from step to step, where a torch step, compiled or not, writes every intermediate

@@ -1,8 +1,9 @@
 """Batched rollout: B agents, each with its own strokes, start state and current.
 
-One step reads as the physics does (MODEL.md sections 2-4): deform (precomputed per cycle), water
-velocity relative to every element, drag and lift, sum to force and torque, integrate eq. (4).
-All work per element is done in the body frame; only per-agent vectors are rotated.
+A rollout computes each cycle's deformation once (the stroke coefficients at every integrator
+node, :mod:`torchagent.deform`) and hands the steps to a step of :mod:`torchagent.backends`, as
+many a call as the step takes; the physics of a step (MODEL.md sections 2-4) is
+:mod:`torchagent.physics`'s and the C step's.
 """
 from __future__ import annotations
 
