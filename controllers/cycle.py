@@ -89,3 +89,23 @@ def penalty_of(problem: CycleProblem, final: State, axis: torch.Tensor, weights,
     e, _ = cycle_penalty(rep(problem.x0), final.x, r, rep(problem.p0), rep(problem.pdot0), cp1.point, cp1.tangent,
                          weights, band=band)
     return e
+
+
+def sequence_penalty(problem: CycleProblem, x: torch.Tensor, q: torch.Tensor, axis: torch.Tensor, weights,
+                     terminal: tuple[float, float], band: float = 0.0) -> torch.Tensor:
+    """The score of sequences of H cycles that passed through ``x: [R, H + 1, 3]`` with
+    orientations ``q: [R, H + 1, 4]`` at their cycle starts and end (rows of ``problem``): the
+    sum of each cycle's eq. (13), every cycle's problem starting where the one before ended (its
+    closest point searched in the window around the one before's), plus the terminal term
+    ``terminal[0] e1 + terminal[1] e3`` of the last cycle's end. ``[R]``; inf where any cycle
+    diverged."""
+    pr, total = problem, torch.zeros(x.shape[0], dtype=x.dtype, device=x.device)
+    for c in range(x.shape[1] - 1):
+        end = x[:, c + 1]
+        cp1 = pr.path.closest(end, pr.u0 - pr.windows.back, pr.u0 + pr.windows.ahead)
+        r = quat.rotate(q[:, c + 1], axis.expand_as(end))
+        e, terms = cycle_penalty(pr.x0, end, r, pr.p0, pr.pdot0, cp1.point, cp1.tangent, weights, band=band)
+        total = total + e
+        pr = CycleProblem(pr.path, end, cp1.point, cp1.tangent, cp1.u, pr.windows)
+    total = total + terms[:, [0, 2]] @ torch.tensor(terminal, dtype=x.dtype, device=x.device)
+    return torch.where(torch.isfinite(total), total, torch.full_like(total, float("inf")))

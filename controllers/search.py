@@ -2,6 +2,11 @@
 section 5), every population evaluated as one batched rollout from the agents' current states in
 the water they are told. It is the only controller that may be told the true current (the swim's
 ``tell_current``); a warm start (``init``) lets a caller seed each search, e.g. from a library.
+
+With ``planner.horizon: H >= 2`` a search optimises a sequence of H cycles' strokes (16 H
+numbers), scored by :func:`~controllers.cycle.sequence_penalty` (each cycle's eq. (13) plus a
+terminal term at the horizon's end), and swims the first cycle; ``H = 1`` is the paper's greedy
+search, bit for bit. A candidate of H cycles counts H rollouts.
 """
 from __future__ import annotations
 
@@ -15,7 +20,7 @@ from torchagent.scene import World
 
 from .base import Optimizer, Streams, minimize
 from .cmaes import CMAES
-from .cycle import CycleProblem, penalty_of
+from .cycle import CycleProblem, penalty_of, problem_rows, sequence_penalty
 from .ga import MGG, in_flight
 from .swim import Choice, Observation, check_together
 
@@ -71,6 +76,26 @@ def cycle_evaluator(model, water, sim, problem: CycleProblem, start: State, curr
     return evaluate
 
 
+def sequence_evaluator(model, water, sim, problem: CycleProblem, start: State, current: Current, *, horizon: int,
+                       terminal: tuple[float, float], t0: float = 0.0, step_fn=None,
+                       weights=(0.3, 0.3, 0.1, 0.3), band: float = 0.0):
+    """``evaluate(genes [S, n, 2K H], step=None) -> score [S, n]``: as :func:`cycle_evaluator`, for
+    sequences of ``horizon`` cycles (genes cycle-major) rolled out as one batch and scored by
+    :func:`~controllers.cycle.sequence_penalty` with the ``terminal`` weights."""
+    K, N = model.n_groups, sim.steps_per_cycle
+
+    def evaluate(genes: torch.Tensor, step=None) -> torch.Tensor:
+        A, n, _ = genes.shape
+        st = State(*(t.repeat_interleave(n, 0) for t in start.astuple()))
+        traj = rollout(model, water, genes.reshape(A * n, horizon, K, 2), st, current.repeat_interleave(n), sim=sim,
+                       t0=t0, step_fn=step or step_fn)
+        rows = problem_rows(problem, torch.arange(A, device=genes.device).repeat_interleave(n))
+        e = sequence_penalty(rows, traj.x[:, ::N], traj.q[:, ::N], model.axis, weights, terminal, band)
+        return e.view(A, n)
+
+    return evaluate
+
+
 class SearchController:
     """Search every cycle (see the module docstring).
 
@@ -118,20 +143,32 @@ class SearchController:
             return self._search(obs, step)
 
     def _search(self, obs: Observation, step) -> Choice:
-        model, B, K = self.model, len(obs.rows), self.model.n_groups
+        model, B, K, H = self.model, len(obs.rows), self.model.n_groups, self.planner.horizon
         streams = Streams([self.generators[r] for r in obs.rows], B)
         init = self.init(obs) if self.init is not None else None
-        opt = make_optimizer(self.cfg, K, B, streams, dtype=model.dtype, device=model.device, init=init,
+        if init is not None and H > 1 and init.shape[-1] == 2 * K:  # a cycle's warm start: held over the horizon
+            init = init.repeat(1, 1, H)
+        opt = make_optimizer(self.cfg, K * H, B, streams, dtype=model.dtype, device=model.device, init=init,
                              keep=self.keep)
         if self.progress:
             self.progress("search_start", {"cycle": obs.cycle, "budget": opt.budget})
-        evaluate = cycle_evaluator(model, self.water, self.sim, obs.problem, obs.state, obs.told, t0=obs.t0,
-                                   step_fn=step, weights=self.planner.weights,
-                                   band=self.planner.return_band * model.body_length)
         told = None if self.progress is None else lambda o: self.progress(
             "search", {"cycle": obs.cycle, "best": o.best_penalty, "asks": o.asks, "budget": o.budget})
-        minimize(opt, evaluate, told, step=step)
+        minimize(opt, self._evaluator(obs, step), told, step=step)
         runners, runner_penalty = opt.runners_up
-        return Choice(opt.best_x.view(B, K, 2), record={"history": torch.stack(opt.history, 1)},
-                      info={"penalty": opt.best_penalty, "runners_up": runners.view(B, -1, K, 2),
-                            "runner_penalty": runner_penalty, "rollouts": torch.full((B,), opt.evaluations // B)})
+        record = {"history": torch.stack(opt.history, 1)}
+        if H > 1:  # the sequence the first cycle of which is swum
+            record["sequence"] = opt.best_x.view(B, H, K, 2)
+        return Choice(opt.best_x.view(B, H, K, 2)[:, 0], record=record,
+                      info={"penalty": opt.best_penalty, "runners_up": runners.view(B, -1, H, K, 2)[:, :, 0],
+                            "runner_penalty": runner_penalty,
+                            "rollouts": torch.full((B,), opt.evaluations // B * H)})
+
+    def _evaluator(self, obs: Observation, step):
+        """The search's objective: one cycle's eq. (13), or a sequence's score over the horizon."""
+        args = (self.model, self.water, self.sim, obs.problem, obs.state, obs.told)
+        kw = dict(t0=obs.t0, step_fn=step, weights=self.planner.weights,
+                  band=self.planner.return_band * self.model.body_length)
+        if self.planner.horizon == 1:
+            return cycle_evaluator(*args, **kw)
+        return sequence_evaluator(*args, horizon=self.planner.horizon, terminal=self.planner.terminal_weights, **kw)

@@ -26,7 +26,6 @@ from .reading import (ConfigError, Section, apply_override, array_of, default_of
 from .shipped import DEFAULT_AGENT
 
 
-
 class MissingExtra(RuntimeError):
     """An optional part is missing: the ``viz`` extra is not installed, or no off-screen GL works."""
 
@@ -81,6 +80,13 @@ def _unit(vec: np.ndarray, sec: Section, name: str) -> np.ndarray:
 def _weights_problem(weights: tuple, earlier: dict) -> str:
     w = np.asarray(weights)
     return "must be >= 0 and not all zero" if np.any(w < 0) or w.sum() <= 0 else ""
+
+
+def _terminal_problem(weights: tuple, earlier: dict) -> str:
+    return "must be two weights >= 0 (distance, heading)" if len(weights) != 2 or min(weights) < 0 else ""
+
+
+MAX_HORIZON = 8  # cycles a search may look ahead: each costs a cycle's rollouts per candidate
 
 
 def _families_problem(families: int, earlier: dict) -> str:
@@ -257,6 +263,9 @@ class PlannerConfig:
     max_cycles: int = setting(40, lo=1, hi=100000)
     end_distance: float = setting(0.5, lo=0.0, lo_open=True)  # body lengths from the path's end that count as reached
     return_band: float = setting(0.1, lo=0.0)  # body lengths: inside it the return-to-path direction fades to 0
+    horizon: int = setting(1, lo=1, hi=MAX_HORIZON)  # cycles a search optimises together; the first is swum
+    terminal_weights: tuple[float, float] = setting((0.3, 0.1), check=_terminal_problem)  # w1 e1 + w3 e3 at the
+    # horizon's end (horizon >= 2): eq. (13)'s distance and heading terms of the last cycle's end once more
 
 
 @dataclass(frozen=True)

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .common import (backend_args, library_option, names, output_option, quiet_option, resolve, set_option,
+from .common import (backend_args, library_option, names, output_option, positive, quiet_option, resolve, set_option,
                      verify_args, writable_file)
 
 
@@ -15,6 +15,10 @@ def cmd_evaluate(args) -> int:
     from controllers.library import load_library
 
     cases = load_cases(resolve(args.cases, "cases"), args.overrides)
+    if args.horizon is not None:  # after the file's own reoptimize section: the flag wins
+        from dataclasses import replace
+
+        cases = replace(cases, reoptimize_overrides=cases.reoptimize_overrides + (f"planner.horizon={args.horizon}",))
     lib = load_library(args.library)
     methods = tuple(args.methods or METHODS)
     out = Path(args.output)
@@ -48,6 +52,9 @@ def add_commands(sub) -> None:
     set_option(p, "override a value of every case's scene, e.g. --set planner.max_cycles=10")
     p.add_argument("--methods", nargs="+", choices=names("controllers.evaluate", "METHODS"),
                    help="only these methods (default: all four)")
+    p.add_argument("--horizon", type=positive, default=None, metavar="H",
+                   help="cycles re-optimisation's search optimises together, swimming the first (its "
+                        "planner.horizon; default: the cases file's reoptimize section's, else 1)")
     verify_args(p)
     backend_args(p)
     quiet_option(p, "no progress bar")
