@@ -14,7 +14,7 @@ from torchagent.agent import AgentModel
 from torchagent.rollout import Current, SimParams, make_step, rollout, start_state
 from torchagent.scene import make_water
 
-from .conftest import random_strokes, strokes_const
+from .conftest import needs_c_step, random_strokes, strokes_const
 
 F64 = torch.float64
 
@@ -103,6 +103,7 @@ def test_a_nan_stroke_gives_a_nan_agent_and_leaves_the_others_alone(world64):
     assert torch.equal(ok.x, final.x[[0, 2]])
 
 
+@needs_c_step
 def test_auto_is_the_c_step_where_it_builds(world64):
     from torchagent.rollout import resolve_backend
     m, w = world64.model, world64.water
@@ -193,6 +194,7 @@ def test_cc_may_carry_arguments(world64, tmp_path, monkeypatch):
     assert lib is not None, why
 
 
+@needs_c_step
 @pytest.mark.parametrize("dtype,ulps", [(F64, 4), (torch.float32, 4)])
 def test_the_c_steps_atan2_is_within_a_few_units_in_the_last_place(dtype, ulps):
     """native_step.c's vectorisable atan2 (octant reduction and odd series) against numpy's in
@@ -257,6 +259,7 @@ def _foreign(path, monkeypatch, link: bool = False) -> None:
         monkeypatch.setattr(native.os, "geteuid", lambda: uid + 1)
 
 
+@needs_c_step
 @pytest.mark.parametrize("how", ["writable by others", "another user's", "another user's link"])
 def test_a_planted_cache_folder_is_never_loaded_from(tmp_path, monkeypatch, how):
     import os
@@ -290,6 +293,7 @@ def test_a_planted_cache_folder_is_never_loaded_from(tmp_path, monkeypatch, how)
     # the fresh private folder it built in is gone
 
 
+@needs_c_step
 @pytest.mark.parametrize("how", ["writable by others", "another user's"])
 def test_a_planted_file_in_a_private_cache_is_built_again(tmp_path, monkeypatch, how):
     import os
@@ -383,6 +387,7 @@ def test_the_constants_the_c_step_shares_have_one_source(world64, tmp_path, monk
     assert len(list(tmp_path.glob("native_step_double_*.so"))) == 2
 
 
+@needs_c_step
 def test_a_library_whose_args_differ_from_native_pys_is_refused(tmp_path, monkeypatch):
     """native.py's Args and native_step.c's must have one layout: a field added to one side alone
     is refused when the library is loaded, never read past."""
@@ -399,6 +404,7 @@ def test_a_library_whose_args_differ_from_native_pys_is_refused(tmp_path, monkey
     assert lib is None and "declares Args in" in why and "the two declarations differ" in why
 
 
+@needs_c_step
 def test_args_are_checked_field_by_field_not_only_by_size(tmp_path, monkeypatch):
     """Two doubles swapped, or a double where C has a pointer, keep the size: the layout check (by
     name, kind and offset, native_step.c's ta_args_field) refuses them."""
@@ -428,6 +434,7 @@ def test_args_are_checked_field_by_field_not_only_by_size(tmp_path, monkeypatch)
     assert lib is None and "native.py has step (p)" in why
 
 
+@needs_c_step
 def test_a_water_parameter_the_c_step_does_not_take_is_refused_not_ignored(world64):
     """A field added to Water but not to Args would be physics the C step leaves out: it is
     refused with the reason (make_step then falls back, or raises for backend="native")."""

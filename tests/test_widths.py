@@ -17,7 +17,7 @@ from torchagent.backends import NativeStep
 from torchagent.config import ConfigError
 from torchagent.rollout import Current, SimParams, rollout, start_state
 
-from .conftest import random_strokes
+from .conftest import needs_c_step, random_strokes
 from .test_fields import QUICK, _flow_current, _sum_raw
 
 F64 = torch.float64
@@ -206,6 +206,7 @@ def _version(main, capsys) -> str:
     return capsys.readouterr().out
 
 
+@needs_c_step
 def test_version_says_what_the_c_step_is_built_for(monkeypatch, capsys):
     from torchagent.cli import main
     with pytest.raises(SystemExit) as done:
