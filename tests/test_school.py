@@ -13,6 +13,7 @@ from torchagent.runfile import load_run, save_run
 from torchagent.scene import build_world, simulate
 
 from .conftest import SCENES
+from .pixel_helpers import direction as _direction
 
 pv = pytest.importorskip("pyvista", reason="the viz extra is not installed")
 
@@ -45,11 +46,6 @@ def runs(tmp_path_factory):
         out.append(load_run(folder / f"{name}.npz"))
     check_offscreen()
     return out
-
-
-def _direction(rgb) -> np.ndarray:
-    v = np.asarray(rgb, dtype=np.float64)
-    return v / max(np.linalg.norm(v), 1e-9)
 
 
 def test_all_three_bodies_are_drawn_each_in_its_colour(runs, tmp_path):

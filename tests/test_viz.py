@@ -15,6 +15,7 @@ from torchagent.runfile import load_run, save_run
 from torchagent.scene import build_world, simulate
 
 from .conftest import ROOT, SCENES
+from .pixel_helpers import blueish as _blueish, orangeish as _orangeish
 
 pv = pytest.importorskip("pyvista", reason="the viz extra is not installed")
 
@@ -38,16 +39,6 @@ def run_file(tmp_path_factory):
 def run(run_file):
     check_offscreen()
     return load_run(run_file)
-
-
-def _blueish(px):
-    r, g, b = (int(c) for c in px[:3])
-    return b > r + 40 and b > 90
-
-
-def _orangeish(px):
-    r, g, b = (int(c) for c in px[:3])
-    return r > 150 and b < 110 and r > g
 
 
 def test_offscreen_backend_works():
