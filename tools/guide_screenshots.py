@@ -78,12 +78,13 @@ def quick_runs(folder: Path) -> dict[str, list[Path]]:
 
     strokes = load_strokes(ROOT / "scenes" / "strokes" / "symmetric.yaml", 8)[:2]
     made = {}
-    for key, name, sets in [("swim", "paper_sharp", [SIDE]), ("field", "grid_vortex_pair", [])] + \
-            [("school", n, []) for n in SCHOOL]:
-        out = folder / key / f"{name}.npz"
-        out.parent.mkdir(parents=True, exist_ok=True)
-        save_run(out, swim(build_world(load_scene(_scene(name), sets)), ReplayController(strokes)).runs[0])
-        made.setdefault(key, []).append(out)
+    for key, names, sets in [("swim", ["paper_sharp"], [SIDE]), ("field", ["grid_vortex_pair"], []),
+                             ("school", list(SCHOOL), [])]:  # the school in one batch, as adapt swims it
+        worlds = [build_world(load_scene(_scene(name), sets)) for name in names]
+        made[key] = [folder / key / f"{name}.npz" for name in names]
+        made[key][0].parent.mkdir(parents=True, exist_ok=True)
+        for out, run in zip(made[key], swim(worlds, ReplayController([strokes] * len(worlds))).runs):
+            save_run(out, run)
     return made
 
 
