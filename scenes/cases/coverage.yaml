@@ -1,4 +1,4 @@
-# Situations the shipped library was not built for (issue #16): new path shapes (a U-turn, a
+# Situations the shipped library was not built for: new path shapes (a U-turn, a
 # climbing spiral, a zig-zag, a tight S) and currents up to 0.06 m/s (the library's fastest is
 # 0.055), some of them switching.
 #   torchagent evaluate scenes/cases/coverage.yaml -o runs/coverage

@@ -1,4 +1,4 @@
-# Robust adaptation (issue #20): the real world is not the one the controllers believe.
+# Robust adaptation: the real world is not the one the controllers believe.
 #   torchagent evaluate scenes/cases/robust.yaml -o runs/robust
 # Every scene believes sea water of 1020 kg/m^3 and the agent file's tables; a case's truth
 # says how the real water differs (density +-15%, the drag table +-20%, the lift table +-15%),
