@@ -46,11 +46,13 @@ from torchagent.scene import build_world
 
 from .adaptive import AdaptiveConfig, AdaptiveController
 from .library import Library
+from .mppi import MPPIConfig
 from .replay import ReplayController
 from .search import SearchController
 from .swim import Choice, swim
 
-METHODS = ("replay", "adaptive", "adaptive+refine", "reoptimize")
+METHODS = ("replay", "adaptive", "adaptive+refine", "reoptimize", "mppi", "pytorch-mppi")
+DEFAULT_METHODS = METHODS[:4]  # what runs unless methods are named
 REFINE_ROLLOUTS = 2005  # a cases file's default refine: a tenth of the paper's GA budget a cycle (20,050 rollouts)
 SENSED_FROM, SETTLED_FROM, SCALE_SETTLED_FROM = 2, 4, 6  # cycles in the water before an estimate is read
 SLOW_WATER = 0.005  # m/s: a current estimate's relative error in slower water is taken against this
@@ -171,12 +173,17 @@ class Timed:
 
 
 def run_cases(cases: Cases, library: Library, out: str | Path, *, backend: str | None = None,
-              methods: tuple[str, ...] = METHODS, progress: Callable[[str], None] | None = None,
-              adaptive: AdaptiveConfig = AdaptiveConfig()) -> list[dict]:
+              methods: tuple[str, ...] = DEFAULT_METHODS, progress: Callable[[str], None] | None = None,
+              adaptive: AdaptiveConfig = AdaptiveConfig(), mppi: MPPIConfig = MPPIConfig()) -> list[dict]:
     """Swim every case with every method; write the runs and both tables; return the rows.
     Cases whose scenes share their settings swim together, as one batch. ``adaptive``: the
-    adaptive controller's settings (its ``refine`` is the cases file's for adaptive+refine, 0 else).
+    adaptive controller's settings (its ``refine`` is the cases file's for adaptive+refine, 0 else);
+    ``mppi``: both MPPIs' settings.
     ``backend``: the step backend of every swim (None: each scene's ``sim.backend``)."""
+    if "pytorch-mppi" in methods:  # before any swim: a missing extra is the one line printed
+        from .mppi_package import require_package
+
+        require_package()
     out = Path(out)
     (out / "runs").mkdir(parents=True, exist_ok=True)
     runs: dict[tuple[str, int], dict] = {}
@@ -185,7 +192,7 @@ def run_cases(cases: Cases, library: Library, out: str | Path, *, backend: str |
             progress(method)
         for group in _batches(cases):
             for n, run in zip(group, _swim_method(cases, [cases.cases[n] for n in group], method, library, backend,
-                                                            adaptive)):
+                                                            adaptive, mppi)):
                 runs[method, n] = run
                 save_run(out / "runs" / f"{cases.cases[n].name}_{method.replace('+', '_')}.npz", run)
     rows = [row(case, method, runs[method, n]) for method in methods for n, case in enumerate(cases.cases)]
@@ -202,8 +209,11 @@ def _batches(cases: Cases) -> list[list[int]]:
 
 
 def _swim_method(cases: Cases, group: list[Case], method: str, library: Library, backend: str | None,
-                 adaptive: AdaptiveConfig) -> list[dict]:
+                 adaptive: AdaptiveConfig, mppi: MPPIConfig = MPPIConfig()) -> list[dict]:
     worlds = [build_world(case_scene(cases, c)) for c in group]
+    if method in ("mppi", "pytorch-mppi"):
+        return swim(worlds, _mppi(method, worlds, mppi, adaptive.know_current, backend),
+                    tell_current=adaptive.know_current).runs
     if method == "replay":
         still = [build_world(case_scene(cases, c, still=True, extra=cases.plan_overrides)) for c in group]
         planned = swim(still, SearchController(still, backend=backend), tell_current=True).runs
@@ -214,6 +224,15 @@ def _swim_method(cases: Cases, group: list[Case], method: str, library: Library,
     cfg = replace(adaptive, refine=cases.refine if method == "adaptive+refine" else 0)
     return swim(worlds, AdaptiveController(worlds, library, config=cfg, backend=backend),
                 tell_current=cfg.know_current).runs
+
+
+def _mppi(method: str, worlds, config: MPPIConfig, know_current: bool, backend: str | None):
+    """Our MPPI or the package's, with the adaptive controller's belief."""
+    if method == "mppi":
+        from .mppi import MPPIController as MPPI
+    else:
+        from .mppi_package import PackageMPPIController as MPPI
+    return MPPI(worlds, config=config, know_current=know_current, backend=backend)
 
 
 def row(case: Case, method: str, run: dict) -> dict:

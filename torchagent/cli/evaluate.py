@@ -5,22 +5,25 @@ from pathlib import Path
 
 from .common import (backend_args, library_option, names, output_option, positive, quiet_option, resolve, set_option,
                      verify_args, writable_file)
+from .swim import mppi_option
 
 
 def cmd_evaluate(args) -> int:
     from tqdm import tqdm
 
     from controllers.adaptive import config_of
-    from controllers.evaluate import METHODS, load_cases, run_cases
+    from controllers.evaluate import DEFAULT_METHODS, load_cases, run_cases
     from controllers.library import load_library
+    from controllers.mppi import mppi_config
 
     cases = load_cases(resolve(args.cases, "cases"), args.overrides)
     if args.horizon is not None:  # after the file's own reoptimize section: the flag wins
         from dataclasses import replace
 
         cases = replace(cases, reoptimize_overrides=cases.reoptimize_overrides + (f"planner.horizon={args.horizon}",))
+    mppi = mppi_config(args.mppi)
     lib = load_library(args.library)
-    methods = tuple(args.methods or METHODS)
+    methods = tuple(args.methods or DEFAULT_METHODS)
     out = Path(args.output)
     writable_file(out / "table.json")
     bar = tqdm(total=len(methods), desc="methods", unit="method", disable=args.quiet)
@@ -32,7 +35,7 @@ def cmd_evaluate(args) -> int:
 
     try:
         rows = run_cases(cases, lib, out, backend=args.backend, methods=methods, progress=progress,
-                         adaptive=config_of(args))
+                         adaptive=config_of(args), mppi=mppi)
         bar.update(bar.total - bar.n)
     finally:
         bar.close()
@@ -51,10 +54,11 @@ def add_commands(sub) -> None:
     output_option(p, "output folder")
     set_option(p, "override a value of every case's scene, e.g. --set planner.max_cycles=10")
     p.add_argument("--methods", nargs="+", choices=names("controllers.evaluate", "METHODS"),
-                   help="only these methods (default: all four)")
+                   help="only these methods (default: the first four; mppi and pytorch-mppi run when named)")
     p.add_argument("--horizon", type=positive, default=None, metavar="H",
                    help="cycles re-optimisation's search optimises together, swimming the first (its "
                         "planner.horizon; default: the cases file's reoptimize section's, else 1)")
+    mppi_option(p)
     verify_args(p)
     backend_args(p)
     quiet_option(p, "no progress bar")

@@ -1,5 +1,5 @@
 """The swims: ``simulate`` (given strokes), ``plan`` (searched strokes), ``replay`` (an earlier
-run's strokes) and ``adapt`` (the adaptive controller)."""
+run's strokes) and ``adapt`` (the adaptive controller, or MPPI)."""
 from __future__ import annotations
 
 from .common import (StopOnSigint, backend_args, close_at_count, device, device_options, library_option, names,
@@ -82,8 +82,6 @@ def cmd_replay(args) -> int:
 def cmd_adapt(args) -> int:
     from tqdm import tqdm
 
-    from controllers.adaptive import AdaptiveController, config_of
-    from controllers.library import load_library
     from controllers.swim import swim
     from ..agree import check_batch
     from ..config import load_scene
@@ -98,9 +96,7 @@ def cmd_adapt(args) -> int:
     worlds = [build_world(sc, dtype=args.dtype, device=device(args.device, sc)) for sc in scenes]
     check_batch(worlds)  # before any progress bar: a refusal is the one line printed
     check_batch([truth_world(w) for w in worlds])
-    lib = load_library(args.library)
-    cfg = config_of(args, k=args.k, blend=args.blend, refine=args.refine, know_current=args.know_current)
-    controller = AdaptiveController(worlds, lib, config=cfg, backend=args.backend)
+    controller = _adapt_controller(args, worlds)
     bar = tqdm(total=scenes[0].planner.max_cycles, desc="cycles", unit="cycle", disable=args.quiet)
 
     def progress(event, info):
@@ -117,6 +113,30 @@ def cmd_adapt(args) -> int:
         save_run(out, run)
         print(adapt_line(scene.source, run, out))
     return 0
+
+
+CONTROLLERS = ("adaptive", "mppi")  # adapt --controller
+
+
+def _adapt_controller(args, worlds):
+    """The controller ``adapt --controller`` names, with its options."""
+    if args.controller == "mppi":
+        from controllers.mppi import MPPIController, mppi_config
+
+        return MPPIController(worlds, config=mppi_config(args.mppi), know_current=args.know_current,
+                              backend=args.backend)
+    from controllers.adaptive import AdaptiveController, config_of
+    from controllers.library import load_library
+
+    cfg = config_of(args, k=args.k, blend=args.blend, refine=args.refine, know_current=args.know_current)
+    return AdaptiveController(worlds, load_library(args.library), config=cfg, backend=args.backend)
+
+
+def mppi_option(p) -> None:
+    """``--mppi KEY=VALUE``: MPPI's settings (adapt's and evaluate's)."""
+    p.add_argument("--mppi", action="append", default=[], metavar="KEY=VALUE",
+                   help="an MPPI setting (repeatable): samples, iterations, temperature (lambda), sigma, horizon, "
+                        "e.g. --mppi samples=256 (docs/mppi.md)")
 
 
 def add_simulate(sub) -> None:
@@ -174,6 +194,10 @@ def add_adapt(sub) -> None:
     library_option(p)
     output_option(p, "run file (.npz), or a folder for several scenes")
     p.add_argument("--refine", type=nonneg, default=0, help="rollouts of a warm-started search per cycle (default 0)")
+    p.add_argument("--controller", choices=CONTROLLERS, default="adaptive",
+                   help="adaptive: the library controller (default); mppi: MPPI over stroke cycles from the same "
+                        "belief (--mppi sets it; the library options are not used)")
+    mppi_option(p)
     p.add_argument("--know-current", action="store_true", help="give the controller the true current")
     p.add_argument("--k", type=positive, default=5, help="neighbours looked up and verified (default 5)")
     p.add_argument("--blend", default="idw", choices=names("controllers.lookup", "BLENDS"),
