@@ -135,3 +135,29 @@ def test_a_missing_extra_is_one_line_naming_it(tmp_path, capsys, monkeypatch):
     code = main(["evaluate", str(cases), "-o", str(tmp_path / "ev"), "-q", "--methods", "pytorch-mppi"])
     err = capsys.readouterr().err
     assert code != 0 and "[mppi]" in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_play_live_swims_mppi(tmp_path, monkeypatch):
+    """``play --live --controller mppi`` hands the live player our MPPI, whose record the overlay reads."""
+    pytest.importorskip("pyvista", reason="the viz extra is not installed")
+    from controllers.mppi import MPPIController, mppi_config
+    from torchagent.viz import live
+
+    made = {}
+
+    class Player(live.LivePlayer):
+        def __init__(self, world, controller, **kw):
+            super().__init__(world, controller, off_screen=True, size=(320, 240), resolution=3, frames_per_tick=30)
+            made["player"] = self
+
+        def show(self):
+            self.next_cycle()
+
+    monkeypatch.setattr(live, "LivePlayer", Player)
+    monkeypatch.setattr("torchagent.viz.backend.has_display", lambda: True)
+    code = main(["play", "--live", str(SCENES / "straight.yaml"), "--controller", "mppi", "--mppi", "samples=4",
+                 "--mppi", "horizon=1"])
+    p = made["player"]
+    assert code == 0 and isinstance(p.swim.controller, MPPIController) and p.swim.n_cycles == 2
+    assert "estimate     (" in p.overlay_text() and "force scale" in p.overlay_text()
+    p.pl.close()

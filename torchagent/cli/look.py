@@ -6,6 +6,7 @@ from pathlib import Path
 
 from .common import (backend_args, frame_bar, json_option, library_option, output_option, print_summary,
                      resolve, set_option, size, writable_file)
+from .swim import CONTROLLERS, mppi_option
 
 
 def cmd_play(args) -> int:
@@ -36,7 +37,12 @@ def _play_live(args) -> int:
         raise ConfigError(args.run[1], "", "play --live swims one scene: give one")
     scene = load_scene(resolve(args.run[0], "scene"), args.overrides)
     world = build_world(scene)
-    controller = AdaptiveController(world, load_library(args.library), backend=args.backend)
+    if args.controller == "mppi":
+        from controllers.mppi import MPPIController, mppi_config
+
+        controller = MPPIController(world, config=mppi_config(args.mppi), backend=args.backend)
+    else:
+        controller = AdaptiveController(world, load_library(args.library), backend=args.backend)
     if not has_display():
         raise MissingExtra("play --live needs a display (none found: DISPLAY is unset)")
     player = LivePlayer(world, controller, size=args.size, resolution=args.resolution)
@@ -172,6 +178,10 @@ def add_play(sub) -> None:
                         "to the scene's field, which stays); space pauses, Right runs a cycle at once")
     p.add_argument("--no-water", action="store_true",
                    help="start with a field scene's water arrows hidden (key o or the water box shows them)")
+    p.add_argument("--controller", choices=CONTROLLERS, default="adaptive",
+                   help="with --live: adaptive (the library controller, default) or mppi (MPPI over stroke cycles, "
+                        "--mppi sets it)")
+    mppi_option(p)
     library_option(p, "with --live: the library (default: the shipped one)")
     set_option(p, "with --live: override a scene value, e.g. --set truth.density=1173 (repeatable)")
     p.add_argument("--no-noise", action="store_true",
