@@ -21,8 +21,11 @@ BENCHMARKS = ROOT / "docs" / "benchmarks.md"
 BENCHMARK_PAGES = sorted((ROOT / "docs" / "benchmarks").glob("*.md"))
 PAGES = [README, *DOCS, *BENCHMARK_PAGES]
 BENCHMARK_PAGE_LINES = 300
-# What `grep -rnI "issue #\|#1[0-9]\b\|#2[0-9]\b\|#9\b" README.md docs MODEL.md` must not find.
-ISSUE_NUMBER = re.compile(r"issue #|#1[0-9]\b|#2[0-9]\b|#9\b")
+# What the issue-number grep (an issue's number after "issue " and a hash, or a hash and 9 or 10-29)
+# must not find in README.md, docs and MODEL.md. The hash is written as chr(35) here, so that the
+# same grep over the tests finds nothing in this file either.
+H = chr(35)
+ISSUE_NUMBER = re.compile(rf"issue {H}|{H}1[0-9]\b|{H}2[0-9]\b|{H}9\b")
 PLAN = "bash tools/setup.sh && .venv/bin/torchagent plan scenes/paper_sharp.yaml -o runs/sharp.npz"
 SUITE = "bash tools/setup.sh && .venv/bin/python -m pytest -q"
 LINK = re.compile(r"(?<!!)\[[^\]]*\]\(([^)\s]+)\)")
@@ -131,16 +134,23 @@ def issue_numbers(paths) -> list[str]:
 def test_an_issue_number_is_found(tmp_path):
     docs = tmp_path / "docs"
     docs.mkdir()
-    (docs / "adaptive.md").write_text("# Adaptive\nThe filter (issue #12).\nSee #9, not #3 or #100.\n")
+    (docs / "adaptive.md").write_text(f"# Adaptive\nThe filter (issue {H}12).\nSee {H}9, not {H}3 or {H}100.\n")
     (docs / "fine.md").write_text("# Fine\n[a heading](#8-what-the-paper-leaves) and section 4.1 (#41-water)\n")
-    (docs / "image.png").write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe issue #12")
-    assert issue_numbers([docs]) == ["docs/adaptive.md:2: The filter (issue #12).",
-                                     "docs/adaptive.md:3: See #9, not #3 or #100."]
+    (docs / "image.png").write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe issue " + H.encode() + b"12")
+    assert issue_numbers([docs]) == [f"docs/adaptive.md:2: The filter (issue {H}12).",
+                                     f"docs/adaptive.md:3: See {H}9, not {H}3 or {H}100."]
 
 
 def test_the_docs_name_no_issue_numbers():
     """The docs describe the present; what changed, and when, is CHANGELOG.md's."""
     found = issue_numbers([README, ROOT / "docs", ROOT / "MODEL.md"])
+    assert not found, "issue numbers (history belongs in CHANGELOG.md):\n" + "\n".join(found)
+
+
+def test_the_code_names_no_issue_numbers():
+    """Code, comments, ``--help`` and tests say what the code does, not which issue made it."""
+    code = [ROOT / "torchagent", ROOT / "controllers", ROOT / "tools", *sorted((ROOT / "tests").glob("*.py"))]
+    found = [f for f in issue_numbers(code) if "__pycache__" not in f and ".so:" not in f]
     assert not found, "issue numbers (history belongs in CHANGELOG.md):\n" + "\n".join(found)
 
 
