@@ -10,6 +10,16 @@ from torchagent.scene import build_world
 
 from .conftest import SCENES
 
+
+class FakeClock:
+    """Wall-clock seconds that move only when a test moves them."""
+
+    def __init__(self):
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
 pytest.importorskip("pyvista", reason="the viz extra is not installed")
 
 from torchagent.viz.backend import check_offscreen  # noqa: E402
@@ -25,9 +35,12 @@ def test_live_playback_reacts_to_the_current_slider(small_library):
     world = build_world(load_scene(SCENES / "straight.yaml"))
 
     def player():
-        # a small escalation cap: 0.06 m/s is past the small library's currents, and the eager step is slow
-        return LivePlayer(world, AdaptiveController(world, lib, backend="eager", config=AdaptiveConfig(fallback=40)),
-                          off_screen=True, size=(320, 240), resolution=3, frames_per_tick=20)
+        # a small escalation cap: 0.06 m/s is past the small library's currents, and the eager step is slow;
+        # no worker: each cycle is swum when the picture reaches its end, in the sliders' water then
+        p = LivePlayer(world, AdaptiveController(world, lib, backend="eager", config=AdaptiveConfig(fallback=40)),
+                       off_screen=True, size=(320, 240), resolution=3, worker=False, clock=FakeClock())
+        p.tick()  # the clock starts
+        return p
 
     calm, windy = player(), player()
     slider = windy.sliders["speed"]
@@ -38,7 +51,8 @@ def test_live_playback_reacts_to_the_current_slider(small_library):
     az.InvokeEvent("EndInteractionEvent")
     np.testing.assert_allclose(windy.current, [0.0, 0.06, 0.0], atol=1e-9)
     for p in (calm, windy):
-        for _ in range(9):  # 3 ticks a cycle: into the third cycle
+        for _ in range(9):  # 20 frames' time a tick, 3 ticks a cycle: into the third cycle
+            p.clock.t += 20.01 * p.sim_dt
             p.tick()
         assert p.swim.n_cycles == 3 and p.frame > 120
     assert np.allclose(windy.run["current"][:61], 0) and np.allclose(windy.run["current"][61:], [0, 0.06, 0])
@@ -61,7 +75,7 @@ def test_the_live_players_current_arrow_keeps_off_the_overlays_text():
     check_offscreen()
     world = build_world(load_scene(SCENES / "paper_sharp.yaml"))
     p = LivePlayer(world, AdaptiveController(world, load_library(SHIPPED)), off_screen=True, size=(640, 480),
-                   resolution=3)
+                   resolution=3, worker=False)  # the slider's current from the next cycle on
     try:
         p.set_current(speed=0.05, azimuth=90.0, elevation=30.0)
         p.next_cycle()
@@ -98,7 +112,7 @@ def test_the_live_overlay_and_the_players_frame_text_say_whether_the_cycle_escal
     world = build_world(load_scene(SCENES / "straight.yaml"))
     cfg = AdaptiveConfig(fallback=40)
     p = LivePlayer(world, AdaptiveController(world, load_library(SHIPPED), config=cfg), off_screen=True,
-                   size=(320, 240), resolution=3)
+                   size=(320, 240), resolution=3, worker=False)
     try:
         p.set_current(speed=0.11, azimuth=90.0, elevation=0.0)  # twice the library's fastest
         for _ in range(3):
@@ -127,7 +141,7 @@ def test_live_sliders_add_a_uniform_current_to_the_scenes_field():
               "core_radius: 0.2}")
     world = build_world(load_scene(SCENES / "straight.yaml", [vortex]))
     strokes = load_strokes(SCENES / "strokes" / "symmetric.yaml", 8)[:3]  # the same strokes: cheap, the water apart
-    p = LivePlayer(world, ReplayController(strokes), off_screen=True, size=(320, 240), resolution=3)
+    p = LivePlayer(world, ReplayController(strokes), off_screen=True, size=(320, 240), resolution=3, worker=False)
     try:
         assert "water" in p.pl.actors and p.swim.current.field is not None
         p.set_current(speed=0.03, azimuth=90.0, elevation=0.0)

@@ -20,7 +20,9 @@ def cmd_play(args) -> int:
     if not has_display():
         raise MissingExtra("play needs a display (none found: DISPLAY is unset); "
                            "use `torchagent render RUN -o out.mp4` to render off-screen")
-    Player(runs, size=args.size, resolution=args.resolution, water=not args.no_water).show()
+    player = Player(runs, size=args.size, resolution=args.resolution, water=not args.no_water)
+    player.set_speed(args.speed)
+    player.show()
     return 0
 
 
@@ -39,7 +41,10 @@ def _play_live(args) -> int:
     controller = AdaptiveController(world, load_library(args.library), backend=args.backend)
     if not has_display():
         raise MissingExtra("play --live needs a display (none found: DISPLAY is unset)")
-    player = LivePlayer(world, controller, size=args.size, resolution=args.resolution)
+    if args.output is not None:
+        writable_file(args.output)
+    player = LivePlayer(world, controller, size=args.size, resolution=args.resolution, speed=args.speed,
+                        worker=not args.no_worker, output=args.output)
     if args.no_noise:
         player.toggle_noise()
     if args.no_water:
@@ -172,6 +177,14 @@ def add_play(sub) -> None:
                         "to the scene's field, which stays); space pauses, Right runs a cycle at once")
     p.add_argument("--no-water", action="store_true",
                    help="start with a field scene's water arrows hidden (key o or the water box shows them)")
+    p.add_argument("--speed", type=float, default=1.0,
+                   help="playback speed, simulated seconds per wall-clock second (default 1, 0.25 to 8; keys Up / "
+                        "Down); where drawing cannot keep up, frames are dropped and counted in the overlay")
+    p.add_argument("-o", "--output", default=None,
+                   help="with --live: write the swim's run file (.npz) here, after every cycle")
+    p.add_argument("--no-worker", action="store_true",
+                   help="with --live: swim each cycle when the picture reaches its end (the picture stalls "
+                        "meanwhile) instead of in a worker thread while the cycle before is shown")
     library_option(p, "with --live: the library (default: the shipped one)")
     set_option(p, "with --live: override a scene value, e.g. --set truth.density=1173 (repeatable)")
     p.add_argument("--no-noise", action="store_true",

@@ -60,6 +60,26 @@ def check_offscreen() -> str:
     return r.stdout.strip()
 
 
+SOFTWARE_GL = ("llvmpipe", "softpipe", "swrast", "software rasterizer")
+
+
+def software_gl(plotter) -> bool:
+    """Whether ``plotter``'s window draws with a software OpenGL (OSMesa, or Mesa's llvmpipe as
+    under Xvfb), where multisampled anti-aliasing costs several times the rest of a render. Known
+    after its first render; False before."""
+    win = plotter.ren_win
+    if win is None:
+        return False
+    if type(win).__name__ == "vtkOSOpenGLRenderWindow":
+        return True
+    try:
+        caps = win.ReportCapabilities() or ""
+    except Exception:  # noqa: BLE001 - no context yet
+        return False
+    renderer = next((line for line in caps.splitlines() if "renderer string" in line.lower()), "")
+    return any(name in renderer.lower() for name in SOFTWARE_GL)
+
+
 def require_imageio():
     try:
         import imageio.v2 as imageio
