@@ -153,9 +153,11 @@ class Stage:
                 self.pl.remove_actor(f"current{self.tag}", render=False)
                 self.arrow_actor = None
             return
-        arrow = self.pv.Arrow(start=self.arrow_centre - 0.5 * self.arrow_scale * v / speed, direction=v / speed,
-                              scale=self.arrow_scale)
-        self.arrow_actor = self.pl.add_mesh(arrow, color=CURRENT_COLOR, name=f"current{self.tag}", render=False)
+        if self.arrow_actor is None:  # built once; each frame moves it (rebuilding it cost more than the render)
+            self.arrow_actor = self.pl.add_mesh(self.pv.Arrow(), color=CURRENT_COLOR, name=f"current{self.tag}",
+                                                render=False)
+        self.arrow_actor.user_matrix = arrow_matrix(self.arrow_centre - 0.5 * self.arrow_scale * v / speed, v / speed,
+                                                    self.arrow_scale)
 
     def _update_water(self, frame: int) -> None:
         if self.water_actor is None:  # none (no field), or never shown
@@ -199,6 +201,19 @@ class Stage:
         cam.focal_point = target
         cam.position = target + offset
         self.pl.reset_camera_clipping_range()
+
+
+def arrow_matrix(start: np.ndarray, direction: np.ndarray, scale: float) -> np.ndarray:
+    """The ``[4, 4]`` transform that makes PyVista's unit arrow (``pv.Arrow()``) the arrow of
+    ``pv.Arrow(start, direction, scale)``: scaled, turned as PyVista turns it, moved to ``start``."""
+    x = np.asarray(direction, float) / np.linalg.norm(direction)
+    y0 = [-1.0, 0.0, 0.0] if np.allclose(x, [0, 1, 0]) else [1.0, 0.0, 0.0] if np.allclose(x, [0, -1, 0]) else [0, 1, 0]
+    z = np.cross(x, y0)
+    z /= np.linalg.norm(z)
+    m = np.eye(4)
+    m[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1) * scale
+    m[:3, 3] = start
+    return m
 
 
 CAMERA_DIRECTION = np.array([0.0, -0.8, 1.0])  # from the focal point, times the span seen and CAMERA_MARGIN
