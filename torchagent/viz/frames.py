@@ -144,8 +144,12 @@ class Playback:
         return pts_body @ self.rotation[frame].T + self.position[frame]
 
     def surface(self, frame: int) -> np.ndarray:
-        """Display surface nodes, world frame. -> ``[G, 3]``."""
-        return self.to_world(frame, self.model.surface(self.phi[frame]).numpy())
+        """Display surface nodes, world frame. -> ``[G, 3]``. The grid's product in numpy: torch's
+        (a threaded BLAS call) costs tens of times more for one frame where the cores are busy,
+        as they are while a live swim's next cycle is swum beside it."""
+        if not hasattr(self, "_grid"):
+            self._grid = self.model.grid_weights.numpy()
+        return self.to_world(frame, self._grid @ self.model.control_points(self.phi[frame]).numpy())
 
     def surfaces(self, frames) -> np.ndarray:
         """:meth:`surface` of many frames at once. ``frames: [T]`` -> ``[T, G, 3]``."""
