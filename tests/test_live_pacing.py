@@ -173,3 +173,28 @@ def test_the_worker_swims_the_same_run_as_without_it(tmp_path):
             assert mine.dtype == theirs.dtype and mine.tobytes() == theirs.tobytes(), key
     cur = runs[True]["current"]
     assert np.abs(cur[121:] - cur[:1]).max() > 0.01  # the sliders' water from the third cycle on
+
+
+def _count_renders(pl) -> list[int]:
+    pl.screenshot(return_img=True)  # the first render (until then render() does nothing)
+    count = [0]
+    pl.ren_win.AddObserver("StartEvent", lambda *_: count.__setitem__(0, count[0] + 1))
+    return count
+
+
+def test_a_timer_tick_renders_only_the_frame_it_shows(player):
+    """The window's timer (not PyVista's add_timer_event, which renders again after every call)."""
+    p, dt = player, player.sim_dt
+    count = _count_renders(p.pl)
+    p.start_timer()
+
+    def fire():
+        p.pl.iren.interactor.InvokeEvent("TimerEvent")
+
+    fire()  # the clock starts: nothing new to show
+    p.clock.t += 0.5 * dt
+    fire()  # less than a frame's time: nothing drawn
+    assert count[0] == 0 and p.frame == 0
+    p.clock.t += 0.6 * dt
+    fire()
+    assert count[0] == 1 and p.frame == 1

@@ -80,6 +80,15 @@ def software_gl(plotter) -> bool:
     return any(name in renderer.lower() for name in SOFTWARE_GL)
 
 
+def every(plotter, ms: int, callback) -> None:
+    """Call ``callback()`` every ``ms`` milliseconds while ``plotter``'s window is shown. Unlike
+    PyVista's ``add_timer_event``, which renders the window again after every call, this renders
+    nothing itself: a callback that shows a frame renders it once, and one that shows nothing
+    costs no render."""
+    plotter.iren.add_observer("TimerEvent", lambda *_: callback())
+    plotter.iren.create_timer(ms)
+
+
 def require_imageio():
     try:
         import imageio.v2 as imageio

@@ -36,7 +36,7 @@ import torch
 
 from ..rollout import Current
 from ..runfile import Run, escalation_text
-from .backend import require_pyvista, software_gl
+from .backend import every, require_pyvista, software_gl
 from .frames import Playback
 from .stage import Stage
 
@@ -80,9 +80,12 @@ class LivePlayer:
         self.waited = 0.0  # wall seconds the picture held at the last frame swum, for the controller
         self.shown = 0  # frames drawn by the clock (the ticks that showed a new frame)
         self._last: float | None = None  # the clock at the last tick (None: not started)
+        self.started: float | None = None  # the clock at the first tick
+        self.ticked: float | None = None  # and at the last
         self._accum = 0.0  # frames of clock time not shown yet
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="live-swim") if worker else None
         self._job: Future | None = None
+        self._waters: list[_Cycle] = []  # each cycle's water, as it was swum
         self._take(self._swim_cycle(self._settings()))
         self.sim_dt = float(self.world.sim.dt)
         self.pb = Playback(self.run, resolution=resolution)
@@ -157,12 +160,9 @@ class LivePlayer:
         if not cycle.went:
             return False
         self.run, self.water, self.water_current = cycle.run, cycle.water, cycle.current
+        self._waters.append(cycle)
         if hasattr(self, "pb"):
             self.pb.extend(self.run)
-            if self.pb.water is not None and not np.array_equal(self._water_drawn, cycle.current):
-                self.pb.set_water(self.water)  # the sliders moved: the field's arrows with the new uniform part
-                self._water_drawn = cycle.current.copy()
-                self.stage.set_water()
         return True
 
     def _keep_ahead(self) -> None:
@@ -219,6 +219,11 @@ class LivePlayer:
 
     def show_frame(self, frame: int) -> None:
         self.frame = int(np.clip(frame, 0, self.pb.n_frames - 1))
+        cycle = self._waters[max(int(np.searchsorted(self.run["cycle_start"], self.frame)) - 1, 0)]
+        if self.pb.water is not None and not np.array_equal(self._water_drawn, cycle.current):
+            self.pb.set_water(cycle.water)  # the sliders moved: the field's arrows with the new uniform part
+            self._water_drawn = cycle.current.copy()
+            self.stage.set_water()
         self.stage.update(self.frame, render=False)
         self._overlay()  # and the one render of the frame
 
@@ -233,6 +238,8 @@ class LivePlayer:
                 self.pl.disable_anti_aliasing()  # several times the render's cost in software GL
         self._collect(wait=False)
         last, self._last = self._last, now
+        self.started = now if self.started is None else self.started
+        self.ticked = now
         if not self.playing or last is None:
             return
         elapsed = now - last
@@ -315,10 +322,13 @@ class LivePlayer:
             self.pl.render()
 
     def stats(self) -> dict:
-        """What the window showed so far: the simulated seconds shown, the frames drawn, those
-        dropped, the seconds waited for the controller and the cycles swum."""
-        return {"simulated_s": float(self.pb.time[self.frame] - self.pb.time[0]), "frames_shown": self.shown,
-                "dropped": self.dropped, "waited_s": self.waited, "cycles": len(self.run["strokes"])}
+        """What the window showed so far: the wall seconds from the first tick to the last, the
+        simulated seconds shown, the frames drawn, those dropped, the seconds waited for the
+        controller and the cycles swum."""
+        wall = 0.0 if self.started is None else self.ticked - self.started
+        return {"wall_s": wall, "simulated_s": float(self.pb.time[self.frame] - self.pb.time[0]),
+                "frames_shown": self.shown, "dropped": self.dropped, "waited_s": self.waited,
+                "cycles": len(self.run["strokes"])}
 
     def close(self) -> None:
         """Close the window and let the cycle being swum finish (its run file written)."""
@@ -326,16 +336,18 @@ class LivePlayer:
             self._pool.shutdown(wait=True)
         self.pl.close()
 
-    def show(self, seconds: float | None = None) -> None:
-        """The window, ticking every ``TICK_MS`` until closed (or, ``seconds``, for that long)."""
-        start = self.clock()
-
-        def on_timer(_step) -> None:
-            self.tick()  # a frame shown renders once
-            if seconds is not None and self.clock() - start >= seconds:
+    def start_timer(self, seconds: float | None = None) -> None:
+        """Tick every ``TICK_MS`` once the window is shown (``seconds``: close it after that long)."""
+        def on_timer() -> None:
+            self.tick()  # a frame shown renders once; a tick that shows none, not at all
+            if seconds is not None and self.ticked - self.started >= seconds:
                 self.pl.iren.terminate_app()
 
-        self.pl.add_timer_event(max_steps=10**9, duration=TICK_MS, callback=on_timer)
+        every(self.pl, TICK_MS, on_timer)
+
+    def show(self, seconds: float | None = None) -> None:
+        """The window, ticking until closed (or, ``seconds``, for that long)."""
+        self.start_timer(seconds)
         try:
             self.pl.show(auto_close=False)
         finally:

@@ -15,7 +15,7 @@ import time
 import numpy as np
 
 from ..runfile import Run
-from .backend import require_pyvista
+from .backend import every, require_pyvista
 from .view import View
 
 KEYS = {
@@ -167,7 +167,7 @@ class Player:
             elapsed, clock["last"] = now - clock["last"], now
             self.tick(elapsed)  # a frame shown renders once
 
-        self.pl.add_timer_event(max_steps=10**9, duration=TICK_MS, callback=on_timer)
+        every(self.pl, TICK_MS, lambda: on_timer(None))  # no render of its own: a frame shown renders once
         self.pl.show()
 
 
