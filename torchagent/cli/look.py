@@ -172,9 +172,10 @@ def add_play(sub) -> None:
     p.add_argument("--size", type=size, default=(1024, 768), help="window size, e.g. 1280x720")
     p.add_argument("--resolution", type=int, default=10, help="display tessellation per patch (default 10)")
     p.add_argument("--live", action="store_true",
-                   help="swim the scene live with the adaptive controller; sliders set the current's speed, "
-                        "azimuth and elevation from the next cycle on (in a field scene: the uniform part, added "
-                        "to the scene's field, which stays); space pauses, Right runs a cycle at once")
+                   help="swim the scene live with the adaptive controller, the next cycle in a worker while one is "
+                        "shown; sliders set the current's speed, azimuth and elevation from the next cycle swum on "
+                        "(in a field scene: the uniform part, added to the scene's field, which stays); space "
+                        "pauses, Right shows the next cycle at once")
     p.add_argument("--no-water", action="store_true",
                    help="start with a field scene's water arrows hidden (key o or the water box shows them)")
     p.add_argument("--speed", type=float, default=1.0,
