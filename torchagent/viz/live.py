@@ -241,6 +241,7 @@ class LivePlayer:
         self.started = now if self.started is None else self.started
         self.ticked = now
         if not self.playing or last is None:
+            self._keep_ahead()
             return
         elapsed = now - last
         self._accum += elapsed * self.speed / self.sim_dt
@@ -328,7 +329,7 @@ class LivePlayer:
         wall = 0.0 if self.started is None else self.ticked - self.started
         return {"wall_s": wall, "simulated_s": float(self.pb.time[self.frame] - self.pb.time[0]),
                 "frames_shown": self.shown, "dropped": self.dropped, "waited_s": self.waited,
-                "cycles": len(self.run["strokes"])}
+                "cycles": len(self.run["strokes"]), "finished": self.finished}
 
     def close(self) -> None:
         """Close the window and let the cycle being swum finish (its run file written)."""
@@ -337,10 +338,11 @@ class LivePlayer:
         self.pl.close()
 
     def start_timer(self, seconds: float | None = None) -> None:
-        """Tick every ``TICK_MS`` once the window is shown (``seconds``: close it after that long)."""
+        """Tick every ``TICK_MS`` once the window is shown (``seconds``: close it after that long,
+        or at the swim's end if that comes first)."""
         def on_timer() -> None:
             self.tick()  # a frame shown renders once; a tick that shows none, not at all
-            if seconds is not None and self.ticked - self.started >= seconds:
+            if seconds is not None and (self.ticked - self.started >= seconds or not self.playing and self.finished):
                 self.pl.iren.terminate_app()
 
         every(self.pl, TICK_MS, on_timer)
