@@ -21,7 +21,9 @@ def cmd_play(args) -> int:
     if not has_display():
         raise MissingExtra("play needs a display (none found: DISPLAY is unset); "
                            "use `torchagent render RUN -o out.mp4` to render off-screen")
-    Player(runs, size=args.size, resolution=args.resolution, water=not args.no_water).show()
+    player = Player(runs, size=args.size, resolution=args.resolution, water=not args.no_water)
+    player.set_speed(args.speed)
+    player.show()
     return 0
 
 
@@ -45,7 +47,10 @@ def _play_live(args) -> int:
         controller = AdaptiveController(world, load_library(args.library), backend=args.backend)
     if not has_display():
         raise MissingExtra("play --live needs a display (none found: DISPLAY is unset)")
-    player = LivePlayer(world, controller, size=args.size, resolution=args.resolution)
+    if args.output is not None:
+        writable_file(args.output)
+    player = LivePlayer(world, controller, size=args.size, resolution=args.resolution, speed=args.speed,
+                        worker=not args.no_worker, output=args.output)
     if args.no_noise:
         player.toggle_noise()
     if args.no_water:
@@ -173,15 +178,24 @@ def add_play(sub) -> None:
     p.add_argument("--size", type=size, default=(1024, 768), help="window size, e.g. 1280x720")
     p.add_argument("--resolution", type=int, default=10, help="display tessellation per patch (default 10)")
     p.add_argument("--live", action="store_true",
-                   help="swim the scene live with the adaptive controller; sliders set the current's speed, "
-                        "azimuth and elevation from the next cycle on (in a field scene: the uniform part, added "
-                        "to the scene's field, which stays); space pauses, Right runs a cycle at once")
+                   help="swim the scene live with the adaptive controller, the next cycle in a worker while one is "
+                        "shown; sliders set the current's speed, azimuth and elevation from the next cycle swum on "
+                        "(in a field scene: the uniform part, added to the scene's field, which stays); space "
+                        "pauses, Right shows the next cycle at once")
     p.add_argument("--no-water", action="store_true",
                    help="start with a field scene's water arrows hidden (key o or the water box shows them)")
     p.add_argument("--controller", choices=CONTROLLERS, default="adaptive",
                    help="with --live: adaptive (the library controller, default) or mppi (MPPI over stroke cycles, "
                         "--mppi sets it)")
     mppi_option(p)
+    p.add_argument("--speed", type=float, default=1.0,
+                   help="playback speed, simulated seconds per wall-clock second (default 1, 0.25 to 8; keys Up / "
+                        "Down); where drawing cannot keep up, frames are dropped and counted in the overlay")
+    p.add_argument("-o", "--output", default=None,
+                   help="with --live: write the swim's run file (.npz) here, after every cycle")
+    p.add_argument("--no-worker", action="store_true",
+                   help="with --live: swim each cycle when the picture reaches its end (the picture stalls "
+                        "meanwhile) instead of in a worker thread while the cycle before is shown")
     library_option(p, "with --live: the library (default: the shipped one)")
     set_option(p, "with --live: override a scene value, e.g. --set truth.density=1173 (repeatable)")
     p.add_argument("--no-noise", action="store_true",
