@@ -147,7 +147,7 @@ def test_play_live_swims_mppi(tmp_path, monkeypatch):
 
     class Player(live.LivePlayer):
         def __init__(self, world, controller, **kw):
-            super().__init__(world, controller, off_screen=True, size=(320, 240), resolution=3, frames_per_tick=30)
+            super().__init__(world, controller, off_screen=True, size=(320, 240), resolution=3, worker=False)
             made["player"] = self
 
         def show(self):
