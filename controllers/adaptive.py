@@ -96,6 +96,32 @@ class AdaptiveConfig:
     fallback_sigma: float = 0.3  # the escalated search's first step, in the unit box (re-optimisation's)
     confidence: ConfidenceConfig = ConfidenceConfig()
 
+    def check(self) -> None:
+        """Raise ConfigError naming the first setting out of range, by its field's name (``blend``,
+        ``fallback``, ``confidence.quantile``, ...)."""
+        choices = {"blend": tuple(BLENDS), "estimator": ESTIMATORS}
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                raise ConfigError(name, "", f"must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
+        for name, lowest in (("k", 1), ("refine", 0), ("robust", 0), ("spin_weight", 0)):
+            if not getattr(self, name) >= lowest:
+                raise ConfigError(name, "", f"must be >= {lowest}, got {getattr(self, name)}")
+        if problem := fallback_problem(self.fallback):
+            raise ConfigError("fallback", "", problem)
+        for name in ("refine_sigma", "fallback_sigma"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(name, "", f"must be > 0, got {getattr(self, name)}")
+        self.confidence.check()
+
+
+def fallback_problem(fallback: int) -> str:
+    """What is wrong with an escalation cap of ``fallback`` rollouts, "" where nothing is: it is 0
+    (never escalate) or at least one generation of the escalated search (:data:`POPULATION`)."""
+    if fallback == 0 or fallback >= POPULATION:
+        return ""
+    return (f"must be 0 (never escalate) or at least {POPULATION} rollouts (one generation of the search), "
+            f"got {fallback}")
+
 
 VERIFY_OPTIONS = ("runners_up", "spin_weight", "estimator", "robust", "fallback")  # adapt's and evaluate's
 
@@ -116,18 +142,7 @@ class AdaptiveController:
         self.lib = library if isinstance(library, Library) else load_library(library)
         for w in worlds:
             self.lib.check_world(w)
-        if config.blend not in BLENDS:
-            raise ConfigError("--blend", "", f"must be one of {', '.join(BLENDS)}, got {config.blend!r}")
-        if config.estimator not in ESTIMATORS:
-            raise ConfigError("--estimator", "", f"must be one of {', '.join(ESTIMATORS)}, got {config.estimator!r}")
-        if config.robust < 0:
-            raise ConfigError("--robust", "", f"must be >= 0, got {config.robust}")
-        if config.fallback != 0 and config.fallback < POPULATION:
-            raise ConfigError("--fallback", "", f"must be 0 (never escalate) or at least {POPULATION} rollouts "
-                              f"(one generation of the search), got {config.fallback}")
-        if not config.fallback_sigma > 0:
-            raise ConfigError("fallback_sigma", "", f"must be > 0, got {config.fallback_sigma}")
-        config.confidence.check()
+        config.check()
         w0 = worlds[0]
         self.cfg, self.model, self.water, self.sim = config, w0.model, w0.water, w0.sim
         self.planner, self.bounds = w0.scene.planner, w0.scene.optimizer

@@ -48,7 +48,7 @@ from torchagent.config import ConfigError, SceneConfig, parse_scene
 from torchagent.path import CubicPath
 from torchagent.scene import build_world
 
-from .adaptive import FALLBACK, POPULATION, AdaptiveConfig, AdaptiveController
+from .adaptive import FALLBACK, AdaptiveConfig, AdaptiveController, fallback_problem
 from .build import build_backend, search_cells
 from .cycle import Windows
 from .evaluate import BACK_ON_PATH, Cases, case_scene, load_cases
@@ -101,8 +101,8 @@ def load_job(library: str | Path, cases: str | Path, *, perturbations: int = 2, 
     ``overrides``: ``key=value`` for every case's scene (as ``evaluate --set``); ``fallback``: the
     escalation cap of the adaptive controller that swims the cases (0: it never escalates, and
     only the cycles off the band are collected)."""
-    if fallback != 0 and fallback < POPULATION:
-        raise ConfigError("--fallback", "", f"must be 0 (never escalate) or at least {POPULATION}, got {fallback}")
+    if problem := fallback_problem(fallback):
+        raise ConfigError("--fallback", "", problem)
     if cycles < 1:
         raise ConfigError("--cycles", "", f"must be >= 1, got {cycles}")
     if perturbations < 0:

@@ -231,3 +231,18 @@ def test_replayed_strokes_must_fit_the_agent_that_replays_them():
     strokes[1, 3, 0] = -(agent.amplitude_limit + 1e-9)
     with pytest.raises(ConfigError, match=rf"cycle 1, group 3: \|a\| must be <= {agent.amplitude_limit:g} rad"):
         check_replayed(strokes, "old.npz", 8, agent)
+
+
+def test_adaptive_settings_are_checked_by_the_config_and_named_by_their_option(capsys):
+    from controllers.adaptive import AdaptiveConfig
+    from torchagent.cli import build_parser, main
+
+    for change, name in (({"fallback": 5}, "fallback"), ({"blend": "mean"}, "blend"), ({"k": 0}, "k"),
+                         ({"fallback_sigma": 0.0}, "fallback_sigma")):
+        with pytest.raises(ConfigError, match=rf"^{name}: must"):
+            AdaptiveConfig(**change).check()
+    args = build_parser().parse_args(["adapt", "straight", "-o", "r.npz"])
+    assert (args.k, args.blend, args.refine) == (AdaptiveConfig().k, AdaptiveConfig().blend, AdaptiveConfig().refine)
+    assert main(["evaluate", "adaptive", "-o", "/tmp/never", "--fallback", "5", "-q"]) != 0
+    err = capsys.readouterr().err
+    assert err.startswith("torchagent evaluate: error: --fallback: must be 0") and "Traceback" not in err

@@ -67,33 +67,60 @@ def backend_args(p, what: str = "the rollouts") -> None:
                    help="step them eagerly in torch: --backend eager")
 
 
+def adaptive_defaults():
+    """The adaptive controller's default settings (``AdaptiveConfig()``): the options' defaults."""
+    from controllers.adaptive import AdaptiveConfig
+
+    return AdaptiveConfig()
+
+
 def fallback_option(p, help: str) -> None:
     """``--fallback N``: the adaptive controller's escalation cap."""
-    from controllers.adaptive import FALLBACK
-
-    p.add_argument("--fallback", type=nonneg, default=FALLBACK, metavar="N", help=help)
+    p.add_argument("--fallback", type=nonneg, default=adaptive_defaults().fallback, metavar="N", help=help)
 
 
 def verify_args(p) -> None:
     """The adaptive controller's verification settings (``adapt`` and ``evaluate``): the
-    ``controllers.adaptive.VERIFY_OPTIONS``, read back by ``config_of``."""
-    from controllers.adaptive import FALLBACK, POPULATION
+    ``controllers.adaptive.VERIFY_OPTIONS``, read back by :func:`adaptive_config`."""
+    from controllers.adaptive import POPULATION
 
+    d = adaptive_defaults()
     p.add_argument("--no-runners-up", dest="runners_up", action="store_false",
                    help="verify only the blend and the neighbours, not the nearest entry's runners-up")
-    p.add_argument("--spin-weight", type=nonneg_float, default=1.0,
-                   help="verify by eq. (13) plus this times the squared spin (rad/cycle) a cycle leaves (default 1)")
-    p.add_argument("--estimator", default="filter", choices=names("controllers.adaptive", "ESTIMATORS"),
+    p.add_argument("--spin-weight", type=nonneg_float, default=d.spin_weight,
+                   help=f"verify by eq. (13) plus this times the squared spin (rad/cycle) a cycle leaves "
+                        f"(default {d.spin_weight:g})")
+    p.add_argument("--estimator", default=d.estimator, choices=names("controllers.adaptive", "ESTIMATORS"),
                    help="filter: a Kalman filter of the state, the current, a force scale and the lift's own "
-                        "factor across cycles (default); force-scale: the same with one force scale alone; "
-                        "last-cycle: the current alone from the last cycle, the observation taken as exact")
-    p.add_argument("--robust", type=nonneg, default=1,
+                        "factor across cycles; force-scale: the same with one force scale alone; "
+                        "last-cycle: the current alone from the last cycle, the observation taken as exact "
+                        f"(default {d.estimator})")
+    p.add_argument("--robust", type=nonneg, default=d.robust,
                    help="verify every candidate from 1 + 2N draws of the belief, scored by the mean "
-                        "(default 1; 0: from the believed mean alone)")
+                        f"(default {d.robust}; 0: from the believed mean alone)")
     fallback_option(p, "where the library does not cover the situation (lookup distance, verified penalty, "
                        "distance to the path, spin or current speed past the library's own spread), escalate to a "
-                       f"warm-started search of up to N rollouts that cycle (default {FALLBACK}; 0: never; "
+                       f"warm-started search of up to N rollouts that cycle (default {d.fallback}; 0: never; "
                        f"else at least {POPULATION})")
+
+
+def adaptive_config(args, **kw):
+    """The :class:`~controllers.adaptive.AdaptiveConfig` of the parsed options ``args``
+    (:func:`~controllers.adaptive.config_of`) and the fields ``kw``, checked: a setting out of
+    range is a ConfigError naming the option it came from (``fallback``: ``--fallback``), or the
+    setting where no option set it."""
+    from controllers.adaptive import config_of
+
+    from ..config import ConfigError
+
+    cfg = config_of(args, **kw)
+    try:
+        cfg.check()
+    except ConfigError as err:
+        if err.source not in vars(args):  # a setting no option of this command sets
+            raise
+        raise ConfigError("--" + err.source.replace("_", "-"), err.key, err.problem) from None
+    return cfg
 
 
 def library_option(p, help: str | None = None) -> None:

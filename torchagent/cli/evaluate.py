@@ -3,14 +3,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .common import (backend_args, library_option, names, output_option, quiet_option, resolve, set_option,
-                     verify_args, writable_file)
+from .common import (adaptive_config, backend_args, library_option, names, output_option, quiet_option, resolve,
+                     set_option, verify_args, writable_file)
 
 
 def cmd_evaluate(args) -> int:
     from tqdm import tqdm
 
-    from controllers.adaptive import config_of
     from controllers.evaluate import METHODS, load_cases, run_cases
     from controllers.library import load_library
 
@@ -28,7 +27,7 @@ def cmd_evaluate(args) -> int:
 
     try:
         rows = run_cases(cases, lib, out, backend=args.backend, methods=methods, progress=progress,
-                         adaptive=config_of(args))
+                         adaptive=adaptive_config(args))
         bar.update(bar.total - bar.n)
     finally:
         bar.close()

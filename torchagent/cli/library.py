@@ -2,8 +2,8 @@
 from __future__ import annotations
 
 
-from .common import (StopOnSigint, close_at_count, fallback_option, json_option, output_option, print_summary,
-                     resolve, scene_set, set_option, shard_options, writable_file)
+from .common import (StopOnSigint, adaptive_defaults, close_at_count, fallback_option, json_option, output_option,
+                     print_summary, resolve, scene_set, set_option, shard_options, writable_file)
 
 
 def _stoppable(args, bars: dict, run):
@@ -164,8 +164,6 @@ def _add_merge(lsub) -> None:
 
 
 def _add_grow(lsub) -> None:
-    from controllers.adaptive import FALLBACK
-
     p = lsub.add_parser("grow", help="grow a library from the situations its adaptive controller visits",
                         description="Swim every case of CASES (and --perturbations seeded variants of each) with the "
                                     "adaptive controller, collect the cycles where it escalated or began more than "
@@ -185,8 +183,9 @@ def _add_grow(lsub) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the perturbations and the grown cells' searches")
     p.add_argument("--shard-size", type=int, default=None,
                    help="grown cells searched together as one batch (default: the library spec's shard_size)")
-    fallback_option(p, f"the escalation cap of the adaptive controller that swims the cases (default {FALLBACK}, as "
-                       "adapt's; 0: it never escalates and only the cycles off the band are collected)")
+    fallback_option(p, "the escalation cap of the adaptive controller that swims the cases (default "
+                       f"{adaptive_defaults().fallback}, as adapt's; 0: it never escalates and only the cycles off "
+                       "the band are collected)")
     set_option(p, scene_set("a value of every case's scene", "planner.max_cycles=20"))
     shard_options(p)
     p.set_defaults(func=cmd_library_grow)

@@ -2,9 +2,9 @@
 run's strokes) and ``adapt`` (the adaptive controller)."""
 from __future__ import annotations
 
-from .common import (StopOnSigint, backend_args, close_at_count, device, device_options, library_option, names,
-                     nonneg, output_option, positive, quiet_option, resolve, scene_args, scene_set, search_bars,
-                     set_option, verify_args, writable_file)
+from .common import (StopOnSigint, adaptive_config, adaptive_defaults, backend_args, close_at_count, device,
+                     device_options, library_option, names, nonneg, output_option, positive, quiet_option, resolve,
+                     scene_args, scene_set, search_bars, set_option, verify_args, writable_file)
 
 
 def cmd_simulate(args) -> int:
@@ -82,7 +82,7 @@ def cmd_replay(args) -> int:
 def cmd_adapt(args) -> int:
     from tqdm import tqdm
 
-    from controllers.adaptive import AdaptiveController, config_of
+    from controllers.adaptive import AdaptiveController
     from controllers.library import load_library
     from controllers.swim import swim
     from ..config import load_scene
@@ -95,7 +95,7 @@ def cmd_adapt(args) -> int:
     out = writable_file(args.output)
     world = build_world(scene, dtype=args.dtype, device=device(args.device, scene))
     lib = load_library(args.library)
-    cfg = config_of(args, k=args.k, blend=args.blend, refine=args.refine, know_current=args.know_current)
+    cfg = adaptive_config(args, k=args.k, blend=args.blend, refine=args.refine, know_current=args.know_current)
     controller = AdaptiveController(world, lib, config=cfg, backend=args.backend)
     bar = tqdm(total=scene.planner.max_cycles, desc="cycles", unit="cycle", disable=args.quiet)
 
@@ -156,20 +156,24 @@ def add_replay(sub) -> None:
 
 
 def add_adapt(sub) -> None:
+    d = adaptive_defaults()
     p = sub.add_parser("adapt", help="swim a scene with the adaptive controller (library lookup, sensed current)",
-                       description="Swim the scene choosing each cycle's strokes from a controller library: sense "
-                                   "the current from the last cycle, look the situation up, verify the blend and the "
-                                   "neighbours by simulation, optionally refine with a short search. The controller is "
-                                   "not told the current unless --know-current. Writes a run file with "
-                                   "current_estimate, rollouts and controller_ms per cycle.")
+                       description="Swim the scene choosing each cycle's strokes from a controller library: estimate "
+                                   "the state and the current from what the agent observes (a Kalman filter across "
+                                   "cycles, by default; --estimator), look the situation up, verify the blend and the "
+                                   "neighbours by simulation, escalate to a search where the library falls short, "
+                                   "optionally refine with a short search. The controller is not told the current "
+                                   "unless --know-current. Writes a run file with current_estimate, rollouts and "
+                                   "controller_ms per cycle.")
     scene_args(p)
     library_option(p)
     output_option(p, "run file to write (.npz)")
-    p.add_argument("--refine", type=nonneg, default=0, help="rollouts of a warm-started search per cycle (default 0)")
+    p.add_argument("--refine", type=nonneg, default=d.refine,
+                   help=f"rollouts of a warm-started search per cycle (default {d.refine})")
     p.add_argument("--know-current", action="store_true", help="give the controller the true current")
-    p.add_argument("--k", type=positive, default=5, help="neighbours looked up and verified (default 5)")
-    p.add_argument("--blend", default="idw", choices=names("controllers.lookup", "BLENDS"),
-                   help="how neighbours are blended")
+    p.add_argument("--k", type=positive, default=d.k, help=f"neighbours looked up and verified (default {d.k})")
+    p.add_argument("--blend", default=d.blend, choices=names("controllers.lookup", "BLENDS"),
+                   help=f"how neighbours are blended (default {d.blend})")
     verify_args(p)
     backend_args(p, "the verification rollouts")
     quiet_option(p, "no progress bar")
