@@ -147,9 +147,9 @@ class AdaptiveController:
         self.cfg, self.model, self.water, self.sim = config, w0.model, w0.water, w0.sim
         self.planner, self.bounds = w0.scene.planner, w0.scene.optimizer
         self.cycle_time = self.sim.dt * self.sim.steps_per_cycle
-        self.index = LibraryIndex(self.lib, symmetries=config.symmetries, dtype=self.model.dtype,
-                                  device=self.model.device)
-        self.reference = self._reference() if config.fallback else None
+        tables = dict(symmetries=config.symmetries, dtype=self.model.dtype, device=self.model.device)
+        self.index = LibraryIndex.of(self.lib, **tables)
+        self.reference = Reference.kept(self.lib, config.confidence.quantile, **tables) if config.fallback else None
         self.entry_penalty = torch.as_tensor(self.lib["penalty"], dtype=torch.float64, device=self.model.device)
         self.generators = [torch.Generator().manual_seed(w.scene.seed if seed is None else seed) for w in worlds]
         n = len(worlds)
@@ -170,15 +170,6 @@ class AdaptiveController:
     def build(self) -> dict:
         """What makes this controller's choices: its step's build (:attr:`EagerStep.build`)."""
         return self.verify_step.build
-
-    def _reference(self) -> Reference:
-        """The library's own spread (:class:`Reference`), computed once per loaded library and
-        kept with it (about a second and a half for the shipped one)."""
-        kept = vars(self.lib).setdefault("_references", {})
-        key = (self.cfg.confidence.quantile, self.cfg.symmetries, str(self.model.dtype), str(self.model.device))
-        if key not in kept:
-            kept[key] = Reference.of(self.lib, self.index, self.cfg.confidence.quantile)
-        return kept[key]
 
     def _believed(self, obs: Observation) -> tuple[torch.Tensor, torch.Tensor, int]:
         """The current each agent believes in at the cycle start ``[B, 3]``, whether it jumped, rollouts spent."""

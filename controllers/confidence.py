@@ -69,6 +69,14 @@ class Reference:
     current: float  # m/s
 
     @staticmethod
+    def kept(lib: Library, quantile: float, *, symmetries: bool, dtype, device) -> "Reference":
+        """:meth:`of` the library's shared index (:meth:`LibraryIndex.of`) with these settings,
+        made once per library (``lib.tables``; about a second and a half for the shipped one)."""
+        index = LibraryIndex.of(lib, symmetries=symmetries, dtype=dtype, device=device)
+        return lib.tables.get("reference", (quantile, symmetries, str(dtype), str(device)),
+                              lambda: Reference.of(lib, index, quantile))
+
+    @staticmethod
     def of(lib: Library, index: LibraryIndex, quantile: float) -> "Reference":
         """The ``quantile`` of: each entry's distance to the nearest key of another cell (every
         entry up to ``_SAMPLE``, else an even stride of them; the cells grown from one case's

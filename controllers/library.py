@@ -53,10 +53,34 @@ def save_library(path: str | Path, fields: dict) -> Path:
     return save_npz(path, fields, "library")
 
 
+class DerivedTables:
+    """The tables worked out from a library's fields (the lookup index, the confidence reference),
+    each made at its first use and kept while the library is: :meth:`get`. The fields are not
+    changed after loading, so a table never goes stale."""
+
+    def __init__(self):
+        self._tables: dict[tuple, object] = {}
+
+    def get(self, kind: str, key: tuple, make):
+        """The table ``kind`` made with the settings ``key`` (e.g. ``(quantile, symmetries, dtype,
+        device)``): ``make()`` the first time it is asked for, the same object after."""
+        if (kind, *key) not in self._tables:
+            self._tables[kind, *key] = make()
+        return self._tables[kind, *key]
+
+    def __len__(self) -> int:
+        return len(self._tables)
+
+
 class Library(dict):
-    """A loaded library: a dict of arrays, text fields as ``str``, plus accessors."""
+    """A loaded library: a dict of arrays, text fields as ``str``, plus accessors. ``tables``: its
+    :class:`DerivedTables`."""
 
     source: str = ""
+
+    def __init__(self, *args, **kw):
+        super().__init__(*args, **kw)
+        self.tables = DerivedTables()
 
     @property
     def n_entries(self) -> int:

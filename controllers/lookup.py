@@ -39,6 +39,13 @@ class LibraryIndex:
         self.entry = torch.arange(n, device=device).repeat(1 + len(syms))
         self.image = torch.arange(1 + len(syms), device=device).repeat_interleave(n)
 
+    @staticmethod
+    def of(lib: Library, *, symmetries: bool = True, dtype=torch.float32, device="cpu") -> "LibraryIndex":
+        """The index of ``lib`` with these settings, made once per library (``lib.tables``) and
+        shared by every controller of it."""
+        return lib.tables.get("index", (symmetries, str(dtype), str(device)),
+                              lambda: LibraryIndex(lib, symmetries=symmetries, dtype=dtype, device=device))
+
     def __len__(self) -> int:
         return self.keys.shape[0]
 
