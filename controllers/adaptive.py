@@ -50,27 +50,24 @@ above 1 is short), ``escalated`` (1 where it searched) and ``escalation_rollouts
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import torch
 
 from torchagent.config import CMAESConfig, ConfigError, OptimizerConfig
-from torchagent.observation import velocities
 from torchagent.rollout import Current, State, rollout, step_for
 from torchagent.scene import World
 
+from .belief import ESTIMATORS, Believed
 from .confidence import ConfidenceConfig, Reference, budget, ratios, shortfall
 from .context import block_slices, body_spin, context
 from .cycle import penalty_of, problem_rows, shifted_problem
-from .estimator import N as BELIEF_SIZE, Belief, BeliefConfig
+from .estimator import N as BELIEF_SIZE, BeliefConfig
 from .library import Library, load_library
 from .lookup import BLENDS, LibraryIndex
 from .search import cycle_evaluator, make_optimizer
-from .sensing import estimate_current
 from .swim import Choice, Observation, check_together, observation_rows
 
-# the belief; the same with one force scale (no lift factor); the current alone from the last cycle
-ESTIMATORS = ("filter", "force-scale", "last-cycle")
 FALLBACK = 1000  # the default cap on an escalated cycle's rollouts
 POPULATION = 20  # candidates per generation of the escalated search (as re-optimisation's CMA-ES, half)
 REFINE_POPULATION = 10  # and of the refine search, at most
@@ -99,7 +96,7 @@ class AdaptiveConfig:
     def check(self) -> None:
         """Raise ConfigError naming the first setting out of range, by its field's name (``blend``,
         ``fallback``, ``confidence.quantile``, ...)."""
-        choices = {"blend": tuple(BLENDS), "estimator": ESTIMATORS}
+        choices = {"blend": tuple(BLENDS), "estimator": tuple(ESTIMATORS)}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ConfigError(name, "", f"must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
@@ -156,56 +153,26 @@ class AdaptiveController:
         backend = backend or w0.scene.sim.backend
         step = lambda batch: step_for(self.model, self.water, self.sim, backend, batch)  # noqa: E731
         self.candidates = 1 + config.k + config.runners_up * self.lib["runners_up"].shape[1]
-        self.filtered = config.estimator != "last-cycle"
-        belief_cfg = replace(config.belief, lift_prior=0.0, lift_walk=0.0) if config.estimator == "force-scale" \
-            else config.belief
-        self.draws = 1 + 2 * config.robust if self.filtered else 1
+        self.estimator = ESTIMATORS[config.estimator](worlds, config, step)
+        self.draws = self.estimator.draws(config.robust)
         self.verify_step = step(n * self.candidates * self.draws)
-        self.sense_step = step(n * (belief_cfg.runs if self.filtered else 4))
-        self.estimate = torch.zeros(n, 3, dtype=self.model.dtype, device=self.model.device)
-        sensors = torch.stack([config.belief.sensor_sd(w.scene.observation_noise) for w in worlds])
-        self.belief = Belief(self.model, self.water, self.sim, n, belief_cfg, sensors, step_fn=self.sense_step)
 
     @property
     def build(self) -> dict:
         """What makes this controller's choices: its step's build (:attr:`EagerStep.build`)."""
         return self.verify_step.build
 
-    def _believed(self, obs: Observation) -> tuple[torch.Tensor, torch.Tensor, int]:
-        """The current each agent believes in at the cycle start ``[B, 3]``, whether it jumped, rollouts spent."""
-        rows = torch.tensor(obs.rows, device=self.estimate.device)
-        if obs.cycle == 0:  # a new swim: still water until the first cycle is seen
-            self.estimate[rows] = 0.0
-        if self.cfg.know_current:
-            if obs.told is None:
-                raise ValueError("know_current needs the swim to tell the current: swim(..., tell_current=True)")
-            new = self._told(obs, obs.t0).to(self.model.dtype)  # in a field: the water at the centre
-            spent = 0
-        elif obs.previous is None:
-            new, spent = self.estimate[rows], 0
-        else:
-            prev = obs.previous
-            new, _ = estimate_current(self.model, self.water, self.sim, prev.start, prev.strokes.to(self.model.dtype),
-                                      prev.end, self.estimate[rows], iterations=self.cfg.sensing_iterations,
-                                      step_fn=self.sense_step)
-            spent = 4 * self.cfg.sensing_iterations
-        jumped = (new - self.estimate[rows]).norm(dim=-1) > self.cfg.change_threshold
-        self.estimate[rows] = new
-        return new, jumped, spent
-
     def choose(self, obs: Observation) -> Choice:
         t_start = time.perf_counter()
         cfg, model = self.cfg, self.model
         B, K = len(obs.rows), model.n_groups
-        if self.filtered:
-            obs, water, jumped, spent, record = self._filter(obs)
-        else:
-            (water, jumped, spent), record = self._believed(obs), {}
+        believed = self.estimator.believe(obs)
+        obs, water, spent, record = believed.obs, believed.water, believed.spent, dict(believed.record)
         ctx = context(model, obs.state, obs.path, obs.problem.u0, water, cycle_time=self.cycle_time)
         idx, dist = self.index.query(ctx, cfg.k)
         neighbours = self.index.strokes[idx]  # [B, k, K, 2]
         proposal = BLENDS[cfg.blend](neighbours, dist)
-        evaluate = self._evaluator(obs, Current.constant(water))
+        evaluate = self._evaluator(obs, water, believed.force_scale)
         if cfg.verify and self.draws > 1:
             evaluate_robust = self._robust_evaluator(obs)
         else:
@@ -227,50 +194,18 @@ class AdaptiveController:
             strokes, penalty = proposal, torch.full((B,), float("nan"), dtype=proposal.dtype, device=proposal.device)
         searched = torch.zeros(B, dtype=torch.float64)  # each agent's escalation rollouts
         if cfg.fallback > 0:
-            strokes, penalty, escalation = self._escalate(obs, water, ctx, idx, dist, strokes, penalty)
+            strokes, penalty, escalation = self._escalate(obs, believed, ctx, idx, dist, strokes, penalty)
             record |= escalation
             searched = escalation["escalation_rollouts"]
         if cfg.refine > 0:
             strokes, penalty, used = self._refine(obs, strokes, penalty, evaluate, cfg.refine, cfg.refine_sigma)
             spent += used
         ms = (time.perf_counter() - t_start) * 1000
-        return Choice(strokes, record={"current_estimate": water, "current_change": jumped.to(water.dtype), **record,
+        return Choice(strokes, record={"current_estimate": water, "current_change": believed.changed.to(water.dtype),
+                                       **record,
                                        "rollouts": torch.full((B,), float(spent)) + searched,
                                        "controller_ms": torch.full((B,), ms / B)},
                       info={"penalty": penalty, "neighbours": self.index.entry[idx], "distance": dist})
-
-    def _filter(self, obs: Observation):
-        """The belief at this cycle start (:mod:`controllers.estimator`): the observation in
-        ``obs`` replaced by the believed state (and its cycle problem); the believed current
-        ``[B, 3]``, whether a change was detected ``[B]``, rollouts spent, the record fields."""
-        rows = torch.tensor(obs.rows, device=self.model.device)
-        b = self.belief
-        spent = 0
-        if obs.cycle == 0 or obs.previous is None:  # a new swim: still water, the state as observed
-            b.reset(rows, obs.state)
-        else:
-            if self.cfg.know_current:
-                b.pin_current(rows, self._told(obs, obs.previous.t0))
-            predicted, F, spent = b.predict(rows, obs.previous.strokes.to(self.model.dtype), obs.previous.t0)
-            b.update(rows, predicted, F, obs.state)
-        if self.cfg.know_current:
-            b.pin_current(rows, self._told(obs, obs.t0))
-        state, water, forces, _ = b.rows(rows)
-        c_std, s_std, l_std = b.std(rows)
-        v, w = velocities(self.model, state)
-        obs = replace(obs, state=state, problem=shifted_problem(obs.problem, state.x))
-        record = {"current_std": c_std, "force_scale_estimate": forces[:, 0], "force_scale_std": s_std,
-                  "innovation_nis": b.nis[rows.cpu()], "believed_position": state.x, "believed_orientation": state.q,
-                  "believed_velocity": v, "believed_spin": w}
-        if not b.cfg.lift_held:  # a held lift factor is no estimate: nothing recorded
-            record |= {"lift_factor_estimate": forces[:, 1], "lift_factor_std": l_std}
-        return obs, water, b.changed[rows.cpu()], spent, record
-
-    def _told(self, obs: Observation, t: float) -> torch.Tensor:
-        if obs.told is None:
-            raise ValueError("know_current needs the swim to tell the current: swim(..., tell_current=True)")
-        at = torch.tensor([t], dtype=self.model.dtype, device=self.model.device)
-        return obs.told.velocity_at(obs.state.x[:, None], at)[:, 0]  # in a field: the water at the centre
 
     def _robust_evaluator(self, obs: Observation):
         """``evaluate(genes [B, n, 2K]) -> [B, n]``: the mean of each candidate's penalty (as
@@ -282,7 +217,7 @@ class AdaptiveController:
         B, m, d = len(obs.rows), self.cfg.robust, self.draws
         z = torch.stack([torch.randn(m, BELIEF_SIZE, generator=self.generators[r], dtype=torch.float64)
                          for r in obs.rows])
-        states, currents, scales = self.belief.samples(rows, z)  # [B*d], agent-major
+        states, currents, scales = self.estimator.samples(rows, z)  # [B*d], agent-major
         problem = shifted_problem(obs.problem, states.x, torch.arange(B, device=model.device).repeat_interleave(d))
         band = self.planner.return_band * model.body_length
 
@@ -301,16 +236,15 @@ class AdaptiveController:
 
         return evaluate
 
-    def _evaluator(self, obs: Observation, believed: Current):
+    def _evaluator(self, obs: Observation, water: torch.Tensor, force_scale: torch.Tensor | None):
         """``evaluate(genes [B, n, 2K]) -> [B, n]``: eq. (13) of every candidate's cycle from the
-        current state in the believed water, plus ``spin_weight`` times the squared spin (rad per
-        cycle) it leaves the body with."""
-        model = self.model
-        scale = self.belief.forces[torch.tensor(obs.rows, device=model.device)] if self.filtered else None
-        return cycle_evaluator(model, self.water, self.sim, obs.problem, obs.state, believed, t0=obs.t0,
-                               step_fn=self.verify_step, weights=self.planner.weights,
-                               band=self.planner.return_band * model.body_length,
-                               end_cost=self._spin_cost if self.cfg.spin_weight else None, force_scale=scale)
+        current state in the believed ``water [B, 3]`` with the believed ``force_scale [B, 2]``
+        (None: the model's own), plus ``spin_weight`` times the squared spin (rad per cycle) it
+        leaves the body with."""
+        return cycle_evaluator(self.model, self.water, self.sim, obs.problem, obs.state, Current.constant(water),
+                               t0=obs.t0, step_fn=self.verify_step, weights=self.planner.weights,
+                               band=self.planner.return_band * self.model.body_length,
+                               end_cost=self._spin_cost if self.cfg.spin_weight else None, force_scale=force_scale)
 
     def _spin_cost(self, final: State) -> torch.Tensor:
         """``spin_weight`` times the squared spin (rad per cycle) cycles leave bodies with. ``[n]``."""
@@ -322,13 +256,13 @@ class AdaptiveController:
 
         return gene_bounds(self.bounds, self.model.n_groups, dtype=self.model.dtype, device=self.model.device)
 
-    def _escalate(self, obs: Observation, water: torch.Tensor, ctx: torch.Tensor, idx: torch.Tensor,
+    def _escalate(self, obs: Observation, believed: Believed, ctx: torch.Tensor, idx: torch.Tensor,
                   dist: torch.Tensor, strokes: torch.Tensor, penalty: torch.Tensor):
         """Where the library falls short (:mod:`controllers.confidence`), a warm-started search of
         the budget the shortfall gives, from the believed mean; agents with the same budget search
         as one batch. The strokes ``[B, K, 2]`` and penalties ``[B]`` after it and the record
         fields (with each agent's ``escalation_rollouts``)."""
-        cfg, model = self.cfg, self.model
+        cfg, model, water, scale = self.cfg, self.model, believed.water, believed.force_scale
         B = strokes.shape[0]
         spin = ctx[:, block_slices()["spin"]].norm(dim=-1)
         off = (obs.state.x - obs.problem.p0).norm(dim=-1) / model.body_length
@@ -343,9 +277,9 @@ class AdaptiveController:
             sub = observation_rows(obs, rows.tolist())
             # the verified penalty may be a mean over belief draws: the search compares at the mean
             unknown = torch.full((len(rows),), float("nan"), dtype=penalty.dtype, device=penalty.device)
-            found, e, used = self._refine(sub, strokes[rows], unknown,
-                                          self._evaluator(sub, Current.constant(water[rows.to(water.device)])), n,
-                                          cfg.fallback_sigma, POPULATION)
+            on = rows.to(water.device)
+            evaluate = self._evaluator(sub, water[on], None if scale is None else scale[on])
+            found, e, used = self._refine(sub, strokes[rows], unknown, evaluate, n, cfg.fallback_sigma, POPULATION)
             strokes[rows], penalty[rows], spent[rows] = found, e.to(penalty.dtype), float(used)
         record = {"coverage_ratio": r, "escalated": (need > 0).to(torch.float64), "escalation_rollouts": spent}
         return strokes, penalty, record

@@ -22,6 +22,7 @@ import torch
 from torchagent.rollout import Current, State, rollout
 
 STEP = 0.005  # m/s, the forward-difference step
+ITERATION_RUNS = 4  # rollouts of an iteration per agent: the estimate and a step along x, y, z
 
 
 def observed_end(model, sim, end: State) -> torch.Tensor:

@@ -60,8 +60,8 @@ def test_the_force_scale_estimator_holds_the_lift_factor_at_one(lib):
     held = AdaptiveController(world, lib, config=AdaptiveConfig(estimator="force-scale", fallback=0))
     run = swim(world, held).runs[0]
     full = adapt_run(lib, over[:2], 3, AdaptiveConfig(fallback=0))
-    assert held.belief.forces[0, 1].item() == 1 and held.belief.cov[0, -1].abs().max().item() == 0
-    assert held.belief.cov[0, :-1, :-1].diagonal().min().item() > 0
+    assert held.estimator.belief.forces[0, 1].item() == 1 and held.estimator.belief.cov[0, -1].abs().max().item() == 0
+    assert held.estimator.belief.cov[0, :-1, :-1].diagonal().min().item() > 0
     assert "lift_factor_estimate" not in run and "lift_factor_std" not in run  # held: no estimate to record
     assert np.any(full["lift_factor_estimate"][1:] != 1)
     # one rollout fewer a cycle in the prediction (no lift column)

@@ -34,7 +34,7 @@ def test_sensing_converges_on_a_steady_current_in_a_closed_loop():
 
     last = result.records[-1].obs
     sensing = AdaptiveController(world, lib, config=last_cycle, backend="eager")
-    sensing.estimate[:] = torch.tensor(est[-1], dtype=sensing.estimate.dtype)
+    sensing.estimator.current[:] = torch.tensor(est[-1], dtype=sensing.estimator.current.dtype)
     knowing = AdaptiveController(world, lib, config=AdaptiveConfig(know_current=True, estimator="last-cycle"),
                                  backend="eager")
     told = replace(last, told=Current.constant(torch.tensor(truth, dtype=torch.float32)))
