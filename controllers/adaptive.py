@@ -3,7 +3,8 @@ in water it senses for itself (the paper's future work, MODEL.md section 8).
 
 Every cycle, per agent:
 
-1. **believe**: with ``estimator: filter`` (the default), fuse the observed state with what the
+1. **believe** (:mod:`controllers.belief`: one object per ``estimator``, each answering
+   ``believe(obs)``): with ``estimator: filter`` (the default), fuse the observed state with what the
    model predicts for the cycle just swum, and estimate the current, a force scale and the
    lift's own factor with their covariances (:mod:`controllers.estimator`; the first cycle
    believes still water and the observation); ``estimator: force-scale`` is the same filter
@@ -13,7 +14,9 @@ Every cycle, per agent:
    state, the force scale and the lift factor);
 2. compute the **context** of the believed state in the believed water
    (:func:`controllers.context.context`) and find the ``k`` nearest library entries, symmetric
-   images included (:mod:`controllers.lookup`);
+   images included (:mod:`controllers.lookup`; the index, like the library's spread that
+   escalation measures against, is made once per library and settings and kept with it:
+   ``Library.tables``);
 3. **propose** the blend of their strokes (``blend``: ``idw`` or ``nearest``) and **verify**:
    simulate the proposal, the k neighbours' strokes and the nearest entry's runners-up
    (``runners_up``) as one small batch in the believed water, and keep the one with the lowest
@@ -31,7 +34,8 @@ Every cycle, per agent:
    believed mean (its mean at the verified choice, step ``fallback_sigma``, ``POPULATION``
    candidates a generation) of up to ``fallback`` rollouts, more the larger the shortfall, plus
    one that scores the verified choice at the believed mean; its best replaces the choice where
-   it is better. ``fallback: 0`` is the controller without escalation, bit for bit;
+   it is better (:meth:`AdaptiveController._escalate`). ``fallback: 0`` is the controller
+   without escalation, bit for bit;
 5. optionally **refine**: a short CMA-ES search with its mean at the choice and a small step,
    ``refine`` rollouts in all (from the believed mean).
 
@@ -164,48 +168,54 @@ class AdaptiveController:
 
     def choose(self, obs: Observation) -> Choice:
         t_start = time.perf_counter()
-        cfg, model = self.cfg, self.model
-        B, K = len(obs.rows), model.n_groups
+        cfg, B = self.cfg, len(obs.rows)
         believed = self.estimator.believe(obs)
         obs, water, spent, record = believed.obs, believed.water, believed.spent, dict(believed.record)
-        ctx = context(model, obs.state, obs.path, obs.problem.u0, water, cycle_time=self.cycle_time)
+        ctx = context(self.model, obs.state, obs.path, obs.problem.u0, water, cycle_time=self.cycle_time)
         idx, dist = self.index.query(ctx, cfg.k)
         neighbours = self.index.strokes[idx]  # [B, k, K, 2]
-        proposal = BLENDS[cfg.blend](neighbours, dist)
-        evaluate = self._evaluator(obs, water, believed.force_scale)
-        if cfg.verify and self.draws > 1:
-            evaluate_robust = self._robust_evaluator(obs)
-        else:
-            evaluate_robust = evaluate
+        strokes, penalty = BLENDS[cfg.blend](neighbours, dist), None  # the proposal, not evaluated yet
         if cfg.verify:
-            parts = [proposal[:, None], neighbours]  # [B, 1 + k, K, 2]
-            if cfg.runners_up:
-                runners = self.index.runners_up[idx[:, 0]]  # [B, R, K, 2]
-                parts.append(torch.where(torch.isfinite(runners), runners, neighbours[:, :1]))
-            cands = torch.cat(parts, 1)
-            low, high = self._bounds()
-            cands = torch.minimum(torch.maximum(cands.reshape(B, -1, 2 * K), low), high)
-            e = evaluate_robust(cands)
-            best = e.argmin(1)
-            strokes = cands[torch.arange(B), best].view(B, K, 2)
-            penalty = e[torch.arange(B), best]
-            spent += cands.shape[1] * self.draws
-        else:
-            strokes, penalty = proposal, torch.full((B,), float("nan"), dtype=proposal.dtype, device=proposal.device)
+            strokes, penalty, used = self._verify(obs, believed, strokes, neighbours, idx)
+            spent += used
         searched = torch.zeros(B, dtype=torch.float64)  # each agent's escalation rollouts
         if cfg.fallback > 0:
             strokes, penalty, escalation = self._escalate(obs, believed, ctx, idx, dist, strokes, penalty)
             record |= escalation
             searched = escalation["escalation_rollouts"]
         if cfg.refine > 0:
-            strokes, penalty, used = self._refine(obs, strokes, penalty, evaluate, cfg.refine, cfg.refine_sigma)
+            strokes, penalty, used = self._refine(obs, believed, strokes, penalty)
             spent += used
+        if penalty is None:  # the choice's penalty, NaN where nothing evaluated it
+            penalty = torch.full((B,), float("nan"), dtype=strokes.dtype, device=strokes.device)
         ms = (time.perf_counter() - t_start) * 1000
         return Choice(strokes, record={"current_estimate": water, "current_change": believed.changed.to(water.dtype),
                                        **record,
                                        "rollouts": torch.full((B,), float(spent)) + searched,
                                        "controller_ms": torch.full((B,), ms / B)},
                       info={"penalty": penalty, "neighbours": self.index.entry[idx], "distance": dist})
+
+    def _verify(self, obs: Observation, believed: Believed, proposal: torch.Tensor, neighbours: torch.Tensor,
+                idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, int]:
+        """Simulate the ``proposal [B, K, 2]``, the ``neighbours [B, k, K, 2]`` (keys ``idx [B, k]``)
+        and the nearest entry's runners-up from the belief (:meth:`_robust_evaluator` where it
+        draws more than the mean) and keep the lowest penalty: ``(strokes [B, K, 2], penalty [B],
+        rollouts spent per agent)``."""
+        B, K = len(obs.rows), self.model.n_groups
+        if self.draws > 1:
+            evaluate = self._robust_evaluator(obs)
+        else:
+            evaluate = self._evaluator(obs, believed.water, believed.force_scale)
+        parts = [proposal[:, None], neighbours]  # [B, 1 + k, K, 2]
+        if self.cfg.runners_up:
+            runners = self.index.runners_up[idx[:, 0]]  # [B, R, K, 2]
+            parts.append(torch.where(torch.isfinite(runners), runners, neighbours[:, :1]))
+        cands = torch.cat(parts, 1)
+        low, high = self._bounds()
+        cands = torch.minimum(torch.maximum(cands.reshape(B, -1, 2 * K), low), high)
+        e = evaluate(cands)
+        best = e.argmin(1)
+        return cands[torch.arange(B), best].view(B, K, 2), e[torch.arange(B), best], cands.shape[1] * self.draws
 
     def _robust_evaluator(self, obs: Observation):
         """``evaluate(genes [B, n, 2K]) -> [B, n]``: the mean of each candidate's penalty (as
@@ -256,39 +266,65 @@ class AdaptiveController:
 
         return gene_bounds(self.bounds, self.model.n_groups, dtype=self.model.dtype, device=self.model.device)
 
-    def _escalate(self, obs: Observation, believed: Believed, ctx: torch.Tensor, idx: torch.Tensor,
-                  dist: torch.Tensor, strokes: torch.Tensor, penalty: torch.Tensor):
-        """Where the library falls short (:mod:`controllers.confidence`), a warm-started search of
-        the budget the shortfall gives, from the believed mean; agents with the same budget search
-        as one batch. The strokes ``[B, K, 2]`` and penalties ``[B]`` after it and the record
-        fields (with each agent's ``escalation_rollouts``)."""
-        cfg, model, water, scale = self.cfg, self.model, believed.water, believed.force_scale
-        B = strokes.shape[0]
+    def _coverage(self, obs: Observation, water: torch.Tensor, ctx: torch.Tensor, idx: torch.Tensor,
+                  dist: torch.Tensor, penalty: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """How well the library covers each agent's situation (:mod:`controllers.confidence`): the
+        ratios ``[B, 5]`` and the escalated search's budget ``[B]`` (rollouts, 0: covered) of the
+        context ``ctx [B, D]`` in the believed ``water [B, 3]``, the keys found ``idx, dist [B, k]``
+        and the verified ``penalty [B]`` (None: not verified)."""
         spin = ctx[:, block_slices()["spin"]].norm(dim=-1)
-        off = (obs.state.x - obs.problem.p0).norm(dim=-1) / model.body_length
-        r = ratios(cfg.confidence, self.reference, distance=dist[:, 0], penalty=penalty,
+        off = (obs.state.x - obs.problem.p0).norm(dim=-1) / self.model.body_length
+        r = ratios(self.cfg.confidence, self.reference, distance=dist[:, 0], penalty=penalty,
                    entry_penalty=self.entry_penalty[self.index.entry[idx[:, 0]]], path_distance=off, spin=spin,
                    current=water)
-        need = budget(shortfall(r), cfg.fallback, cfg.confidence, POPULATION).cpu()
+        return r, budget(shortfall(r), self.cfg.fallback, self.cfg.confidence, POPULATION).cpu()
+
+    def _escalate(self, obs: Observation, believed: Believed, ctx: torch.Tensor, idx: torch.Tensor,
+                  dist: torch.Tensor, strokes: torch.Tensor, penalty: torch.Tensor | None):
+        """Where the library falls short (:meth:`_coverage`), a warm-started search of the budget
+        the shortfall gives, from the believed mean, started from the choice scored there (the
+        verified ``penalty`` may be a mean over belief draws, None where nothing was verified);
+        agents with the same budget search as one batch. The strokes ``[B, K, 2]`` and penalties
+        ``[B]`` after it (None where some agent's choice is still not evaluated) and the record
+        fields (with each agent's ``escalation_rollouts``)."""
+        water, scale = believed.water, believed.force_scale
+        r, need = self._coverage(obs, water, ctx, idx, dist, penalty)
+        B = strokes.shape[0]
         spent = torch.zeros(B, dtype=torch.float64)
-        strokes, penalty = strokes.clone(), penalty.clone()
+        strokes = strokes.clone()
+        found = strokes.new_zeros(B) if penalty is None else penalty.clone()
+        known = torch.full((B,), penalty is not None)
         for n in sorted(set(need.tolist()) - {0}):
             rows = torch.nonzero(need == n)[:, 0]
-            sub = observation_rows(obs, rows.tolist())
-            # the verified penalty may be a mean over belief draws: the search compares at the mean
-            unknown = torch.full((len(rows),), float("nan"), dtype=penalty.dtype, device=penalty.device)
-            on = rows.to(water.device)
+            sub, on = observation_rows(obs, rows.tolist()), rows.to(water.device)
             evaluate = self._evaluator(sub, water[on], None if scale is None else scale[on])
-            found, e, used = self._refine(sub, strokes[rows], unknown, evaluate, n, cfg.fallback_sigma, POPULATION)
-            strokes[rows], penalty[rows], spent[rows] = found, e.to(penalty.dtype), float(used)
+            start = evaluate(strokes[rows].reshape(len(rows), 1, -1))[:, 0]
+            chosen, e, used = self._warm_search(sub, strokes[rows], start, evaluate, n, self.cfg.fallback_sigma,
+                                                POPULATION)
+            strokes[rows], found[rows], known[rows], spent[rows] = chosen, e.to(found.dtype), True, float(used + 1)
         record = {"coverage_ratio": r, "escalated": (need > 0).to(torch.float64), "escalation_rollouts": spent}
-        return strokes, penalty, record
+        return strokes, found if bool(known.all()) else None, record
 
-    def _refine(self, obs: Observation, strokes: torch.Tensor, penalty: torch.Tensor, evaluate, rollouts: int,
-                sigma: float, population: int = REFINE_POPULATION):
+    def _refine(self, obs: Observation, believed: Believed, strokes: torch.Tensor, penalty: torch.Tensor | None):
+        """``refine`` rollouts of a warm-started search from the believed mean, step
+        ``refine_sigma``, its mean at the choice ``strokes [B, K, 2]``: the strokes and penalties
+        ``[B]`` after it and the rollouts spent per agent. ``penalty``: the choice's; where it is
+        None (not evaluated) or not finite for some agent (a diverged rollout), the choice is
+        scored here first, one rollout more."""
+        B = strokes.shape[0]
+        evaluate = self._evaluator(obs, believed.water, believed.force_scale)
+        known = penalty is not None and bool(torch.isfinite(penalty).all())
+        start = penalty if known else evaluate(strokes.reshape(B, 1, -1))[:, 0]
+        chosen, e, used = self._warm_search(obs, strokes, start, evaluate, self.cfg.refine, self.cfg.refine_sigma,
+                                            REFINE_POPULATION)
+        return chosen, e, used + (0 if known else 1)
+
+    def _warm_search(self, obs: Observation, strokes: torch.Tensor, start: torch.Tensor, evaluate, rollouts: int,
+                     sigma: float, population: int) -> tuple[torch.Tensor, torch.Tensor, int]:
         """A CMA-ES of about ``rollouts`` rollouts (generations of up to ``population``
-        candidates), its mean at ``strokes`` (whose ``penalty`` verify found; NaN: evaluated
-        here first), step ``sigma``; the better of its best and the start, and the rollouts spent."""
+        candidates), its mean at ``strokes [B, K, 2]`` whose penalty is ``start [B]``, first step
+        ``sigma``, scored by ``evaluate``: the better of its best and the start (``strokes [B, K,
+        2]``, ``penalty [B]``) and the rollouts it spent per agent."""
         from .base import Streams, minimize
 
         B, K = strokes.shape[0], self.model.n_groups
@@ -298,9 +334,7 @@ class AdaptiveController:
                                cmaes=CMAESConfig(population=pop, generations=gens, sigma0=sigma))
         opt = make_optimizer(ocfg, K, B, Streams([self.generators[r] for r in obs.rows], B), dtype=self.model.dtype,
                              device=self.model.device, init=strokes.reshape(B, 1, 2 * K))
-        known = bool(torch.isfinite(penalty).all())
-        start = penalty if known else evaluate(strokes.reshape(B, 1, 2 * K))[:, 0]
         minimize(opt, evaluate)
         better = opt.best_penalty < start
         chosen = torch.where(better[:, None], opt.best_x, strokes.reshape(B, 2 * K)).view(B, K, 2)
-        return chosen, torch.minimum(opt.best_penalty, start), opt.evaluations // B + (0 if known else 1)
+        return chosen, torch.minimum(opt.best_penalty, start), opt.evaluations // B

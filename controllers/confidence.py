@@ -107,16 +107,19 @@ def _groups(lib: Library) -> np.ndarray:
     return np.array([names[o] if o else c for c, o in enumerate(origin)], dtype=np.int64)
 
 
-def ratios(cfg: ConfidenceConfig, ref: Reference, *, distance: torch.Tensor, penalty: torch.Tensor,
+def ratios(cfg: ConfidenceConfig, ref: Reference, *, distance: torch.Tensor, penalty: torch.Tensor | None,
            entry_penalty: torch.Tensor, path_distance: torch.Tensor, spin: torch.Tensor,
            current: torch.Tensor) -> torch.Tensor:
     """The ratios ``[B, 5]`` (``SIGNALS`` order) of ``distance: [B]`` to the nearest key, the
     verified ``penalty: [B]`` against the nearest entry's ``entry_penalty: [B]``,
     ``path_distance: [B]`` (body lengths), ``spin: [B]`` (rad per cycle) and the believed
     ``current: [B, 3]`` (m/s). An infinite penalty (every candidate diverged) is infinitely short;
-    a signal that cannot be measured (no verified penalty, a library of one cell or of still
-    water alone: its reference is not finite and positive) reads 0."""
-    pen = torch.nan_to_num(penalty, nan=0.0, posinf=float("inf")).to(torch.float64)
+    a signal that cannot be measured (no verified penalty: None or NaN; a library of one cell or
+    of still water alone: its reference is not finite and positive) reads 0."""
+    if penalty is None:
+        pen = torch.zeros(distance.shape, dtype=torch.float64, device=distance.device)
+    else:
+        pen = torch.nan_to_num(penalty, nan=0.0, posinf=float("inf")).to(torch.float64)
     entry = entry_penalty.to(pen)
     by_entry = torch.where(entry > 0, pen / (cfg.penalty * entry.clamp_min(1e-30)), torch.zeros_like(pen))
     return torch.stack([_over(distance, cfg.lookup * ref.lookup), by_entry, _over(path_distance, cfg.path),
