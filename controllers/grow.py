@@ -290,11 +290,7 @@ def grow_library(job: GrowJob, out: str | Path, *, engine: str = "local", addres
         return common | {"done": done, "shards": len(groups), "interrupted": stopped,
                          "seconds": time.perf_counter() - t0}
     collected = [load_shard(parts, i, "collect") for i in range(len(groups))]
-    situations, origins = [], []
-    for n, shard in enumerate(collected):
-        for r in range(len(shard["time"])):
-            situations.append({k: shard[k][r] for k in SITUATION_FIELDS})
-            origins.append(f"grow:{job.cases.source}:{job.cases.cases[n].name}")
+    situations, origins = collected_situations(job, collected)
     bl = float(job.library["body_length"])
     scenes = [cell_scene(job.base, s, job.seed + i, bl) for i, s in enumerate(situations)]
     size = job.shard_size
@@ -309,6 +305,18 @@ def grow_library(job: GrowJob, out: str | Path, *, engine: str = "local", addres
         save_library(out, grown_fields(job, collected, searched, situations, origins, scenes, runs))
         shutil.rmtree(parts, ignore_errors=True)
     return result
+
+
+def collected_situations(job: GrowJob, collected: list[dict]) -> tuple[list[dict], list[str]]:
+    """The situations of the collection shards ``collected`` (one per case), in case then cycle
+    order, each a dict of :data:`SITUATION_FIELDS`, and the ``cell_origin`` each cell grown from
+    one will have (``"grow:<cases file>:<case>"``)."""
+    situations, origins = [], []
+    for n, shard in enumerate(collected):
+        for r in range(len(shard["time"])):
+            situations.append({k: shard[k][r] for k in SITUATION_FIELDS})
+            origins.append(f"grow:{job.cases.source}:{job.cases.cases[n].name}")
+    return situations, origins
 
 
 def check_base_build(lib: Library, runs: dict) -> None:
