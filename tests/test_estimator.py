@@ -166,3 +166,23 @@ def test_report_and_the_overlay_show_the_lift_factor(tmp_path, capsys):
     assert "the truth differed from the scene: lift_scale 0.85" in text
     last_cycle = int(run["cycle_start"][-2])  # a frame of the last cycle
     assert f"lift factor {last:.3f} +- " in Playback(run, resolution=3).info(last_cycle + 1).text()
+
+
+def test_every_estimator_answers_the_same_calls_and_a_new_swim_starts_still(lib):
+    from controllers.belief import ESTIMATORS, Believed
+
+    world = build_world(load_scene(SCENES / "straight.yaml", ["water.current=[0, 0.02, 0]", "planner.max_cycles=2"]))
+    controllers = {name: AdaptiveController(world, lib, config=AdaptiveConfig(estimator=name, fallback=0),
+                                            backend="eager") for name in ESTIMATORS}
+    records = swim(world, controllers["filter"]).records
+    for name, controller in controllers.items():
+        first, second = (controller.estimator.believe(r.obs) for r in records)
+        assert isinstance(first, Believed) and first.spent == 0 and torch.all(first.water == 0)
+        assert second.spent > 0 and second.water.shape == (1, 3) and second.changed.shape == (1,)
+        assert (second.force_scale is None) == (name == "last-cycle") and ("current_std" in second.record) == (
+            name != "last-cycle")
+        assert controller.draws == (1 if name == "last-cycle" else 3)
+        with pytest.raises(ValueError, match="know_current needs the swim to tell the current"):
+            AdaptiveController(world, lib, config=AdaptiveConfig(estimator=name, know_current=True, fallback=0),
+                               backend="eager").estimator.believe(records[0].obs)
+    assert len({id(c.index) for c in controllers.values()}) == 1  # one index per library and settings
