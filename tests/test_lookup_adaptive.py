@@ -14,7 +14,6 @@ from controllers.replay import ReplayController
 from controllers.swim import swim
 from torchagent.cli import main
 from torchagent.config import load_scene
-from torchagent.rollout import Current
 from torchagent.scene import build_world
 from torchagent.symmetry import map_strokes
 
@@ -57,13 +56,13 @@ def test_verification_charges_the_spin_a_cycle_leaves_and_only_that():
 
     world = build_world(load_scene(SCENES / "straight.yaml", ["planner.max_cycles=1"]), dtype="float64")
     obs = swim(world, ReplayController(np.zeros((1, 8, 2)) + [0.3, 0.3])).records[0].obs  # at rest, on the path
-    believed = Current.constant(torch.zeros(1, 3, dtype=torch.float64))
+    water = torch.zeros(1, 3, dtype=torch.float64)  # still water, the model's own forces (force scale None)
     plain, charged = (AdaptiveController(world, SHIPPED, config=AdaptiveConfig(spin_weight=w), backend="eager")
                       for w in (0.0, 2.0))
     symmetric = torch.tensor([0.4, 0.3] * 8, dtype=torch.float64)
     one_sided = torch.tensor([0.4, 0.3] + [0.0, 0.3] * 7, dtype=torch.float64)  # group 0 alone
     genes = torch.stack([symmetric, one_sided])[None]  # [1, 2, 2K]
-    extra = charged._evaluator(obs, believed)(genes) - plain._evaluator(obs, believed)(genes)
+    extra = charged._evaluator(obs, water, None)(genes) - plain._evaluator(obs, water, None)(genes)
     assert abs(float(extra[0, 0])) < 1e-12  # a symmetric stroke from rest in still water leaves no spin
     assert float(extra[0, 1]) > 1e-4  # one flap swinging alone turns the body, and that is charged
 
