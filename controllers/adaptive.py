@@ -3,7 +3,8 @@ in water it senses for itself (the paper's future work, MODEL.md section 8).
 
 Every cycle, per agent:
 
-1. **believe**: with ``estimator: filter`` (the default), fuse the observed state with what the
+1. **believe** (:mod:`controllers.belief`: one object per ``estimator``, each answering
+   ``believe(obs)``): with ``estimator: filter`` (the default), fuse the observed state with what the
    model predicts for the cycle just swum, and estimate the current, a force scale and the
    lift's own factor with their covariances (:mod:`controllers.estimator`; the first cycle
    believes still water and the observation); ``estimator: force-scale`` is the same filter
@@ -13,7 +14,9 @@ Every cycle, per agent:
    state, the force scale and the lift factor);
 2. compute the **context** of the believed state in the believed water
    (:func:`controllers.context.context`) and find the ``k`` nearest library entries, symmetric
-   images included (:mod:`controllers.lookup`);
+   images included (:mod:`controllers.lookup`; the index, like the library's spread that
+   escalation measures against, is made once per library and settings and kept with it:
+   ``Library.tables``);
 3. **propose** the blend of their strokes (``blend``: ``idw`` or ``nearest``) and **verify**:
    simulate the proposal, the k neighbours' strokes and the nearest entry's runners-up
    (``runners_up``) as one small batch in the believed water, and keep the one with the lowest
@@ -31,7 +34,8 @@ Every cycle, per agent:
    believed mean (its mean at the verified choice, step ``fallback_sigma``, ``POPULATION``
    candidates a generation) of up to ``fallback`` rollouts, more the larger the shortfall, plus
    one that scores the verified choice at the believed mean; its best replaces the choice where
-   it is better. ``fallback: 0`` is the controller without escalation, bit for bit;
+   it is better (:meth:`AdaptiveController._escalate`). ``fallback: 0`` is the controller
+   without escalation, bit for bit;
 5. optionally **refine**: a short CMA-ES search with its mean at the choice and a small step,
    ``refine`` rollouts in all (from the believed mean).
 
@@ -50,27 +54,24 @@ above 1 is short), ``escalated`` (1 where it searched) and ``escalation_rollouts
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import torch
 
 from torchagent.config import CMAESConfig, ConfigError, OptimizerConfig
-from torchagent.observation import velocities
 from torchagent.rollout import Current, State, rollout, step_for
 from torchagent.scene import World
 
+from .belief import ESTIMATORS, Believed
 from .confidence import ConfidenceConfig, Reference, budget, ratios, shortfall
 from .context import block_slices, body_spin, context
 from .cycle import penalty_of, problem_rows, shifted_problem
-from .estimator import N as BELIEF_SIZE, Belief, BeliefConfig
+from .estimator import N as BELIEF_SIZE, BeliefConfig
 from .library import Library, load_library
 from .lookup import BLENDS, LibraryIndex
 from .search import cycle_evaluator, make_optimizer
-from .sensing import estimate_current
 from .swim import Choice, Observation, check_together, observation_rows
 
-# the belief; the same with one force scale (no lift factor); the current alone from the last cycle
-ESTIMATORS = ("filter", "force-scale", "last-cycle")
 FALLBACK = 1000  # the default cap on an escalated cycle's rollouts
 POPULATION = 20  # candidates per generation of the escalated search (as re-optimisation's CMA-ES, half)
 REFINE_POPULATION = 10  # and of the refine search, at most
@@ -96,6 +97,32 @@ class AdaptiveConfig:
     fallback_sigma: float = 0.3  # the escalated search's first step, in the unit box (re-optimisation's)
     confidence: ConfidenceConfig = ConfidenceConfig()
 
+    def check(self) -> None:
+        """Raise ConfigError naming the first setting out of range, by its field's name (``blend``,
+        ``fallback``, ``confidence.quantile``, ...)."""
+        choices = {"blend": tuple(BLENDS), "estimator": tuple(ESTIMATORS)}
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                raise ConfigError(name, "", f"must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
+        for name, lowest in (("k", 1), ("refine", 0), ("robust", 0), ("spin_weight", 0)):
+            if not getattr(self, name) >= lowest:
+                raise ConfigError(name, "", f"must be >= {lowest}, got {getattr(self, name)}")
+        if problem := fallback_problem(self.fallback):
+            raise ConfigError("fallback", "", problem)
+        for name in ("refine_sigma", "fallback_sigma"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(name, "", f"must be > 0, got {getattr(self, name)}")
+        self.confidence.check()
+
+
+def fallback_problem(fallback: int) -> str:
+    """What is wrong with an escalation cap of ``fallback`` rollouts, "" where nothing is: it is 0
+    (never escalate) or at least one generation of the escalated search (:data:`POPULATION`)."""
+    if fallback == 0 or fallback >= POPULATION:
+        return ""
+    return (f"must be 0 (never escalate) or at least {POPULATION} rollouts (one generation of the search), "
+            f"got {fallback}")
+
 
 VERIFY_OPTIONS = ("runners_up", "spin_weight", "estimator", "robust", "fallback")  # adapt's and evaluate's
 
@@ -116,155 +143,79 @@ class AdaptiveController:
         self.lib = library if isinstance(library, Library) else load_library(library)
         for w in worlds:
             self.lib.check_world(w)
-        if config.blend not in BLENDS:
-            raise ConfigError("--blend", "", f"must be one of {', '.join(BLENDS)}, got {config.blend!r}")
-        if config.estimator not in ESTIMATORS:
-            raise ConfigError("--estimator", "", f"must be one of {', '.join(ESTIMATORS)}, got {config.estimator!r}")
-        if config.robust < 0:
-            raise ConfigError("--robust", "", f"must be >= 0, got {config.robust}")
-        if config.fallback != 0 and config.fallback < POPULATION:
-            raise ConfigError("--fallback", "", f"must be 0 (never escalate) or at least {POPULATION} rollouts "
-                              f"(one generation of the search), got {config.fallback}")
-        if not config.fallback_sigma > 0:
-            raise ConfigError("fallback_sigma", "", f"must be > 0, got {config.fallback_sigma}")
-        config.confidence.check()
+        config.check()
         w0 = worlds[0]
         self.cfg, self.model, self.water, self.sim = config, w0.model, w0.water, w0.sim
         self.planner, self.bounds = w0.scene.planner, w0.scene.optimizer
         self.cycle_time = self.sim.dt * self.sim.steps_per_cycle
-        self.index = LibraryIndex(self.lib, symmetries=config.symmetries, dtype=self.model.dtype,
-                                  device=self.model.device)
-        self.reference = self._reference() if config.fallback else None
+        tables = dict(symmetries=config.symmetries, dtype=self.model.dtype, device=self.model.device)
+        self.index = LibraryIndex.of(self.lib, **tables)
+        self.reference = Reference.kept(self.lib, config.confidence.quantile, **tables) if config.fallback else None
         self.entry_penalty = torch.as_tensor(self.lib["penalty"], dtype=torch.float64, device=self.model.device)
         self.generators = [torch.Generator().manual_seed(w.scene.seed if seed is None else seed) for w in worlds]
         n = len(worlds)
         backend = backend or w0.scene.sim.backend
         step = lambda batch: step_for(self.model, self.water, self.sim, backend, batch)  # noqa: E731
         self.candidates = 1 + config.k + config.runners_up * self.lib["runners_up"].shape[1]
-        self.filtered = config.estimator != "last-cycle"
-        belief_cfg = replace(config.belief, lift_prior=0.0, lift_walk=0.0) if config.estimator == "force-scale" \
-            else config.belief
-        self.draws = 1 + 2 * config.robust if self.filtered else 1
+        self.estimator = ESTIMATORS[config.estimator](worlds, config, step)
+        self.draws = self.estimator.draws(config.robust)
         self.verify_step = step(n * self.candidates * self.draws)
-        self.sense_step = step(n * (belief_cfg.runs if self.filtered else 4))
-        self.estimate = torch.zeros(n, 3, dtype=self.model.dtype, device=self.model.device)
-        sensors = torch.stack([config.belief.sensor_sd(w.scene.observation_noise) for w in worlds])
-        self.belief = Belief(self.model, self.water, self.sim, n, belief_cfg, sensors, step_fn=self.sense_step)
 
     @property
     def build(self) -> dict:
         """What makes this controller's choices: its step's build (:attr:`~torchagent.backends.Step.build`)."""
         return self.verify_step.build
 
-    def _reference(self) -> Reference:
-        """The library's own spread (:class:`Reference`), computed once per loaded library and
-        kept with it (about a second and a half for the shipped one)."""
-        kept = vars(self.lib).setdefault("_references", {})
-        key = (self.cfg.confidence.quantile, self.cfg.symmetries, str(self.model.dtype), str(self.model.device))
-        if key not in kept:
-            kept[key] = Reference.of(self.lib, self.index, self.cfg.confidence.quantile)
-        return kept[key]
-
-    def _believed(self, obs: Observation) -> tuple[torch.Tensor, torch.Tensor, int]:
-        """The current each agent believes in at the cycle start ``[B, 3]``, whether it jumped, rollouts spent."""
-        rows = torch.tensor(obs.rows, device=self.estimate.device)
-        if obs.cycle == 0:  # a new swim: still water until the first cycle is seen
-            self.estimate[rows] = 0.0
-        if self.cfg.know_current:
-            if obs.told is None:
-                raise ValueError("know_current needs the swim to tell the current: swim(..., tell_current=True)")
-            new = self._told(obs, obs.t0).to(self.model.dtype)  # in a field: the water at the centre
-            spent = 0
-        elif obs.previous is None:
-            new, spent = self.estimate[rows], 0
-        else:
-            prev = obs.previous
-            new, _ = estimate_current(self.model, self.water, self.sim, prev.start, prev.strokes.to(self.model.dtype),
-                                      prev.end, self.estimate[rows], iterations=self.cfg.sensing_iterations,
-                                      step_fn=self.sense_step)
-            spent = 4 * self.cfg.sensing_iterations
-        jumped = (new - self.estimate[rows]).norm(dim=-1) > self.cfg.change_threshold
-        self.estimate[rows] = new
-        return new, jumped, spent
-
     def choose(self, obs: Observation) -> Choice:
         t_start = time.perf_counter()
-        cfg, model = self.cfg, self.model
-        B, K = len(obs.rows), model.n_groups
-        if self.filtered:
-            obs, water, jumped, spent, record = self._filter(obs)
-        else:
-            (water, jumped, spent), record = self._believed(obs), {}
-        ctx = context(model, obs.state, obs.path, obs.problem.u0, water, cycle_time=self.cycle_time)
+        cfg, B = self.cfg, len(obs.rows)
+        believed = self.estimator.believe(obs)
+        obs, water, spent, record = believed.obs, believed.water, believed.spent, dict(believed.record)
+        ctx = context(self.model, obs.state, obs.path, obs.problem.u0, water, cycle_time=self.cycle_time)
         idx, dist = self.index.query(ctx, cfg.k)
         neighbours = self.index.strokes[idx]  # [B, k, K, 2]
-        proposal = BLENDS[cfg.blend](neighbours, dist)
-        evaluate = self._evaluator(obs, Current.constant(water))
-        if cfg.verify and self.draws > 1:
-            evaluate_robust = self._robust_evaluator(obs)
-        else:
-            evaluate_robust = evaluate
+        strokes, penalty = BLENDS[cfg.blend](neighbours, dist), None  # the proposal, not evaluated yet
         if cfg.verify:
-            parts = [proposal[:, None], neighbours]  # [B, 1 + k, K, 2]
-            if cfg.runners_up:
-                runners = self.index.runners_up[idx[:, 0]]  # [B, R, K, 2]
-                parts.append(torch.where(torch.isfinite(runners), runners, neighbours[:, :1]))
-            cands = torch.cat(parts, 1)
-            low, high = self._bounds()
-            cands = torch.minimum(torch.maximum(cands.reshape(B, -1, 2 * K), low), high)
-            e = evaluate_robust(cands)
-            best = e.argmin(1)
-            strokes = cands[torch.arange(B), best].view(B, K, 2)
-            penalty = e[torch.arange(B), best]
-            spent += cands.shape[1] * self.draws
-        else:
-            strokes, penalty = proposal, torch.full((B,), float("nan"), dtype=proposal.dtype, device=proposal.device)
+            strokes, penalty, used = self._verify(obs, believed, strokes, neighbours, idx)
+            spent += used
         searched = torch.zeros(B, dtype=torch.float64)  # each agent's escalation rollouts
         if cfg.fallback > 0:
-            strokes, penalty, escalation = self._escalate(obs, water, ctx, idx, dist, strokes, penalty)
+            strokes, penalty, escalation = self._escalate(obs, believed, ctx, idx, dist, strokes, penalty)
             record |= escalation
             searched = escalation["escalation_rollouts"]
         if cfg.refine > 0:
-            strokes, penalty, used = self._refine(obs, strokes, penalty, evaluate, cfg.refine, cfg.refine_sigma)
+            strokes, penalty, used = self._refine(obs, believed, strokes, penalty)
             spent += used
+        if penalty is None:  # the choice's penalty, NaN where nothing evaluated it
+            penalty = torch.full((B,), float("nan"), dtype=strokes.dtype, device=strokes.device)
         ms = (time.perf_counter() - t_start) * 1000
-        return Choice(strokes, record={"current_estimate": water, "current_change": jumped.to(water.dtype), **record,
+        return Choice(strokes, record={"current_estimate": water, "current_change": believed.changed.to(water.dtype),
+                                       **record,
                                        "rollouts": torch.full((B,), float(spent)) + searched,
                                        "controller_ms": torch.full((B,), ms / B)},
                       info={"penalty": penalty, "neighbours": self.index.entry[idx], "distance": dist})
 
-    def _filter(self, obs: Observation):
-        """The belief at this cycle start (:mod:`controllers.estimator`): the observation in
-        ``obs`` replaced by the believed state (and its cycle problem); the believed current
-        ``[B, 3]``, whether a change was detected ``[B]``, rollouts spent, the record fields."""
-        rows = torch.tensor(obs.rows, device=self.model.device)
-        b = self.belief
-        spent = 0
-        if obs.cycle == 0 or obs.previous is None:  # a new swim: still water, the state as observed
-            b.reset(rows, obs.state)
+    def _verify(self, obs: Observation, believed: Believed, proposal: torch.Tensor, neighbours: torch.Tensor,
+                idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, int]:
+        """Simulate the ``proposal [B, K, 2]``, the ``neighbours [B, k, K, 2]`` (keys ``idx [B, k]``)
+        and the nearest entry's runners-up from the belief (:meth:`_robust_evaluator` where it
+        draws more than the mean) and keep the lowest penalty: ``(strokes [B, K, 2], penalty [B],
+        rollouts spent per agent)``."""
+        B, K = len(obs.rows), self.model.n_groups
+        if self.draws > 1:
+            evaluate = self._robust_evaluator(obs)
         else:
-            if self.cfg.know_current:
-                b.pin_current(rows, self._told(obs, obs.previous.t0))
-            predicted, F, spent = b.predict(rows, obs.previous.strokes.to(self.model.dtype), obs.previous.t0)
-            b.update(rows, predicted, F, obs.state)
-        if self.cfg.know_current:
-            b.pin_current(rows, self._told(obs, obs.t0))
-        state, water, forces, _ = b.rows(rows)
-        c_std, s_std, l_std = b.std(rows)
-        v, w = velocities(self.model, state)
-        obs = replace(obs, state=state, problem=shifted_problem(obs.problem, state.x))
-        record = {"current_std": c_std, "force_scale_estimate": forces[:, 0], "force_scale_std": s_std,
-                  "innovation_nis": b.nis[rows.cpu()], "believed_position": state.x, "believed_orientation": state.q,
-                  "believed_velocity": v, "believed_spin": w}
-        if not b.cfg.lift_held:  # a held lift factor is no estimate: nothing recorded
-            record |= {"lift_factor_estimate": forces[:, 1], "lift_factor_std": l_std}
-        return obs, water, b.changed[rows.cpu()], spent, record
-
-    def _told(self, obs: Observation, t: float) -> torch.Tensor:
-        if obs.told is None:
-            raise ValueError("know_current needs the swim to tell the current: swim(..., tell_current=True)")
-        at = torch.tensor([t], dtype=self.model.dtype, device=self.model.device)
-        return obs.told.velocity_at(obs.state.x[:, None], at)[:, 0]  # in a field: the water at the centre
+            evaluate = self._evaluator(obs, believed.water, believed.force_scale)
+        parts = [proposal[:, None], neighbours]  # [B, 1 + k, K, 2]
+        if self.cfg.runners_up:
+            runners = self.index.runners_up[idx[:, 0]]  # [B, R, K, 2]
+            parts.append(torch.where(torch.isfinite(runners), runners, neighbours[:, :1]))
+        cands = torch.cat(parts, 1)
+        low, high = self._bounds()
+        cands = torch.minimum(torch.maximum(cands.reshape(B, -1, 2 * K), low), high)
+        e = evaluate(cands)
+        best = e.argmin(1)
+        return cands[torch.arange(B), best].view(B, K, 2), e[torch.arange(B), best], cands.shape[1] * self.draws
 
     def _robust_evaluator(self, obs: Observation):
         """``evaluate(genes [B, n, 2K]) -> [B, n]``: the mean of each candidate's penalty (as
@@ -276,7 +227,7 @@ class AdaptiveController:
         B, m, d = len(obs.rows), self.cfg.robust, self.draws
         z = torch.stack([torch.randn(m, BELIEF_SIZE, generator=self.generators[r], dtype=torch.float64)
                          for r in obs.rows])
-        states, currents, scales = self.belief.samples(rows, z)  # [B*d], agent-major
+        states, currents, scales = self.estimator.samples(rows, z)  # [B*d], agent-major
         problem = shifted_problem(obs.problem, states.x, torch.arange(B, device=model.device).repeat_interleave(d))
         band = self.planner.return_band * model.body_length
 
@@ -295,16 +246,15 @@ class AdaptiveController:
 
         return evaluate
 
-    def _evaluator(self, obs: Observation, believed: Current):
+    def _evaluator(self, obs: Observation, water: torch.Tensor, force_scale: torch.Tensor | None):
         """``evaluate(genes [B, n, 2K]) -> [B, n]``: eq. (13) of every candidate's cycle from the
-        current state in the believed water, plus ``spin_weight`` times the squared spin (rad per
-        cycle) it leaves the body with."""
-        model = self.model
-        scale = self.belief.forces[torch.tensor(obs.rows, device=model.device)] if self.filtered else None
-        return cycle_evaluator(model, self.water, self.sim, obs.problem, obs.state, believed, t0=obs.t0,
-                               step_fn=self.verify_step, weights=self.planner.weights,
-                               band=self.planner.return_band * model.body_length,
-                               end_cost=self._spin_cost if self.cfg.spin_weight else None, force_scale=scale)
+        current state in the believed ``water [B, 3]`` with the believed ``force_scale [B, 2]``
+        (None: the model's own), plus ``spin_weight`` times the squared spin (rad per cycle) it
+        leaves the body with."""
+        return cycle_evaluator(self.model, self.water, self.sim, obs.problem, obs.state, Current.constant(water),
+                               t0=obs.t0, step_fn=self.verify_step, weights=self.planner.weights,
+                               band=self.planner.return_band * self.model.body_length,
+                               end_cost=self._spin_cost if self.cfg.spin_weight else None, force_scale=force_scale)
 
     def _spin_cost(self, final: State) -> torch.Tensor:
         """``spin_weight`` times the squared spin (rad per cycle) cycles leave bodies with. ``[n]``."""
@@ -316,39 +266,65 @@ class AdaptiveController:
 
         return gene_bounds(self.bounds, self.model.n_groups, dtype=self.model.dtype, device=self.model.device)
 
-    def _escalate(self, obs: Observation, water: torch.Tensor, ctx: torch.Tensor, idx: torch.Tensor,
-                  dist: torch.Tensor, strokes: torch.Tensor, penalty: torch.Tensor):
-        """Where the library falls short (:mod:`controllers.confidence`), a warm-started search of
-        the budget the shortfall gives, from the believed mean; agents with the same budget search
-        as one batch. The strokes ``[B, K, 2]`` and penalties ``[B]`` after it and the record
-        fields (with each agent's ``escalation_rollouts``)."""
-        cfg, model = self.cfg, self.model
-        B = strokes.shape[0]
+    def _coverage(self, obs: Observation, water: torch.Tensor, ctx: torch.Tensor, idx: torch.Tensor,
+                  dist: torch.Tensor, penalty: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """How well the library covers each agent's situation (:mod:`controllers.confidence`): the
+        ratios ``[B, 5]`` and the escalated search's budget ``[B]`` (rollouts, 0: covered) of the
+        context ``ctx [B, D]`` in the believed ``water [B, 3]``, the keys found ``idx, dist [B, k]``
+        and the verified ``penalty [B]`` (None: not verified)."""
         spin = ctx[:, block_slices()["spin"]].norm(dim=-1)
-        off = (obs.state.x - obs.problem.p0).norm(dim=-1) / model.body_length
-        r = ratios(cfg.confidence, self.reference, distance=dist[:, 0], penalty=penalty,
+        off = (obs.state.x - obs.problem.p0).norm(dim=-1) / self.model.body_length
+        r = ratios(self.cfg.confidence, self.reference, distance=dist[:, 0], penalty=penalty,
                    entry_penalty=self.entry_penalty[self.index.entry[idx[:, 0]]], path_distance=off, spin=spin,
                    current=water)
-        need = budget(shortfall(r), cfg.fallback, cfg.confidence, POPULATION).cpu()
+        return r, budget(shortfall(r), self.cfg.fallback, self.cfg.confidence, POPULATION).cpu()
+
+    def _escalate(self, obs: Observation, believed: Believed, ctx: torch.Tensor, idx: torch.Tensor,
+                  dist: torch.Tensor, strokes: torch.Tensor, penalty: torch.Tensor | None):
+        """Where the library falls short (:meth:`_coverage`), a warm-started search of the budget
+        the shortfall gives, from the believed mean, started from the choice scored there (the
+        verified ``penalty`` may be a mean over belief draws, None where nothing was verified);
+        agents with the same budget search as one batch. The strokes ``[B, K, 2]`` and penalties
+        ``[B]`` after it (None where some agent's choice is still not evaluated) and the record
+        fields (with each agent's ``escalation_rollouts``)."""
+        water, scale = believed.water, believed.force_scale
+        r, need = self._coverage(obs, water, ctx, idx, dist, penalty)
+        B = strokes.shape[0]
         spent = torch.zeros(B, dtype=torch.float64)
-        strokes, penalty = strokes.clone(), penalty.clone()
+        strokes = strokes.clone()
+        found = strokes.new_zeros(B) if penalty is None else penalty.clone()
+        known = torch.full((B,), penalty is not None)
         for n in sorted(set(need.tolist()) - {0}):
             rows = torch.nonzero(need == n)[:, 0]
-            sub = observation_rows(obs, rows.tolist())
-            # the verified penalty may be a mean over belief draws: the search compares at the mean
-            unknown = torch.full((len(rows),), float("nan"), dtype=penalty.dtype, device=penalty.device)
-            found, e, used = self._refine(sub, strokes[rows], unknown,
-                                          self._evaluator(sub, Current.constant(water[rows.to(water.device)])), n,
-                                          cfg.fallback_sigma, POPULATION)
-            strokes[rows], penalty[rows], spent[rows] = found, e.to(penalty.dtype), float(used)
+            sub, on = observation_rows(obs, rows.tolist()), rows.to(water.device)
+            evaluate = self._evaluator(sub, water[on], None if scale is None else scale[on])
+            start = evaluate(strokes[rows].reshape(len(rows), 1, -1))[:, 0]
+            chosen, e, used = self._warm_search(sub, strokes[rows], start, evaluate, n, self.cfg.fallback_sigma,
+                                                POPULATION)
+            strokes[rows], found[rows], known[rows], spent[rows] = chosen, e.to(found.dtype), True, float(used + 1)
         record = {"coverage_ratio": r, "escalated": (need > 0).to(torch.float64), "escalation_rollouts": spent}
-        return strokes, penalty, record
+        return strokes, found if bool(known.all()) else None, record
 
-    def _refine(self, obs: Observation, strokes: torch.Tensor, penalty: torch.Tensor, evaluate, rollouts: int,
-                sigma: float, population: int = REFINE_POPULATION):
+    def _refine(self, obs: Observation, believed: Believed, strokes: torch.Tensor, penalty: torch.Tensor | None):
+        """``refine`` rollouts of a warm-started search from the believed mean, step
+        ``refine_sigma``, its mean at the choice ``strokes [B, K, 2]``: the strokes and penalties
+        ``[B]`` after it and the rollouts spent per agent. ``penalty``: the choice's; where it is
+        None (not evaluated) or not finite for some agent (a diverged rollout), the choice is
+        scored here first, one rollout more."""
+        B = strokes.shape[0]
+        evaluate = self._evaluator(obs, believed.water, believed.force_scale)
+        known = penalty is not None and bool(torch.isfinite(penalty).all())
+        start = penalty if known else evaluate(strokes.reshape(B, 1, -1))[:, 0]
+        chosen, e, used = self._warm_search(obs, strokes, start, evaluate, self.cfg.refine, self.cfg.refine_sigma,
+                                            REFINE_POPULATION)
+        return chosen, e, used + (0 if known else 1)
+
+    def _warm_search(self, obs: Observation, strokes: torch.Tensor, start: torch.Tensor, evaluate, rollouts: int,
+                     sigma: float, population: int) -> tuple[torch.Tensor, torch.Tensor, int]:
         """A CMA-ES of about ``rollouts`` rollouts (generations of up to ``population``
-        candidates), its mean at ``strokes`` (whose ``penalty`` verify found; NaN: evaluated
-        here first), step ``sigma``; the better of its best and the start, and the rollouts spent."""
+        candidates), its mean at ``strokes [B, K, 2]`` whose penalty is ``start [B]``, first step
+        ``sigma``, scored by ``evaluate``: the better of its best and the start (``strokes [B, K,
+        2]``, ``penalty [B]``) and the rollouts it spent per agent."""
         from .base import Streams, minimize
 
         B, K = strokes.shape[0], self.model.n_groups
@@ -358,9 +334,7 @@ class AdaptiveController:
                                cmaes=CMAESConfig(population=pop, generations=gens, sigma0=sigma))
         opt = make_optimizer(ocfg, K, B, Streams([self.generators[r] for r in obs.rows], B), dtype=self.model.dtype,
                              device=self.model.device, init=strokes.reshape(B, 1, 2 * K))
-        known = bool(torch.isfinite(penalty).all())
-        start = penalty if known else evaluate(strokes.reshape(B, 1, 2 * K))[:, 0]
         minimize(opt, evaluate)
         better = opt.best_penalty < start
         chosen = torch.where(better[:, None], opt.best_x, strokes.reshape(B, 2 * K)).view(B, K, 2)
-        return chosen, torch.minimum(opt.best_penalty, start), opt.evaluations // B + (0 if known else 1)
+        return chosen, torch.minimum(opt.best_penalty, start), opt.evaluations // B

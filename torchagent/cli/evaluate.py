@@ -3,15 +3,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .common import (backend_args, library_option, names, output_option, positive, quiet_option, resolve, set_option,
-                     verify_args, writable_file)
+from .common import (adaptive_config, backend_args, library_option, names, output_option, positive, quiet_option,
+                     resolve, set_option, verify_args, writable_file)
 from .swim import mppi_option
 
 
 def cmd_evaluate(args) -> int:
     from tqdm import tqdm
 
-    from controllers.adaptive import config_of
     from controllers.evaluate import DEFAULT_METHODS, load_cases, run_cases
     from controllers.library import load_library
     from controllers.mppi import mppi_config
@@ -35,7 +34,7 @@ def cmd_evaluate(args) -> int:
 
     try:
         rows = run_cases(cases, lib, out, backend=args.backend, methods=methods, progress=progress,
-                         adaptive=config_of(args), mppi=mppi)
+                         adaptive=adaptive_config(args), mppi=mppi)
         bar.update(bar.total - bar.n)
     finally:
         bar.close()
