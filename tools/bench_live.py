@@ -121,6 +121,27 @@ def start_xvfb() -> subprocess.Popen | None:
     return proc
 
 
+def report(info: dict, args) -> None:
+    """Print the figures of every case: the pace, the frames, the load, and where the time went."""
+    print(f"{info['scene']} {' '.join('--set ' + o for o in args.overrides)}  {info['cpu']} ({info['cores']} cores)  {args.size[0]}x{args.size[1]}  "
+          f"GL: {info['cases'][0]['gl']}")
+    print(f"{'water':6} {'wall s':>7} {'sim s':>6} {'sim/wall':>8} {'fps':>5} {'dropped':>7} {'waited s':>8} "
+          f"{'cycles':>6} {'start s':>7}  load avg before / after  (* the swim ended)")
+    for c in info["cases"]:
+        wall = max(c["wall_s"], 1e-9)
+        c["sim_per_wall"], c["fps"] = c["simulated_s"] / wall, c["frames_shown"] / wall
+        print(f"{c['water']:6} {c['wall_s']:7.1f} {c['simulated_s']:6.1f} {c['sim_per_wall']:8.2f} {c['fps']:5.1f} "
+              f"{c['dropped']:7d} {c['waited_s']:8.1f} {c['cycles']:6d}{'*' if c['finished'] else ' '}"
+              f"{c['startup_s']:6.1f}  "
+              f"{c['load_before']} / {c['load_after']}")
+    print("time spent (s): the cycles swum (thread CPU / wall), the window's ticks (main thread CPU / wall), "
+          "the process's CPU (every thread)")
+    for c in info["cases"]:
+        print(f"{c['water']:6} cycles {c['swim_cpu_s']:6.1f} / {c['swim_wall_s']:6.1f}   {c['tick_calls']} ticks "
+              f"{c['tick_cpu_s']:6.1f} / {c['tick_wall_s']:6.1f} (longest gap {c.get('tick_gap_max_s', 0):.2f})   "
+              f"process {c['process_cpu_s']:6.1f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 2)[2])
@@ -165,23 +186,7 @@ def main() -> None:
     finally:
         if xvfb is not None:
             xvfb.terminate()
-    print(f"{info['scene']} {' '.join('--set ' + o for o in args.overrides)}  {info['cpu']} ({info['cores']} cores)  {args.size[0]}x{args.size[1]}  "
-          f"GL: {info['cases'][0]['gl']}")
-    print(f"{'water':6} {'wall s':>7} {'sim s':>6} {'sim/wall':>8} {'fps':>5} {'dropped':>7} {'waited s':>8} "
-          f"{'cycles':>6} {'start s':>7}  load avg before / after  (* the swim ended)")
-    for c in info["cases"]:
-        wall = max(c["wall_s"], 1e-9)
-        c["sim_per_wall"], c["fps"] = c["simulated_s"] / wall, c["frames_shown"] / wall
-        print(f"{c['water']:6} {c['wall_s']:7.1f} {c['simulated_s']:6.1f} {c['sim_per_wall']:8.2f} {c['fps']:5.1f} "
-              f"{c['dropped']:7d} {c['waited_s']:8.1f} {c['cycles']:6d}{'*' if c['finished'] else ' '}"
-              f"{c['startup_s']:6.1f}  "
-              f"{c['load_before']} / {c['load_after']}")
-    print("time spent (s): the cycles swum (thread CPU / wall), the window's ticks (main thread CPU / wall), "
-          "the process's CPU (every thread)")
-    for c in info["cases"]:
-        print(f"{c['water']:6} cycles {c['swim_cpu_s']:6.1f} / {c['swim_wall_s']:6.1f}   {c['tick_calls']} ticks "
-              f"{c['tick_cpu_s']:6.1f} / {c['tick_wall_s']:6.1f} (longest gap {c.get('tick_gap_max_s', 0):.2f})   "
-              f"process {c['process_cpu_s']:6.1f}")
+    report(info, args)
     if args.json:
         Path(args.json).write_text(json.dumps(info, indent=2) + "\n")
 
