@@ -57,7 +57,7 @@ def main() -> None:
     ap.add_argument("cases", nargs="?", default="robust", help="cases file or a shipped one's name (default robust)")
     ap.add_argument("-o", "--output", required=True, help="output folder")
     ap.add_argument("--position-only", action="store_true", help="the noise on the position alone")
-    ap.add_argument("--estimator", default="filter", choices=ESTIMATORS)
+    ap.add_argument("--estimator", default=AdaptiveConfig().estimator, choices=ESTIMATORS)
     ap.add_argument("--fallback", type=nonneg, default=FALLBACK,
                     help=f"escalation's cap (default {FALLBACK}; 0: never)")
     ap.add_argument("--library", default=str(LIBRARY), help="library file (default: the shipped jellyfish.npz)")
