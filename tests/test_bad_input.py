@@ -86,11 +86,12 @@ def _under_a_file(run: str, blocker) -> dict:
         "export": ["export", run, "-o", str(blocker / "pv")],
         "plot": ["plot", run, "-o", str(blocker / "pl")],
         "scenes": ["scenes", "--copy", str(blocker / "mine")],
+        "play": ["play", "--live", STRAIGHT, "-o", o],
     }
 
 
 WRITERS = ["simulate", "plan", "replay", "adapt", "evaluate", "library build", "library merge", "library grow", "render",
-           "export", "plot", "scenes"]
+           "export", "plot", "scenes", "play"]
 
 
 @pytest.mark.parametrize("command", WRITERS)

@@ -37,6 +37,8 @@ def _play_live(args) -> int:
 
     if len(args.run) > 1:
         raise ConfigError(args.run[1], "", "play --live swims one scene: give one")
+    if args.output is not None:  # before any work
+        writable_file(args.output)
     scene = load_scene(resolve(args.run[0], "scene"), args.overrides)
     world = build_world(scene)
     if args.controller == "mppi":
@@ -47,8 +49,6 @@ def _play_live(args) -> int:
         controller = AdaptiveController(world, load_library(args.library), backend=args.backend)
     if not has_display():
         raise MissingExtra("play --live needs a display (none found: DISPLAY is unset)")
-    if args.output is not None:
-        writable_file(args.output)
     player = LivePlayer(world, controller, size=args.size, resolution=args.resolution, speed=args.speed,
                         worker=not args.no_worker, output=args.output)
     if args.no_noise:
