@@ -319,9 +319,10 @@ def _check_strokes(model, strokes: torch.Tensor, B: int, repeats: int) -> None:
 
 
 def _unpack(packed: torch.Tensor) -> State4:
-    """``packed: [B, 1, 13]`` (x, q, P, L side by side) as the state ``(x, q, P, L)``, contiguous."""
+    """``packed: [B, 1, 13]`` (x, q, P, L side by side) as the state ``(x, q, P, L)``: views, no copy
+    (the next step reads them once; the C step packs them again itself)."""
     s = packed[:, 0]
-    return tuple(s[:, a:b].contiguous() for a, b in ((0, 3), (3, 7), (7, 10), (10, 13)))  # type: ignore[return-value]
+    return s[:, 0:3], s[:, 3:7], s[:, 7:10], s[:, 10:13]
 
 
 def _trajectory(packed, phis, forces, v0_all, current, sample_t, t0, sim, record, record_forces) -> Trajectory:
