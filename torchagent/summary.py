@@ -66,6 +66,24 @@ def run_summary(run) -> dict:
         out["observation_noise"] = {k: v for k, v in (scene.get("observation_noise") or {}).items()}
     out.update(belief_errors(run))
     out.update(escalation_summary(run))
+    out.update(prediction_summary(run, bl))
+    return out
+
+
+def prediction_summary(run, body_length: float) -> dict:
+    """The horizon (H of ``sequence``, 1 without one) and, with a sequence, how far each look-ahead
+    h = 1 .. H lay from what happened (:func:`torchagent.prediction.prediction_errors`), or why
+    the prediction could not be made (the scene's water cannot be read again)."""
+    from .config import ConfigError
+    from .prediction import horizon_of, predict, prediction_errors
+
+    out: dict = {"horizon": horizon_of(run)}
+    if "sequence" not in run:
+        return out
+    try:
+        out["prediction_error"] = prediction_errors(run, predict(run), body_length)
+    except ConfigError as err:
+        out["prediction_note"] = f"not predicted: {err}"
     return out
 
 
@@ -142,12 +160,26 @@ def report_lines(s: dict) -> list[str]:
                      f"{s['lift_factor_std'][-1]:.3f} at the last cycle; per cycle: " + " ".join(f"{e:.3f}" for e in f))
     if "escalated_cycles" in s:
         lines.append(escalation_line(s))
+    if "horizon" in s:
+        lines.append(prediction_line(s))
     for what in ("belief", "observation"):
         if f"{what}_position_error_m" in s:
             lines.append(f"  {what} off the true state (rms over cycle starts): position "
                          f"{s[f'{what}_position_error_m']:.4f} m, velocity {s[f'{what}_velocity_error_m_s']:.4f} "
                          f"m/s, heading {s[f'{what}_heading_error_deg']:.2f} deg")
     return lines
+
+
+def prediction_line(s: dict) -> str:
+    """The horizon and how good its predictions were, from a :func:`run_summary`."""
+    if s["horizon"] == 1:
+        return "  horizon: 1 cycle (no sequence recorded: the controller looked one cycle ahead)"
+    head = f"  horizon: {s['horizon']} cycles; "
+    if "prediction_error" not in s:
+        return head + s.get("prediction_note", "not predicted")
+    parts = [f"{e['ahead']} ahead {e['mean_bl']:.4f} / {e['max_bl']:.4f} ({e['pairs']})" if e["pairs"] else
+             f"{e['ahead']} ahead: no pair inside the run" for e in s["prediction_error"]]
+    return head + "predicted cycle ends off by (mean / max body lengths, cycles compared): " + ", ".join(parts)
 
 
 def escalation_line(s: dict) -> str:
