@@ -33,3 +33,9 @@ def direction(rgb) -> np.ndarray:
 def closest(rgb, colors) -> int:
     """The index of the colour of ``colors`` whose direction is nearest ``rgb``'s."""
     return int(np.argmax([direction(rgb) @ direction(c) for c in colors]))
+
+
+def magentaish(px) -> bool:
+    """The predicted trail's colour (magenta, drawn faint: pink on white)."""
+    r, g, b = (int(c) for c in px[:3])
+    return r > g + 40 and b > g + 40 and abs(r - b) < 50

@@ -473,3 +473,91 @@ def test_plot_shows_the_water_felt_along_the_trajectory(field_run, tmp_path):
     assert main(["plot", str(field_run.source), "-o", str(tmp_path / "p")]) == 0
     img = imageio.imread(str(tmp_path / "p" / "water.png"))
     assert img.shape[0] > 100 and img.std() > 5
+
+
+# ---------------------------------------------------------------- the predicted trail of a run with a horizon
+
+
+@pytest.fixture(scope="module")
+def horizon_run(tmp_path_factory):
+    """Two cycles in a fast side current with a sequence of two cycles a cycle (as a horizon's run
+    holds it): the predicted trail reaches a body length and more beside the body."""
+    world = build_world(load_scene(SCENES / "straight.yaml", ["water.current=[0, 0.6, 0]"]), dtype="float64")
+    strokes = load_strokes(SCENES / "strokes" / "symmetric.yaml", 8)[:2]
+    fields = simulate(world, strokes)
+    fields["sequence"] = np.stack([strokes, strokes], 1)  # [C, H = 2, K, 2]
+    path = tmp_path_factory.mktemp("horizon") / "horizon.npz"
+    save_run(path, fields)
+    check_offscreen()
+    return load_run(path)
+
+
+def _far_predicted(stage, frame):
+    """The predicted points at ``frame`` more than 0.7 body lengths from the body's centre."""
+    pts = stage.pb.predicted(frame)
+    return pts[np.linalg.norm(pts - stage.pb.position[frame], axis=1) > 0.7 * stage.pb.body_length]
+
+
+def test_the_predicted_trail_is_drawn_faint_where_the_prediction_goes_and_toggles_off(horizon_run):
+    from .pixel_helpers import magentaish, patch
+    pl, stage = make_stage(horizon_run, (480, 360))
+    try:
+        assert stage.show["prediction"] and "prediction" in pl.actors
+        stage.set_visible("control_points", False)
+        stage.update(0)
+        far = _far_predicted(stage, 0)
+        assert len(far) >= 4
+        on = pl.screenshot(return_img=True)
+        px = [world_to_pixel(pl, p) for p in far]
+        stage.set_visible("prediction", False)
+        off = pl.screenshot(return_img=True)
+    finally:
+        pl.close()
+    hits_on = [any(magentaish(c) for c in patch(on, *cr)) for cr in px]
+    hits_off = [any(magentaish(c) for c in patch(off, *cr)) for cr in px]
+    assert np.mean(hits_on) >= 0.8 and not any(hits_off)
+    assert all(not (patch(on, *cr) < 60).all() for cr in px)  # faint: no dark pixel where it is alone
+    changed = np.abs(on.astype(int) - off.astype(int)).sum(-1) > 30
+    rows, cols = np.nonzero(changed)
+    assert changed.sum() > 20 and all(np.hypot(*(np.array([cols, rows]).T - cr).T).min() < 40 for cr in px)
+
+
+def test_a_run_without_a_sequence_renders_as_before(run, tmp_path):
+    pl, stage = make_stage(run, (320, 240))
+    try:
+        assert stage.pb.prediction is None and stage.prediction_actor is None and "prediction" not in pl.actors
+    finally:
+        pl.close()
+    assert main(["render", str(run.source), "-o", str(tmp_path / "a.png"), "--size", "320x240"]) == 0
+    assert main(["render", str(run.source), "-o", str(tmp_path / "b.png"), "--size", "320x240", "--no-prediction"]) == 0
+    import imageio.v2 as imageio
+    np.testing.assert_array_equal(imageio.imread(str(tmp_path / "a.png")), imageio.imread(str(tmp_path / "b.png")))
+
+
+def test_the_player_moves_the_predicted_trail_with_the_frame_and_toggles_it(horizon_run, run):
+    p = Player(horizon_run, off_screen=True, size=(320, 240), resolution=4)
+    try:
+        assert "prediction" in p.checkboxes
+        first = np.array(p.stage.prediction.points)
+        np.testing.assert_allclose(first, p.pb.predicted(0))
+        p.seek(90)  # cycle 2, half way: its own prediction, from the frame's time on
+        now = np.array(p.stage.prediction.points)
+        np.testing.assert_allclose(now, p.pb.predicted(90))
+        np.testing.assert_allclose(now[-1], p.pb.prediction.centres[1, -1])
+        assert len(now) < len(first) and np.abs(now[-1] - first[-1]).max() > 0.1
+        _key(p, "Right")
+        np.testing.assert_allclose(np.array(p.stage.prediction.points), p.pb.predicted(91))
+        _key(p, "a")
+        assert not p.stage.prediction_actor.GetVisibility()
+        box = p.checkboxes["prediction"]
+        box.GetRepresentation().SetState(1)
+        box.InvokeEvent("StateChangedEvent")
+        assert p.stage.prediction_actor.GetVisibility()
+    finally:
+        p.pl.close()
+    q = Player(run, off_screen=True, size=(320, 240), resolution=4)
+    try:
+        assert "prediction" not in q.checkboxes
+        _key(q, "a")  # nothing to toggle: no error
+    finally:
+        q.pl.close()

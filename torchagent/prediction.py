@@ -14,7 +14,8 @@ from the state the controller chose from, in the water it believed, all cycles a
   is told: the truth's); density and coefficient tables are the scene's.
 
 For a ``plan`` run the first predicted cycle is the swum cycle itself (the swim simulates it with
-the same step from the same state). [decision] The run file keeps the agent it swam (the
+the same step from the same state; bit for bit with the eager step where the run was swum in
+float64, the prediction's dtype). [decision] The run file keeps the agent it swam (the
 truth's where a ``truth`` section names another agent); the prediction rolls that agent out.
 :func:`prediction_errors` compares the prediction with what happened: for each look-ahead h the
 distance from the predicted end of cycle ``c + h - 1`` to the true centre then.
@@ -73,11 +74,12 @@ def horizon_of(run) -> int:
 
 def belief_world(run) -> World:
     """The scene of ``run`` as its controller believed it (its ``truth`` section left out), with
-    the agent the run file carries."""
+    the agent the run file carries, in float64 on the CPU (as the run file's numbers are: a run
+    swum in float32, the scene's default, is predicted to within float32's rounding)."""
     scene = run.scene_dict()
     scene = {k: v for k, v in (scene if isinstance(scene, dict) else {}).items() if k != "truth"}
     scene["agent"] = yaml.safe_load(str(run["agent"]))
-    return build_world(parse_scene(scene, f"{run.source} (scene)"))
+    return build_world(parse_scene(scene, f"{run.source} (scene)"), dtype="float64", device="cpu")
 
 
 def chosen_from(run, model) -> State:

@@ -21,7 +21,8 @@ def cmd_play(args) -> int:
     if not has_display():
         raise MissingExtra("play needs a display (none found: DISPLAY is unset); "
                            "use `torchagent render RUN -o out.mp4` to render off-screen")
-    player = Player(runs, size=args.size, resolution=args.resolution, water=not args.no_water)
+    player = Player(runs, size=args.size, resolution=args.resolution, water=not args.no_water,
+                    prediction=not args.no_prediction)
     player.set_speed(args.speed)
     player.show()
     return 0
@@ -55,6 +56,8 @@ def _play_live(args) -> int:
         player.toggle_noise()
     if args.no_water:
         player.stage.set_visible("water", False)
+    if args.no_prediction:
+        player.stage.set_visible("prediction", False)
     player.show()
     return 0
 
@@ -70,7 +73,8 @@ def cmd_render(args) -> int:
         if args.forces and "forces" not in run:
             raise ConfigError(path, "forces", "the run holds no per-element forces (simulate with --forces)")
     out = render(runs, args.output, size=args.size, fps=args.fps, frame=args.frame, strip=args.strip,
-                 every=args.every, forces=args.forces, water=not args.no_water, progress=frame_bar("render"))
+                 every=args.every, forces=args.forces, water=not args.no_water, prediction=not args.no_prediction,
+                 progress=frame_bar("render"))
     print(f"wrote {out}")
     return 0
 
@@ -143,7 +147,8 @@ def cmd_scenes(args) -> int:
 def add_report_and_scenes(sub) -> None:
     p = sub.add_parser("report", help="summarise a run file",
                        description="Reached or not, cycles, mean and max distance to the path in body lengths, "
-                                   "penalty per cycle.")
+                                   "penalty per cycle; the horizon (1 without a sequence) and, with one, how far "
+                                   "each look-ahead's predicted cycle end lay from where the body really was.")
     p.add_argument("run", help="run file (.npz)")
     json_option(p)
     p.set_defaults(func=cmd_report)
@@ -164,9 +169,11 @@ def add_play(sub) -> None:
                        description="Open a window showing the run: the deforming body, its control points "
                                    "(actuated groups in colour), the path, the trail, the water felt at the centre "
                                    "of mass (an arrow), in a field scene the water around (arrows on a lattice, "
-                                   "coloured by speed) and, if the run stored them (simulate --forces), force "
+                                   "coloured by speed), for a run with a horizon (a sequence: plan with "
+                                   "planner.horizon >= 2, MPPI) the predicted next cycles as a faint magenta trail "
+                                   "ahead of the body and, if the run stored them (simulate --forces), force "
                                    "glyphs. A slider scrubs time, another sets the speed; check boxes toggle control "
-                                   "points, forces, trail, water and the follow camera. Several runs play "
+                                   "points, forces, trail, prediction, water and the follow camera. Several runs play "
                                    "together on one timeline (they must share sim.dt; the swimmers do not "
                                    "interact): each body and path in its own colour, a legend naming them, a run "
                                    "that ended stays at its last frame, the follow camera frames them all or the "
@@ -184,6 +191,8 @@ def add_play(sub) -> None:
                         "pauses, Right shows the next cycle at once")
     p.add_argument("--no-water", action="store_true",
                    help="start with a field scene's water arrows hidden (key o or the water box shows them)")
+    p.add_argument("--no-prediction", action="store_true",
+                   help="start with the predicted trail hidden (key a or the predicted box shows it)")
     p.add_argument("--controller", choices=CONTROLLERS, default="adaptive",
                    help="with --live: adaptive (the library controller, default) or mppi (MPPI over stroke cycles, "
                         "--mppi sets it)")
@@ -211,7 +220,9 @@ def add_files(sub) -> None:
                                    "writes one frame (--frame, default the last) or, with --strip N, N snapshots "
                                    "of the body along its path in one picture, like the paper's Fig. 7. In a field "
                                    "scene the water is drawn as arrows on a lattice over the region, coloured by "
-                                   "speed (--no-water: not). Several runs are drawn together on one timeline, each "
+                                   "speed (--no-water: not). A run with a horizon (a sequence) shows the predicted "
+                                   "next cycles as a faint magenta trail ahead of the body (--no-prediction: not). "
+                                   "Several runs are drawn together on one timeline, each "
                                    "in its own colour, with a legend naming them; a run that ended stays at its "
                                    "last frame.")
     p.add_argument("run", nargs="+", help="run file(s) (.npz), several drawn together")
@@ -225,6 +236,8 @@ def add_files(sub) -> None:
                    help="video: write every N-th simulation step (default: real time at --fps)")
     p.add_argument("--forces", action="store_true", help="draw force glyphs (the run must hold forces)")
     p.add_argument("--no-water", action="store_true", help="do not draw a field scene's water arrows")
+    p.add_argument("--no-prediction", action="store_true",
+                   help="do not draw the predicted trail of a run with a horizon")
     p.set_defaults(func=cmd_render)
 
     p = sub.add_parser("export", help="export a run as a USD stage (Blender, Houdini, Maya, Omniverse) or a VTK "

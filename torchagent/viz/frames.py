@@ -13,6 +13,8 @@ import numpy as np
 import torch
 
 from ..agent import AgentModel
+from ..config import ConfigError
+from ..prediction import Prediction, belief_world, predict
 from ..runfile import Run, escalation_text
 from ..runlog import Rows
 from ..summary import steps_per_cycle
@@ -97,8 +99,12 @@ class FrameInfo:
 class Playback:
     """Per-frame geometry of a run. Frames are the run's samples, ``0 .. n_frames - 1``."""
 
-    def __init__(self, run: Run, *, resolution: int = 10):
+    def __init__(self, run: Run, *, resolution: int = 10, world=None):
+        """``world``: the scene as the run's controller believed it, for the predicted trail
+        (:func:`~torchagent.prediction.belief_world`; None: read from the run when it has a
+        ``sequence``)."""
         self.model = AgentModel(run.agent_config(), resolution=resolution, dtype=torch.float64)
+        self._prediction_world, self.prediction, self.prediction_note = world, None, None
         self.set_run(run)
         self.steps_per_cycle = steps_per_cycle(run)
         self.path = run["path"] if "path" in run else _scene_path(run)
@@ -139,6 +145,34 @@ class Playback:
         self.phi = torch.as_tensor(run["phi"], dtype=torch.float64)  # no copy: a view of the run's array
         self.time = run["time"]
         self.current = run["current"]
+        self._extend_prediction(run)
+
+    def _extend_prediction(self, run: Run) -> None:
+        """Predict the cycles of ``run``'s ``sequence`` not predicted yet (:attr:`prediction`: None
+        without one, or where the run's scene cannot be read again: :attr:`prediction_note` says why)."""
+        done = 0 if self.prediction is None else len(self.prediction.centres)
+        if "sequence" not in run or len(run["sequence"]) <= done or self.prediction_note is not None:
+            return
+        try:
+            if self._prediction_world is None:
+                self._prediction_world = belief_world(run)
+            new = predict(run, world=self._prediction_world, first=done)
+        except ConfigError as err:
+            self.prediction_note = f"the predicted trail is not drawn: {err}"
+            return
+        self.prediction = new if self.prediction is None else Prediction(
+            np.concatenate([self.prediction.centres, new.centres]), new.times, new.samples_per_cycle)
+
+    def predicted(self, frame: int) -> np.ndarray | None:
+        """The predicted track ahead of the body at ``frame``: where the controller, at the start of
+        the cycle the frame is in, expected the centre to go from the frame's time over the rest
+        of its horizon. ``[n, 3]``, None without a prediction."""
+        if self.prediction is None:
+            return None
+        starts = self.run.get("cycle_start")
+        cycle = min(frame // self.steps_per_cycle, len(self.prediction.centres) - 1)
+        start = int(starts[cycle]) if starts is not None else cycle * self.steps_per_cycle
+        return self.prediction.ahead(cycle, float(self.time[frame] - self.time[start]))
 
     def to_world(self, frame: int, pts_body: np.ndarray) -> np.ndarray:
         return pts_body @ self.rotation[frame].T + self.position[frame]

@@ -7,7 +7,9 @@ are the scene's, drawn as arrows as :class:`~torchagent.viz.stage.Stage` draws t
 shows the true current, the controller's estimate of it (``current_estimate``, with its standard
 deviation and the force scale where the filter runs) and the distance to the path. Keys:
 ``space`` pause / go on, ``Right`` one cycle at once, ``Up`` / ``Down`` faster / slower, ``n`` the
-scene's observation noise off and on again, ``o`` the water's arrows. Every control is a method,
+scene's observation noise off and on again, ``o`` the water's arrows, ``a`` the predicted trail
+(a controller with a horizon, MPPI: its ``Choice.record`` holds the ``sequence``, and each cycle's
+prediction, one rollout of H cycles, is made as the cycle is taken in, :mod:`torchagent.prediction`). Every control is a method,
 so the tests drive it on an off-screen plotter.
 
 **Keeping time.** The swim is shown at the chosen speed in wall-clock time: each timer tick
@@ -88,7 +90,7 @@ class LivePlayer:
         self._waters: list[_Cycle] = []  # each cycle's water, as it was swum
         self._take(self._swim_cycle(self._settings()))
         self.sim_dt = float(self.world.sim.dt)
-        self.pb = Playback(self.run, resolution=resolution)
+        self.pb = Playback(self.run, resolution=resolution, world=world)  # a horizon's predictions: in the belief
         self.pb.set_water(self.water)
         self._water_drawn = self.water_current.copy()
         self.pl = pv.Plotter(off_screen=off_screen, window_size=list(size), title="torchagent play --live")
@@ -114,6 +116,7 @@ class LivePlayer:
         self.pl.add_key_event("Down", self.slower)
         self.pl.add_key_event("n", self.toggle_noise)
         self.pl.add_key_event("o", lambda: self.stage.set_visible("water", not self.stage.show["water"]))
+        self.pl.add_key_event("a", lambda: self.stage.set_visible("prediction", not self.stage.show["prediction"]))
         self.show_frame(0)
         self._keep_ahead()
 

@@ -2,10 +2,11 @@
 
 Keys: ``space`` play / pause, ``Right`` / ``Left`` one frame forward / back, ``Up`` / ``Down``
 faster / slower, ``Home`` / ``End`` first / last frame, ``f`` camera follows the agent,
-``c`` control points, ``g`` force glyphs, ``t`` trail, ``o`` the water (a field scene's arrows;
+``c`` control points, ``g`` force glyphs, ``t`` trail, ``a`` the predicted trail ahead (a run
+with a horizon: where the controller expected to go over its next cycles), ``o`` the water (a field scene's arrows;
 ``w`` is VTK's wireframe); with several runs (:class:`~torchagent.viz.view.View`) ``1`` .. ``9``
 follow that run and ``0`` all of them. A slider scrubs time, another sets the playback speed;
-check boxes toggle control points, forces, trail, water and the follow camera. Every control is
+check boxes toggle control points, forces, trail, prediction, water and the follow camera. Every control is
 a method of :class:`Player`, so the tests drive them on an off-screen plotter.
 """
 from __future__ import annotations
@@ -30,6 +31,7 @@ KEYS = {
     "c": "control points (toggle)",
     "g": "force glyphs (toggle)",
     "t": "trail (toggle)",
+    "a": "the predicted next cycles, a faint trail ahead of the body (a run with a horizon; toggle)",
     "o": "the water's arrows, in a field scene (toggle)",
     "1 .. 9": "several runs: follow that run",
     "0": "several runs: follow them all",
@@ -40,13 +42,13 @@ TICK_MS = 33
 
 class Player:
     def __init__(self, runs: Run | list[Run], *, off_screen: bool = False, size=(1024, 768), resolution: int = 10,
-                 water: bool = True):
+                 water: bool = True, prediction: bool = True):
         """``runs``: one run, or several shown together on one timeline."""
         pv = require_pyvista()
         self.pv = pv
         self.pl = pv.Plotter(off_screen=off_screen, window_size=list(size), title="torchagent play")
         self.pl.set_background("white")
-        self.view = View(pv, self.pl, runs, resolution=resolution, show_water=water)
+        self.view = View(pv, self.pl, runs, resolution=resolution, show_water=water, show_prediction=prediction)
         self.stage, self.pb = self.view.stages[0], self.view.stages[0].pb  # the first run's
         self.view.fit_camera()
         self.n_frames = self.view.n_frames
@@ -139,8 +141,10 @@ class Player:
                                                  style="modern")
         self.checkboxes = {}
         boxes = [("control_points", "control points", True), ("forces", "forces", False), ("trail", "trail", True),
-                 ("water", "water", self.view.show["water"]), ("follow", "follow", False)]
+                 ("prediction", "predicted", self.view.show["prediction"]), ("water", "water", self.view.show["water"]),
+                 ("follow", "follow", False)]
         boxes = [b for b in boxes if not (b[0] == "forces" and not self.view.has_forces)
+                 and not (b[0] == "prediction" and not self.view.has_prediction)
                  and not (b[0] == "water" and self.view.water_stage.pb.water is None)]
         for i, (what, label, on) in enumerate(boxes):
             y = 10 + i * 45
@@ -151,7 +155,8 @@ class Player:
                   "Up": self.faster, "Down": self.slower, "Home": lambda: self.seek(0),
                   "End": lambda: self.seek(self.n_frames - 1), "f": lambda: self.toggle("follow"),
                   "c": lambda: self.toggle("control_points"), "g": lambda: self.toggle("forces"),
-                  "t": lambda: self.toggle("trail"), "o": lambda: self.toggle("water")}
+                  "t": lambda: self.toggle("trail"), "a": lambda: self.toggle("prediction"),
+                  "o": lambda: self.toggle("water")}
         if self.view.several:
             keymap["0"] = lambda: self.follow_run(None)
             for i in range(min(len(self.view.stages), 9)):

@@ -26,25 +26,27 @@ def round_size(size: tuple[int, int], multiple: int = 16) -> tuple[int, int]:
     return tuple(max(multiple, int(round(s / multiple)) * multiple) for s in size)  # type: ignore[return-value]
 
 
-def make_stage(run: Run, size: tuple[int, int], *, forces: bool = False, resolution: int = 10, water: bool = True):
+def make_stage(run: Run, size: tuple[int, int], *, forces: bool = False, resolution: int = 10, water: bool = True,
+               prediction: bool = True):
     pv = require_pyvista()
     check_offscreen()
     pl = pv.Plotter(off_screen=True, window_size=list(size))
     pl.set_background("white")
-    stage = Stage(pv, pl, Playback(run, resolution=resolution), show_forces=forces, show_water=water)
+    stage = Stage(pv, pl, Playback(run, resolution=resolution), show_forces=forces, show_water=water,
+                  show_prediction=prediction)
     stage.fit_camera()
     return pl, stage
 
 
 def make_view(runs: Run | list[Run], size: tuple[int, int], *, forces: bool = False, resolution: int = 10,
-              water: bool = True):
+              water: bool = True, prediction: bool = True):
     """An off-screen plotter and the :class:`~torchagent.viz.view.View` of ``runs`` in it (one run:
     what :func:`make_stage` shows)."""
     pv = require_pyvista()
     check_offscreen()
     pl = pv.Plotter(off_screen=True, window_size=list(size))
     pl.set_background("white")
-    view = View(pv, pl, runs, resolution=resolution, show_forces=forces, show_water=water)
+    view = View(pv, pl, runs, resolution=resolution, show_forces=forces, show_water=water, show_prediction=prediction)
     view.fit_camera()
     return pl, view
 
@@ -60,12 +62,13 @@ def frame_list(n_frames: int, fps: float, sim_rate: float, every: int | None) ->
 
 
 def render(runs: Run | list[Run], out: str | Path, *, size=(640, 480), fps: float = 30.0, frame: int | None = None,
-           strip: int = 0, every: int | None = None, forces: bool = False, water: bool = True, progress=None,
-           note=print) -> Path:
+           strip: int = 0, every: int | None = None, forces: bool = False, water: bool = True,
+           prediction: bool = True, progress=None, note=print) -> Path:
     """Write ``out`` by its suffix. ``runs``: one run, or several shown together on one timeline
     (:class:`~torchagent.viz.view.View`). ``frame`` picks the frame of a ``.png`` (default the
     last); ``strip > 1`` overlays that many snapshots on one ``.png`` (as the paper's Fig. 7);
-    ``water``: a field scene's water as arrows (:class:`~torchagent.viz.stage.Stage`)."""
+    ``water``: a field scene's water as arrows; ``prediction``: a run with a horizon's predicted
+    trail ahead of the body (:class:`~torchagent.viz.stage.Stage`)."""
     out = Path(out)
     if out.suffix.lower() not in FORMATS:
         raise ConfigError(str(out), "", f"unknown output format {out.suffix!r}: use one of {', '.join(FORMATS)}")
@@ -80,9 +83,12 @@ def render(runs: Run | list[Run], out: str | Path, *, size=(640, 480), fps: floa
             note(f"note: {size[0]}x{size[1]} rounded to {fixed[0]}x{fixed[1]} (the video codec needs multiples of 16)")
             size = fixed
     out.parent.mkdir(parents=True, exist_ok=True)
-    pl, view = make_view(runs, size, forces=forces, water=water)
+    pl, view = make_view(runs, size, forces=forces, water=water, prediction=prediction)
     if water and view.water_stage.pb.water_note:
         note(f"note: {view.water_stage.pb.water_note}")
+    for stage in view.stages:
+        if prediction and stage.pb.prediction_note:
+            note(f"note: {stage.pb.prediction_note}")
     try:
         if out.suffix.lower() == ".png":
             if strip and strip > 1:

@@ -2,7 +2,9 @@
 
 Named actors: ``agent`` (the deforming surface), ``control_points`` (actuated groups in their
 own colours, as in the paper's Fig. 1), ``path`` (a tube), ``trail`` (the centre's track so
-far), ``current`` (an arrow, the water felt at the centre of mass, following it as it changes),
+far), ``prediction`` (a faint, thin line in its own colour: where the controller, at the start of
+the cycle shown, predicted the centre to go over its horizon, from the frame's time on; runs with
+a ``sequence`` only, :mod:`torchagent.prediction`), ``current`` (an arrow, the water felt at the centre of mass, following it as it changes),
 ``water`` (in a field scene: arrows of the water's velocity on a lattice over the region of the
 path and the trajectory, coloured by speed; redrawn only when the water moved noticeably,
 :meth:`~torchagent.viz.water.LatticeWater.changed`), ``forces`` (per-element drag plus lift
@@ -18,6 +20,8 @@ from .frames import Playback
 from .swimmers import AGENT_COLOR, PATH_COLOR
 
 TRAIL_COLOR = (0.1, 0.1, 0.1)
+PREDICTION_COLOR = (0.8, 0.0, 0.8)  # magenta: apart from the body's, path's, trail's, water's and forces' colours
+PREDICTION_OPACITY = 0.45  # faint: a guess, not the track
 CURRENT_COLOR = (0.1, 0.6, 0.3)
 FORCE_COLOR = (0.85, 0.1, 0.1)
 WATER_CMAP = "winter"  # blue (slow) to green (fast): apart from the body's, the path's and the forces' colours
@@ -30,13 +34,13 @@ REST_COLOR = (0.6, 0.6, 0.6)
 
 class Stage:
     def __init__(self, pv, plotter, playback: Playback, *, show_control_points=True, show_forces=False,
-                 show_trail=True, show_text=True, show_water=True, show_current=True, tag: str = "",
-                 color=AGENT_COLOR, path_color=PATH_COLOR):
+                 show_trail=True, show_text=True, show_water=True, show_current=True, show_prediction=True,
+                 tag: str = "", color=AGENT_COLOR, path_color=PATH_COLOR):
         self.pv, self.pl, self.pb = pv, plotter, playback
         self.tag, self.color = tag, color
         self.show_current = show_current
         self.show = {"control_points": show_control_points, "forces": show_forces, "trail": show_trail,
-                     "water": show_water}
+                     "water": show_water, "prediction": show_prediction}
         self.show_text = show_text
         self.frame = 0
         self.speed: float | None = None  # shown in the overlay by the player
@@ -58,6 +62,12 @@ class Stage:
             self.pl.add_mesh(tube, color=path_color, name=f"path{tag}", ambient=0.5, lighting=True)
         self.trail = pv.lines_from_points(np.repeat(pb.position[:1], 2, axis=0))
         self.trail_actor = self.pl.add_mesh(self.trail, color=TRAIL_COLOR, line_width=3, name=f"trail{tag}")
+        self.prediction = self.prediction_actor = None
+        if pb.prediction is not None:
+            self.prediction = pv.lines_from_points(np.repeat(pb.position[:1], 2, axis=0))
+            self.prediction_actor = self.pl.add_mesh(self.prediction, color=PREDICTION_COLOR, line_width=2,
+                                                     opacity=PREDICTION_OPACITY, name=f"prediction{tag}",
+                                                     lighting=False)
         lo, hi = pb.bounds()
         # the current's arrow is centred half a body length inside the corner of the bounds that
         # the camera of fit_camera shows at the upper right: away from the overlay's text (upper
@@ -129,6 +139,7 @@ class Stage:
         trail = self.pv.lines_from_points(pts)
         self.trail.copy_from(trail)
         self.trail_actor.SetVisibility(self.show["trail"])
+        self._update_prediction(frame)
         self._update_current(frame)
         self._update_water(frame)
         self._update_forces(frame)
@@ -138,6 +149,15 @@ class Stage:
                                                color="black", render=False)
         if render:
             self.pl.render()
+
+    def _update_prediction(self, frame: int) -> None:
+        if self.prediction_actor is None:  # the run holds no sequence
+            return
+        self.prediction_actor.SetVisibility(self.show["prediction"])
+        if not self.show["prediction"]:
+            return
+        pts = self.pb.predicted(frame)
+        self.prediction.copy_from(self.pv.lines_from_points(pts if len(pts) > 1 else np.repeat(pts, 2, axis=0)))
 
     def _update_current(self, frame: int) -> None:
         if not self.show_current:

@@ -23,7 +23,7 @@ from .swimmers import swimmer_colors, swimmer_names, timeline, union_bounds
 
 class View:
     def __init__(self, pv, plotter, runs: Run | list[Run], *, resolution: int = 10, show_forces=False,
-                 show_water=True, show_text=True):
+                 show_water=True, show_text=True, show_prediction=True):
         runs = [runs] if isinstance(runs, Run) else list(runs)
         self.pv, self.pl = pv, plotter
         self.timeline = timeline(runs)
@@ -37,6 +37,7 @@ class View:
             for i, pb in enumerate(pbs):
                 pb.set_water(pb.water_current if i == self.water_run else None, self.bounds)
         self.stages = [Stage(pv, plotter, pb, show_forces=show_forces, show_water=show_water and i == self.water_run,
+                             show_prediction=show_prediction,
                              show_text=show_text and not self.several, show_current=not self.several,
                              tag=f":{name}" if self.several else "", color=body, path_color=path)
                        for i, (pb, name, (body, path)) in enumerate(zip(pbs, self.names, self.colors))]
@@ -62,6 +63,11 @@ class View:
     @property
     def show(self) -> dict:
         return self.stages[0].show | {"water": self.water_stage.show["water"]}
+
+    @property
+    def has_prediction(self) -> bool:
+        """Whether a run shown holds a ``sequence`` (its predicted trail can be drawn)."""
+        return any(st.prediction_actor is not None for st in self.stages)
 
     @property
     def has_forces(self) -> bool:
