@@ -156,6 +156,13 @@ def _key(player, key):
     iren.InvokeEvent("KeyPressEvent")
 
 
+def _check(player, what: str, on: bool):
+    """Tick (or clear) the player's check box ``what`` as a click does."""
+    box = player.checkboxes[what]
+    box.GetRepresentation().SetState(int(on))
+    box.InvokeEvent("StateChangedEvent")
+
+
 def test_keys_step_play_and_speed(player):
     assert player.frame == 0 and not player.playing
     _key(player, "Right")
@@ -436,9 +443,7 @@ def test_the_player_toggles_the_water(field_run, run):
         assert p.stage.water_actor.GetVisibility() and "water" in p.checkboxes and "water" not in q.checkboxes
         _key(p, "o")
         assert not p.stage.water_actor.GetVisibility()
-        box = p.checkboxes["water"]
-        box.GetRepresentation().SetState(1)
-        box.InvokeEvent("StateChangedEvent")
+        _check(p, "water", True)
         assert p.stage.water_actor.GetVisibility()
     finally:
         p.pl.close()
@@ -549,9 +554,7 @@ def test_the_player_moves_the_predicted_trail_with_the_frame_and_toggles_it(hori
         np.testing.assert_allclose(np.array(p.stage.prediction.points), p.pb.predicted(91))
         _key(p, "a")
         assert not p.stage.prediction_actor.GetVisibility()
-        box = p.checkboxes["prediction"]
-        box.GetRepresentation().SetState(1)
-        box.InvokeEvent("StateChangedEvent")
+        _check(p, "prediction", True)
         assert p.stage.prediction_actor.GetVisibility()
     finally:
         p.pl.close()
