@@ -152,10 +152,11 @@ class FilterTracker:
         if self.know_current:
             b.pin_current(rows, self._told(obs, obs.t0))
         state, current, forces, _ = b.rows(rows)
-        c_std, s_std, _ = b.std(rows)
+        c_std, s_std, l_std = b.std(rows)
         v, w = velocities(self.model, state)
         record = {"current_estimate": current, "current_change": b.changed[rows.cpu()].to(current.dtype),
                   "current_std": c_std, "force_scale_estimate": forces[:, 0], "force_scale_std": s_std,
+                  "lift_factor_estimate": forces[:, 1], "lift_factor_std": l_std,
                   "believed_position": state.x, "believed_orientation": state.q, "believed_velocity": v,
                   "believed_spin": w}
         obs = replace(obs, state=state, problem=shifted_problem(obs.problem, state.x))

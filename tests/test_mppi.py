@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import sys
 
+import numpy as np
 import pytest
 import torch
 import yaml
@@ -156,8 +157,12 @@ def test_play_live_swims_mppi(tmp_path, monkeypatch):
     monkeypatch.setattr(live, "LivePlayer", Player)
     monkeypatch.setattr("torchagent.viz.backend.has_display", lambda: True)
     code = main(["play", "--live", str(SCENES / "straight.yaml"), "--controller", "mppi", "--mppi", "samples=4",
-                 "--mppi", "horizon=1"])
+                 "--mppi", "horizon=2"])
     p = made["player"]
     assert code == 0 and isinstance(p.swim.controller, MPPIController) and p.swim.n_cycles == 2
     assert "estimate     (" in p.overlay_text() and "force scale" in p.overlay_text()
+    # its horizon's predicted trail, each cycle's predicted as it is taken in, in the belief it chose in
+    assert p.pb.prediction.centres.shape[:2] == (2, 2 * 6 + 1) and p.stage.prediction_actor.GetVisibility()
+    np.testing.assert_allclose(np.array(p.stage.prediction.points), p.pb.predicted(p.frame))
+    np.testing.assert_allclose(p.pb.prediction.centres[:, 0], p.run["believed_position"], atol=1e-12)
     p.pl.close()

@@ -140,3 +140,26 @@ def test_prediction_errors_pair_only_cycles_inside_the_run():
     assert [(e["ahead"], e["pairs"]) for e in errors] == [(1, 3), (2, 2), (3, 1)]
     assert errors[0]["mean_bl"] == pytest.approx(1.0 / 3) and errors[0]["max_bl"] == pytest.approx(1.0)
     assert errors[1]["max_bl"] == 0.0 and errors[2]["max_bl"] == 0.0
+
+
+@pytest.mark.parametrize("bad, message", [
+    (lambda seq: seq[:, :, :3], "has shape [3, 2, 3, 2], expected [3, H, 8, 2]"),
+    (lambda seq: seq[:2], "has shape [2, 2, 8, 2], expected [3, H, 8, 2]"),
+    (lambda seq: np.where(np.arange(2)[None, :, None, None] == 1, np.nan, seq), "holds non-finite values"),
+])
+def test_a_bad_sequence_is_one_line_naming_the_field(plan_run, tmp_path, capsys, bad, message):
+    path = tmp_path / "bad.npz"
+    save_run(path, dict(plan_run, sequence=bad(plan_run["sequence"])))
+    assert main(["report", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert f"{path}: sequence: {message}" in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_a_scene_that_cannot_be_read_again_is_reported_not_predicted(plan_run, tmp_path, capsys):
+    """The rest of the report stands; the prediction line says why there is none."""
+    path = tmp_path / "unreadable.npz"
+    save_run(path, dict(plan_run, scene=str(plan_run["scene"]) + "bogus: 1\n"))
+    assert main(["report", str(path), "--json"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert got["horizon"] == 2 and "prediction_error" not in got
+    assert got["prediction_note"].startswith("not predicted: ") and "bogus" in got["prediction_note"]

@@ -260,4 +260,16 @@ def load_run(path: str | Path) -> Run:
     for key in ("position", "orientation", "momentum", "angular_momentum", "phi", "current"):
         if len(run[key]) != T:
             raise ConfigError(path, key, f"has {len(run[key])} frames, time has {T}")
+    if "sequence" in run:
+        _check_sequence(path, run["sequence"], run["strokes"])
     return run
+
+
+def _check_sequence(path: Path, seq: np.ndarray, strokes: np.ndarray) -> None:
+    """``sequence`` must be ``[C, H, K, 2]`` for the run's ``strokes [C, K, 2]``, finite."""
+    C, K = strokes.shape[:2]
+    if seq.ndim != 4 or seq.shape[0] != C or seq.shape[1] < 1 or seq.shape[2:] != (K, 2):
+        raise ConfigError(path, "sequence", f"has shape {list(seq.shape)}, expected [{C}, H, {K}, 2] (each "
+                          "cycle's chosen sequence of H cycles' strokes)")
+    if not np.all(np.isfinite(seq)):
+        raise ConfigError(path, "sequence", "holds non-finite values")

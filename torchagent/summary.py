@@ -172,14 +172,15 @@ def report_lines(s: dict) -> list[str]:
 
 def prediction_line(s: dict) -> str:
     """The horizon and how good its predictions were, from a :func:`run_summary`."""
-    if s["horizon"] == 1:
-        return "  horizon: 1 cycle (no sequence recorded: the controller looked one cycle ahead)"
-    head = f"  horizon: {s['horizon']} cycles; "
+    H = s["horizon"]
+    head = f"  horizon: {H} cycle" + ("s" if H > 1 else "")
+    if "prediction_note" in s:
+        return f"{head}; {s['prediction_note']}"
     if "prediction_error" not in s:
-        return head + s.get("prediction_note", "not predicted")
+        return head + " (no sequence recorded: the controller looked one cycle ahead)"
     parts = [f"{e['ahead']} ahead {e['mean_bl']:.4f} / {e['max_bl']:.4f} ({e['pairs']})" if e["pairs"] else
              f"{e['ahead']} ahead: no pair inside the run" for e in s["prediction_error"]]
-    return head + "predicted cycle ends off by (mean / max body lengths, cycles compared): " + ", ".join(parts)
+    return head + "; predicted cycle ends off by (mean / max body lengths, cycles compared): " + ", ".join(parts)
 
 
 def escalation_line(s: dict) -> str:
