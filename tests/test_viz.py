@@ -504,6 +504,7 @@ def _far_predicted(stage, frame):
 
 
 def test_the_predicted_trail_is_drawn_faint_where_the_prediction_goes_and_toggles_off(horizon_run):
+    """Beyond the body, the faint magenta on the white; over it, the body's colour shifted to magenta."""
     from .pixel_helpers import magentaish, patch
     pl, stage = make_stage(horizon_run, (480, 360))
     try:
@@ -511,13 +512,19 @@ def test_the_predicted_trail_is_drawn_faint_where_the_prediction_goes_and_toggle
         stage.set_visible("control_points", False)
         stage.update(0)
         far = _far_predicted(stage, 0)
-        assert len(far) >= 4
+        pts = stage.pb.predicted(0)
+        over = pts[(np.linalg.norm(pts - stage.pb.position[0], axis=1) < 0.3 * stage.pb.body_length)][1:]
+        assert len(far) >= 4 and len(over) >= 1
         on = pl.screenshot(return_img=True)
-        px = [world_to_pixel(pl, p) for p in far]
+        px, px_over = [world_to_pixel(pl, p) for p in far], [world_to_pixel(pl, p) for p in over]
         stage.set_visible("prediction", False)
         off = pl.screenshot(return_img=True)
     finally:
         pl.close()
+    # over the body too (drawn in front of it): there the body's blue turns towards magenta
+    for cr in px_over:
+        d = patch(on, *cr, half=1).astype(int) - patch(off, *cr, half=1).astype(int)
+        assert (d[:, 0] - d[:, 1] > 30).any(), cr
     hits_on = [any(magentaish(c) for c in patch(on, *cr)) for cr in px]
     hits_off = [any(magentaish(c) for c in patch(off, *cr)) for cr in px]
     assert np.mean(hits_on) >= 0.8 and not any(hits_off)

@@ -2,9 +2,9 @@
 
 Named actors: ``agent`` (the deforming surface), ``control_points`` (actuated groups in their
 own colours, as in the paper's Fig. 1), ``path`` (a tube), ``trail`` (the centre's track so
-far), ``prediction`` (a faint, thin line in its own colour: where the controller, at the start of
-the cycle shown, predicted the centre to go over its horizon, from the frame's time on; runs with
-a ``sequence`` only, :mod:`torchagent.prediction`), ``current`` (an arrow, the water felt at the centre of mass, following it as it changes),
+far), ``prediction`` (a faint, thin line in its own colour, drawn over the body: where the controller,
+at the start of the cycle shown, predicted the centre to go over its horizon, from the frame's time
+on; runs with a ``sequence`` only, :mod:`torchagent.prediction`), ``current`` (an arrow, the water felt at the centre of mass, following it as it changes),
 ``water`` (in a field scene: arrows of the water's velocity on a lattice over the region of the
 path and the trajectory, coloured by speed; redrawn only when the water moved noticeably,
 :meth:`~torchagent.viz.water.LatticeWater.changed`), ``forces`` (per-element drag plus lift
@@ -68,6 +68,11 @@ class Stage:
             self.prediction_actor = self.pl.add_mesh(self.prediction, color=PREDICTION_COLOR, line_width=2,
                                                      opacity=PREDICTION_OPACITY, name=f"prediction{tag}",
                                                      lighting=False)
+            # drawn over the body and the path's tube: a body advances less than its own radius in a
+            # cycle, so a line behind its surface would hide; the depth of lines moved to the front
+            mapper = self.prediction_actor.GetMapper()
+            mapper.SetResolveCoincidentTopologyToPolygonOffset()
+            mapper.SetRelativeCoincidentTopologyLineOffsetParameters(0, -66000)
         lo, hi = pb.bounds()
         # the current's arrow is centred half a body length inside the corner of the bounds that
         # the camera of fit_camera shows at the upper right: away from the overlay's text (upper
