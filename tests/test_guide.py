@@ -25,7 +25,8 @@ SIZE = (480, 360)
 MAX_BYTES = 150_000
 WHITE = (1.0, 1.0, 1.0)
 BODY = "agent+control_points"  # the body hidden, and the control points drawn over it
-HIDE = {"swim": (BODY, "path"), "player": (BODY,), "live": (BODY,), "school": (BODY, "path"), "field": (BODY, "water")}
+HIDE = {"swim": (BODY, "path"), "player": (BODY,), "live": (BODY,), "school": (BODY, "path"), "field": (BODY, "water"),
+        "horizon": (BODY, "prediction")}
 
 
 @pytest.fixture(scope="module")
@@ -94,6 +95,16 @@ def test_the_field_shot_shows_the_water_as_arrows_coloured_by_speed(shots):
     # behind: far more blue or green than red, and both ends of the map
     assert (np.maximum(rgb[:, 1], rgb[:, 2]) - rgb[:, 0] > 40).mean() > 0.6
     assert (rgb[:, 2] > rgb[:, 1] + 20).mean() > 0.1 and (rgb[:, 1] > rgb[:, 2] + 20).mean() > 0.1
+
+
+def test_the_horizon_shot_shows_the_faint_predicted_trail(shots):
+    shot, pixels, _ = shots["horizon"]
+    trail = _changed(pixels, shot.without["prediction"])
+    assert trail.sum() > 30  # a line some body lengths long, not a speck
+    shift = pixels[trail].astype(int) - shot.without["prediction"][trail].astype(int)
+    towards = shift[:, 0] - shift[:, 1]  # towards magenta: red up against green, on the white and over the body
+    assert (towards > 30).mean() > 0.6 and towards.mean() > 40
+    assert np.abs(shift).max() < 0.6 * 255  # faint: what is behind it shows through (opaque magenta on white: 255)
 
 
 def test_the_school_shot_shows_three_bodies_and_the_water(shots):

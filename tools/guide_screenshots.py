@@ -16,11 +16,13 @@ or in ``--keep DIR``, kept there):
 - ``school.png``: the school of three through vortex_beside's water
   (``adapt scenes/school/beside.yaml scenes/school/far.yaml scenes/school/across.yaml``), the
   water's arrows coloured by speed, the legend;
-- ``field.png``: ``adapt grid_vortex_pair``, the gridded field's arrows around the body.
+- ``field.png``: ``adapt grid_vortex_pair``, the gridded field's arrows around the body;
+- ``horizon.png``: ``adapt paper_sharp --controller mppi`` with a horizon of 3 cycles in the side
+  current, the camera following the body: the faint magenta trail of the next cycles it predicted.
 
 The guide's runs take about a minute on a 2-core machine. ``--quick`` simulates two cycles of the
 shipped symmetric stroke in each scene instead (under a second each: what tests/test_guide.py
-renders). Each PNG is written with a palette of at most 256 colours (median cut, no dithering),
+renders; the horizon's run holds each cycle's strokes and the next two as its ``sequence``). Each PNG is written with a palette of at most 256 colours (median cut, no dithering),
 20-60 kB at 480x360.
 """
 from __future__ import annotations
@@ -40,7 +42,12 @@ os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkOSOpenGLRenderWindow")  #
 
 SIDE = "water.current=[0, 0.025, 0]"  # the guide's side current of paper_sharp
 SCHOOL = ("beside", "far", "across")
-SHOTS = ("swim", "player", "live", "school", "field")
+SHOTS = ("swim", "player", "live", "school", "field", "horizon")
+HORIZON = 3  # cycles the horizon shot's MPPI looks ahead
+MPPI = ["--controller", "mppi", "--mppi", f"horizon={HORIZON}", "--mppi", "samples=32", "--set", SIDE,
+        "--set", "planner.max_cycles=12"]  # the horizon shot's swim: a dozen cycles, a few seconds each
+SOURCES = {"swim": "swim", "player": "swim", "live": "swim", "school": "school", "field": "field",
+           "horizon": "horizon"}  # the run each shot shows
 FAR = 0.8  # body lengths: path points this far from every body and trail are not hidden behind them
 
 
@@ -70,7 +77,9 @@ def _scene(name: str) -> Path:
 
 def quick_runs(folder: Path) -> dict[str, list[Path]]:
     """Two cycles of the symmetric stroke in each shot's scene, swum with the scene's step (the C
-    step on a CPU): ``{"swim": [run], "school": [3 runs], "field": [run]}``."""
+    step on a CPU): ``{"swim": [run], "school": [3 runs], "field": [run], "horizon": [run]}``, the
+    horizon's with each cycle's sequence of :data:`HORIZON` cycles (its strokes and the next ones,
+    the last held)."""
     from controllers import ReplayController, swim
     from torchagent.config import load_scene, load_strokes
     from torchagent.runfile import save_run
@@ -79,27 +88,35 @@ def quick_runs(folder: Path) -> dict[str, list[Path]]:
     strokes = load_strokes(ROOT / "scenes" / "strokes" / "symmetric.yaml", 8)[:2]
     made = {}
     for key, names, sets in [("swim", ["paper_sharp"], [SIDE]), ("field", ["grid_vortex_pair"], []),
-                             ("school", list(SCHOOL), [])]:  # the school in one batch, as adapt swims it
+                             ("school", list(SCHOOL), []),  # the school in one batch, as adapt swims it
+                             ("horizon", ["paper_sharp"], [SIDE])]:
         worlds = [build_world(load_scene(_scene(name), sets)) for name in names]
         made[key] = [folder / key / f"{name}.npz" for name in names]
         made[key][0].parent.mkdir(parents=True, exist_ok=True)
         for out, run in zip(made[key], swim(worlds, ReplayController([strokes] * len(worlds))).runs):
+            if key == "horizon":
+                ahead = np.minimum(np.arange(len(strokes))[:, None] + np.arange(HORIZON), len(strokes) - 1)
+                run["sequence"] = np.asarray(strokes)[ahead]  # [C, H, K, 2]
             save_run(out, run)
     return made
 
 
-def guide_runs(folder: Path) -> dict[str, list[Path]]:
-    """The guide's own runs, swum by ``torchagent adapt`` with the shipped library."""
+def guide_runs(folder: Path, names=SHOTS) -> dict[str, list[Path]]:
+    """The guide's own runs that shots ``names`` show, swum by ``torchagent adapt`` (with the shipped
+    library, or MPPI for the horizon's)."""
     from torchagent.cli import main
 
     commands = {"swim": (["paper_sharp", "--set", SIDE], folder / "adapt.npz"),
                 "field": (["grid_vortex_pair"], folder / "grid.npz"),
-                "school": ([str(_scene(n)) for n in SCHOOL], folder / "school")}
-    for args, out in commands.values():
+                "school": ([str(_scene(n)) for n in SCHOOL], folder / "school"),
+                "horizon": (["paper_sharp", *MPPI], folder / "mppi.npz")}
+    for key, (args, out) in commands.items():
+        if key not in {SOURCES[n] for n in names}:
+            continue
         if main(["adapt", *args, "-o", str(out), "-q"]) != 0:
             raise SystemExit(f"torchagent adapt {' '.join(args)} failed")
     return {"swim": [folder / "adapt.npz"], "field": [folder / "grid.npz"],
-            "school": [folder / "school" / f"{n}.npz" for n in SCHOOL]}
+            "school": [folder / "school" / f"{n}.npz" for n in SCHOOL], "horizon": [folder / "mppi.npz"]}
 
 
 # ---------------------------------------------------------------------- pixels
@@ -198,7 +215,11 @@ def shoot(name: str, runs: list[Path], size=(480, 360), hide: tuple[str, ...] = 
     try:
         if name == "school":
             view.set_visible("control_points", False)  # three bodies: their colours, not their groups'
-        view.update(int(0.6 * (view.n_frames - 1)))
+        frame = int(0.6 * (view.n_frames - 1))
+        view.update(frame)
+        if name == "horizon":  # near enough to see the next cycles ahead of the body
+            view.follow(frame)
+            pl.camera.zoom(2.0)
         return _capture(name, pl, view.stages, hide)
     finally:
         pl.close()
@@ -231,10 +252,9 @@ def shoot_all(runs: dict[str, list[Path]], out: Path, size=(480, 360), names=SHO
               hide: dict[str, tuple[str, ...]] | None = None) -> dict[str, tuple[Shot, Path]]:
     """Write every shot of ``names`` into ``out`` as ``<name>.png``: ``{name: (shot, file)}``
     (``hide``: per shot, the actors to render it without as well, :attr:`Shot.without`)."""
-    sources = {"swim": "swim", "player": "swim", "live": "swim", "school": "school", "field": "field"}
     made = {}
     for name in names:
-        shot = shoot(name, runs[sources[name]], size, (hide or {}).get(name, ()))
+        shot = shoot(name, runs[SOURCES[name]], size, (hide or {}).get(name, ()))
         made[name] = (shot, write_png(shot.image, out / f"{name}.png"))
     return made
 
@@ -256,7 +276,7 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         folder = args.keep or Path(tmp)
         folder.mkdir(parents=True, exist_ok=True)
-        runs = quick_runs(folder) if args.quick else guide_runs(folder)
+        runs = quick_runs(folder) if args.quick else guide_runs(folder, args.only)
         for _, path in shoot_all(runs, args.output, args.size, args.only).values():
             print(f"wrote {path} ({path.stat().st_size / 1000:.0f} kB)")
     return 0
