@@ -1,16 +1,16 @@
 """The PyVista actors of a run, built once and updated in place per frame.
 
-Named actors: ``agent`` (the deforming surface), ``control_points`` (actuated groups in their
-own colours, as in the paper's Fig. 1), ``path`` (a tube), ``trail`` (the centre's track so
-far), ``prediction`` (a faint, thin line in its own colour, drawn over the body: where the controller,
-at the start of the cycle shown, predicted the centre to go over its horizon, from the frame's time
-on; runs with a ``sequence`` only, :mod:`torchagent.prediction`), ``current`` (an arrow, the water felt at the centre of mass, following it as it changes),
-``water`` (in a field scene: arrows of the water's velocity on a lattice over the region of the
-path and the trajectory, coloured by speed; redrawn only when the water moved noticeably,
-:meth:`~torchagent.viz.water.LatticeWater.changed`), ``forces`` (per-element drag plus lift
-glyphs), ``overlay`` (time, cycle, penalty, distance). A stage among several in one plotter
-(:class:`~torchagent.viz.view.View`) adds its ``tag`` to every name (``agent:beside``) and takes
-its own colours.
+Named actors: ``agent`` (the deforming surface), ``control_points`` (actuated groups in their own
+colours, as in the paper's Fig. 1), ``path`` (a tube), ``trail`` (the centre's track so far),
+``prediction`` (a faint, thin line in its own colour, drawn over the body: where the controller, at
+the start of the cycle shown, predicted the centre to go over its horizon, from the frame's time
+on; runs with a ``sequence`` only, :mod:`torchagent.prediction`), ``current`` (an arrow, the water
+felt at the centre of mass, following it as it changes), ``water`` (in a field scene: arrows of the
+water's velocity on a lattice over the region of the path and the trajectory, coloured by speed;
+redrawn only when the water moved noticeably, :meth:`~torchagent.viz.water.LatticeWater.changed`),
+``forces`` (per-element drag plus lift glyphs), ``overlay`` (time, cycle, penalty, distance). A
+stage among several in one plotter (:class:`~torchagent.viz.view.View`) adds its ``tag`` to every
+name (``agent:beside``) and takes its own colours.
 """
 from __future__ import annotations
 
