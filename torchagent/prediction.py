@@ -4,7 +4,8 @@ A controller that looks H cycles ahead (``planner.horizon: H >= 2``, MPPI) choos
 start a sequence of H cycles' strokes and swims the first; its run file keeps them all
 (``sequence [C, H, K, 2]``, docs/formats.md). :func:`predict` simulates every cycle's sequence
 from the state the controller chose from, in the water it believed, all cycles as one batch
-(:func:`~torchagent.rollout.rollout`), and returns the centres it predicted. What it chose from:
+(:func:`~torchagent.rollout.rollout`; in water that changes in time, one batch per cycle, each
+from its own start time), and returns the centres it predicted. What it chose from:
 
 - the state: ``believed_*`` where the run records a belief (the filter), else ``observed_*``
   (a noisy scene without one), else the true state at the cycle's start (``plan``, which is
