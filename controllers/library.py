@@ -90,6 +90,11 @@ class Library(dict):
     def n_cells(self) -> int:
         return len(self["cell_seed"])
 
+    @property
+    def successor(self) -> np.ndarray:
+        """Each entry's successor ``[N]`` (:func:`successors`), made once per library (``tables``)."""
+        return self.tables.get("successor", (), lambda: successors(self["cell"], self["cycle"]))
+
     def agent_config(self) -> AgentConfig:
         return parse_agent(yaml.safe_load(self["agent"]), f"{self.source} (agent)")
 
@@ -100,6 +105,21 @@ class Library(dict):
         """Raise ConfigError unless the library was built for this world's agent and settings
         (:func:`torchagent.agree.check_library`)."""
         check_library(self.source, self.settings(), str(self["agent_checksum"]), world.scene)
+
+
+def successors(cell: np.ndarray, cycle: np.ndarray) -> np.ndarray:
+    """Each entry's successor: the entry of the same ``cell [N]`` with the next ``cycle [N]``,
+    -1 where there is none (the cell's last cycle, or a cycle the cell did not keep). ``[N]``
+    int64 entry indices."""
+    cell, cycle = np.asarray(cell, dtype=np.int64), np.asarray(cycle, dtype=np.int64)
+    out = np.full(len(cell), -1, dtype=np.int64)
+    if not len(cell):
+        return out
+    order = np.lexsort((cycle, cell))  # by cell, then cycle
+    c, k = cell[order], cycle[order]
+    follows = (c[1:] == c[:-1]) & (k[1:] == k[:-1] + 1)
+    out[order[:-1][follows]] = order[1:][follows]
+    return out
 
 
 def load_library(path: str | Path) -> Library:

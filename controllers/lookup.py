@@ -21,7 +21,11 @@ from .library import Library
 class LibraryIndex:
     """The searchable form of a library. ``keys: [N', D]`` z-scored contexts (N' = N x (1 +
     symmetries) when folded), ``strokes: [N', K, 2]``, ``entry: [N']`` the library entry each
-    key came from, ``image: [N']`` which symmetry (0: none), ``runners_up: [N', R, K, 2]``."""
+    key came from, ``image: [N']`` which symmetry (0: none), ``runners_up: [N', R, K, 2]``,
+    ``successor: [N']`` the key of the entry's successor (:attr:`Library.successor`: the same
+    cell's next cycle) in the same image, -1 where the entry has none: a mirrored entry's
+    continuation is the mirror of the entry's continuation. Keys run image-major: key = image x
+    N + entry."""
 
     def __init__(self, lib: Library, *, symmetries: bool = True, dtype=torch.float32, device="cpu"):
         ctx, strokes, runners = [lib["context"]], [lib["strokes"]], [lib["runners_up"]]
@@ -38,6 +42,8 @@ class LibraryIndex:
         self.runners_up = torch.tensor(np.concatenate(runners), dtype=dtype, device=device)
         self.entry = torch.arange(n, device=device).repeat(1 + len(syms))
         self.image = torch.arange(1 + len(syms), device=device).repeat_interleave(n)
+        after = torch.as_tensor(lib.successor, device=device)[self.entry]
+        self.successor = torch.where(after >= 0, self.image * n + after, after)
 
     @staticmethod
     def of(lib: Library, *, symmetries: bool = True, dtype=torch.float32, device="cpu") -> "LibraryIndex":
@@ -56,6 +62,23 @@ class LibraryIndex:
         d = torch.cdist(q, self.keys, compute_mode="donot_use_mm_for_euclid_dist")  # exact: a match is 0
         dist, idx = d.topk(min(k, len(self)), dim=1, largest=False)
         return idx, dist
+
+
+    def continuation(self, idx: torch.Tensor, cycles: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """The stored continuation of the keys ``idx [...]``: the strokes of their next ``cycles``
+        successors ``[..., cycles, K, 2]`` (NaN past a cell's end) and whether each is there
+        ``[..., cycles]`` (False from the first missing successor on)."""
+        key, strokes, there = idx, [], []
+        for _ in range(cycles):
+            key = torch.where(key >= 0, self.successor[key.clamp_min(0)], key)
+            there.append(key >= 0)
+            strokes.append(torch.where((key >= 0)[..., None, None], self.strokes[key.clamp_min(0)],
+                                       torch.full_like(self.strokes[:1], float("nan")).squeeze(0)))
+        K = self.strokes.shape[1]
+        if not cycles:
+            return self.strokes.new_zeros(*idx.shape, 0, K, 2), torch.zeros(*idx.shape, 0, dtype=torch.bool,
+                                                                             device=idx.device)
+        return torch.stack(strokes, -3), torch.stack(there, -1)
 
 
 def blend_nearest(strokes: torch.Tensor, dist: torch.Tensor) -> torch.Tensor:
