@@ -39,6 +39,15 @@ Every cycle, per agent:
 5. optionally **refine**: a short CMA-ES search with its mean at the choice and a small step,
    ``refine`` rollouts in all (from the believed mean).
 
+With ``horizon: H >= 2`` every choice is a sequence of H cycles (:meth:`AdaptiveController._choose_sequence`,
+:mod:`controllers.sequences`): the candidates of step 3 followed by chained lookups, the k
+neighbours followed by their stored continuations (the library's successors, through the same
+symmetry), and the sequence chosen a cycle before, shifted by one (reset on a new swim, as the
+belief is), are verified over the H cycles by the sequence score (each cycle's eq. (13) plus the
+terminal term, ``planner.terminal_weights``) plus the spin cost of the first cycle's end;
+escalation and refine search the whole sequence. The first cycle is swum. ``horizon: 1`` is
+the one-cycle controller, bit for bit. A candidate of H cycles counts H rollouts.
+
 ``Choice.record`` holds per cycle ``current_estimate [3]`` (m/s, world: what it believed when it
 chose), ``current_change`` (a sudden change: the filter's innovation test, or the estimate jumped
 by more than ``change_threshold``), ``rollouts`` and ``controller_ms`` (this agent's share of
@@ -49,7 +58,9 @@ top of the force scale; not with ``estimator: force-scale``), ``innovation_nis``
 believed state (``believed_position [3]``,
 ``believed_orientation [4]``, ``believed_velocity [3]``, ``believed_spin [3]``, world axes);
 with escalation (``fallback`` > 0) ``coverage_ratio [5]`` (the five ratios, ``SIGNALS`` order:
-above 1 is short), ``escalated`` (1 where it searched) and ``escalation_rollouts``.
+above 1 is short), ``escalated`` (1 where it searched) and ``escalation_rollouts``; over a
+horizon ``sequence [H, K, 2]`` (the chosen sequence, its first cycle swum), and the run file the
+constant ``horizon`` (:attr:`AdaptiveController.run_constants`).
 """
 from __future__ import annotations
 
@@ -58,11 +69,11 @@ from dataclasses import dataclass
 
 import torch
 
-from torchagent.config import CMAESConfig, ConfigError, OptimizerConfig
+from torchagent.config import MAX_HORIZON, CMAESConfig, ConfigError, OptimizerConfig
 from torchagent.rollout import Current, State, rollout, step_for
 from torchagent.scene import World
 
-from .belief import ESTIMATORS, Believed
+from .belief import ESTIMATORS, Believed, new_swim
 from .confidence import ConfidenceConfig, Reference, budget, ratios, shortfall
 from .context import block_slices, body_spin, context
 from .cycle import penalty_of, problem_rows, shifted_problem
@@ -70,6 +81,7 @@ from .estimator import N as BELIEF_SIZE, BeliefConfig
 from .library import Library, load_library
 from .lookup import BLENDS, LibraryIndex
 from .search import cycle_evaluator, make_optimizer
+from .sequences import fill_by_lookup, sequence_scores, stored_sequences, warm_start, with_tail_missing
 from .swim import Choice, Observation, check_together, observation_rows
 
 FALLBACK = 1000  # the default cap on an escalated cycle's rollouts
@@ -96,6 +108,7 @@ class AdaptiveConfig:
     fallback: int = FALLBACK  # rollouts an escalated cycle's search may spend at most (0: never escalate)
     fallback_sigma: float = 0.3  # the escalated search's first step, in the unit box (re-optimisation's)
     confidence: ConfidenceConfig = ConfidenceConfig()
+    horizon: int = 1  # cycles each choice looks ahead (1 .. MAX_HORIZON); the first is swum (1: one cycle alone)
 
     def check(self) -> None:
         """Raise ConfigError naming the first setting out of range, by its field's name (``blend``,
@@ -107,6 +120,8 @@ class AdaptiveConfig:
         for name, lowest in (("k", 1), ("refine", 0), ("robust", 0), ("spin_weight", 0)):
             if not getattr(self, name) >= lowest:
                 raise ConfigError(name, "", f"must be >= {lowest}, got {getattr(self, name)}")
+        if not 1 <= self.horizon <= MAX_HORIZON:
+            raise ConfigError("horizon", "", f"must be 1 to {MAX_HORIZON} cycles, got {self.horizon}")
         if problem := fallback_problem(self.fallback):
             raise ConfigError("fallback", "", problem)
         for name in ("refine_sigma", "fallback_sigma"):
@@ -156,7 +171,14 @@ class AdaptiveController:
         n = len(worlds)
         backend = backend or w0.scene.sim.backend
         step = lambda batch: step_for(self.model, self.water, self.sim, backend, batch)  # noqa: E731
-        self.candidates = 1 + config.k + config.runners_up * self.lib["runners_up"].shape[1]
+        runners = config.runners_up * self.lib["runners_up"].shape[1]
+        # over a horizon: the k neighbours' stored sequences and the warm start besides (_sequence_candidates)
+        self.candidates = 1 + config.k + runners + (config.k + 1 if config.horizon > 1 else 0)
+        K = self.model.n_groups
+        # each agent's last chosen sequence [n, H, K, 2] and whether it holds one of this swim (the warm start)
+        self.sequence = torch.full((n, config.horizon, K, 2), float("nan"), dtype=self.model.dtype,
+                                   device=self.model.device)
+        self.warm = torch.zeros(n, dtype=torch.bool)
         self.estimator = ESTIMATORS[config.estimator](worlds, config, step)
         self.draws = self.estimator.draws(config.robust)
         self.verify_step = step(n * self.candidates * self.draws)
@@ -166,6 +188,11 @@ class AdaptiveController:
         """What makes this controller's choices: its step's build (:attr:`~torchagent.backends.Step.build`)."""
         return self.verify_step.build
 
+    @property
+    def run_constants(self) -> dict:
+        """The settings a run file records beside the build: the horizon, where it is over one cycle."""
+        return {"horizon": self.cfg.horizon} if self.cfg.horizon > 1 else {}
+
     def choose(self, obs: Observation) -> Choice:
         t_start = time.perf_counter()
         cfg, B = self.cfg, len(obs.rows)
@@ -173,6 +200,8 @@ class AdaptiveController:
         obs, water, spent, record = believed.obs, believed.water, believed.spent, dict(believed.record)
         ctx = context(self.model, obs.state, obs.path, obs.problem.u0, water, cycle_time=self.cycle_time)
         idx, dist = self.index.query(ctx, cfg.k)
+        if cfg.horizon > 1:
+            return self._choose_sequence(believed, ctx, idx, dist, t_start)
         neighbours = self.index.strokes[idx]  # [B, k, K, 2]
         strokes, penalty = BLENDS[cfg.blend](neighbours, dist), None  # the proposal, not evaluated yet
         if cfg.verify:
@@ -194,6 +223,147 @@ class AdaptiveController:
                                        "rollouts": torch.full((B,), float(spent)) + searched,
                                        "controller_ms": torch.full((B,), ms / B)},
                       info={"penalty": penalty, "neighbours": self.index.entry[idx], "distance": dist})
+
+    def _choose_sequence(self, believed: Believed, ctx: torch.Tensor, idx: torch.Tensor, dist: torch.Tensor,
+                         t_start: float) -> Choice:
+        """:meth:`choose` over a horizon of H >= 2 cycles (docs/adaptive.md, "Over a horizon"):
+        the candidate sequences (:meth:`_sequence_candidates`, their missing cycles found by
+        chained lookups), verified over the H cycles from the belief, escalated and refined over
+        the sequence; the first cycle is swum and the sequence kept for the next cycle's warm
+        start. ``Choice.record`` adds ``sequence [B, H, K, 2]``; ``Choice.info`` holds
+        ``prediction_rollouts [B]`` (the chained lookups' rollouts, in ``rollouts``)."""
+        cfg, H, K = self.cfg, self.cfg.horizon, self.model.n_groups
+        obs, water, record = believed.obs, believed.water, dict(believed.record)
+        B, rows = len(obs.rows), torch.tensor(obs.rows)
+        cands, missing = self._sequence_candidates(obs, idx, dist)
+        cands, predicted = fill_by_lookup(self.model, self.water, self.sim, cands, missing, problem=obs.problem,
+                                          start=obs.state, current=water, force_scale=believed.force_scale,
+                                          t0=obs.t0, step_fn=self.verify_step, lookup=self._nearest)
+        low, high = self._bounds()
+        genes = torch.minimum(torch.maximum(cands.reshape(B, -1, H, 2 * K), low), high).reshape(B, -1, H * 2 * K)
+        spent, penalty, first = float(believed.spent), None, None
+        if cfg.verify:
+            genes, penalty, first, used = self._verify_sequences(obs, believed, genes)
+            spent += used
+        else:  # the blend, its tail looked up
+            genes = genes[:, 0]
+        sequence = genes.view(B, H, K, 2)
+        searched = torch.zeros(B, dtype=torch.float64)
+        if cfg.fallback > 0:
+            sequence, penalty, escalation = self._escalate(obs, believed, ctx, idx, dist, sequence, penalty, first)
+            record |= escalation
+            searched = escalation["escalation_rollouts"]
+        if cfg.refine > 0:
+            sequence, penalty, used = self._refine(obs, believed, sequence, penalty)
+            spent += used
+        if penalty is None:
+            penalty = torch.full((B,), float("nan"), dtype=sequence.dtype, device=sequence.device)
+        self.sequence[rows.to(self.sequence.device)] = sequence.to(self.sequence)
+        self.warm[rows] = True
+        ms = (time.perf_counter() - t_start) * 1000
+        return Choice(sequence[:, 0], record={"current_estimate": water,
+                                              "current_change": believed.changed.to(water.dtype), **record,
+                                              "sequence": sequence,
+                                              "rollouts": torch.full((B,), spent) + searched + predicted,
+                                              "controller_ms": torch.full((B,), ms / B)},
+                      info={"penalty": penalty, "neighbours": self.index.entry[idx], "distance": dist,
+                            "prediction_rollouts": predicted})
+
+    def _sequence_candidates(self, obs: Observation, idx: torch.Tensor,
+                             dist: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The candidate sequences of H cycles ``[B, n, H, K, 2]`` and which of their cycles are
+        still to find by a chained lookup ``[B, n, H]``: the blend, the k neighbours and the
+        nearest entry's runners-up (as at one cycle), each followed by chained lookups; the k
+        neighbours each followed by its stored continuation (:func:`stored_sequences`); the
+        sequence chosen a cycle before, shifted (:func:`warm_start`; before a swim's first choice,
+        the nearest entry's stored sequence in its place). The blend is the first."""
+        cfg, H = self.cfg, self.cfg.horizon
+        rows = torch.tensor(obs.rows)
+        if new_swim(obs):  # as the belief starts again
+            self.warm[rows] = False
+        neighbours = self.index.strokes[idx]  # [B, k, K, 2]
+        firsts = [BLENDS[cfg.blend](neighbours, dist)[:, None], neighbours]
+        if cfg.runners_up:
+            runners = self.index.runners_up[idx[:, 0]]  # [B, R, K, 2]
+            firsts.append(torch.where(torch.isfinite(runners), runners, neighbours[:, :1]))
+        chained, chained_missing = with_tail_missing(torch.cat(firsts, 1), H)
+        stored, stored_missing = stored_sequences(self.index, idx, H)
+        warm, warm_missing = warm_start(self.sequence[rows.to(self.sequence.device)].to(stored))
+        fresh = ~self.warm[rows].to(stored.device)
+        warm = torch.where(fresh[:, None, None, None], stored[:, 0], warm)
+        warm_missing = torch.where(fresh[:, None], stored_missing[:, 0], warm_missing)
+        return (torch.cat([chained, stored, warm[:, None]], 1),
+                torch.cat([chained_missing, stored_missing, warm_missing[:, None]], 1))
+
+    def _nearest(self, ctx: torch.Tensor) -> torch.Tensor:
+        """The strokes ``[M, K, 2]`` of the nearest key (symmetric images included) of ``ctx [M, D]``."""
+        key, _ = self.index.query(ctx, 1)
+        return self.index.strokes[key[:, 0]]
+
+    def _verify_sequences(self, obs: Observation, believed: Believed, genes: torch.Tensor):
+        """Roll every candidate sequence ``genes [B, n, H 2K]`` out over its H cycles from the
+        belief (each from ``1 + 2 robust`` draws where the filter draws, scored by the mean) and
+        keep the lowest sequence score: ``(genes [B, H 2K], score [B], the first cycle's penalty
+        [B] (eq. (13) plus the spin cost: what the coverage ratios compare), rollouts spent per
+        agent)``."""
+        B = len(obs.rows)
+        if self.draws > 1:
+            score, first = self._robust_sequence_scores(obs, genes)
+        else:
+            score, first = self._mean_sequence_scores(obs, believed.water, believed.force_scale, genes)
+        best, on = score.argmin(1), torch.arange(B)
+        return genes[on, best], score[on, best], first[on, best], genes.shape[1] * self.cfg.horizon * self.draws
+
+    def _score_settings(self) -> dict:
+        """:func:`~controllers.sequences.sequence_scores`'s settings: the planner's weights and
+        terminal weights, its band, the spin cost at the first cycle's end."""
+        return {"weights": self.planner.weights, "terminal": self.planner.terminal_weights,
+                "band": self.planner.return_band * self.model.body_length,
+                "end_cost": self._spin_cost if self.cfg.spin_weight else None}
+
+    def _mean_sequence_scores(self, obs: Observation, water: torch.Tensor, force_scale: torch.Tensor | None,
+                              genes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The sequence scores and first cycles' penalties ``[B, n]`` of ``genes [B, n, H 2K]``
+        from the believed mean (state, ``water [B, 3]``, ``force_scale [B, 2]``)."""
+        B, n, _ = genes.shape
+        rep = lambda t: t.repeat_interleave(n, 0)
+        rows = torch.arange(B, device=genes.device).repeat_interleave(n)
+        score, first = sequence_scores(self.model, self.water, self.sim, problem_rows(obs.problem, rows),
+                                       State(*(rep(t) for t in obs.state.astuple())), rep(water),
+                                       genes.reshape(B * n, -1), force_scale=None if force_scale is None
+                                       else rep(force_scale), t0=obs.t0, step_fn=self.verify_step,
+                                       **self._score_settings())
+        return score.view(B, n), first.view(B, n)
+
+    def _robust_sequence_scores(self, obs: Observation, genes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """As :meth:`_mean_sequence_scores`, each the mean over the belief's draws (rows as
+        :meth:`_robust_evaluator`'s)."""
+        B, n, _ = genes.shape
+        states, currents, scales, problem, d = self._belief_draws(obs)
+        src = self._draw_rows(B, n, d)
+        score, first = sequence_scores(self.model, self.water, self.sim, problem_rows(problem, src),
+                                       State(*(t[src] for t in states.astuple())), currents[src],
+                                       genes.reshape(B * n, -1), force_scale=scales[src], t0=obs.t0,
+                                       step_fn=self.verify_step, stroke_repeats=d, **self._score_settings())
+        return score.view(B, n, d).mean(2), first.view(B, n, d).mean(2)
+
+    def _belief_draws(self, obs: Observation):
+        """This cycle's draws of the belief, agent-major: ``(states [B d], currents [B d, 3],
+        scales [B d, 2], their cycle problems, d)``, the normal numbers from each agent's own
+        generator."""
+        model, rows = self.model, torch.tensor(obs.rows, device=self.model.device)
+        B, m, d = len(obs.rows), self.cfg.robust, self.draws
+        z = torch.stack([torch.randn(m, BELIEF_SIZE, generator=self.generators[r], dtype=torch.float64)
+                         for r in obs.rows])
+        states, currents, scales = self.estimator.samples(rows, z)  # [B*d], agent-major
+        problem = shifted_problem(obs.problem, states.x, torch.arange(B, device=model.device).repeat_interleave(d))
+        return states, currents, scales, problem, d
+
+    def _draw_rows(self, B: int, n: int, d: int) -> torch.Tensor:
+        """The draw of every row ``(b, j, k)`` (agent b, candidate j, draw k) of a verification
+        batch: its row ``b * d + k`` of :meth:`_belief_draws`. ``[B n d]``."""
+        src = (torch.arange(B)[:, None, None] * d + torch.arange(d)[None, None, :]).expand(B, n, d).reshape(-1)
+        return src.to(self.model.device)
 
     def _verify(self, obs: Observation, believed: Believed, proposal: torch.Tensor, neighbours: torch.Tensor,
                 idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, int]:
@@ -222,20 +392,13 @@ class AdaptiveController:
         :meth:`_evaluator`'s) over ``1 + 2 robust`` draws of the belief (start state, current,
         force scale); a draw whose rollout diverged makes the candidate's score inf. Rows of the
         batch run (agent, candidate, draw), so a candidate's stroke coefficients are made once."""
-        model, K = self.model, self.model.n_groups
-        rows = torch.tensor(obs.rows, device=model.device)
-        B, m, d = len(obs.rows), self.cfg.robust, self.draws
-        z = torch.stack([torch.randn(m, BELIEF_SIZE, generator=self.generators[r], dtype=torch.float64)
-                         for r in obs.rows])
-        states, currents, scales = self.estimator.samples(rows, z)  # [B*d], agent-major
-        problem = shifted_problem(obs.problem, states.x, torch.arange(B, device=model.device).repeat_interleave(d))
+        model, K, B = self.model, self.model.n_groups, len(obs.rows)
+        states, currents, scales, problem, d = self._belief_draws(obs)
         band = self.planner.return_band * model.body_length
 
         def evaluate(genes: torch.Tensor) -> torch.Tensor:
             n = genes.shape[1]
-            # row (b, j, k): agent b, candidate j, draw k; its draw's row in `states` is b * d + k
-            src = (torch.arange(B)[:, None, None] * d + torch.arange(d)[None, None, :]).expand(B, n, d).reshape(-1)
-            src = src.to(model.device)
+            src = self._draw_rows(B, n, d)
             start = State(*(t[src] for t in states.astuple()))
             final = rollout(model, self.water, genes.reshape(B * n, 1, K, 2), start, Current.constant(currents[src]),
                             sim=self.sim, t0=obs.t0, step_fn=self.verify_step, record=False,
@@ -279,16 +442,26 @@ class AdaptiveController:
                    current=water)
         return r, budget(shortfall(r), self.cfg.fallback, self.cfg.confidence, POPULATION).cpu()
 
+    def _mean_evaluator(self, obs: Observation, water: torch.Tensor, force_scale: torch.Tensor | None):
+        """The objective of escalation and refine from the believed mean: :meth:`_evaluator` at
+        one cycle; over a horizon the sequence score of ``genes [B, n, H 2K]`` (as verified)."""
+        if self.cfg.horizon == 1:
+            return self._evaluator(obs, water, force_scale)
+        return lambda genes: self._mean_sequence_scores(obs, water, force_scale, genes)[0]
+
     def _escalate(self, obs: Observation, believed: Believed, ctx: torch.Tensor, idx: torch.Tensor,
-                  dist: torch.Tensor, strokes: torch.Tensor, penalty: torch.Tensor | None):
+                  dist: torch.Tensor, strokes: torch.Tensor, penalty: torch.Tensor | None,
+                  first: torch.Tensor | None = None):
         """Where the library falls short (:meth:`_coverage`), a warm-started search of the budget
         the shortfall gives, from the believed mean, started from the choice scored there (the
         verified ``penalty`` may be a mean over belief draws, None where nothing was verified);
         agents with the same budget search as one batch. The strokes ``[B, K, 2]`` and penalties
         ``[B]`` after it (None where some agent's choice is still not evaluated) and the record
-        fields (with each agent's ``escalation_rollouts``)."""
+        fields (with each agent's ``escalation_rollouts``). Over a horizon ``strokes`` is the
+        sequence ``[B, H, K, 2]``, searched whole, and ``first`` the verified first cycle's
+        penalty ``[B]``, which the coverage ratios compare with the library's (one cycle's)."""
         water, scale = believed.water, believed.force_scale
-        r, need = self._coverage(obs, water, ctx, idx, dist, penalty)
+        r, need = self._coverage(obs, water, ctx, idx, dist, penalty if first is None else first)
         B = strokes.shape[0]
         spent = torch.zeros(B, dtype=torch.float64)
         strokes = strokes.clone()
@@ -297,11 +470,12 @@ class AdaptiveController:
         for n in sorted(set(need.tolist()) - {0}):
             rows = torch.nonzero(need == n)[:, 0]
             sub, on = observation_rows(obs, rows.tolist()), rows.to(water.device)
-            evaluate = self._evaluator(sub, water[on], None if scale is None else scale[on])
+            evaluate = self._mean_evaluator(sub, water[on], None if scale is None else scale[on])
             start = evaluate(strokes[rows].reshape(len(rows), 1, -1))[:, 0]
             chosen, e, used = self._warm_search(sub, strokes[rows], start, evaluate, n, self.cfg.fallback_sigma,
                                                 POPULATION)
-            strokes[rows], found[rows], known[rows], spent[rows] = chosen, e.to(found.dtype), True, float(used + 1)
+            spent[rows] = float(used + self.cfg.horizon)  # the start's score: H rollouts
+            strokes[rows], found[rows], known[rows] = chosen, e.to(found.dtype), True
         record = {"coverage_ratio": r, "escalated": (need > 0).to(torch.float64), "escalation_rollouts": spent}
         return strokes, found if bool(known.all()) else None, record
 
@@ -310,31 +484,36 @@ class AdaptiveController:
         ``refine_sigma``, its mean at the choice ``strokes [B, K, 2]``: the strokes and penalties
         ``[B]`` after it and the rollouts spent per agent. ``penalty``: the choice's; where it is
         None (not evaluated) or not finite for some agent (a diverged rollout), the choice is
-        scored here first, one rollout more."""
+        scored here first, one rollout more (H over a horizon, where ``strokes`` is the sequence
+        ``[B, H, K, 2]``)."""
         B = strokes.shape[0]
-        evaluate = self._evaluator(obs, believed.water, believed.force_scale)
+        evaluate = self._mean_evaluator(obs, believed.water, believed.force_scale)
         known = penalty is not None and bool(torch.isfinite(penalty).all())
         start = penalty if known else evaluate(strokes.reshape(B, 1, -1))[:, 0]
         chosen, e, used = self._warm_search(obs, strokes, start, evaluate, self.cfg.refine, self.cfg.refine_sigma,
                                             REFINE_POPULATION)
-        return chosen, e, used + (0 if known else 1)
+        return chosen, e, used + (0 if known else self.cfg.horizon)
 
     def _warm_search(self, obs: Observation, strokes: torch.Tensor, start: torch.Tensor, evaluate, rollouts: int,
                      sigma: float, population: int) -> tuple[torch.Tensor, torch.Tensor, int]:
         """A CMA-ES of about ``rollouts`` rollouts (generations of up to ``population``
         candidates), its mean at ``strokes [B, K, 2]`` whose penalty is ``start [B]``, first step
         ``sigma``, scored by ``evaluate``: the better of its best and the start (``strokes [B, K,
-        2]``, ``penalty [B]``) and the rollouts it spent per agent."""
+        2]``, ``penalty [B]``) and the rollouts it spent per agent. Over a horizon ``strokes`` is
+        a sequence ``[B, H, K, 2]`` (16 H numbers searched); a candidate counts H rollouts, so
+        ``rollouts`` buys ``rollouts // H`` candidates."""
         from .base import Streams, minimize
 
-        B, K = strokes.shape[0], self.model.n_groups
-        pop = max(4, min(population, rollouts))
-        gens = max(1, rollouts // pop)
+        B, H = strokes.shape[0], strokes[0].numel() // (2 * self.model.n_groups)
+        K = H * self.model.n_groups  # the stroke pairs searched
+        candidates = rollouts // H
+        pop = max(4, min(population, candidates))
+        gens = max(1, candidates // pop)
         ocfg = OptimizerConfig(method="cmaes", bounds_a=self.bounds.bounds_a, bounds_b=self.bounds.bounds_b,
                                cmaes=CMAESConfig(population=pop, generations=gens, sigma0=sigma))
         opt = make_optimizer(ocfg, K, B, Streams([self.generators[r] for r in obs.rows], B), dtype=self.model.dtype,
                              device=self.model.device, init=strokes.reshape(B, 1, 2 * K))
         minimize(opt, evaluate)
         better = opt.best_penalty < start
-        chosen = torch.where(better[:, None], opt.best_x, strokes.reshape(B, 2 * K)).view(B, K, 2)
-        return chosen, torch.minimum(opt.best_penalty, start), opt.evaluations // B
+        chosen = torch.where(better[:, None], opt.best_x, strokes.reshape(B, 2 * K)).view(strokes.shape)
+        return chosen, torch.minimum(opt.best_penalty, start), opt.evaluations // B * H

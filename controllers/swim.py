@@ -175,6 +175,7 @@ class Swim:
         self.state = State.cat([w.start(1) for w in self.truths])
         self.u_prog = torch.zeros(S, **opts)
         made = getattr(controller, "build", None) or self.real_step.build  # a replay chooses with no step
+        made = made | getattr(controller, "run_constants", {})  # settings a controller records (its horizon)
         self.runs = [GrowingRun(w, made) for w in self.truths]  # each scene's run so far
         self.records: list[CycleRecord] = []
         self.previous: dict[int, tuple[State, torch.Tensor, float]] = {}  # observed start, strokes, t0
