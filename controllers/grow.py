@@ -44,7 +44,7 @@ import yaml
 import torchagent
 from torchagent.backends import build_difference, build_of, describe_build
 from torchagent.bezier import split3
-from torchagent.config import ConfigError, SceneConfig, parse_scene
+from torchagent.config import MAX_HORIZON, ConfigError, SceneConfig, parse_scene
 from torchagent.path import CubicPath
 from torchagent.scene import build_world
 
@@ -81,6 +81,7 @@ class GrowJob:
     base: LibrarySpec
     text: str
     fallback: int = FALLBACK  # the collecting controller's escalation cap (AdaptiveConfig.fallback)
+    horizon: int = 1  # the collecting controller's horizon (AdaptiveConfig.horizon)
 
     @property
     def digest(self) -> str:
@@ -96,13 +97,16 @@ class GrowJob:
 
 def load_job(library: str | Path, cases: str | Path, *, perturbations: int = 2, cycles: int = 4, seed: int = 0,
              shard_size: int | None = None, overrides: list[str] | tuple[str, ...] = (),
-             fallback: int = FALLBACK) -> GrowJob:
+             fallback: int = FALLBACK, horizon: int = 1) -> GrowJob:
     """Read and check a grow's inputs; bad ones raise ConfigError, one line naming the file and key.
     ``overrides``: ``key=value`` for every case's scene (as ``evaluate --set``); ``fallback``: the
     escalation cap of the adaptive controller that swims the cases (0: it never escalates, and
-    only the cycles off the band are collected)."""
+    only the cycles off the band are collected); ``horizon``: its horizon (cycles each choice looks
+    ahead)."""
     if problem := fallback_problem(fallback):
         raise ConfigError("--fallback", "", problem)
+    if not 1 <= horizon <= MAX_HORIZON:
+        raise ConfigError("--horizon", "", f"must be 1 to {MAX_HORIZON} cycles, got {horizon}")
     if cycles < 1:
         raise ConfigError("--cycles", "", f"must be >= 1, got {cycles}")
     if perturbations < 0:
@@ -128,8 +132,10 @@ def load_job(library: str | Path, cases: str | Path, *, perturbations: int = 2, 
               "shard_size": base.shard_size if shard_size is None else shard_size}
     if fallback != FALLBACK:  # the default is not written: a job that does not set it keeps its digest
         record["fallback"] = fallback
+    if horizon != 1:  # as the fallback: a job at one cycle keeps its digest
+        record["horizon"] = horizon
     return GrowJob(lib, cs, perturbations, cycles, seed, record["shard_size"], base,
-                   yaml.safe_dump(record, sort_keys=True), fallback)
+                   yaml.safe_dump(record, sort_keys=True), fallback, horizon)
 
 
 def perturbed_scene(cases: Cases, case, n: int, k: int, seed: int, body_length: float) -> SceneConfig:
@@ -181,7 +187,8 @@ def _map_current(raw, f):
     return f(raw)
 
 
-def collect_shard(lib: Library, scenes: list[SceneConfig], backend: str, fallback: int = FALLBACK) -> dict:
+def collect_shard(lib: Library, scenes: list[SceneConfig], backend: str, fallback: int = FALLBACK,
+                  horizon: int = 1) -> dict:
     """Swim ``scenes`` (one batch) with the adaptive controller and keep the situations to grow
     from (module docstring), in scene then cycle order: ``position [n, 3]``, ``orientation [n,
     4]``, ``momentum [n, 3]``, ``angular_momentum [n, 3]`` (true, from the run), ``time [n]``,
@@ -190,7 +197,7 @@ def collect_shard(lib: Library, scenes: list[SceneConfig], backend: str, fallbac
     controller escalated)."""
     t_start = time.perf_counter()
     worlds = [build_world(sc) for sc in scenes]
-    config = AdaptiveConfig(fallback=fallback)
+    config = AdaptiveConfig(fallback=fallback, horizon=horizon)
     controller = AdaptiveController(worlds, lib, config=config, backend=backend)
     result = swim(worlds, controller, tell_current=config.know_current)
     progress: dict[tuple[int, int], float] = {}
@@ -284,8 +291,8 @@ def grow_library(job: GrowJob, out: str | Path, *, engine: str = "local", addres
 
     common = dict(path=out, seconds=0.0, cells=0)
     stopped, done = run("collect", len(groups), [len(g) for g in groups],
-                        lambda i: collect_shard(job.library, groups[i], kind, job.fallback),
-                        lambda i: (collect_shard, (groups[i], kind, job.fallback)), job.library)
+                        lambda i: collect_shard(job.library, groups[i], kind, job.fallback, job.horizon),
+                        lambda i: (collect_shard, (groups[i], kind, job.fallback, job.horizon)), job.library)
     if done < len(groups):
         return common | {"done": done, "shards": len(groups), "interrupted": stopped,
                          "seconds": time.perf_counter() - t0}

@@ -79,6 +79,21 @@ def fallback_option(p, help: str) -> None:
     p.add_argument("--fallback", type=nonneg, default=adaptive_defaults().fallback, metavar="N", help=help)
 
 
+def horizon_option(p, help: str, default: int | None = None) -> None:
+    """``--horizon H``: the cycles each of the adaptive controller's choices looks ahead (its
+    ``horizon``; out of range: one line naming ``--horizon``, from the config's check)."""
+    p.add_argument("--horizon", type=int, default=default, metavar="H", help=help)
+
+
+def horizon_help(what: str = "the adaptive controller's") -> str:
+    """``--horizon``'s help: the setting, its range and default."""
+    from ..config import MAX_HORIZON
+
+    return (f"cycles {what} choices look ahead, 1 to {MAX_HORIZON}: each cycle a sequence of H cycles is verified "
+            f"over the horizon and its first swum (default {adaptive_defaults().horizon}: one cycle; "
+            "docs/adaptive.md)")
+
+
 def verify_args(p) -> None:
     """The adaptive controller's verification settings (``adapt`` and ``evaluate``): the
     ``controllers.adaptive.VERIFY_OPTIONS``, read back by :func:`adaptive_config`."""
@@ -111,9 +126,13 @@ def adaptive_config(args, **kw):
     setting where no option set it."""
     from controllers.adaptive import config_of
 
+    return checked(config_of(args, **kw), args)
+
+
+def checked(cfg, args):
+    """The AdaptiveConfig ``cfg`` of the parsed options ``args``, checked (:func:`adaptive_config`)."""
     from ..config import ConfigError
 
-    cfg = config_of(args, **kw)
     try:
         cfg.check()
     except ConfigError as err:

@@ -3,8 +3,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .common import (adaptive_config, backend_args, library_option, names, output_option, positive, quiet_option,
-                     resolve, set_option, verify_args, writable_file)
+from .common import (adaptive_config, adaptive_defaults, backend_args, horizon_option, library_option, names,
+                     output_option, quiet_option, resolve, set_option, verify_args, writable_file)
 from .swim import mppi_option
 
 
@@ -15,6 +15,7 @@ def cmd_evaluate(args) -> int:
     from controllers.library import load_library
     from controllers.mppi import mppi_config
 
+    adaptive = adaptive_config(args, horizon=adaptive_defaults().horizon if args.horizon is None else args.horizon)
     cases = load_cases(resolve(args.cases, "cases"), args.overrides)
     if args.horizon is not None:  # after the file's own reoptimize section: the flag wins
         from dataclasses import replace
@@ -34,7 +35,7 @@ def cmd_evaluate(args) -> int:
 
     try:
         rows = run_cases(cases, lib, out, backend=args.backend, methods=methods, progress=progress,
-                         adaptive=adaptive_config(args), mppi=mppi)
+                         adaptive=adaptive, mppi=mppi)
         bar.update(bar.total - bar.n)
     finally:
         bar.close()
@@ -54,9 +55,10 @@ def add_commands(sub) -> None:
     set_option(p, "override a value of every case's scene, e.g. --set planner.max_cycles=10")
     p.add_argument("--methods", nargs="+", choices=names("controllers.evaluate", "METHODS"),
                    help="only these methods (default: the first four; mppi and pytorch-mppi run when named)")
-    p.add_argument("--horizon", type=positive, default=None, metavar="H",
-                   help="cycles re-optimisation's search optimises together, swimming the first (its "
-                        "planner.horizon; default: the cases file's reoptimize section's, else 1)")
+    horizon_option(p, "cycles the adaptive methods' choices look ahead and re-optimisation's search optimises "
+                      "together, each swimming the first (the adaptive controller's horizon, default "
+                      f"{adaptive_defaults().horizon}; re-optimisation's planner.horizon, default: the cases file's "
+                      "reoptimize section's, else 1)")
     mppi_option(p)
     verify_args(p)
     backend_args(p)

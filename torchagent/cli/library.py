@@ -2,8 +2,8 @@
 from __future__ import annotations
 
 
-from .common import (StopOnSigint, adaptive_defaults, close_at_count, fallback_option, json_option, output_option,
-                     print_summary, resolve, scene_set, set_option, shard_options, writable_file)
+from .common import (StopOnSigint, adaptive_defaults, close_at_count, fallback_option, horizon_help, json_option,
+                     output_option, print_summary, resolve, scene_set, set_option, shard_options, writable_file)
 
 
 def _stoppable(args, bars: dict, run):
@@ -105,7 +105,8 @@ def cmd_library_grow(args) -> int:
     out = writable_file(args.output)
     not_an_input(out, [args.library], "is the library being grown; write the grown library to a new file")
     job = load_job(args.library, resolve(args.cases, "cases"), perturbations=args.perturbations, cycles=args.cycles,
-                   seed=args.seed, shard_size=args.shard_size, overrides=args.overrides, fallback=args.fallback)
+                   seed=args.seed, shard_size=args.shard_size, overrides=args.overrides, fallback=args.fallback,
+                   horizon=args.horizon)
     bars: dict = {}
     progress = _grow_progress(args, bars, out)
     result = _stoppable(args, bars, lambda stop: grow_library(
@@ -186,6 +187,8 @@ def _add_grow(lsub) -> None:
     fallback_option(p, "the escalation cap of the adaptive controller that swims the cases (default "
                        f"{adaptive_defaults().fallback}, as adapt's; 0: it never escalates and only the cycles off "
                        "the band are collected)")
+    p.add_argument("--horizon", type=int, default=adaptive_defaults().horizon, metavar="H",
+                   help=horizon_help("the collecting adaptive controller's"))
     set_option(p, scene_set("a value of every case's scene", "planner.max_cycles=20"))
     shard_options(p)
     p.set_defaults(func=cmd_library_grow)

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .common import (backend_args, frame_bar, json_option, library_option, output_option, print_summary,
-                     resolve, set_option, size, writable_file)
+from .common import (adaptive_defaults, backend_args, checked, frame_bar, horizon_help, horizon_option, json_option,
+                     library_option, output_option, print_summary, resolve, set_option, size, writable_file)
 from .swim import CONTROLLERS, mppi_option
 
 
@@ -28,7 +28,7 @@ def cmd_play(args) -> int:
 
 
 def _play_live(args) -> int:
-    from controllers.adaptive import AdaptiveController
+    from controllers.adaptive import AdaptiveConfig, AdaptiveController
     from controllers.library import load_library
     from ..config import ConfigError, MissingExtra, load_scene
     from ..scene import build_world
@@ -46,7 +46,8 @@ def _play_live(args) -> int:
 
         controller = MPPIController(world, config=mppi_config(args.mppi), backend=args.backend)
     else:
-        controller = AdaptiveController(world, load_library(args.library), backend=args.backend)
+        config = checked(AdaptiveConfig(horizon=args.horizon), args)
+        controller = AdaptiveController(world, load_library(args.library), config=config, backend=args.backend)
     if not has_display():
         raise MissingExtra("play --live needs a display (none found: DISPLAY is unset)")
     player = LivePlayer(world, controller, size=args.size, resolution=args.resolution, speed=args.speed,
@@ -188,6 +189,7 @@ def add_play(sub) -> None:
                    help="with --live: adaptive (the library controller, default) or mppi (MPPI over stroke cycles, "
                         "--mppi sets it)")
     mppi_option(p)
+    horizon_option(p, "with --live and the adaptive controller: " + horizon_help(), adaptive_defaults().horizon)
     p.add_argument("--speed", type=float, default=1.0,
                    help="playback speed, simulated seconds per wall-clock second (default 1, 0.25 to 8; keys Up / "
                         "Down); where drawing cannot keep up, frames are dropped and counted in the overlay")

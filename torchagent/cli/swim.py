@@ -3,8 +3,9 @@ run's strokes) and ``adapt`` (the adaptive controller, or MPPI)."""
 from __future__ import annotations
 
 from .common import (StopOnSigint, adaptive_config, adaptive_defaults, backend_args, close_at_count, device,
-                     device_options, library_option, names, nonneg, output_option, positive, quiet_option, resolve,
-                     scene_args, scene_set, search_bars, set_option, verify_args, writable_file)
+                     device_options, horizon_help, horizon_option, library_option, names, nonneg, output_option,
+                     positive, quiet_option, resolve, scene_args, scene_set, search_bars, set_option, verify_args,
+                     writable_file)
 
 
 def cmd_simulate(args) -> int:
@@ -128,7 +129,8 @@ def _adapt_controller(args, worlds):
     from controllers.adaptive import AdaptiveController
     from controllers.library import load_library
 
-    cfg = adaptive_config(args, k=args.k, blend=args.blend, refine=args.refine, know_current=args.know_current)
+    cfg = adaptive_config(args, k=args.k, blend=args.blend, refine=args.refine, know_current=args.know_current,
+                          horizon=args.horizon)
     return AdaptiveController(worlds, load_library(args.library), config=cfg, backend=args.backend)
 
 
@@ -206,6 +208,7 @@ def add_adapt(sub) -> None:
     p.add_argument("--k", type=positive, default=d.k, help=f"neighbours looked up and verified (default {d.k})")
     p.add_argument("--blend", default=d.blend, choices=names("controllers.lookup", "BLENDS"),
                    help=f"how neighbours are blended (default {d.blend})")
+    horizon_option(p, horizon_help(), d.horizon)
     verify_args(p)
     backend_args(p, "the verification rollouts")
     quiet_option(p, "no progress bar")
