@@ -152,3 +152,14 @@ def test_a_horizon_out_of_range_is_one_line_naming_the_option(command, horizon, 
     code = main([*command, "-o", str(tmp_path / "out"), "--horizon", horizon])
     err = capsys.readouterr().err
     assert code == 2 and "--horizon" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_evaluate_horizon_sets_the_adaptive_methods_horizon(tmp_path, capsys):
+    cases = tmp_path / "cases.yaml"
+    cases.write_text(f"cases:\n  - {{name: side, scene: {SCENES / 'straight.yaml'}, current: [0, 0.03, 0]}}\n")
+    out = tmp_path / "ev"
+    code = main(["evaluate", str(cases), "-o", str(out), "--methods", "adaptive", "--horizon", "2",
+                 "--set", "planner.max_cycles=2", "--fallback", "0", "-q"])
+    capsys.readouterr()
+    run = np.load(out / "runs" / "side_adaptive.npz")
+    assert code == 0 and int(run["horizon"]) == 2 and run["sequence"].shape[:2] == (2, 2)
