@@ -69,15 +69,13 @@ class LibraryIndex:
         successors ``[..., cycles, K, 2]`` (NaN past a cell's end) and whether each is there
         ``[..., cycles]`` (False from the first missing successor on)."""
         key, strokes, there = idx, [], []
+        nan = torch.full_like(self.strokes[0], float("nan"))
         for _ in range(cycles):
-            key = torch.where(key >= 0, self.successor[key.clamp_min(0)], key)
+            key = torch.where(key >= 0, self.successor[key.clamp_min(0)], key)  # -1 stays -1
             there.append(key >= 0)
-            strokes.append(torch.where((key >= 0)[..., None, None], self.strokes[key.clamp_min(0)],
-                                       torch.full_like(self.strokes[:1], float("nan")).squeeze(0)))
-        K = self.strokes.shape[1]
-        if not cycles:
-            return self.strokes.new_zeros(*idx.shape, 0, K, 2), torch.zeros(*idx.shape, 0, dtype=torch.bool,
-                                                                             device=idx.device)
+            strokes.append(torch.where((key >= 0)[..., None, None], self.strokes[key.clamp_min(0)], nan))
+        if not cycles:  # nothing asked for: empty along the cycle axis
+            return self.strokes.new_zeros(*idx.shape, 0, *self.strokes.shape[1:]), (idx >= 0)[..., None][..., :0]
         return torch.stack(strokes, -3), torch.stack(there, -1)
 
 

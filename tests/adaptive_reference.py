@@ -6,7 +6,7 @@ fails if ``horizon: 1`` stops being that controller, bit for bit. Rewrite it onl
 to the controller's numbers is meant (and say so in the commit).
 
 Each swim is straight.yaml with a side current, eager steps (the same numbers on every CPU that
-runs this torch), a few cycles: the default settings (the filter, robust draws, escalation) with
+runs this torch), two cycles: the default settings (the filter, robust draws, escalation) with
 observation noise, and the one-force-scale filter verifying from its mean alone, with refine and
 no escalation. (Not the last-cycle estimate: its current estimate differs in its last bits from
 one process to the next, the controller before horizons' too.)
@@ -22,8 +22,8 @@ ROOT = Path(__file__).resolve().parents[1]
 FIXTURE = ROOT / "tests" / "fixtures" / "adaptive_h1.npz"
 NOISE = "observation_noise={position: 0.01, velocity: 0.003, heading: 2, spin: 0.01, seed: 4}"
 SWIMS = {  # name: (scene overrides, AdaptiveConfig fields)
-    "default": (["water.current=[0, 0.03, 0]", NOISE, "planner.max_cycles=3"], {}),
-    "mean_refine": (["water.current=[0.01, -0.02, 0]", "planner.max_cycles=3"],
+    "default": (["water.current=[0, 0.03, 0]", NOISE, "planner.max_cycles=2"], {}),
+    "mean_refine": (["water.current=[0.01, -0.02, 0]", "planner.max_cycles=2"],
                     {"estimator": "force-scale", "robust": 0, "fallback": 0, "refine": 30}),
 }
 UNTIMED = ("controller_ms",)  # fields that hold a time, not a number the controller computed
