@@ -131,7 +131,7 @@ def small_library(tmp_path_factory):
     from .library_helpers import _spec_file
 
     d = tmp_path_factory.mktemp("lib")
-    spec = load_spec(_spec_file(d))
+    spec = load_spec(_spec_file(d, **C_STEP_BUILD))
     out = d / "lib.npz"
     build_library(spec, out)
     return spec, out
@@ -146,7 +146,8 @@ def cruise_library(tmp_path_factory):
 
     d = tmp_path_factory.mktemp("cruise")
     spec = load_spec(_spec_file(d, **{"sweep.paths.shapes": ["straight"], "sweep.seed": 1000,
-                                      "sweep.starts": {"on_path": False, "perturbed": 0, "cruise": {"count": 1}}}))
+                                      "sweep.starts": {"on_path": False, "perturbed": 0, "cruise": {"count": 1}},
+                                      **C_STEP_BUILD}))
     out = d / "cruise.npz"
     build_library(spec, out)
     return spec, out
@@ -171,6 +172,11 @@ def _c_step_missing() -> str:
 
 
 C_STEP_MISSING = _c_step_missing()
+# the tiny libraries are built with the scene's step (auto: the C step the suite pins) where it builds,
+# not the spec's default eager step: that is two orders of magnitude slower, and the grows of these
+# libraries swim with the step that built them (a spec's own default: tests/test_library_build.py)
+C_STEP_BUILD = {} if C_STEP_MISSING else {"sweep.compile": True}
+FAST_STEP = "eager" if C_STEP_MISSING else "native"  # the quickest step here, for swims that are not about the step
 
 
 @pytest.hookimpl(wrapper=True)

@@ -9,7 +9,7 @@ import yaml
 from torchagent.cli import main
 from torchagent.config import ConfigError
 
-from .conftest import SCENES
+from .conftest import FAST_STEP, SCENES
 
 
 def test_a_cases_file_takes_truth_and_noise(tmp_path):
@@ -41,8 +41,8 @@ def test_evaluate_writes_both_tables_with_every_column(tmp_path, small_library, 
                   {"name": "switch", "scene": str(SCENES / "straight.yaml"), "held_out": True,
                    "current": [{"t": 0, "velocity": [0, 0.03, 0]}, {"t": 2, "velocity": [0, 0.03, 0]},
                                {"t": 2.5, "velocity": [0, -0.03, 0]}]}]}))
-    # a small escalation cap: the eager step is slow
-    code = main(["evaluate", str(cases), "--library", str(lib_path), "-o", str(tmp_path / "ev"), "--no-compile",
+    # a small escalation cap: the test stays quick
+    code = main(["evaluate", str(cases), "--library", str(lib_path), "-o", str(tmp_path / "ev"), "--backend", FAST_STEP,
                  "-q", "--set", "planner.max_cycles=3", "--fallback", "40"])
     assert code == 0, capsys.readouterr().err
     table = json.loads((tmp_path / "ev" / "table.json").read_text())["rows"]

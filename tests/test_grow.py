@@ -21,7 +21,7 @@ from torchagent.config import load_scene
 from torchagent.path import CubicPath
 from torchagent.scene import build_world
 
-from .conftest import ROOT, SCENES, kill_when_there
+from .conftest import FAST_STEP, ROOT, SCENES, kill_when_there
 from .library_helpers import _tampered
 
 PLAIN = ("built", "build_seconds")  # fields that say when, not what
@@ -125,7 +125,7 @@ def test_a_grown_library_loads_indexes_and_swims(grown, cases_file):
     lib.check_world(world)
     index = LibraryIndex(lib)
     assert len(index) == lib.n_entries * 8  # folded out by the jellyfish's 7 symmetries
-    run = swim(world, AdaptiveController(world, lib, backend="eager")).runs[0]
+    run = swim(world, AdaptiveController(world, lib, backend=FAST_STEP)).runs[0]
     assert len(run["strokes"]) == 1 and np.all(np.isfinite(run["position"]))
 
 

@@ -19,7 +19,7 @@ from torchagent.cli import main
 from torchagent.path import CubicPath
 from torchagent.scene import build_world
 
-from .conftest import ROOT, kill_when_there, wait_for_file
+from .conftest import C_STEP_BUILD, ROOT, kill_when_there, wait_for_file
 from .library_helpers import _spec_file
 
 
@@ -42,7 +42,7 @@ def test_a_library_holds_one_entry_per_swum_cycle(small_library):
 
 
 def test_a_killed_build_resumes_to_the_same_library(tmp_path, small_library):
-    spec_path = _spec_file(tmp_path)
+    spec_path = _spec_file(tmp_path, **C_STEP_BUILD)
     _, whole = small_library
     out = tmp_path / "lib.npz"
     parts = tmp_path / "lib.npz.parts"
@@ -62,7 +62,7 @@ def test_a_killed_build_resumes_to_the_same_library(tmp_path, small_library):
 
 
 def test_ctrl_c_keeps_the_finished_shards(tmp_path):
-    spec_path = _spec_file(tmp_path)
+    spec_path = _spec_file(tmp_path, **C_STEP_BUILD)
     out = tmp_path / "lib.npz"
     cmd = [sys.executable, "-m", "torchagent.cli", "library", "build", str(spec_path), "-o", str(out), "-q"]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -193,7 +193,7 @@ def test_the_ray_engine_builds_the_same_library(tmp_path, small_library):
     pytest.importorskip("ray")
     _, whole = small_library
     out = tmp_path / "ray.npz"
-    code = main(["library", "build", str(_spec_file(tmp_path)), "-o", str(out), "--engine", "ray", "-q"])
+    code = main(["library", "build", str(_spec_file(tmp_path, **C_STEP_BUILD)), "-o", str(out), "--engine", "ray", "-q"])
     assert code == 0
     a, b = load_library(out), load_library(whole)
     for key in a:

@@ -8,12 +8,13 @@ import numpy as np
 import pytest
 
 from controllers.library import FORMAT, load_library
+from torchagent.backends import build_of, describe_build
 from torchagent.cli import main
 from torchagent.config import load_scene
 from torchagent.runfile import save_run
 from torchagent.scene import build_world
 
-from .conftest import SCENES
+from .conftest import FAST_STEP, SCENES
 from .library_helpers import _tampered
 
 
@@ -85,7 +86,8 @@ def test_merged_libraries_hold_every_entry_with_its_own_cell(tmp_path, small_lib
     assert main(["library", "info", str(out), "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
     assert info["starts"] == {"cruise": 2, "on_path": 4, "perturbed": 4} and info["merged_from"] == 2
-    assert str(a["step"]) == str(m["step"]) == "eager" and info["made_with"] == "the eager step"  # what built both
+    assert str(a["step"]) == str(m["step"]) == FAST_STEP  # what built both, and says so
+    assert info["made_with"] == describe_build(build_of(a)) and info["made_with"].startswith(f"the {FAST_STEP} step")
 
 
 def test_libraries_made_by_different_steps_are_not_mixed(tmp_path, small_library, cruise_library, capsys):

@@ -8,7 +8,7 @@ from controllers.library import load_library
 from torchagent.config import load_scene
 from torchagent.scene import build_world
 
-from .conftest import SCENES
+from .conftest import FAST_STEP, SCENES
 
 
 class FakeClock:
@@ -35,9 +35,9 @@ def test_live_playback_reacts_to_the_current_slider(small_library):
     world = build_world(load_scene(SCENES / "straight.yaml"))
 
     def player():
-        # a small escalation cap: 0.06 m/s is past the small library's currents, and the eager step is slow;
+        # a small escalation cap: 0.06 m/s is past the small library's currents;
         # no worker: each cycle is swum when the picture reaches its end, in the sliders' water then
-        p = LivePlayer(world, AdaptiveController(world, lib, backend="eager", config=AdaptiveConfig(fallback=40)),
+        p = LivePlayer(world, AdaptiveController(world, lib, backend=FAST_STEP, config=AdaptiveConfig(fallback=40)),
                        off_screen=True, size=(320, 240), resolution=3, worker=False, clock=FakeClock())
         p.tick()  # the clock starts
         return p

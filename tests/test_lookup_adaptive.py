@@ -17,7 +17,7 @@ from torchagent.config import load_scene
 from torchagent.scene import build_world
 from torchagent.symmetry import map_strokes
 
-from .conftest import SCENES
+from .conftest import FAST_STEP, SCENES
 
 
 def test_an_exact_library_context_returns_that_entrys_strokes(small_library):
@@ -44,7 +44,7 @@ def test_the_adaptive_controller_follows_a_straight_path_in_a_current_the_librar
 
     lib = load_library(SHIPPED)
     world = build_world(load_scene(SCENES / "straight.yaml", ["water.current=[0, 0.03, 0]"]))
-    run = swim(world, AdaptiveController(world, lib, backend="eager")).runs[0]
+    run = swim(world, AdaptiveController(world, lib, backend=FAST_STEP)).runs[0]
     bl = run["body_length"]
     assert run["reached"] and run["distance"].max() < 0.25 * bl and run["distance"].mean() < 0.1 * bl
     # the filter's 12 and 9 candidates from 3 draws of the belief: the budget is 50
@@ -57,7 +57,7 @@ def test_verification_charges_the_spin_a_cycle_leaves_and_only_that():
     world = build_world(load_scene(SCENES / "straight.yaml", ["planner.max_cycles=1"]), dtype="float64")
     obs = swim(world, ReplayController(np.zeros((1, 8, 2)) + [0.3, 0.3])).records[0].obs  # at rest, on the path
     water = torch.zeros(1, 3, dtype=torch.float64)  # still water, the model's own forces (force scale None)
-    plain, charged = (AdaptiveController(world, SHIPPED, config=AdaptiveConfig(spin_weight=w), backend="eager")
+    plain, charged = (AdaptiveController(world, SHIPPED, config=AdaptiveConfig(spin_weight=w), backend=FAST_STEP)
                       for w in (0.0, 2.0))
     symmetric = torch.tensor([0.4, 0.3] * 8, dtype=torch.float64)
     one_sided = torch.tensor([0.4, 0.3] + [0.0, 0.3] * 7, dtype=torch.float64)  # group 0 alone
