@@ -15,7 +15,7 @@ from torchagent.config import load_scene
 from torchagent.runfile import load_run
 from torchagent.scene import build_world
 
-from .conftest import SCENES, Watched
+from .conftest import FAST_STEP, SCENES, Watched
 
 SHORT = ["path.control_points=[[0,0,0],[0.15,0,0],[0.3,0,0],[0.45,0,0]]", "planner.end_distance=0.2",
          "planner.max_cycles=6", "optimizer.mgg.generations=200", "optimizer.mgg.families=20", "optimizer.mgg.population=40",
@@ -28,7 +28,7 @@ def _world(name="straight", extra=()):
 
 @pytest.fixture(scope="module")
 def straight_plan():
-    return plan(_world(), backend="eager").runs[0]
+    return plan(_world(), backend=FAST_STEP).runs[0]
 
 
 def test_planner_follows_a_straight_path_in_still_water(straight_plan):
@@ -44,17 +44,17 @@ def test_planner_follows_a_straight_path_in_still_water(straight_plan):
 
 
 def test_a_seed_repeats_a_plan_bit_for_bit(straight_plan):
-    again = plan(_world(), backend="eager").runs[0]
+    again = plan(_world(), backend=FAST_STEP).runs[0]
     assert np.array_equal(again["strokes"], straight_plan["strokes"])
     assert np.array_equal(again["position"], straight_plan["position"])
-    other = plan(_world(extra=["seed=99"]), backend="eager").runs[0]
+    other = plan(_world(extra=["seed=99"]), backend=FAST_STEP).runs[0]
     assert not np.array_equal(other["strokes"][0], straight_plan["strokes"][0])
 
 
 def test_several_scenes_plan_in_one_batch():
     a = _world("straight")
     b = build_world(load_scene(SCENES / "straight.yaml", SHORT + ["water.current=[0, 0.01, 0]"]))
-    runs = plan([a, b], backend="eager").runs
+    runs = plan([a, b], backend=FAST_STEP).runs
     assert len(runs) == 2 and all(r["reached"] for r in runs)
     assert runs[1]["current"][0, 1] == pytest.approx(0.01)
     assert not np.array_equal(runs[0]["position"], runs[1]["position"])
@@ -72,20 +72,20 @@ def test_a_run_file_records_the_c_step_that_chose_its_strokes():
 
 
 def test_stop_ends_after_the_current_cycle():
-    res = plan(_world(extra=["planner.max_cycles=5"]), backend="eager", stop=lambda: True)
+    res = plan(_world(extra=["planner.max_cycles=5"]), backend=FAST_STEP, stop=lambda: True)
     assert res.interrupted and len(res.runs[0]["strokes"]) == 1 and bool(res.runs[0]["interrupted"])
 
 
 def test_a_cycle_limit_says_the_end_was_not_reached(tmp_path, capsys):
     out = tmp_path / "r.npz"
-    code = main(["plan", str(SCENES / "straight.yaml"), "-o", str(out), "--no-compile", "-q"]
+    code = main(["plan", str(SCENES / "straight.yaml"), "-o", str(out), "--backend", FAST_STEP, "-q"]
                 + sum((["--set", s] for s in SHORT + ["planner.max_cycles=1"]), []))
     assert code == 0
     assert "did NOT reach the end" in capsys.readouterr().out
     code = main(["report", str(out), "--json"])
     rep = json.loads(capsys.readouterr().out)
     assert rep["reached"] is False and rep["cycles"] == 1 and len(rep["penalty"]) == 1
-    assert rep["step"] == "the eager step"  # --no-compile: what chose the strokes
+    assert rep["step"].startswith(f"the {FAST_STEP} step")  # --backend: what chose the strokes
     assert rep["max_distance_bl"] >= rep["mean_distance_bl"] >= 0
 
 
@@ -114,7 +114,7 @@ def test_ctrl_c_saves_what_was_planned(tmp_path):
     out = tmp_path / "r.npz"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     args = [sys.executable, "-m", "torchagent.cli", "plan", str(SCENES / "straight.yaml"), "-o", str(out),
-            "--no-compile"] + sum((["--set", s] for s in SHORT + ["planner.max_cycles=30",
+            "--backend", FAST_STEP] + sum((["--set", s] for s in SHORT + ["planner.max_cycles=30",
                                                                   "planner.end_distance=0.01",
                                                                   "optimizer.mgg.generations=200"]), [])
     watched = Watched(args, env=env)
