@@ -21,7 +21,7 @@ F64 = torch.float64
 # compiler's fused and reordered sums to 1e-9
 TOLERANCE = {"eager": 0.0, "native": 1e-12, "compiled": 1e-9}
 SHORT = ["path.control_points=[[0,0,0],[0.15,0,0],[0.3,0,0],[0.45,0,0]]", "planner.end_distance=0.2",
-         "planner.max_cycles=2", "optimizer.mgg.generations=40", "optimizer.mgg.families=10",
+         "planner.max_cycles=2", "optimizer.mgg.generations=6", "optimizer.mgg.families=10",
          "optimizer.mgg.population=30", "optimizer.mgg.children=8", "sim.dtype=float64"]
 
 

@@ -37,7 +37,10 @@ def test_background_compile_searches_the_first_cycle_eagerly_then_waits_for_the_
 
     monkeypatch.setattr(rollout_mod, "compile_in_background",
                         lambda model, water, batch, unroll, sim: events.append(("started", batch, unroll)) or Started())
-    world = build_world(load_scene(SCENES / "straight.yaml", SHORT + ["planner.max_cycles=2"]))
+    # short cycles of a coarse body: the eager step searches both cycles here, and again for the plan
+    # it is held to (what is tested is which step runs when, not the physics)
+    world = build_world(load_scene(SCENES / "straight.yaml", SHORT + ["planner.max_cycles=2", "sim.resolution=2",
+                                                                      "sim.steps_per_cycle=20", "sim.dt=0.1"]))
     with pytest.warns(RuntimeWarning, match="C step cannot be had"):
         ctl = SearchController(world, background=True)
     assert ctl.step.made_with == "torch.compile"

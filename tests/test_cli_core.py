@@ -121,15 +121,20 @@ def test_corrupt_run_files_are_rejected(tmp_path):
         load_run(tmp_path / "short.npz")
 
 
-def test_every_command_has_help():
+def test_every_command_has_help(capsys):
+    """Every command's --help, in this process (a process each took most of a minute and a half on
+    a busy 2-core machine); one of them as its own process too, through the module's entry point."""
     from torchagent.cli import build_parser
     ap = build_parser()
     sub = next(a for a in ap._actions if a.__class__.__name__ == "_SubParsersAction")
     assert "simulate" in sub.choices
     for name in sub.choices:
-        r = subprocess.run([sys.executable, "-m", "torchagent.cli", name, "--help"], capture_output=True, text=True,
-                           cwd=ROOT)
-        assert r.returncode == 0 and "usage: torchagent" in r.stdout, name
+        with pytest.raises(SystemExit) as done:
+            main([name, "--help"])
+        assert done.value.code == 0 and f"usage: torchagent {name}" in capsys.readouterr().out, name
+    r = subprocess.run([sys.executable, "-m", "torchagent.cli", "plan", "--help"], capture_output=True, text=True,
+                       cwd=ROOT)
+    assert r.returncode == 0 and "usage: torchagent plan" in r.stdout
 
 
 def test_shipped_scenes_load():

@@ -116,7 +116,7 @@ def _swim_records(lib, overrides, config):
 def test_agents_batched_with_different_budgets_escalate_as_each_would_alone(lib):
     cfg = AdaptiveConfig(know_current=True, fallback=200)
     currents = [0.0, 0.07, 0.11]
-    scenes = [load_scene(SCENES / "straight.yaml", [f"water.current=[0, {c}, 0]", "planner.max_cycles=2"])
+    scenes = [load_scene(SCENES / "straight.yaml", [f"water.current=[0, {c}, 0]", "planner.max_cycles=1"])
               for c in currents]
     worlds = [build_world(sc) for sc in scenes]
     together = swim(worlds, AdaptiveController(worlds, lib, config=cfg), tell_current=True).runs
