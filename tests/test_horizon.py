@@ -139,8 +139,10 @@ def test_a_bad_horizon_is_one_line_naming_the_key(tmp_path, capsys, setting, mes
     assert code == 2 and message in err and "straight.yaml" in err and len(err.strip().splitlines()) == 1
 
 
-def test_evaluate_takes_the_horizon_of_re_optimisation():
+def test_evaluate_takes_the_horizon_of_re_optimisation(tmp_path, capsys):
     args = build_parser().parse_args(["evaluate", "adaptive", "-o", "ev", "--horizon", "3"])
     assert args.horizon == 3
-    with pytest.raises(SystemExit):
-        build_parser().parse_args(["evaluate", "adaptive", "-o", "ev", "--horizon", "0"])
+    # out of range: one line naming the flag, before any case is swum (the adaptive setting checks it)
+    assert main(["evaluate", "adaptive", "-o", str(tmp_path / "ev"), "--horizon", "0"]) == 2
+    err = capsys.readouterr().err
+    assert "--horizon" in err and len(err.strip().splitlines()) == 1 and not (tmp_path / "ev").exists()

@@ -143,10 +143,13 @@ def test_a_resumed_build_makes_again_the_shards_of_another_torchagent_version(tm
     assert np.array_equal(load_library(out)["strokes"], np.concatenate([f["strokes"] for f in fresh]))
 
 
-def test_ray_nodes_get_this_code_and_are_checked_before_the_build():
+def test_ray_nodes_get_this_code_and_are_checked_before_the_build(monkeypatch):
     import torchagent
     import controllers
     from controllers.shards import node_facts, node_mismatch, ray_init_options
+
+    for name in ("TORCHAGENT_MARCH", "TORCHAGENT_VEC_BYTES"):  # no target set here (the next test sets one)
+        monkeypatch.delenv(name, raising=False)
 
     assert ray_init_options("ray://head:10001")["runtime_env"] == {"py_modules": [torchagent, controllers]}
     assert "runtime_env" not in ray_init_options(None) and ray_init_options(None)["num_cpus"] >= 1

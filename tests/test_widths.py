@@ -253,6 +253,8 @@ def test_a_compiler_without_native_builds_its_default_and_refuses_an_untold_targ
     wrapper.chmod(0o755)
     monkeypatch.setenv("CC", str(wrapper))
     monkeypatch.setenv("TORCHAGENT_CACHE", str(tmp_path / "cache"))
+    for name in ("TORCHAGENT_MARCH", "TORCHAGENT_VEC_BYTES"):  # the build's own choice, whatever this shell set
+        monkeypatch.delenv(name, raising=False)
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
     with pytest.raises(SystemExit):
         main(["--version"])

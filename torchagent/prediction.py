@@ -32,8 +32,8 @@ import yaml
 from .config import parse_scene
 from .observation import world_inertia
 from .rollout import Current, State, make_step, rollout
+from .runfile import cycle_starts
 from .scene import World, build_world
-from .summary import cycle_starts
 
 SAMPLES_PER_CYCLE = 6  # predicted centres a cycle (the cycle's ends among them)
 

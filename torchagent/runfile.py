@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from .config import AgentConfig, ConfigError, parse_agent
+from .config import AgentConfig, ConfigError, SimConfig, parse_agent
 from .durable import write_file
 
 REQUIRED = {
@@ -273,3 +273,23 @@ def _check_sequence(path: Path, seq: np.ndarray, strokes: np.ndarray) -> None:
                           "cycle's chosen sequence of H cycles' strokes)")
     if not np.all(np.isfinite(seq)):
         raise ConfigError(path, "sequence", "holds non-finite values")
+
+
+def steps_per_cycle(run) -> int:
+    """The simulation steps of a cycle of ``run``: its ``steps_per_cycle`` field, else (a run file
+    written without it) its scene's ``sim.steps_per_cycle``, else the scene default's."""
+    if "steps_per_cycle" in run:
+        return int(run["steps_per_cycle"])
+    try:
+        scene = yaml.safe_load(str(run["scene"])) if "scene" in run else None
+        return int(scene["sim"]["steps_per_cycle"])
+    except (yaml.YAMLError, KeyError, TypeError, ValueError):
+        return SimConfig.steps_per_cycle
+
+
+def cycle_starts(run) -> np.ndarray:
+    """The sample index where each cycle starts, and the last sample's: ``[C+1]``."""
+    if "cycle_start" in run:
+        return np.asarray(run["cycle_start"])
+    return np.arange(0, len(run["time"]), steps_per_cycle(run))
+

@@ -3,30 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
-import yaml
 
 from .backends import build_of, describe_build
-from .config import SimConfig
-from .runfile import belief_errors, escalation_summary, estimate_errors
-
-
-def steps_per_cycle(run) -> int:
-    """The simulation steps of a cycle of ``run``: its ``steps_per_cycle`` field, else (a run file
-    written without it) its scene's ``sim.steps_per_cycle``, else the scene default's."""
-    if "steps_per_cycle" in run:
-        return int(run["steps_per_cycle"])
-    try:
-        scene = yaml.safe_load(str(run["scene"])) if "scene" in run else None
-        return int(scene["sim"]["steps_per_cycle"])
-    except (yaml.YAMLError, KeyError, TypeError, ValueError):
-        return SimConfig.steps_per_cycle
-
-
-def cycle_starts(run) -> np.ndarray:
-    """The sample index where each cycle starts, and the last sample's: ``[C+1]``."""
-    if "cycle_start" in run:
-        return np.asarray(run["cycle_start"])
-    return np.arange(0, len(run["time"]), steps_per_cycle(run))
+from .runfile import belief_errors, cycle_starts, escalation_summary, estimate_errors
 
 
 def run_summary(run) -> dict:

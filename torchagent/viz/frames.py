@@ -17,7 +17,7 @@ from ..config import ConfigError
 from ..prediction import Prediction, belief_world, predict
 from ..runfile import Run, escalation_text
 from ..runlog import Rows
-from ..summary import steps_per_cycle
+from ..runfile import steps_per_cycle
 from .water import LatticeWater, lattice, read_run_water
 
 

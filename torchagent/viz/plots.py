@@ -9,7 +9,7 @@ import numpy as np
 from ..config import MissingExtra
 from ..durable import write_file
 from ..runfile import Run
-from ..summary import cycle_starts
+from ..runfile import cycle_starts
 from .backend import INSTALL_VIZ
 
 
