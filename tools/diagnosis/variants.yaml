@@ -1,0 +1,13 @@
+# the lost cases taken apart: model error alone, noise alone, both
+cases:
+  - {name: oblique_drag_down, scene: ../../scenes/long_straight.yaml, current: [0.0242, 0.0242, -0.0242], truth: {drag_scale: 0.8}}
+  - {name: oblique_drag_down__noise_alone, scene: ../../scenes/long_straight.yaml, current: [0.0242, 0.0242, -0.0242], observation_noise: {position: 0.01, velocity: 0.003, heading: 2, spin: 0.01, seed: 2}}
+  - {name: oblique_drag_down__both, scene: ../../scenes/long_straight.yaml, current: [0.0242, 0.0242, -0.0242], truth: {drag_scale: 0.8}, observation_noise: {position: 0.01, velocity: 0.003, heading: 2, spin: 0.01, seed: 2}}
+  - {name: side_lift_up, scene: ../../scenes/long_straight.yaml, current: [0.0, 0.03, 0.0], truth: {lift_scale: 1.15}}
+  - {name: side_lift_up__noise_alone, scene: ../../scenes/long_straight.yaml, current: [0.0, 0.03, 0.0], observation_noise: {position: 0.01, velocity: 0.003, heading: 2, spin: 0.01, seed: 1}}
+  - {name: side_lift_up__both, scene: ../../scenes/long_straight.yaml, current: [0.0, 0.03, 0.0], truth: {lift_scale: 1.15}, observation_noise: {position: 0.01, velocity: 0.003, heading: 2, spin: 0.01, seed: 1}}
+  - {name: side_dense_noise__model_alone, scene: ../../scenes/long_straight.yaml, current: [0.0, 0.035, 0.0], truth: {density: 1173}}
+  - {name: side_dense_noise__noise_alone, scene: ../../scenes/long_straight.yaml, current: [0.0, 0.035, 0.0], observation_noise: {position: 0.01, velocity: 0.003, heading: 2, spin: 0.01, seed: 11}}
+  - {name: oblique_light_noise__model_alone, scene: ../../scenes/long_straight.yaml, current: [0.02, 0.03, -0.015], truth: {density: 867}}
+  - {name: oblique_light_noise__noise_alone, scene: ../../scenes/long_straight.yaml, current: [0.02, 0.03, -0.015], observation_noise: {position: 0.01, velocity: 0.003, heading: 2, spin: 0.01, seed: 13}}
+  - {name: zigzag_side, scene: ../../scenes/zigzag.yaml, current: [0.0, 0.04, 0.0], held_out: true}
