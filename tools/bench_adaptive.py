@@ -4,12 +4,13 @@ and with the controller's default step (``native``: the C step on a CPU; ``torch
 elsewhere), in one run.
 
     python tools/bench_adaptive.py [--library LIB] [--batches 1 6 10] [--cycles 8] [--no-compile]
-        [--configs filter:1 filter:1:0 filter:0:0 last-cycle:0:0]
+        [--configs filter:1 filter:1:0 filter:0:0 last-cycle:0:0 filter:1:1000:2]
 
 Every agent swims ``scenes/long_straight.yaml`` in a 3 cm/s side current with the adaptive
 controller (defaults: k = 5, runners-up, spin weight 1), for each ``--configs`` entry
-``ESTIMATOR:ROBUST[:FALLBACK]`` side by side (``filter:1`` the default, escalation on;
-``filter:1:0`` the same without escalation; ``last-cycle:0:0`` the current alone from the last
+``ESTIMATOR:ROBUST[:FALLBACK[:HORIZON]]`` side by side (``filter:1`` the default, escalation on;
+``filter:1:0`` the same without escalation; ``filter:1:1000:2`` the default over a horizon of two
+cycles; ``last-cycle:0:0`` the current alone from the last
 cycle, no filter), in the scene's observation noise (position 1 cm, velocity
 3 mm/s, heading 2 degrees, spin 0.01 rad/s). The figure per batch is the median time
 of one ``choose`` call over the cycles after the first two (the first compiles, the second
@@ -45,7 +46,7 @@ def main() -> None:
     ap.add_argument("--no-compile", action="store_true", help="eager only")
     ap.add_argument("--no-eager", action="store_true", help="the controller's default step only")
     ap.add_argument("--configs", nargs="+", default=["filter:1", "filter:1:0", "filter:0:0", "last-cycle:0:0"],
-                    help="ESTIMATOR:ROBUST[:FALLBACK] settings to time side by side")
+                    help="ESTIMATOR:ROBUST[:FALLBACK[:HORIZON]] settings to time side by side")
     args = ap.parse_args()
     lib = load_library(args.library)
     print(f"{lib.source}: {lib.n_entries} entries; torch {torch.__version__}, {torch.get_num_threads()} threads")
@@ -64,9 +65,9 @@ def main() -> None:
         "water.current=[0, 0.03, 0]", "observation_noise={position: 0.01, velocity: 0.003, heading: 2, spin: 0.01}"])
     print(f"choose (belief + lookup + verification), median over cycles 3-{args.cycles}:")
     for setting in args.configs:
-        estimator, robust, *fallback = setting.split(":")
-        cfg = AdaptiveConfig(estimator=estimator, robust=int(robust),
-                             **({"fallback": int(fallback[0])} if fallback else {}))
+        estimator, robust, *rest = setting.split(":")
+        named = dict(zip(("fallback", "horizon"), map(int, rest)))  # the defaults where not given
+        cfg = AdaptiveConfig(estimator=estimator, robust=int(robust), **named)
         for backend in (["eager"] if args.no_compile else ["auto"] if args.no_eager else ["eager", "auto"]):
             for B in args.batches:
                 worlds = [build_world(scene) for _ in range(B)]
