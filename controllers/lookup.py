@@ -63,19 +63,19 @@ class LibraryIndex:
         dist, idx = d.topk(min(k, len(self)), dim=1, largest=False)
         return idx, dist
 
-
     def continuation(self, idx: torch.Tensor, cycles: int) -> tuple[torch.Tensor, torch.Tensor]:
         """The stored continuation of the keys ``idx [...]``: the strokes of their next ``cycles``
         successors ``[..., cycles, K, 2]`` (NaN past a cell's end) and whether each is there
         ``[..., cycles]`` (False from the first missing successor on)."""
+        if not cycles:  # nothing asked for: empty along the cycle axis
+            return (self.strokes.new_zeros(*idx.shape, 0, *self.strokes.shape[1:]),
+                    torch.zeros(*idx.shape, 0, dtype=torch.bool, device=idx.device))
         key, strokes, there = idx, [], []
         nan = torch.full_like(self.strokes[0], float("nan"))
         for _ in range(cycles):
             key = torch.where(key >= 0, self.successor[key.clamp_min(0)], key)  # -1 stays -1
             there.append(key >= 0)
             strokes.append(torch.where((key >= 0)[..., None, None], self.strokes[key.clamp_min(0)], nan))
-        if not cycles:  # nothing asked for: empty along the cycle axis
-            return self.strokes.new_zeros(*idx.shape, 0, *self.strokes.shape[1:]), (idx >= 0)[..., None][..., :0]
         return torch.stack(strokes, -3), torch.stack(there, -1)
 
 

@@ -34,11 +34,12 @@ import torch
 
 from torchagent.observation import velocities
 from torchagent.reading import ConfigError, Section, apply_override, parse_section, setting
-from torchagent.rollout import Current, State, rollout, step_for
+from torchagent.rollout import State, step_for
 from torchagent.scene import World
 
-from .cycle import CycleProblem, problem_rows, sequence_penalty, shifted_problem
+from .cycle import CycleProblem, problem_rows, shifted_problem
 from .estimator import Belief, BeliefConfig
+from .sequences import sequence_scores
 from .swim import Choice, Observation, check_together
 
 SOURCE = "--mppi"  # where settings come from, as errors name it
@@ -187,17 +188,15 @@ def believed_sequence_cost(model, water, sim, problem: CycleProblem, start: Stat
     terminal term, :func:`~controllers.cycle.sequence_penalty`) of every sample rolled out as one
     batch from its agent's believed ``start [B]`` in its believed ``current [B, 3]`` with its
     ``forces [B, 2]``."""
-    K, N = model.n_groups, sim.steps_per_cycle
-
     def cost(V: torch.Tensor) -> torch.Tensor:
         B, n, H, _ = V.shape
         genes = low + V.to(model.dtype) * (high - low)  # [B, n, H, 2K]
         rep = lambda t: t.repeat_interleave(n, 0)  # noqa: E731
-        st = State(*(rep(t) for t in start.astuple()))
-        traj = rollout(model, water, genes.reshape(B * n, H, K, 2), st, Current.constant(rep(current)), sim=sim,
-                       t0=t0, step_fn=step_fn, force_scale=rep(forces))
         rows = problem_rows(problem, torch.arange(B, device=V.device).repeat_interleave(n))
-        return sequence_penalty(rows, traj.x[:, ::N], traj.q[:, ::N], model.axis, weights, terminal, band).view(B, n)
+        score, _ = sequence_scores(model, water, sim, rows, State(*(rep(t) for t in start.astuple())), rep(current),
+                                   genes.reshape(B * n, -1), force_scale=rep(forces), t0=t0, step_fn=step_fn,
+                                   weights=weights, terminal=terminal, band=band)
+        return score.view(B, n)
 
     return cost
 
