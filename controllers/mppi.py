@@ -33,7 +33,7 @@ from typing import Callable, Sequence
 import torch
 
 from torchagent.observation import velocities
-from torchagent.reading import ConfigError, Section, apply_override, parse_section, setting
+from torchagent.reading import Section, apply_override, parse_section, setting
 from torchagent.rollout import State, step_for
 from torchagent.scene import World
 
