@@ -77,6 +77,7 @@ typedef struct {
     Basis cbasis;                   /* [K2, 3E]: the centres alone, for the deformation velocities */
     const real *table;              /* [R, 4]: cd0, cd_slope, cl0, cl_slope */
     real *scratch;                  /* [6E]: world positions and the field's velocities there */
+    real *flow;                     /* [8 Ep]: the element loop's planes (ELEMENT_FORCES), Ep: E in whole vectors */
 } Model;
 
 /* The vector width in bytes: what the compiler targets (its predefined macros: 64 with AVX-512,
@@ -189,12 +190,83 @@ static inline real abs_atan2(real a, real c)
     return hi ? (real)1.57079632679489661923 - th : th;
 }
 
+/* The tables' rows for every element: cd = cd0 + cd_slope dx, cl = cl0 + cl_slope dx at row
+ * cell[e] (a whole number held as a real, 0 <= cell < R), dx[e] the angle into the row's cell;
+ * written over cell (cd) and dx (cl). With GCC and a table of at most TA_PAIRS * 2 VL rows the
+ * rows come from registers (each column is held as vectors, and a two-vector shuffle by the cell's
+ * low bits picks a lane, one shuffle per pair of vectors and column: vpermi2ps with AVX-512,
+ * vpermps and blends with AVX2, tbl on NEON), else by indexing the table (four gathers an
+ * element, which cost a third of the element loop). The planes are padded to whole vectors. */
+#define TA_PAIRS 4
+#define TA_IS_float 0
+#define TA_IS_double 1
+#define TA_CAT2(a, b) a##b
+#define TA_CAT(a, b) TA_CAT2(a, b)
+#if TA_CAT(TA_IS_, REAL)
+typedef long long ireal;
+#else
+typedef int ireal;
+#endif
+typedef ireal ivec __attribute__((vector_size(TA_VEC_BYTES))); /* lanes of integers as wide as real's */
+#if defined(__GNUC__) && !defined(__clang__)
+#define TA_SHUFFLE 1
+#else
+#define TA_SHUFFLE 0
+#endif
+static void table_rows(const Model *m, int E, real *restrict cell, real *restrict dx)
+{
+    const real *tab = m->table;
+    const int R = m->R;
+    if (TA_SHUFFLE && R <= TA_PAIRS * 2 * VL) {
+#if TA_SHUFFLE
+        const int pairs = (R + 2 * VL - 1) / (2 * VL);
+        vec col[4][2 * TA_PAIRS];
+        for (int c = 0; c < 4; c++)
+            for (int v = 0; v < 2 * pairs; v++)
+                for (int l = 0; l < VL; l++) {
+                    const int r = v * VL + l;
+                    col[c][v][l] = r < R ? tab[4 * r + c] : (real)0;
+                }
+        /* the cell's bits: 2^(mantissa bits) + cell holds cell in its lowest bits */
+        const real magic = sizeof(real) == sizeof(double) ? (real)4503599627370496.0 : (real)8388608.0;
+        const ivec low = (ivec){0} + (2 * VL - 1);
+        for (int j = 0; j < E; j += VL) {
+            const vec cv = *(const vec *)(cell + j), d = *(const vec *)(dx + j);
+            const ivec bits = (ivec)(cv + magic) & (ivec){0} + 0xffff, lane = bits & low;
+            vec out[4];
+            for (int c = 0; c < 4; c++) {
+                vec r = __builtin_shuffle(col[c][0], col[c][1], lane);
+                for (int p = 1; p < pairs; p++) {
+                    const vec t = __builtin_shuffle(col[c][2 * p], col[c][2 * p + 1], lane);
+                    const ivec here = bits >= p * 2 * VL;
+                    r = (vec)(((ivec)t & here) | ((ivec)r & ~here));
+                }
+                out[c] = r;
+            }
+            *(vec *)(cell + j) = out[0] + out[1] * d;
+            *(vec *)(dx + j) = out[2] + out[3] * d;
+        }
+#endif
+        return;
+    }
+#pragma omp simd
+    for (int e = 0; e < E; e++) {
+        const int i = (int)cell[e];
+        const real d = dx[e];
+        cell[e] = tab[4 * i] + tab[4 * i + 1] * d;
+        dx[e] = tab[4 * i + 2] + tab[4 * i + 3] * d;
+    }
+}
+
 /* The element loop of eq. (6)-(12): drag plus lift of every element, summed to force and torque
  * (Fx ... Tz), with (WX, WY, WZ) the water relative to the centre of mass at element e, body frame.
  * A macro so that the uniform water (one flow for all) and a field (each element its own) are the
- * same text; the names it reads are declared by ELEMENT_DATA. */
+ * same text; the names it reads are declared by ELEMENT_DATA. In three loops over the elements
+ * (the flow and its angle, the tables' rows, the forces), whose results wait in the flow planes
+ * (L1): one loop of it all ran at a fifth of the CPU's rate, each element a chain of two square
+ * roots, two divisions and four gathers too long for the next elements to overlap it. */
 #define ELEMENT_FORCES(WX, WY, WZ) \
-_Pragma("omp simd reduction(+ : Fx, Fy, Fz, Tx, Ty, Tz)")                                                                 \
+_Pragma("omp simd")                                                                                                       \
     for (int e = 0; e < E; e++) {                                                                                         \
         const real ux = (WX) - vx[e] - (oy * cz[e] - oz * cy[e]); /* eq. (6) */                                           \
         const real uy = (WY) - vy[e] - (oz * cx[e] - ox * cz[e]);                                                         \
@@ -206,11 +278,16 @@ _Pragma("omp simd reduction(+ : Fx, Fy, Fz, Tx, Ty, Tz)")                       
         const real mag = abs_atan2(fabs(un), ut); /* |theta|, eq. (7) */                                                  \
         real cell = floor(mag * inv_step);                                                                                \
         cell = cell < last ? cell : last; /* a NaN reads the last row and stays NaN through dx */                         \
-        const int i = (int)cell;                                                                                          \
-        const real dx = mag - cell * step;                                                                                \
-        const real cd = tab[4 * i] + tab[4 * i + 1] * dx;                                                                 \
+        fux[e] = ux; fuy[e] = uy; fuz[e] = uz; fun[e] = un; fuu[e] = uu; fut[e] = ut;                                     \
+        fcd[e] = cell; fcl[e] = mag - cell * step;                                                                        \
+    }                                                                                                                     \
+    table_rows(m, E, fcd, fcl); /* cd and cl at every element's angle */                                                  \
+_Pragma("omp simd reduction(+ : Fx, Fy, Fz, Tx, Ty, Tz)")                                                                 \
+    for (int e = 0; e < E; e++) {                                                                                         \
+        const real ux = fux[e], uy = fuy[e], uz = fuz[e], un = fun[e], uu = fuu[e], ut = fut[e];                          \
+        const real cd = fcd[e];                                                                                           \
         const real sg = un > 0 ? (real)1 : (un < 0 ? (real)-1 : (real)0);                                                 \
-        const real cl = (tab[4 * i + 2] + tab[4 * i + 3] * dx) * sg * lift_k; /* lift_k 1: cl, bit for bit */  \
+        const real cl = fcl[e] * sg * lift_k; /* lift_k 1: cl, bit for bit */                                             \
         const real speed = sqrt(uu);                                                                                      \
         const real lifted = cl * speed / (ut > 0 ? ut : (real)1);                                                         \
         const real lift_over = ut > LIFT_CUTOFF * speed ? lifted : (real)0; /* eq. (8)-(10) */                            \
@@ -220,14 +297,17 @@ _Pragma("omp simd reduction(+ : Fx, Fy, Fz, Tx, Ty, Tz)")                       
         const real gx = k_u * ux + k_a * ax[e], gy = k_u * uy + k_a * ay[e], gz = k_u * uz + k_a * az[e];                 \
         Fx += gx; Fy += gy; Fz += gz; /* eq. (11) */                                                                      \
         Tx += cy[e] * gz - cz[e] * gy; Ty += cz[e] * gx - cx[e] * gz; Tz += cx[e] * gy - cy[e] * gx; /* eq. (12) */       \
-    }                                                                                                                    
+    }
 
 #define ELEMENT_DATA(g) \
     const real *cx = g, *cy = g + E, *cz = g + 2 * E, *ax = g + 3 * E, *ay = g + 4 * E, *az = g + 5 * E;  \
     const real *s = g + 6 * E, *vx = g + 7 * E, *vy = g + 8 * E, *vz = g + 9 * E, *inv_s = g + 10 * E;    \
     const real half_rho = m->half_rho, inv_step = m->inv_step, step = m->step, last = (real)(m->R - 1);   \
-    const real *tab = m->table, lift_k = m->lift;                                                          \
-    const int facing_only = m->facing_only;                                                              
+    const real lift_k = m->lift;                                                                           \
+    const int facing_only = m->facing_only, Ep = (E + VL - 1) / VL * VL;                                   \
+    real *restrict fux = m->flow, *restrict fuy = fux + Ep, *restrict fuz = fux + 2 * Ep;                  \
+    real *restrict fun = fux + 3 * Ep, *restrict fuu = fux + 4 * Ep, *restrict fut = fux + 5 * Ep;         \
+    real *restrict fcd = fux + 6 * Ep, *restrict fcl = fux + 7 * Ep;
 
 /* exp(x) for x <= 0, vectorisable (no call, no branch): x = k ln2 + r with |r| <= ln2 / 2, exp(r)
  * by its Taylor series (to r^13 in double, r^7 in float: the truncation is below half a unit in the
@@ -510,16 +590,19 @@ int ta_steps(const Args *a, int b0, int b1)
     const int E = a->E, K2 = a->K2, U = a->U, D = a->D, integrator = a->integrator, nodes = U * D;
     Model m = {a, E, a->R, a->facing_only, (real)a->mass, (real)a->half_rho, (real)a->step, (real)(1.0 / a->step),
                (real)1, (real)1, {0}, a->rest, {9 * E, a->g_blocks, a->g_start, a->g_mode, a->g_data},
-               {3 * E, a->c_blocks, a->c_start, a->c_mode, a->c_data}, a->table, NULL};
+               {3 * E, a->c_blocks, a->c_start, a->c_mode, a->c_data}, a->table, NULL, NULL};
     for (int i = 0; i < 9; i++) m.Iinv[i] = a->Iinv[i];
     const real *g0 = a->g0, *z = a->z, *zdot = a->zdot, *v0 = a->v0, *y0 = a->y0, *scale = a->scale;
     real *states = a->states, *g_end = a->g_end;
     /* a node: the 10 planes given and returned, the inverse areas, 9 planes of scratch */
     const size_t G = (size_t)10 * E, stride = G + (size_t)E + 9 * (size_t)E;
     const size_t S = 3 + (size_t)a->P; /* numbers of v0 a node: the water the same everywhere, the parts' scales */
-    real *buf = malloc(sizeof(real) * (stride * (D + 1) + 6 * (size_t)E));
+    const size_t Ep = (size_t)(E + VL - 1) / VL * VL;
+    real *buf = malloc(sizeof(real) * (stride * (D + 1) + 6 * (size_t)E + 8 * Ep));
     if (!buf) return 1;
     m.scratch = buf + stride * (D + 1);
+    m.flow = m.scratch + 6 * (size_t)E;
+    memset(m.flow, 0, 8 * Ep * sizeof(real)); /* the padding: row 0, never used */
     const real h = (real)a->dt;
     const derivative_fn derivative = a->P ? derivative_in_field : derivative_uniform;
     for (int b = b0; b < b1; b++) {
