@@ -11,7 +11,8 @@ import torch
 
 from torchagent import native
 from torchagent.agent import AgentModel
-from torchagent.rollout import Current, SimParams, make_step, rollout, start_state
+from torchagent.rollout import (Current, SimParams, State, make_step, rollout, start_state,
+                                step_nodes)
 from torchagent.scene import make_water
 
 from .conftest import needs_c_step, random_strokes, strokes_const
@@ -217,6 +218,60 @@ def test_the_c_steps_atan2_is_within_a_few_units_in_the_last_place(dtype, ulps):
     err = np.abs(out.double().numpy() - exact) / np.maximum(ulp, np.finfo(np.float64).tiny)
     assert out[-2] == 0 and out[-1] == 0  # no flow, and flow along the plate: theta = 0
     assert err.max() <= ulps, err.max()
+
+
+@needs_c_step
+@pytest.mark.parametrize("dtype", [F64, torch.float32])
+def test_the_c_steps_sin_and_cos_are_within_two_units_in_the_last_place(dtype):
+    """native_step.c's vectorisable sin and cos (the strokes' eq. (2) and their modal
+    coefficients) against numpy's in float64, over the angles strokes make (a few radians),
+    the quadrants' edges and zero included: zero gives 0 and 1 exactly (rest stays at rest)."""
+    import ctypes
+    lib = native.build(dtype)[0]
+    gen = torch.Generator().manual_seed(1)
+    edges = torch.tensor([0.0, math.pi / 4, math.pi / 2, 3 * math.pi / 4, math.pi, 2 * math.pi, 1e-30], dtype=F64)
+    x = torch.cat([torch.rand(200_000, generator=gen, dtype=F64) * 16 - 8, edges, -edges]).to(dtype)
+    sin_x, cos_x = torch.empty_like(x), torch.empty_like(x)
+    lib.ta_sin_cos(ctypes.c_int(x.numel()), ctypes.c_void_p(x.data_ptr()), ctypes.c_void_p(sin_x.data_ptr()),
+                   ctypes.c_void_p(cos_x.data_ptr()))
+    assert sin_x[-7] == 0 and cos_x[-7] == 1
+    np_type = np.float64 if dtype == F64 else np.float32
+    for out, exact in ((sin_x, np.sin(x.double().numpy())), (cos_x, np.cos(x.double().numpy()))):
+        ulp = np.spacing(np.abs(exact).astype(np_type)).astype(np.float64)
+        assert (np.abs(out.double().numpy() - exact) / ulp).max() <= 2
+
+
+@pytest.mark.parametrize("dtype", [F64, torch.float32])
+def test_the_c_step_makes_the_cycles_coefficients_as_torch_does(world64, dtype):
+    """A whole cycle from the strokes (the C step makes its modal coefficients and first geometry)
+    against the same cycles from torch's (``step`` given z and zdot, as a call that records forces
+    does), repeated stroke rows included: the same trajectory to rounding, the same recorded angles
+    bit for bit, and a row repeated is the row given again, bit for bit."""
+    from torchagent.deform import cycle_coefficients, geometry
+    m = AgentModel(world64.model.config, dtype=dtype)
+    w = make_water(m, world64.scene.water.density)
+    s, start, cur = _case(m, 6, torch.Generator().manual_seed(9))
+    sim = SimParams()
+    step = make_step(m, w, "heun", sim.dt, backend="native")
+    made = rollout(m, w, s, start, cur, sim=sim, step_fn=step)  # record: every step's angle
+    N, D = sim.steps_per_cycle, step_nodes("heun")[0]
+    node_times = torch.arange(N * D + 1, dtype=dtype) / (N * D)
+    v0_all = cur.nodes(torch.arange(2 * N * D + 1, dtype=dtype) * (sim.dt / D))
+    y = (start.x, start.q, start.P, start.L)
+    for c in range(2):
+        ang, z, zdot = cycle_coefficients(s[:, c], node_times, N * sim.dt)
+        g = geometry(m, z[:, 0], zdot[:, 0])
+        states, _ = step(g, z[:, 1:], zdot[:, 1:], v0_all[:, c * N * D:(c + 1) * N * D + 1], y, None, None)
+        y = (states[:, -1, 0:3], states[:, -1, 3:7], states[:, -1, 7:10], states[:, -1, 10:13])
+        assert torch.equal(made.phi[:, c * N:(c + 1) * N], ang[:, :N * D:D])
+    tol = 1e-12 if dtype == F64 else 2e-6
+    assert float((made.x[:, -1] - y[0]).abs().max()) < tol and float((made.P[:, -1] - y[2]).abs().max()) < 10 * tol
+    same = State.cat([start[i:i + 1] for i in (0, 0, 0, 1, 1, 1)])
+    shared = Current.constant(torch.tensor([0.02, 0.0, -0.01], dtype=dtype))
+    repeated = rollout(m, w, s[:2], same, shared, sim=sim, step_fn=step, record=False, stroke_repeats=3)
+    given = rollout(m, w, s[:2].repeat_interleave(3, 0), same, shared, sim=sim, step_fn=step, record=False)
+    assert torch.equal(repeated.x, given.x) and torch.equal(repeated.phi, given.phi)
+    assert torch.equal(repeated.x[0], repeated.x[2]) and not torch.equal(repeated.x[0], repeated.x[3])
 
 
 # ---------------------------------------------------------------- the cache: planted folders and files, a hanging compiler

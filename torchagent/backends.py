@@ -186,6 +186,9 @@ class CompiledStep(Step):
             torch.set_num_threads(threads)
 
 
+SMALL_SEARCH = 512  # search batches below which torch runs on one thread beside the C step (NativeStep.search)
+
+
 class NativeStep(Step):
     """The C step (:func:`torchagent.native.native_step`): any number of steps a call (a rollout
     gives it a whole cycle), any batch; ``unroll`` is not its business and is ignored. ``held``:
@@ -196,6 +199,27 @@ class NativeStep(Step):
     def __init__(self, kernel: native.CKernel):
         super().__init__(kernel.fn, 1)
         self.held, self.target, self.key, self.folder = kernel.held, kernel.lib.target, kernel.lib.key, kernel.lib.folder
+        self.split, self.cycle = kernel.split, kernel.cycle
+        self.search_batch = 0  # the batch its searches evaluate (step_for's); 0: not known
+
+    @contextlib.contextmanager
+    def search(self) -> Iterator[Step]:
+        """This step, with torch on one thread for a search of small batches (below
+        :data:`SMALL_SEARCH`) while the C step splits each batch over the threads torch had: at
+        batches of 40-320 torch's parallel regions cost more than they save, and its idle
+        OpenMP workers spin beside the C step's threads (the paper's GA: x 1.2-1.7 a rollout,
+        docs/benchmarks/step.md)."""
+        threads = torch.get_num_threads()
+        if not 0 < self.search_batch < SMALL_SEARCH or threads == 1:
+            yield self
+            return
+        torch.set_num_threads(1)
+        self.split["threads"] = threads
+        try:
+            yield self
+        finally:
+            self.split["threads"] = 0
+            torch.set_num_threads(threads)
 
     @classmethod
     def make(cls, model: AgentModel, water: Water, integrator: str, dt: float, unroll: int = 1) -> "NativeStep":

@@ -50,6 +50,12 @@ def cycle_coefficients(strokes: torch.Tensor, times: torch.Tensor, duration: flo
     return ang, z, zdot
 
 
+def cycle_angles(strokes: torch.Tensor, times: torch.Tensor) -> torch.Tensor:
+    """The angles of :func:`cycle_coefficients` alone: ``phi: [B, S, K]`` (the same numbers), for
+    a step that makes the modal coefficients itself (the C step)."""
+    return phi(strokes[:, None, :, 0], strokes[:, None, :, 1], times[None, :, None])
+
+
 def geometry(model: AgentModel, z: torch.Tensor, zdot: torch.Tensor) -> Geometry:
     """Elements from modal coefficients. ``z, zdot: [B, 2K]``."""
     B = z.shape[0]

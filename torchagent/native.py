@@ -7,7 +7,10 @@ the L1 cache from step to step, where a torch step, compiled or not, writes ever
 plane of the whole batch to memory and reads it back. Built in about a second (once per dtype
 and machine; the library is kept in a cache directory, see :func:`cache_dir`) and loaded with
 ctypes, whose calls release the GIL, so a batch is split over ``torch.get_num_threads()``
-threads. The tables are read at ``|theta|`` from a vectorised ``atan2`` (an octant reduction and
+threads (or the count :attr:`CKernel.split` holds while torch runs on one, see
+:meth:`~torchagent.backends.NativeStep.search`). A whole cycle's call (:attr:`CKernel.cycle`)
+takes the strokes and makes the modal coefficients of every node (eq. (2), with a vectorised
+sin and cos within 2 units in the last place) and the first geometry in C. The tables are read at ``|theta|`` from a vectorised ``atan2`` (an octant reduction and
 an odd series; within 4 units in the last place of ``atan2``), the same tables as the eager step's. The geometry's
 bases are kept by blocks of outputs with only the modes that move each block
 (:func:`block_basis`): a group swings only some patches, so three quarters of the paper
@@ -85,7 +88,8 @@ class Args(ctypes.Structure):
                 ("c_blocks", _I), *((name, _P) for name in ("c_start", "c_mode", "c_data")),
                 *((name, _P) for name in ("g0", "z", "zdot", "v0", "y0", "scale")), ("scale_cols", _I),
                 *((name, _P) for name in ("states", "g_end")),
-                ("P", _I), *((name, _P) for name in ("part_info", "part_numbers", "grid_data"))]
+                ("P", _I), *((name, _P) for name in ("part_info", "part_numbers", "grid_data")),
+                ("strokes", _P), *((name, _I) for name in ("repeats", "first_node", "cycle_nodes")), ("duration", _D)]
 
 
 def defines() -> list[str]:
@@ -655,6 +659,44 @@ def _batch_args(model_args: Args, dtype: torch.dtype, g: Geometry, z: torch.Tens
     return args, held, states, g_end
 
 
+def _cycle_args(model_args: Args, dtype: torch.dtype, strokes: torch.Tensor, repeats: int, steps: int,
+                duration: float, v0: torch.Tensor, y, scale: torch.Tensor | None,
+                field: Field | None = None) -> tuple[Args, list, torch.Tensor]:
+    """``model_args`` with one whole cycle's batch, its strokes given (``[B / repeats, K, 2]``,
+    each row for ``repeats`` consecutive agents) in place of its modal coefficients and first
+    geometry, which the C step makes itself: ``(args, held, states [B, steps, 13])``."""
+    a = model_args
+    opts = dict(dtype=dtype, device="cpu")
+    B, nodes = strokes.shape[0] * repeats, steps * a.D
+    v0 = v0.expand(B, -1, -1) if v0.dim() == 3 and v0.shape[0] == 1 else v0  # a shared current
+    P = 0 if field is None else field.n_parts
+    want = {"strokes": (strokes, (B // repeats, a.K2 // 2, 2)), "v0": (v0, (B, nodes + 1, 3 + P))}
+    want |= {f"y[{i}]": (t, (B, n)) for i, (t, n) in enumerate(zip(y, (3, 4, 3, 3)))}
+    for name, (t, shape) in want.items():
+        if tuple(t.shape) != shape:
+            raise ValueError(f"the C step needs {name} of shape {list(shape)}, got {list(t.shape)}")
+    if steps < 1 or len(y) != 4:
+        raise ValueError("the C step needs at least one step and a state (x, q, P, L)")
+    if scale is not None and tuple(scale.shape) not in ((B,), (B, 2)):
+        raise ValueError(f"the C step needs scale of shape [{B}] or [{B}, 2], got {list(scale.shape)}")
+    held = [t.to(**opts).contiguous() for t in (strokes, v0, torch.cat(y, 1))]
+    held += [] if scale is None else [scale.to(**opts).contiguous()]
+    states = torch.empty(B, steps, 13, **opts)
+    args = Args.from_buffer_copy(a)
+    args.U, args.repeats, args.first_node, args.cycle_nodes, args.duration = steps, repeats, 0, nodes, float(duration)
+    args.strokes, args.v0, args.y0 = (t.data_ptr() for t in held[:3])
+    args.g0 = args.z = args.zdot = args.g_end = None
+    args.scale = None if scale is None else held[3].data_ptr()
+    args.scale_cols = 1 if scale is None or scale.dim() == 1 else 2
+    args.states = states.data_ptr()
+    if field is not None:
+        packed = field.packed(dtype)
+        held += list(packed)
+        args.P = P
+        args.part_info, args.part_numbers, args.grid_data = (t.data_ptr() for t in packed)
+    return args, held, states
+
+
 @dataclasses.dataclass(frozen=True)
 class CKernel:
     """A C step ready to run: ``fn(g0, z, zdot, v0, y, scale, field) -> (states [B, U, 13],
@@ -665,6 +707,8 @@ class CKernel:
     fn: Callable
     held: list
     lib: ctypes.CDLL
+    split: dict = dataclasses.field(default_factory=lambda: {"threads": 0})  # threads a call splits over (0: torch's)
+    cycle: Callable | None = None  # cycle(strokes [B/r, K, 2], r, steps, duration, v0, y, scale, field) -> states
 
 
 def step_problem(model: AgentModel, water: Water, integrator: str) -> str:
@@ -695,11 +739,12 @@ def native_step(model: AgentModel, water: Water, integrator: str, dt: float, *, 
     kernel = lib.ta_steps
     fixed, held = _model_args(model, water, integrator, dt, lib.ta_block())
     pool: list[tuple[ThreadPoolExecutor, int]] = []  # made at the first call that splits the batch
+    split = {"threads": 0}  # the threads a call splits its batch over; 0: torch.get_num_threads()
 
-    def step(g: Geometry, z: torch.Tensor, zdot: torch.Tensor, v0: torch.Tensor, y, scale, field):
-        args, _inputs, states, g_end = _batch_args(fixed, model.dtype, g, z, zdot, v0, y, scale, field)
-        B, ref = z.shape[0], ctypes.byref(args)
-        parts = max(1, min(torch.get_num_threads(), B // MIN_PER_THREAD))
+    def run(args: Args, B: int) -> None:
+        """``ta_steps`` over the batch, split over the threads (see :attr:`CKernel.split`)."""
+        ref = ctypes.byref(args)
+        parts = max(1, min(split["threads"] or torch.get_num_threads(), B // MIN_PER_THREAD))
         edges = [B * i // parts for i in range(parts + 1)]
         if parts == 1:
             failed = kernel(ref, 0, B)
@@ -712,6 +757,15 @@ def native_step(model: AgentModel, water: Water, integrator: str, dt: float, *, 
             failed = kernel(ref, edges[0], edges[1]) + sum(j.result() for j in jobs)
         if failed:
             raise MemoryError("the C step could not allocate its scratch space")
+
+    def step(g: Geometry, z: torch.Tensor, zdot: torch.Tensor, v0: torch.Tensor, y, scale, field):
+        args, _inputs, states, g_end = _batch_args(fixed, model.dtype, g, z, zdot, v0, y, scale, field)
+        run(args, z.shape[0])
         return states, Geometry(g_end[:, 0:3], g_end[:, 3:6], g_end[:, 6], g_end[:, 7:10])
 
-    return CKernel(step, held, lib), ""
+    def cycle(strokes: torch.Tensor, repeats: int, steps: int, duration: float, v0: torch.Tensor, y, scale, field):
+        args, _inputs, states = _cycle_args(fixed, model.dtype, strokes, repeats, steps, duration, v0, y, scale, field)
+        run(args, strokes.shape[0] * repeats)
+        return states
+
+    return CKernel(step, held, lib, split, cycle), ""

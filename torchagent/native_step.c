@@ -53,6 +53,9 @@ typedef struct {
     const int *part_info;           /* [P, 2]: the part's code (TA_SHEAR ...), its grid's first number */
     const real *part_numbers;       /* [P, TA_NUMBERS]: flowconfig.LAYOUT's numbers */
     const real *grid_data;          /* the grids' velocities [nx, ny, nz, 3], one after another */
+    const real *strokes;            /* [B / repeats, K, 2] (a, b): z and zdot made here (NULL: given in z, zdot) */
+    int repeats, first_node, cycle_nodes; /* agents a stroke row serves; the call's first node, the cycle's nodes */
+    double duration;                /* the cycle's length in seconds */
 } Args;
 
 /* A basis [K2, N] (modes by outputs) kept by blocks of W = 2 vectors of outputs: for block j the
@@ -304,7 +307,8 @@ _Pragma("omp simd reduction(+ : Fx, Fy, Fz, Tx, Ty, Tz)")                       
     const real *s = g + 6 * E, *vx = g + 7 * E, *vy = g + 8 * E, *vz = g + 9 * E, *inv_s = g + 10 * E;    \
     const real half_rho = m->half_rho, inv_step = m->inv_step, step = m->step, last = (real)(m->R - 1);   \
     const real lift_k = m->lift;                                                                           \
-    const int facing_only = m->facing_only, Ep = (E + VL - 1) / VL * VL;                                   \
+    const int facing_only = m->facing_only;                                                              \
+    const int Ep = (E + VL - 1) / VL * VL;                                                               \
     real *restrict fux = m->flow, *restrict fuy = fux + Ep, *restrict fuz = fux + 2 * Ep;                  \
     real *restrict fun = fux + 3 * Ep, *restrict fuu = fux + 4 * Ep, *restrict fut = fux + 5 * Ep;         \
     real *restrict fcd = fux + 6 * Ep, *restrict fcl = fux + 7 * Ep;
@@ -531,6 +535,75 @@ __attribute__((noinline)) static void derivative_in_field(const Model *m, const 
     derivative_of(m, g, y, v0, dy, 1);
 }
 
+/* sin x and cos x, vectorisable (no call, no branch): x = k pi/2 + r with |r| <= pi/4 (pi/2 in three
+ * parts, exact products for |k| < 2^20 in double, 2^8 in float: the strokes' angles are a few
+ * radians), the kernels' series of fdlibm (double) and Cephes (float) on r, the quadrant k mod 4
+ * picking and signing them. Within 2 units in the last place of sin and cos on those angles
+ * (tests/test_native.py). */
+static inline void sin_cos(real x, real *sin_x, real *cos_x)
+{
+    const real k = floor(x * (real)0.63661977236758134308 + (real)0.5); /* round(x / (pi/2)) */
+    real r, ps, pc;
+    const real q = k - 4 * floor(k * (real)0.25); /* the quadrant, 0 ... 3 */
+    if (sizeof(real) == sizeof(double)) {
+        r = ((x - k * (real)1.57079632673412561417e+00) - k * (real)6.07710050630396597660e-11)
+            - k * (real)2.02226624879595063154e-21;
+        const real z = r * r;
+        ps = r + r * z * ((real)-1.66666666666666324348e-01 + z * ((real)8.33333333332248946124e-03 +
+             z * ((real)-1.98412698298579493134e-04 + z * ((real)2.75573137070700676789e-06 +
+             z * ((real)-2.50507602534068634195e-08 + z * (real)1.58969099521155010221e-10)))));
+        pc = (1 - (real)0.5 * z) + z * z * ((real)4.16666666666666019037e-02 + z * ((real)-1.38888888888741095749e-03 +
+             z * ((real)2.48015872894767294178e-05 + z * ((real)-2.75573143513906633035e-07 +
+             z * ((real)2.08757232129817482790e-09 + z * (real)-1.13596475577881948265e-11)))));
+    } else {
+        r = ((x - k * (real)1.5703125) - k * (real)4.837512969970703125e-4) - k * (real)7.54978995489188216e-8;
+        const real z = r * r;
+        ps = r + r * z * ((real)-1.6666654611e-1 + z * ((real)8.3321608736e-3 + z * (real)-1.9515295891e-4));
+        pc = (1 - (real)0.5 * z) + z * z * ((real)4.166664568298827e-2 + z * ((real)-1.388731625493765e-3 +
+             z * (real)2.443315711809948e-5));
+    }
+    const real s1 = q == 0 ? ps : (q == 1 ? pc : (q == 2 ? -ps : -pc));
+    const real c1 = q == 0 ? pc : (q == 1 ? -ps : (q == 2 ? -pc : ps));
+    *sin_x = s1;
+    *cos_x = c1;
+}
+
+/* The modal coefficients of strokes ab [K, 2] (a, b per group) at nodes first ... first + count - 1
+ * of a cycle of cycle_nodes node steps lasting duration seconds: deform.cycle_coefficients,
+ * z [count, 2K] = [cos phi - 1, sin phi] and zdot = d phi / dt [-sin phi, cos phi], phi of eq. (2)
+ * (stroke.phi: a sin(pi t / 2b) up to t = b, then a cos(pi (t - b) / 2(1 - b))). */
+static void stroke_nodes(const real *ab, int K, int first, int count, int cycle_nodes, real duration,
+                         real *restrict z, real *restrict zdot)
+{
+    const real pi = (real)3.14159265358979323846;
+    for (int n = 0; n < count; n++) {
+        const real t = (real)(first + n) / (real)cycle_nodes;
+        real *zn = z + (size_t)n * 2 * K, *dn = zdot + (size_t)n * 2 * K;
+#pragma omp simd
+        for (int k = 0; k < K; k++) {
+            const real a = ab[2 * k], b = ab[2 * k + 1];
+            const int rise = t <= b;
+            const real x = rise ? pi * t / (2 * b) : pi * (t - b) / (2 * (1 - b));
+            real sx, cx;
+            sin_cos(x, &sx, &cx);
+            const real ang = a * (rise ? sx : cx);
+            const real rate = (rise ? a * (pi / (2 * b)) * cx : -a * (pi / (2 * (1 - b))) * sx) / duration;
+            real sa, ca;
+            sin_cos(ang, &sa, &ca);
+            zn[k] = ca - 1;
+            zn[K + k] = sa;
+            dn[k] = -rate * sa;
+            dn[K + k] = rate * ca;
+        }
+    }
+}
+
+/* out[i] = sin and cos of x[i] for i < n: for the tests. */
+void ta_sin_cos(int n, const real *x, real *sin_x, real *cos_x)
+{
+    for (int i = 0; i < n; i++) sin_cos(x[i], sin_x + i, cos_x + i);
+}
+
 static void axpy(const real *y, real h, const real *k, real *out)
 {
     for (int i = 0; i < 13; i++) out[i] = y[i] + h * k[i];
@@ -568,7 +641,8 @@ static const struct { const char *name; int offset; char kind; } ARGS_LAYOUT[] =
     TA_FIELD(g_blocks), TA_FIELD(g_start), TA_FIELD(g_mode), TA_FIELD(g_data), TA_FIELD(c_blocks), TA_FIELD(c_start),
     TA_FIELD(c_mode), TA_FIELD(c_data), TA_FIELD(g0), TA_FIELD(z), TA_FIELD(zdot), TA_FIELD(v0), TA_FIELD(y0),
     TA_FIELD(scale), TA_FIELD(scale_cols), TA_FIELD(states), TA_FIELD(g_end), TA_FIELD(P), TA_FIELD(part_info),
-    TA_FIELD(part_numbers), TA_FIELD(grid_data)};
+    TA_FIELD(part_numbers), TA_FIELD(grid_data), TA_FIELD(strokes), TA_FIELD(repeats), TA_FIELD(first_node),
+    TA_FIELD(cycle_nodes), TA_FIELD(duration)};
 int ta_args_fields(void) { return (int)(sizeof ARGS_LAYOUT / sizeof ARGS_LAYOUT[0]); }
 const char *ta_args_field(int i, int *offset, char *kind)
 {
@@ -584,7 +658,10 @@ const char *ta_args_field(int i, int *offset, char *kind)
  * scale [B, scale_cols] a factor on each agent's water forces (NULL: 1) and, in a second column,
  * one on its lift alone;
  * writes states [B, U, 13] (after every step, q normalised) and g_end [B, 10, E] (the geometry at
- * the last node). Returns 0, or 1 if out of memory. */
+ * the last node; not where g_end is NULL). With a->strokes the modal coefficients of the call's
+ * U*D + 1 nodes (from node first_node of a cycle of cycle_nodes) and the first node's geometry are
+ * made here from each agent's strokes, and g0, z and zdot are not read. Returns 0, or 1 if out of
+ * memory. */
 int ta_steps(const Args *a, int b0, int b1)
 {
     const int E = a->E, K2 = a->K2, U = a->U, D = a->D, integrator = a->integrator, nodes = U * D;
@@ -598,8 +675,10 @@ int ta_steps(const Args *a, int b0, int b1)
     const size_t G = (size_t)10 * E, stride = G + (size_t)E + 9 * (size_t)E;
     const size_t S = 3 + (size_t)a->P; /* numbers of v0 a node: the water the same everywhere, the parts' scales */
     const size_t Ep = (size_t)(E + VL - 1) / VL * VL;
-    real *buf = malloc(sizeof(real) * (stride * (D + 1) + 6 * (size_t)E + 8 * Ep));
+    const size_t Z = a->strokes ? (size_t)(nodes + 1) * K2 : 0; /* the modal coefficients made here */
+    real *buf = malloc(sizeof(real) * (stride * (D + 1) + 6 * (size_t)E + 8 * Ep + 2 * Z));
     if (!buf) return 1;
+    real *zbuf = buf + stride * (D + 1) + 6 * (size_t)E + 8 * Ep, *zdbuf = zbuf + Z;
     m.scratch = buf + stride * (D + 1);
     m.flow = m.scratch + 6 * (size_t)E;
     memset(m.flow, 0, 8 * Ep * sizeof(real)); /* the padding: row 0, never used */
@@ -609,11 +688,21 @@ int ta_steps(const Args *a, int b0, int b1)
         m.scale = scale ? scale[(size_t)b * a->scale_cols] : (real)1;
         m.lift = scale && a->scale_cols == 2 ? scale[(size_t)b * 2 + 1] : (real)1;
         real *gn[3] = {buf, buf + stride, buf + 2 * stride};
-        memcpy(gn[0], g0 + (size_t)b * G, G * sizeof(real));
-        inverse_areas(E, gn[0]);
+        const real *zb, *zdb;
+        if (a->strokes) { /* the call's nodes from the strokes, the first node's geometry from them */
+            stroke_nodes(a->strokes + (size_t)(b / a->repeats) * K2, K2 / 2, a->first_node, nodes + 1, a->cycle_nodes,
+                         (real)a->duration, zbuf, zdbuf);
+            geometry(&m, zbuf, zdbuf, gn[0], gn[0] + G + E);
+            zb = zbuf + K2;
+            zdb = zdbuf + K2;
+        } else {
+            memcpy(gn[0], g0 + (size_t)b * G, G * sizeof(real));
+            inverse_areas(E, gn[0]);
+            zb = z + (size_t)b * nodes * K2;
+            zdb = zdot + (size_t)b * nodes * K2;
+        }
         real y[13], k1[13], k2[13], k3[13], k4[13], t[13];
         memcpy(y, y0 + (size_t)b * 13, sizeof y);
-        const real *zb = z + (size_t)b * nodes * K2, *zdb = zdot + (size_t)b * nodes * K2;
         const real *vb = v0 + (size_t)b * (nodes + 1) * S;
         for (int u = 0; u < U; u++) {
             for (int j = 1; j <= D; j++)
@@ -644,7 +733,7 @@ int ta_steps(const Args *a, int b0, int b1)
             gn[0] = gn[D];
             gn[D] = first;
         }
-        memcpy(g_end + (size_t)b * G, gn[0], G * sizeof(real));
+        if (g_end) memcpy(g_end + (size_t)b * G, gn[0], G * sizeof(real));
     }
     free(buf);
     return 0;

@@ -3,7 +3,10 @@
 A rollout computes each cycle's deformation once (the stroke coefficients at every integrator
 node, :mod:`torchagent.deform`) and hands the steps to a step of :mod:`torchagent.backends`, as
 many a call as the step takes; the physics of a step (MODEL.md sections 2-4) is
-:mod:`torchagent.physics`'s and the C step's.
+:mod:`torchagent.physics`'s and the C step's. The C step takes each cycle's strokes instead and
+makes the coefficients and the first geometry itself (``NativeStep.cycle``; the same formulas,
+to rounding): at the GA's batches of 40-320 torch's trigonometry of the coefficients cost about
+a quarter of a rollout. Recording forces goes through torch's coefficients, a step a call.
 """
 from __future__ import annotations
 
@@ -15,7 +18,7 @@ import torch
 from . import quaternion as quat
 from .backends import Step, make_step, resolve_backend  # noqa: F401  (resolve_backend: rollout's callers)
 from .config import SimConfig
-from .deform import Geometry, cycle_coefficients, geometry
+from .deform import Geometry, cycle_angles, cycle_coefficients, geometry
 from .field import Field, Flow
 from .integrators import State4, step_nodes  # noqa: F401  (step_nodes: rollout's callers)
 from .physics import FUSED_FROM, derivative  # noqa: F401  (FUSED_FROM: rollout's callers)
@@ -171,6 +174,8 @@ def step_for(model: AgentModel, water: Water, sim: "SimParams", backend: str, ba
     step (:meth:`~torchagent.backends.CompiledStep.in_background`, :func:`compile_in_background`)."""
     unroll = 1 if backend == "eager" else pick_unroll(sim.steps_per_cycle, batch)
     step = make_step(model, water, sim.integrator, sim.dt, backend=backend, unroll=unroll)
+    if hasattr(step, "search_batch"):  # the C step: how it runs a search of these batches (NativeStep.search)
+        step.search_batch = batch
     if background:
         step.in_background(lambda: compile_in_background(model, water, batch, step.unroll, sim=sim))
     return step
@@ -290,7 +295,21 @@ def _rollout(model, water, strokes, start, current, *, sim, record_forces, t0, s
     field = current.field
     packed = torch.cat([s.to(**opts) for s in start.astuple()], 1)[:, None]  # [B, 1, 13]: x, q, P, L side by side
     y, rows, phis, forces = _unpack(packed), [packed], [], []
+    direct = getattr(step, "cycle", None) is not None and not record_forces  # the C step makes the cycle itself
     for c in range(C):
+        if direct:
+            v0 = v0_all[:, c * N * D: (c + 1) * N * D + 1]
+            states = step.cycle(strokes[:, c], repeats, N, N * dt, v0, y, scale, field)
+            y = _unpack(states[:, -1:])
+            if record or c == C - 1:
+                rows.append(states if record else states[:, -1:])
+            if record:  # the angles recorded: every step's
+                at = node_times[::D][: N if c < C - 1 else N + 1]
+            else:  # only those the trajectory keeps, the first and the last
+                at = node_times[[0, -1]][: 1 if c < C - 1 else 2]
+            ang = cycle_angles(strokes[:, c], at)
+            phis.append(ang.repeat_interleave(repeats, 0) if repeats > 1 else ang)
+            continue
         ang, z, zdot = cycle_coefficients(strokes[:, c], node_times, N * dt)  # deformation of the cycle
         g = geometry(model, z[:, 0], zdot[:, 0])
         if repeats > 1:  # the same numbers for every agent that repeats a row
