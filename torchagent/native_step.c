@@ -68,21 +68,6 @@ typedef struct {
     const real *data;
 } Basis;
 
-typedef struct {
-    const Args *a;                  /* the call's argument: a water parameter is read there, as a->name */
-    int E, R, facing_only;
-    real mass, half_rho, step, inv_step;
-    real scale;                     /* this agent's factor on all water forces (1: none) */
-    real lift;                      /* and on its lift alone (1: none) */
-    real Iinv[9];                   /* I0^-1, row major */
-    const real *rest;               /* [blocks * W] of the geometry's basis: 9E, zeros after */
-    Basis basis;                    /* [K2, 9E]: centres and the two quad diagonals */
-    Basis cbasis;                   /* [K2, 3E]: the centres alone, for the deformation velocities */
-    const real *table;              /* [R, 4]: cd0, cd_slope, cl0, cl_slope */
-    real *scratch;                  /* [6E]: world positions and the field's velocities there */
-    real *flow;                     /* [8 Ep]: the element loop's planes (ELEMENT_FORCES), Ep: E in whole vectors */
-} Model;
-
 /* The vector width in bytes: what the compiler targets (its predefined macros: 64 with AVX-512,
  * 32 with AVX or AVX2, 16 with SSE or NEON), unless native.py passes -DTA_VEC_BYTES=16|32|64 (its
  * TORCHAGENT_VEC_BYTES, for tests and benchmarks). GCC's and Clang's vector extension lowers any
@@ -101,11 +86,35 @@ typedef struct {
 #error "TA_VEC_BYTES must be 16, 32 or 64"
 #endif
 
-/* out[n] = (add ? add[n] : 0) + sum_k z[k] basis[k, n] for n < N, block by block, the sum held in
- * registers (GCC's and Clang's vector extension). add: blocks * W numbers. */
 typedef real vec __attribute__((vector_size(TA_VEC_BYTES), aligned(sizeof(real)))); /* unaligned loads and stores */
 #define VL ((int)(TA_VEC_BYTES / sizeof(real)))
 #define W (2 * VL)
+#define TA_PAIRS 4 /* the tables' rows held in registers: at most TA_PAIRS * 2 VL (table_rows) */
+#if defined(__GNUC__) && !defined(__clang__)
+#define TA_SHUFFLE 1 /* GCC's two-vector shuffle by variable lanes (Clang's takes constant lanes only) */
+#else
+#define TA_SHUFFLE 0
+#endif
+
+typedef struct {
+    const Args *a;                  /* the call's argument: a water parameter is read there, as a->name */
+    int E, R, facing_only;
+    real mass, half_rho, step, inv_step;
+    real scale;                     /* this agent's factor on all water forces (1: none) */
+    real lift;                      /* and on its lift alone (1: none) */
+    real Iinv[9];                   /* I0^-1, row major */
+    const real *rest;               /* [blocks * W] of the geometry's basis: 9E, zeros after */
+    Basis basis;                    /* [K2, 9E]: centres and the two quad diagonals */
+    Basis cbasis;                   /* [K2, 3E]: the centres alone, for the deformation velocities */
+    const real *table;              /* [R, 4]: cd0, cd_slope, cl0, cl_slope */
+    real *scratch;                  /* [6E]: world positions and the field's velocities there */
+    real *flow;                     /* [8 Ep]: the element loop's planes (ELEMENT_FORCES), Ep: E in whole vectors */
+    int pairs;                      /* pairs of vectors of the table's columns in cols (0: none, read by index) */
+    vec cols[4][2 * TA_PAIRS];      /* the table's columns as vectors (table_columns) */
+} Model;
+
+/* out[n] = (add ? add[n] : 0) + sum_k z[k] basis[k, n] for n < N, block by block, the sum held in
+ * registers (GCC's and Clang's vector extension). add: blocks * W numbers. */
 static void combine(const Basis *b, const real *restrict z, const real *restrict add, real *restrict out)
 {
     for (int j = 0; j < b->blocks; j++) {
@@ -198,9 +207,11 @@ static inline real abs_atan2(real a, real c)
  * written over cell (cd) and dx (cl). With GCC and a table of at most TA_PAIRS * 2 VL rows the
  * rows come from registers (each column is held as vectors, and a two-vector shuffle by the cell's
  * low bits picks a lane, one shuffle per pair of vectors and column: vpermi2ps with AVX-512,
- * vpermps and blends with AVX2, tbl on NEON), else by indexing the table (four gathers an
- * element, which cost a third of the element loop). The planes are padded to whole vectors. */
-#define TA_PAIRS 4
+ * vpermps and blends with AVX2), else by indexing the table (four gathers an element, which cost
+ * a third of the element loop). With vectors of fewer than 8 numbers (double with AVX2; NEON) the
+ * table is indexed: AVX2 has no shuffle of doubles by variable lanes across a register (cycles of
+ * a rollout of 320 agents: 14,000-17,000 an agent-step indexed, 22,000 with shuffles).
+ * The planes are padded to whole vectors. */
 #define TA_IS_float 0
 #define TA_IS_double 1
 #define TA_CAT2(a, b) a##b
@@ -211,36 +222,40 @@ typedef long long ireal;
 typedef int ireal;
 #endif
 typedef ireal ivec __attribute__((vector_size(TA_VEC_BYTES))); /* lanes of integers as wide as real's */
-#if defined(__GNUC__) && !defined(__clang__)
-#define TA_SHUFFLE 1
-#else
-#define TA_SHUFFLE 0
+
+/* The table's columns as vectors for table_rows' shuffles, m->pairs pairs of them (0: the table
+ * is read by indexing), made once a call. */
+static void table_columns(Model *m)
+{
+    m->pairs = 0;
+#if TA_SHUFFLE
+    if (VL < 8 || m->R > TA_PAIRS * 2 * VL) return;
+    m->pairs = (m->R + 2 * VL - 1) / (2 * VL);
+    for (int c = 0; c < 4; c++)
+        for (int v = 0; v < 2 * m->pairs; v++)
+            for (int l = 0; l < VL; l++) {
+                const int r = v * VL + l;
+                m->cols[c][v][l] = r < m->R ? m->table[4 * r + c] : (real)0;
+            }
 #endif
+}
+
 static void table_rows(const Model *m, int E, real *restrict cell, real *restrict dx)
 {
-    const real *tab = m->table;
-    const int R = m->R;
-    if (TA_SHUFFLE && R <= TA_PAIRS * 2 * VL) {
 #if TA_SHUFFLE
-        const int pairs = (R + 2 * VL - 1) / (2 * VL);
-        vec col[4][2 * TA_PAIRS];
-        for (int c = 0; c < 4; c++)
-            for (int v = 0; v < 2 * pairs; v++)
-                for (int l = 0; l < VL; l++) {
-                    const int r = v * VL + l;
-                    col[c][v][l] = r < R ? tab[4 * r + c] : (real)0;
-                }
+    if (m->pairs) {
+        const int pairs = m->pairs;
         /* the cell's bits: 2^(mantissa bits) + cell holds cell in its lowest bits */
         const real magic = sizeof(real) == sizeof(double) ? (real)4503599627370496.0 : (real)8388608.0;
         const ivec low = (ivec){0} + (2 * VL - 1);
         for (int j = 0; j < E; j += VL) {
             const vec cv = *(const vec *)(cell + j), d = *(const vec *)(dx + j);
-            const ivec bits = (ivec)(cv + magic) & (ivec){0} + 0xffff, lane = bits & low;
+            const ivec bits = (ivec)(cv + magic) & ((ivec){0} + 0xffff), lane = bits & low;
             vec out[4];
             for (int c = 0; c < 4; c++) {
-                vec r = __builtin_shuffle(col[c][0], col[c][1], lane);
+                vec r = __builtin_shuffle(m->cols[c][0], m->cols[c][1], lane);
                 for (int p = 1; p < pairs; p++) {
-                    const vec t = __builtin_shuffle(col[c][2 * p], col[c][2 * p + 1], lane);
+                    const vec t = __builtin_shuffle(m->cols[c][2 * p], m->cols[c][2 * p + 1], lane);
                     const ivec here = bits >= p * 2 * VL;
                     r = (vec)(((ivec)t & here) | ((ivec)r & ~here));
                 }
@@ -249,9 +264,10 @@ static void table_rows(const Model *m, int E, real *restrict cell, real *restric
             *(vec *)(cell + j) = out[0] + out[1] * d;
             *(vec *)(dx + j) = out[2] + out[3] * d;
         }
-#endif
         return;
     }
+#endif
+    const real *tab = m->table;
 #pragma omp simd
     for (int e = 0; e < E; e++) {
         const int i = (int)cell[e];
@@ -669,6 +685,7 @@ int ta_steps(const Args *a, int b0, int b1)
                (real)1, (real)1, {0}, a->rest, {9 * E, a->g_blocks, a->g_start, a->g_mode, a->g_data},
                {3 * E, a->c_blocks, a->c_start, a->c_mode, a->c_data}, a->table, NULL, NULL};
     for (int i = 0; i < 9; i++) m.Iinv[i] = a->Iinv[i];
+    table_columns(&m);
     const real *g0 = a->g0, *z = a->z, *zdot = a->zdot, *v0 = a->v0, *y0 = a->y0, *scale = a->scale;
     real *states = a->states, *g_end = a->g_end;
     /* a node: the 10 planes given and returned, the inverse areas, 9 planes of scratch */
