@@ -190,6 +190,8 @@ def run_search(world, families: int, backend: str, seed: int = 0, step_fn=None, 
         opt.fixed_batch = backend == "compiled"  # as the planner: padded for torch.compile only
     step = step_fn or step_of(m, world.water, sim.integrator, sim.dt, backend,
                               pick_unroll(sim.steps_per_cycle, search_batch(ocfg, 1)) if backend != "eager" else 1)
+    if hasattr(step, "search_batch"):  # as step_for sets it (the C step's threads in a search)
+        step.search_batch = search_batch(ocfg, 1)
     batches, wall, rollouts = _search_loop(world, opt, prob, st, step)
     opt.batches, opt.ga_share = batches, (wall - rollouts) / wall
     return opt, opt.evaluations, step
@@ -219,8 +221,11 @@ def _search_loop(world, opt, prob, st, step) -> tuple[int, float, float]:
 
     t = time.perf_counter()
     if new:
+        from contextlib import nullcontext
+
         from controllers.base import minimize
-        minimize(opt, rolled, step=step)
+        with step.search() if hasattr(step, "search") else nullcontext(step) as searching:  # as SearchController.choose
+            minimize(opt, rolled, step=searching)
     else:
         while not opt.done:
             genes = opt.ask()
