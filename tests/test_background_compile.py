@@ -68,12 +68,13 @@ def test_background_compile_searches_the_first_cycle_eagerly_then_waits_for_the_
 
 
 def test_the_background_compile_process_fills_the_compile_cache(tmp_path, monkeypatch):
-    """The real process (about 40 s): it unpickles the model and water, compiles the step for the
-    batch and exits cleanly, leaving the compiled code in torch's on-disk cache."""
+    """The real process: it unpickles the model and water, compiles the step for the batch and
+    exits cleanly, leaving the compiled code in torch's on-disk cache. Euler's step, whose graph
+    is half of Heun's (one derivative a step), compiles in about half of Heun's 40 s cold."""
     from torchagent.rollout import compile_in_background
 
     monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", str(tmp_path / "cache"))
-    world = build_world(load_scene(SCENES / "straight.yaml"))
+    world = build_world(load_scene(SCENES / "straight.yaml", ["sim.integrator=euler"]))
     proc = compile_in_background(world.model, world.water, 4, 1, sim=world.sim)
     assert proc.wait(timeout=600) == 0
     assert list((tmp_path / "cache").rglob("*.so")) and list((tmp_path / "cache").rglob("*.py"))
