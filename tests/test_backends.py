@@ -10,7 +10,7 @@ from controllers.search import SearchController
 from torchagent.backends import REGISTRY as BACKENDS
 from torchagent.cli import build_parser, main
 from torchagent.config import BACKEND_NAMES, load_scene
-from torchagent.rollout import Current, make_step, rollout
+from torchagent.rollout import Current, SimParams, make_step, rollout
 from torchagent.scene import build_world
 
 from .conftest import SCENES, random_strokes, start_at_origin
@@ -36,10 +36,13 @@ def test_every_backend_steps_the_eager_trajectory_in_float64(world64, name):
     s = random_strokes(torch.Generator().manual_seed(9), 3, 2, 8)
     st = start_at_origin(m, 3)
     cur = Current.constant(torch.tensor([[0.02, 0.01, 0.0]] * 3, dtype=F64))
-    base = rollout(m, w, s, st, cur, record=False)
-    step = make_step(m, w, "heun", 0.0333, backend=name, unroll=5)
+    # Euler's step: its compiled graph is half of Heun's (one derivative a step), the cold compile
+    # of 5 steps about 45 s instead of 90; tests/test_dynamics.py compiles this very graph again
+    sim = SimParams(integrator="euler")
+    base = rollout(m, w, s, st, cur, sim=sim, record=False)
+    step = make_step(m, w, "euler", sim.dt, backend=name, unroll=5)
     assert type(step) is BACKENDS[name]
-    got = rollout(m, w, s, st, cur, step_fn=step, record=False)
+    got = rollout(m, w, s, st, cur, sim=sim, step_fn=step, record=False)
     assert list(step.failures) == []  # no fall-back to the eager step
     for k in ("x", "q", "P", "L"):
         np.testing.assert_allclose(getattr(got, k).numpy(), getattr(base, k).numpy(), rtol=0, atol=TOLERANCE[name])

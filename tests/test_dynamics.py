@@ -313,12 +313,16 @@ def test_unrolled_and_compiled_steps_match_the_eager_step(world64):
     from torch._dynamo.utils import counters
     torch._dynamo.reset()  # an earlier test may have compiled this very graph: it must be compiled here
     graphs, breaks = counters["stats"]["unique_graphs"], sum(counters["graph_break"].values())
-    step = make_step(m, w, "heun", 0.0333, backend="compiled", unroll=5)
-    compiled = rollout(m, w, s, st, cur, step_fn=step, record=False)
+    # Euler's graph of 5 steps, as tests/test_backends.py compiles it (torch's on-disk cache then
+    # serves it: one cold compile of a graph half of Heun's, whose unrolled eager step is above)
+    euler = SimParams(integrator="euler")
+    step = make_step(m, w, "euler", euler.dt, backend="compiled", unroll=5)
+    compiled = rollout(m, w, s, st, cur, sim=euler, step_fn=step, record=False)
     assert step.failures == [], f"torch.compile fell back to eager: {step.failures}"
     assert counters["stats"]["unique_graphs"] > graphs  # a graph really was compiled
     assert sum(counters["graph_break"].values()) == breaks, dict(counters["graph_break"])  # one graph, no breaks
-    np.testing.assert_allclose(compiled.x[:, -1].numpy(), base.x[:, -1].numpy(), atol=1e-9)
+    eager = rollout(m, w, s, st, cur, sim=euler, record=False)
+    np.testing.assert_allclose(compiled.x[:, -1].numpy(), eager.x[:, -1].numpy(), atol=1e-9)
     with pytest.raises(ValueError, match="does not divide"):
         rollout(m, w, s, st, cur, step_fn=make_step(m, w, "heun", 0.0333, unroll=7))
 
