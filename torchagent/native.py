@@ -89,7 +89,7 @@ class Args(ctypes.Structure):
                 *((name, _P) for name in ("g0", "z", "zdot", "v0", "y0", "scale")), ("scale_cols", _I),
                 *((name, _P) for name in ("states", "g_end")),
                 ("P", _I), *((name, _P) for name in ("part_info", "part_numbers", "grid_data")),
-                ("strokes", _P), *((name, _I) for name in ("repeats", "first_node", "cycle_nodes")), ("duration", _D)]
+                ("strokes", _P), ("repeats", _I), ("duration", _D)]
 
 
 def defines() -> list[str]:
@@ -577,18 +577,15 @@ def block_basis(basis: torch.Tensor, width: int) -> tuple[int, torch.Tensor, tor
     return blocks, start, mode.contiguous(), rows[moves].contiguous()
 
 
-def _check_shapes(B: int, nodes: int, K2: int, E: int, g: Geometry, z, zdot, v0, y, P: int = 0) -> None:
+def _check_shapes(B: int, want: dict, y) -> None:
     """The C step reads what the shapes promise: anything else is an error here, not a read past
-    a buffer there."""
-    want = {"z": (z, (B, nodes, K2)), "zdot": (zdot, (B, nodes, K2)), "v0": (v0, (B, nodes + 1, 3 + P)),
-            "g.centres": (g.centres, (B, 3, E)), "g.areas": (g.areas, (B, 3, E)), "g.area": (g.area, (B, E)),
-            "g.velocities": (g.velocities, (B, 3, E))}
-    want |= {f"y[{i}]": (t, (B, n)) for i, (t, n) in enumerate(zip(y, (3, 4, 3, 3)))}
+    a buffer there. ``want``: name -> (tensor, shape); ``y`` the state (x, q, P, L) of ``B`` agents."""
+    if len(y) != 4:
+        raise ValueError("the C step needs a state (x, q, P, L)")
+    want = want | {f"y[{i}]": (t, (B, n)) for i, (t, n) in enumerate(zip(y, (3, 4, 3, 3)))}
     for name, (t, shape) in want.items():
         if tuple(t.shape) != shape:
             raise ValueError(f"the C step needs {name} of shape {list(shape)}, got {list(t.shape)}")
-    if z.shape[1] == 0 or len(y) != 4:
-        raise ValueError("the C step needs at least one step and a state (x, q, P, L)")
 
 
 DERIVED = {"density": "half_rho", "coefficients": "table"}  # Water's fields the C step takes in another form
@@ -627,74 +624,66 @@ def _model_args(model: AgentModel, water: Water, integrator: str, dt: float, wid
     return args, held
 
 
-def _batch_args(model_args: Args, dtype: torch.dtype, g: Geometry, z: torch.Tensor, zdot: torch.Tensor,
-                v0: torch.Tensor, y, scale: torch.Tensor | None,
-                field: Field | None = None) -> tuple[Args, list, torch.Tensor, torch.Tensor]:
-    """``model_args`` with one call's batch in ``dtype`` (as ``step`` takes it, shapes checked):
-    ``(args, held, states [B, U, 13], g_end [B, 10, E])``, ``held`` the inputs its pointers point
-    into; ``field``: the parts of the water that vary in space (:meth:`Field.packed`)."""
-    a = model_args
-    B, opts = z.shape[0], dict(dtype=dtype, device="cpu")
-    U = z.shape[1] // a.D
-    v0 = v0.expand(B, -1, -1) if v0.dim() == 3 and v0.shape[0] == 1 else v0  # a shared current
-    P = 0 if field is None else field.n_parts
-    _check_shapes(B, U * a.D, a.K2, a.E, g, z, zdot, v0, y, P)
-    if scale is not None and tuple(scale.shape) not in ((B,), (B, 2)):
-        raise ValueError(f"the C step needs scale of shape [{B}] or [{B}, 2], got {list(scale.shape)}")
-    g0 = torch.cat([g.centres, g.areas, g.area[:, None], g.velocities], 1)
-    held = [t.to(**opts).contiguous() for t in (g0, z, zdot, v0, torch.cat(y, 1))]
-    held += [] if scale is None else [scale.to(**opts).contiguous()]
-    states, g_end = torch.empty(B, U, 13, **opts), torch.empty(B, 10, a.E, **opts)
-    args = Args.from_buffer_copy(a)
-    args.U = U
-    args.g0, args.z, args.zdot, args.v0, args.y0 = (t.data_ptr() for t in held[:5])
-    args.scale = None if scale is None else held[5].data_ptr()
-    args.scale_cols = 1 if scale is None or scale.dim() == 1 else 2
-    args.states, args.g_end = states.data_ptr(), g_end.data_ptr()
-    if field is not None:
-        packed = field.packed(dtype)
-        held += list(packed)
-        args.P = P
-        args.part_info, args.part_numbers, args.grid_data = (t.data_ptr() for t in packed)
-    return args, held, states, g_end
-
-
-def _cycle_args(model_args: Args, dtype: torch.dtype, strokes: torch.Tensor, repeats: int, steps: int,
-                duration: float, v0: torch.Tensor, y, scale: torch.Tensor | None,
-                field: Field | None = None) -> tuple[Args, list, torch.Tensor]:
-    """``model_args`` with one whole cycle's batch, its strokes given (``[B / repeats, K, 2]``,
-    each row for ``repeats`` consecutive agents) in place of its modal coefficients and first
-    geometry, which the C step makes itself: ``(args, held, states [B, steps, 13])``."""
-    a = model_args
+def _call_args(model_args: Args, dtype: torch.dtype, B: int, U: int, v0: torch.Tensor, y,
+               scale: torch.Tensor | None, field: Field | None, want: dict) -> tuple[Args, list, torch.Tensor]:
+    """``model_args`` with what every call of ``B`` agents and ``U`` steps gives (the current at
+    every node, the state, the force scale, the field), shapes checked with ``want`` (the call's
+    own inputs: name -> (tensor, shape)): ``(args, held, states [B, U, 13])``, ``held`` the inputs
+    its pointers point into; ``field``: the parts of the water that vary in space (:meth:`Field.packed`)."""
     opts = dict(dtype=dtype, device="cpu")
-    B, nodes = strokes.shape[0] * repeats, steps * a.D
     v0 = v0.expand(B, -1, -1) if v0.dim() == 3 and v0.shape[0] == 1 else v0  # a shared current
     P = 0 if field is None else field.n_parts
-    want = {"strokes": (strokes, (B // repeats, a.K2 // 2, 2)), "v0": (v0, (B, nodes + 1, 3 + P))}
-    want |= {f"y[{i}]": (t, (B, n)) for i, (t, n) in enumerate(zip(y, (3, 4, 3, 3)))}
-    for name, (t, shape) in want.items():
-        if tuple(t.shape) != shape:
-            raise ValueError(f"the C step needs {name} of shape {list(shape)}, got {list(t.shape)}")
-    if steps < 1 or len(y) != 4:
-        raise ValueError("the C step needs at least one step and a state (x, q, P, L)")
+    if U < 1:
+        raise ValueError("the C step needs at least one step")
+    _check_shapes(B, {"v0": (v0, (B, U * model_args.D + 1, 3 + P))} | want, y)
     if scale is not None and tuple(scale.shape) not in ((B,), (B, 2)):
         raise ValueError(f"the C step needs scale of shape [{B}] or [{B}, 2], got {list(scale.shape)}")
-    held = [t.to(**opts).contiguous() for t in (strokes, v0, torch.cat(y, 1))]
+    held = [t.to(**opts).contiguous() for t in (v0, torch.cat(y, 1))]
     held += [] if scale is None else [scale.to(**opts).contiguous()]
-    states = torch.empty(B, steps, 13, **opts)
-    args = Args.from_buffer_copy(a)
-    args.U, args.repeats, args.first_node, args.cycle_nodes, args.duration = steps, repeats, 0, nodes, float(duration)
-    args.strokes, args.v0, args.y0 = (t.data_ptr() for t in held[:3])
-    args.g0 = args.z = args.zdot = args.g_end = None
-    args.scale = None if scale is None else held[3].data_ptr()
+    states = torch.empty(B, U, 13, **opts)
+    args = Args.from_buffer_copy(model_args)
+    args.U, args.v0, args.y0, args.states = U, held[0].data_ptr(), held[1].data_ptr(), states.data_ptr()
+    args.scale = None if scale is None else held[2].data_ptr()
     args.scale_cols = 1 if scale is None or scale.dim() == 1 else 2
-    args.states = states.data_ptr()
     if field is not None:
         packed = field.packed(dtype)
         held += list(packed)
         args.P = P
         args.part_info, args.part_numbers, args.grid_data = (t.data_ptr() for t in packed)
     return args, held, states
+
+
+def _batch_args(model_args: Args, dtype: torch.dtype, g: Geometry, z: torch.Tensor, zdot: torch.Tensor,
+                v0: torch.Tensor, y, scale: torch.Tensor | None,
+                field: Field | None = None) -> tuple[Args, list, torch.Tensor, torch.Tensor]:
+    """:func:`_call_args` for a call given its modal coefficients and first geometry (as ``step``
+    takes them): ``(args, held, states [B, U, 13], g_end [B, 10, E])``."""
+    a, opts = model_args, dict(dtype=dtype, device="cpu")
+    B, E, U = z.shape[0], model_args.E, z.shape[1] // model_args.D
+    want = {"z": (z, (B, U * a.D, a.K2)), "zdot": (zdot, (B, U * a.D, a.K2)),
+            "g.centres": (g.centres, (B, 3, E)), "g.areas": (g.areas, (B, 3, E)), "g.area": (g.area, (B, E)),
+            "g.velocities": (g.velocities, (B, 3, E))}
+    args, held, states = _call_args(a, dtype, B, U, v0, y, scale, field, want)
+    g0 = torch.cat([g.centres, g.areas, g.area[:, None], g.velocities], 1)
+    mine = [t.to(**opts).contiguous() for t in (g0, z, zdot)]
+    g_end = torch.empty(B, 10, E, **opts)
+    args.g0, args.z, args.zdot = (t.data_ptr() for t in mine)
+    args.g_end = g_end.data_ptr()
+    return args, held + mine, states, g_end
+
+
+def _cycle_args(model_args: Args, dtype: torch.dtype, strokes: torch.Tensor, repeats: int, steps: int,
+                duration: float, v0: torch.Tensor, y, scale: torch.Tensor | None,
+                field: Field | None = None) -> tuple[Args, list, torch.Tensor]:
+    """:func:`_call_args` for a whole cycle of ``steps`` given its strokes (``[B / repeats, K, 2]``,
+    each row for ``repeats`` consecutive agents) in place of its modal coefficients and first
+    geometry, which the C step makes itself: ``(args, held, states [B, steps, 13])``."""
+    B = strokes.shape[0] * repeats
+    want = {"strokes": (strokes, (B // repeats, model_args.K2 // 2, 2))}
+    args, held, states = _call_args(model_args, dtype, B, steps, v0, y, scale, field, want)
+    mine = strokes.to(dtype=dtype, device="cpu").contiguous()
+    args.strokes, args.repeats, args.duration = mine.data_ptr(), repeats, float(duration)
+    return args, held + [mine], states
 
 
 @dataclasses.dataclass(frozen=True)
@@ -707,8 +696,8 @@ class CKernel:
     fn: Callable
     held: list
     lib: ctypes.CDLL
-    split: dict = dataclasses.field(default_factory=lambda: {"threads": 0})  # threads a call splits over (0: torch's)
-    cycle: Callable | None = None  # cycle(strokes [B/r, K, 2], r, steps, duration, v0, y, scale, field) -> states
+    split: dict  # {"threads": n}: the threads a call splits its batch over (0: torch.get_num_threads())
+    cycle: Callable  # cycle(strokes [B/r, K, 2], r, steps, duration, v0, y, scale, field) -> states [B, steps, 13]
 
 
 def step_problem(model: AgentModel, water: Water, integrator: str) -> str:

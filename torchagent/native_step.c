@@ -54,8 +54,8 @@ typedef struct {
     const real *part_numbers;       /* [P, TA_NUMBERS]: flowconfig.LAYOUT's numbers */
     const real *grid_data;          /* the grids' velocities [nx, ny, nz, 3], one after another */
     const real *strokes;            /* [B / repeats, K, 2] (a, b): z and zdot made here (NULL: given in z, zdot) */
-    int repeats, first_node, cycle_nodes; /* agents a stroke row serves; the call's first node, the cycle's nodes */
-    double duration;                /* the cycle's length in seconds */
+    int repeats;                    /* agents a stroke row serves */
+    double duration;                /* the cycle's length in seconds (the call is the whole cycle) */
 } Args;
 
 /* A basis [K2, N] (modes by outputs) kept by blocks of W = 2 vectors of outputs: for block j the
@@ -584,16 +584,15 @@ static inline void sin_cos(real x, real *sin_x, real *cos_x)
     *cos_x = c1;
 }
 
-/* The modal coefficients of strokes ab [K, 2] (a, b per group) at nodes first ... first + count - 1
- * of a cycle of cycle_nodes node steps lasting duration seconds: deform.cycle_coefficients,
- * z [count, 2K] = [cos phi - 1, sin phi] and zdot = d phi / dt [-sin phi, cos phi], phi of eq. (2)
+/* The modal coefficients of strokes ab [K, 2] (a, b per group) at the nodes + 1 nodes of a whole
+ * cycle (t = n / nodes) lasting duration seconds: deform.cycle_coefficients,
+ * z [nodes + 1, 2K] = [cos phi - 1, sin phi] and zdot = d phi / dt [-sin phi, cos phi], phi of eq. (2)
  * (stroke.phi: a sin(pi t / 2b) up to t = b, then a cos(pi (t - b) / 2(1 - b))). */
-static void stroke_nodes(const real *ab, int K, int first, int count, int cycle_nodes, real duration,
-                         real *restrict z, real *restrict zdot)
+static void stroke_nodes(const real *ab, int K, int nodes, real duration, real *restrict z, real *restrict zdot)
 {
     const real pi = (real)3.14159265358979323846;
-    for (int n = 0; n < count; n++) {
-        const real t = (real)(first + n) / (real)cycle_nodes;
+    for (int n = 0; n <= nodes; n++) {
+        const real t = (real)n / (real)nodes;
         real *zn = z + (size_t)n * 2 * K, *dn = zdot + (size_t)n * 2 * K;
 #pragma omp simd
         for (int k = 0; k < K; k++) {
@@ -657,8 +656,8 @@ static const struct { const char *name; int offset; char kind; } ARGS_LAYOUT[] =
     TA_FIELD(g_blocks), TA_FIELD(g_start), TA_FIELD(g_mode), TA_FIELD(g_data), TA_FIELD(c_blocks), TA_FIELD(c_start),
     TA_FIELD(c_mode), TA_FIELD(c_data), TA_FIELD(g0), TA_FIELD(z), TA_FIELD(zdot), TA_FIELD(v0), TA_FIELD(y0),
     TA_FIELD(scale), TA_FIELD(scale_cols), TA_FIELD(states), TA_FIELD(g_end), TA_FIELD(P), TA_FIELD(part_info),
-    TA_FIELD(part_numbers), TA_FIELD(grid_data), TA_FIELD(strokes), TA_FIELD(repeats), TA_FIELD(first_node),
-    TA_FIELD(cycle_nodes), TA_FIELD(duration)};
+    TA_FIELD(part_numbers), TA_FIELD(grid_data), TA_FIELD(strokes), TA_FIELD(repeats),
+    TA_FIELD(duration)};
 int ta_args_fields(void) { return (int)(sizeof ARGS_LAYOUT / sizeof ARGS_LAYOUT[0]); }
 const char *ta_args_field(int i, int *offset, char *kind)
 {
@@ -674,9 +673,9 @@ const char *ta_args_field(int i, int *offset, char *kind)
  * scale [B, scale_cols] a factor on each agent's water forces (NULL: 1) and, in a second column,
  * one on its lift alone;
  * writes states [B, U, 13] (after every step, q normalised) and g_end [B, 10, E] (the geometry at
- * the last node; not where g_end is NULL). With a->strokes the modal coefficients of the call's
- * U*D + 1 nodes (from node first_node of a cycle of cycle_nodes) and the first node's geometry are
- * made here from each agent's strokes, and g0, z and zdot are not read. Returns 0, or 1 if out of
+ * the last node; not where g_end is NULL). With a->strokes the call is a whole cycle: the modal
+ * coefficients of its U*D + 1 nodes and the first node's geometry are made here from each agent's
+ * strokes, and g0, z and zdot are not read. Returns 0, or 1 if out of
  * memory. */
 int ta_steps(const Args *a, int b0, int b1)
 {
@@ -707,8 +706,7 @@ int ta_steps(const Args *a, int b0, int b1)
         real *gn[3] = {buf, buf + stride, buf + 2 * stride};
         const real *zb, *zdb;
         if (a->strokes) { /* the call's nodes from the strokes, the first node's geometry from them */
-            stroke_nodes(a->strokes + (size_t)(b / a->repeats) * K2, K2 / 2, a->first_node, nodes + 1, a->cycle_nodes,
-                         (real)a->duration, zbuf, zdbuf);
+            stroke_nodes(a->strokes + (size_t)(b / a->repeats) * K2, K2 / 2, nodes, (real)a->duration, zbuf, zdbuf);
             geometry(&m, zbuf, zdbuf, gn[0], gn[0] + G + E);
             zb = zbuf + K2;
             zdb = zdbuf + K2;
