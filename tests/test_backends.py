@@ -36,11 +36,12 @@ def test_every_backend_steps_the_eager_trajectory_in_float64(world64, name):
     s = random_strokes(torch.Generator().manual_seed(9), 3, 2, 8)
     st = start_at_origin(m, 3)
     cur = Current.constant(torch.tensor([[0.02, 0.01, 0.0]] * 3, dtype=F64))
-    # Euler's step: its compiled graph is half of Heun's (one derivative a step), the cold compile
-    # of 5 steps about 45 s instead of 90; tests/test_dynamics.py compiles this very graph again
+    # Euler's step two steps a call: its compiled graph is half of Heun's (one derivative a step),
+    # unrolled twice, not five times, the cold compile 27 s instead of 44 (one quiet hour) and
+    # still steps unrolled within one graph; tests/test_dynamics.py compiles this very graph again
     sim = SimParams(integrator="euler")
     base = rollout(m, w, s, st, cur, sim=sim, record=False)
-    step = make_step(m, w, "euler", sim.dt, backend=name, unroll=5)
+    step = make_step(m, w, "euler", sim.dt, backend=name, unroll=2)
     assert type(step) is BACKENDS[name]
     got = rollout(m, w, s, st, cur, sim=sim, step_fn=step, record=False)
     assert list(step.failures) == []  # no fall-back to the eager step

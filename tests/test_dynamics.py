@@ -313,10 +313,10 @@ def test_unrolled_and_compiled_steps_match_the_eager_step(world64):
     from torch._dynamo.utils import counters
     torch._dynamo.reset()  # an earlier test may have compiled this very graph: it must be compiled here
     graphs, breaks = counters["stats"]["unique_graphs"], sum(counters["graph_break"].values())
-    # Euler's graph of 5 steps, as tests/test_backends.py compiles it (torch's on-disk cache then
+    # Euler's graph of 2 steps, as tests/test_backends.py compiles it (torch's on-disk cache then
     # serves it: one cold compile of a graph half of Heun's, whose unrolled eager step is above)
     euler = SimParams(integrator="euler")
-    step = make_step(m, w, "euler", euler.dt, backend="compiled", unroll=5)
+    step = make_step(m, w, "euler", euler.dt, backend="compiled", unroll=2)
     compiled = rollout(m, w, s, st, cur, sim=euler, step_fn=step, record=False)
     assert step.failures == [], f"torch.compile fell back to eager: {step.failures}"
     assert counters["stats"]["unique_graphs"] > graphs  # a graph really was compiled
