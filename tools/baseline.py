@@ -21,11 +21,12 @@ from __future__ import annotations
 import json
 import shutil
 import signal
+import statistics
 import subprocess
 import sys
 import tempfile
 import time
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from dataclasses import replace
 from pathlib import Path
 
@@ -113,6 +114,16 @@ def timed(fn, device: str, repeat: int = 1) -> float:
     return best
 
 
+def timed_median(fn, device: str, min_s: float = 0.5, min_repeat: int = 3) -> float:
+    """The median wall time of ``fn()``, seconds, over as many calls as fill ``min_s`` (at
+    least ``min_repeat``): a short call timed twice is at the mercy of one thread's late
+    wake-up, a median of many is not."""
+    times, start = [], time.perf_counter()
+    while len(times) < min_repeat or time.perf_counter() - start < min_s:
+        times.append(timed(fn, device))
+    return statistics.median(times)
+
+
 def peak_mb(device: str) -> float:
     """The process's peak resident memory so far (CPU; it only grows), or torch's peak allocation
     since the last reset (CUDA)."""
@@ -136,12 +147,16 @@ def step_of(model, water, integrator: str, dt: float, backend: str, unroll: int)
     return make_step(model, water, integrator, dt, compile=old, unroll=unroll)
 
 
-def measure_rollout(scene: str, dtype: str, device: str, batch: int, backend: str, unroll: int, world=None) -> dict:
+def measure_rollout(scene: str, dtype: str, device: str, batch: int, backend: str, unroll: int, world=None,
+                    search: bool = False) -> dict:
     """One cycle of :func:`strokes` for ``batch`` agents of ``scene`` (a path) with the step of
     ``backend`` (:func:`step_of`), as ``tools/bench_rollout.py`` times every mode: ``{"rate":
     agent-steps/s, "peak": MB, "compile": s or None}``, compile (or the C step's build) timed
-    apart from the first cycle. ``world``: the scene's, built already (in-process callers), else
-    built here."""
+    apart from the first cycle; up to batch 1,000 the median of the calls that fill half a
+    second (:func:`timed_median`), above it one call. ``world``: the scene's, built already
+    (in-process callers), else built here. ``search``: timed inside the step's search context
+    with its search batch ``batch``, as a planner's search calls it (a step or a revision
+    without one: as a rollout calls it)."""
     from torchagent.config import load_scene
     from torchagent.rollout import rollout
     from torchagent.scene import build_world
@@ -163,7 +178,11 @@ def measure_rollout(scene: str, dtype: str, device: str, batch: int, backend: st
         run()  # warm up
     if device.startswith("cuda"):
         torch.cuda.reset_peak_memory_stats()
-    el = timed(run, device, repeat=2 if batch <= 1000 else 1)
+    searching = step.search() if search and hasattr(step, "search") else nullcontext()
+    if search and hasattr(step, "search_batch"):
+        step.search_batch = batch
+    with searching:
+        el = timed_median(run, device) if batch <= 1000 else timed(run, device)
     return {"rate": batch * sim.steps_per_cycle / el, "peak": peak_mb(device), "compile": compile_s}
 
 
@@ -221,8 +240,6 @@ def _search_loop(world, opt, prob, st, step) -> tuple[int, float, float]:
 
     t = time.perf_counter()
     if new:
-        from contextlib import nullcontext
-
         from controllers.base import minimize
         with step.search() if hasattr(step, "search") else nullcontext(step) as searching:  # as SearchController.choose
             minimize(opt, rolled, step=searching)

@@ -22,7 +22,11 @@ was compiled as ``compiled`` is: tools/baseline.py checks it out in a temporary 
 measures its step of ``--baseline-backend`` (default ``compiled``; ``native`` for a revision with
 the C step) there, in a subprocess, the same way), so ``x base`` is
 a ratio measured side by side in one run; ``loop`` simulates the same agents one at a time
-with the same physics. Peak memory is the process's peak resident set so far (CPU; it only
+with the same physics. Below the planner's small-search batch (512, ``SMALL_SEARCH``), each C
+step is timed a second time as a search calls it (``native+search``: inside
+``NativeStep.search``, torch on one thread and the C step over the threads torch had); its
+``x base`` is against the baseline's row, which is how that revision's searches called its step.
+Up to batch 1,000 a figure is the median of the cycles that fill half a second. Peak memory is the process's peak resident set so far (CPU; it only
 grows, so read it down the column; the baseline's is its own process's) or torch's peak
 allocation during that run (CUDA). Batches above 1,024 run in chunks of 1,024 on the CPU.
 
@@ -44,6 +48,7 @@ import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+from torchagent.backends import SMALL_SEARCH  # noqa: E402
 from torchagent.config import load_scene  # noqa: E402
 from torchagent.native import MARCH_ENV, VEC_BYTES, VEC_ENV  # noqa: E402
 from torchagent.rollout import make_step, pick_unroll, rollout  # noqa: E402
@@ -53,6 +58,7 @@ sys.path.insert(0, str(ROOT / "tools"))
 from baseline import add_baseline_argument, checkout, measure_at, measure_rollout, strokes, timed  # noqa: E402
 
 SCENE = ROOT / "scenes" / "straight.yaml"
+SEARCH = "+search"  # a C-step row timed as a search calls the step (NativeStep.search), at batches below SMALL_SEARCH
 
 
 def main() -> None:
@@ -93,7 +99,7 @@ def main() -> None:
                   + (f", its -march=native patched to -march={args.baseline_march}" if args.baseline_march else ""))
         for mode, what in built.items():
             print(f"{mode}: {what}")
-        header = (f"{'dtype':8} {'batch':>6} {'mode':20} {'agent-steps/s':>14} {'x loop':>8} {'x base':>7} "
+        header = (f"{'dtype':8} {'batch':>6} {'mode':27} {'agent-steps/s':>14} {'x loop':>8} {'x base':>7} "
                   f"{'peak MB':>8} {'compile s':>9}")
         print(header)
         print("-" * len(header))
@@ -184,22 +190,24 @@ def bench_dtype(args, scene, dname: str, modes: list[str], tree: Path | None) ->
     fast32 = {}
     for B in args.batches:
         base_rate = None
-        for mode in modes:
-            backend = args.baseline_backend if mode == "baseline" else mode.split("@")[0]
+        searched = [f"{mode}{SEARCH}" for mode in modes if mode.startswith("native")] if B < SMALL_SEARCH else []
+        for mode in modes + searched:
+            plain = mode.removesuffix(SEARCH)
+            backend = args.baseline_backend if mode == "baseline" else plain.split("@")[0]
             at = dict(dtype=dname, device=args.device, batch=B, backend=backend,
                       unroll=pick_unroll(N, B) if backend != "eager" else 1)
             if mode == "baseline":
                 row = measure_at(tree, "measure_rollout", scene=str(tree / SCENE.relative_to(ROOT)), **at)
                 base_rate = row["rate"]
             else:
-                with native_target(mode):
-                    row = measure_rollout(str(SCENE), world=world, **at)
+                with native_target(plain):
+                    row = measure_rollout(str(SCENE), world=world, search=mode != plain, **at)
             rate = row["rate"]
             ratio = f"{rate / base_rate:.2f}" if base_rate and mode != "baseline" else ""
             if (mode == "compiled" or backend == "native") and dname == "float32":
                 fast32[(B, mode)] = rate
             compile_s = "" if row["compile"] is None else f"{row['compile']:.1f}"
-            print(f"{dname:8} {B:>6} {mode:20} {rate:>14,.0f} {rate / loop_rate:>8.1f} {ratio:>7} {row['peak']:>8.0f} "
+            print(f"{dname:8} {B:>6} {mode:27} {rate:>14,.0f} {rate / loop_rate:>8.1f} {ratio:>7} {row['peak']:>8.0f} "
                   f"{compile_s:>9}")
             sys.stdout.flush()
     return fast32
@@ -252,7 +260,7 @@ def roofline(world, rates: dict[tuple[int, str], float]) -> None:
     copy_s = timed(lambda: dst.copy_(src), "cpu", repeat=5)
     bandwidth = 2 * n * 4 / copy_s  # read + write
     a, b = torch.rand(1024, 1024), torch.rand(1024, 1024)
-    mm_s = timed(lambda: a @ b, "cpu", repeat=5)
+    mm_s = timed(lambda: a @ b, "cpu", repeat=20)  # the best of many: the rate a quiet moment gives
     flops = 2 * 1024**3 / mm_s
     lane_ops = flops / 2  # one fused multiply-add per lane and instruction
     print(f"\nroofline (float32, {world.model.n_elements} elements, {torch.get_num_threads()} thread(s)): "
@@ -267,7 +275,7 @@ def roofline(world, rates: dict[tuple[int, str], float]) -> None:
               f"{ops_limit:,.0f} by arithmetic")
         for (B, m), rate in sorted(rates.items()):
             if m == mode:
-                print(f"  batch {B:>6} {mode:20}: {rate:>10,.0f} agent-steps/s = {rate / limit:.0%} of the roofline "
+                print(f"  batch {B:>6} {mode:27}: {rate:>10,.0f} agent-steps/s = {rate / limit:.0%} of the roofline "
                       f"({rate * nbytes / 1e9:.2f} GB/s, {rate * ops / 1e9:.1f} G lane-ops/s)")
 
 
