@@ -89,7 +89,7 @@ class Args(ctypes.Structure):
                 *((name, _P) for name in ("g0", "z", "zdot", "v0", "y0", "scale")), ("scale_cols", _I),
                 *((name, _P) for name in ("states", "g_end")),
                 ("P", _I), *((name, _P) for name in ("part_info", "part_numbers", "grid_data")),
-                ("strokes", _P), ("repeats", _I), ("duration", _D)]
+                ("strokes", _P), ("repeats", _I), ("duration", _D), ("v0_shared", _I)]
 
 
 def defines() -> list[str]:
@@ -631,11 +631,11 @@ def _call_args(model_args: Args, dtype: torch.dtype, B: int, U: int, v0: torch.T
     own inputs: name -> (tensor, shape)): ``(args, held, states [B, U, 13])``, ``held`` the inputs
     its pointers point into; ``field``: the parts of the water that vary in space (:meth:`Field.packed`)."""
     opts = dict(dtype=dtype, device="cpu")
-    v0 = v0.expand(B, -1, -1) if v0.dim() == 3 and v0.shape[0] == 1 else v0  # a shared current
+    shared = v0.dim() == 3 and v0.shape[0] == 1  # one current for every agent: read, not copied B times
     P = 0 if field is None else field.n_parts
     if U < 1:
         raise ValueError("the C step needs at least one step")
-    _check_shapes(B, {"v0": (v0, (B, U * model_args.D + 1, 3 + P))} | want, y)
+    _check_shapes(B, {"v0": (v0, (1 if shared else B, U * model_args.D + 1, 3 + P))} | want, y)
     if scale is not None and tuple(scale.shape) not in ((B,), (B, 2)):
         raise ValueError(f"the C step needs scale of shape [{B}] or [{B}, 2], got {list(scale.shape)}")
     held = [t.to(**opts).contiguous() for t in (v0, torch.cat(y, 1))]
@@ -643,6 +643,7 @@ def _call_args(model_args: Args, dtype: torch.dtype, B: int, U: int, v0: torch.T
     states = torch.empty(B, U, 13, **opts)
     args = Args.from_buffer_copy(model_args)
     args.U, args.v0, args.y0, args.states = U, held[0].data_ptr(), held[1].data_ptr(), states.data_ptr()
+    args.v0_shared = int(shared)
     args.scale = None if scale is None else held[2].data_ptr()
     args.scale_cols = 1 if scale is None or scale.dim() == 1 else 2
     if field is not None:

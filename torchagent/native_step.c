@@ -56,6 +56,7 @@ typedef struct {
     const real *strokes;            /* [B / repeats, K, 2] (a, b): z and zdot made here (NULL: given in z, zdot) */
     int repeats;                    /* agents a stroke row serves */
     double duration;                /* the cycle's length in seconds (the call is the whole cycle) */
+    int v0_shared;                  /* 1: v0 is one row [1, U*D+1, 3 + P] that every agent reads */
 } Args;
 
 /* A basis [K2, N] (modes by outputs) kept by blocks of W = 2 vectors of outputs: for block j the
@@ -657,7 +658,7 @@ static const struct { const char *name; int offset; char kind; } ARGS_LAYOUT[] =
     TA_FIELD(c_mode), TA_FIELD(c_data), TA_FIELD(g0), TA_FIELD(z), TA_FIELD(zdot), TA_FIELD(v0), TA_FIELD(y0),
     TA_FIELD(scale), TA_FIELD(scale_cols), TA_FIELD(states), TA_FIELD(g_end), TA_FIELD(P), TA_FIELD(part_info),
     TA_FIELD(part_numbers), TA_FIELD(grid_data), TA_FIELD(strokes), TA_FIELD(repeats),
-    TA_FIELD(duration)};
+    TA_FIELD(duration), TA_FIELD(v0_shared)};
 int ta_args_fields(void) { return (int)(sizeof ARGS_LAYOUT / sizeof ARGS_LAYOUT[0]); }
 const char *ta_args_field(int i, int *offset, char *kind)
 {
@@ -669,7 +670,8 @@ const char *ta_args_field(int i, int *offset, char *kind)
 /* Steps agents [b0, b1) of a batch through a->U steps of a->integrator (a->D nodes a step), as
  * rollout.make_step's step: g0 [B, 10, E] the geometry at the first step's start, z, zdot
  * [B, U*D, K2] the modal coefficients at every later node, v0 [B, U*D+1, 3 + P] the current at
- * every node (the water the same everywhere, then each field part's scale), y0 [B, 13] the state,
+ * every node (the water the same everywhere, then each field part's scale; [1, U*D+1, 3 + P] for
+ * every agent where a->v0_shared), y0 [B, 13] the state,
  * scale [B, scale_cols] a factor on each agent's water forces (NULL: 1) and, in a second column,
  * one on its lift alone;
  * writes states [B, U, 13] (after every step, q normalised) and g_end [B, 10, E] (the geometry at
@@ -718,7 +720,7 @@ int ta_steps(const Args *a, int b0, int b1)
         }
         real y[13], k1[13], k2[13], k3[13], k4[13], t[13];
         memcpy(y, y0 + (size_t)b * 13, sizeof y);
-        const real *vb = v0 + (size_t)b * (nodes + 1) * S;
+        const real *vb = v0 + (a->v0_shared ? 0 : (size_t)b * (nodes + 1) * S);
         for (int u = 0; u < U; u++) {
             for (int j = 1; j <= D; j++)
                 geometry(&m, zb + (size_t)(u * D + j - 1) * K2, zdb + (size_t)(u * D + j - 1) * K2, gn[j],

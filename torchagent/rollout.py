@@ -291,11 +291,13 @@ def _rollout(model, water, strokes, start, current, *, sim, record_forces, t0, s
     D = step_nodes(sim.integrator)[0]
     node_times = torch.arange(N * D + 1, **opts) / (N * D)  # cycle times of every node
     sample_t = t0 + torch.arange(C * N * D + 1, **opts) * (dt / D)
-    v0_all = current.nodes(sample_t).to(**opts).expand(B, -1, -1).contiguous()  # [B, C*N*D+1, 3 (+ P)]
+    v0_all = current.nodes(sample_t).to(**opts)  # [1 or B, C*N*D+1, 3 (+ P)]
     field = current.field
     packed = torch.cat([s.to(**opts) for s in start.astuple()], 1)[:, None]  # [B, 1, 13]: x, q, P, L side by side
     y, rows, phis, forces = _unpack(packed), [packed], [], []
     direct = getattr(step, "cycle", None) is not None and not record_forces  # the C step makes the cycle itself
+    if not direct:  # a step a call (a torch step) takes every agent's row; the C step reads one shared row
+        v0_all = v0_all.expand(B, -1, -1).contiguous()
     for c in range(C):
         if direct:
             v0 = v0_all[:, c * N * D: (c + 1) * N * D + 1]
@@ -350,7 +352,7 @@ def _trajectory(packed, phis, forces, v0_all, current, sample_t, t0, sim, record
     D = step_nodes(sim.integrator)[0]
     x, q, P, L = (packed[..., a:b].contiguous() for a, b in ((0, 3), (3, 7), (7, 10), (10, 13)))
     time = t0 + torch.arange(sample_t[::D].shape[0], dtype=x.dtype, device=x.device) * sim.dt  # every step's
-    phi_all, cur_all = torch.cat(phis, 1), v0_all[:, ::D, :3]
+    phi_all, cur_all = torch.cat(phis, 1), v0_all[:, ::D, :3].expand(x.shape[0], -1, -1)  # a shared row: every agent's
     if not record:
         time, phi_all, cur_all = time[[0, -1]], phi_all[:, [0, -1]], cur_all[:, [0, -1]]
     if current.field is not None:  # the water felt at the centre of mass
