@@ -74,14 +74,15 @@ from torchagent.rollout import Current, State, rollout, step_for
 from torchagent.scene import World
 
 from .belief import ESTIMATORS, Believed, new_swim
-from .confidence import ConfidenceConfig, Reference, budget, ratios, shortfall
+from .confidence import SIGNALS, ConfidenceConfig, Reference, budget, lookahead_ratio, ratios, shortfall
 from .context import block_slices, body_spin, context
 from .cycle import penalty_of, problem_rows, shifted_problem
 from .estimator import N as BELIEF_SIZE, BeliefConfig
 from .library import Library, load_library
 from .lookup import BLENDS, LibraryIndex
 from .search import cycle_evaluator, make_optimizer
-from .sequences import fill_by_lookup, sequence_scores, stored_sequences, warm_start, with_tail_missing
+from .sequences import (chained_prediction, fill_by_lookup, sequence_scores, stored_sequences, warm_start,
+                        with_tail_missing)
 from .swim import Choice, Observation, check_together, observation_rows
 
 FALLBACK = 1000  # the default cap on an escalated cycle's rollouts
@@ -211,7 +212,7 @@ class AdaptiveController:
         if cfg.fallback > 0:
             strokes, penalty, escalation = self._escalate(obs, believed, ctx, idx, dist, strokes, penalty)
             record |= escalation
-            searched = escalation["escalation_rollouts"]
+            searched = escalation["escalation_rollouts"] + escalation["lookahead_rollouts"]
         if cfg.refine > 0:
             strokes, penalty, used = self._refine(obs, believed, strokes, penalty)
             spent += used
@@ -252,7 +253,7 @@ class AdaptiveController:
         if cfg.fallback > 0:
             sequence, penalty, escalation = self._escalate(obs, believed, ctx, idx, dist, sequence, penalty, first)
             record |= escalation
-            searched = escalation["escalation_rollouts"]
+            searched = escalation["escalation_rollouts"] + escalation["lookahead_rollouts"]
         if cfg.refine > 0:
             sequence, penalty, used = self._refine(obs, believed, sequence, penalty)
             spent += used
@@ -429,18 +430,49 @@ class AdaptiveController:
 
         return gene_bounds(self.bounds, self.model.n_groups, dtype=self.model.dtype, device=self.model.device)
 
-    def _coverage(self, obs: Observation, water: torch.Tensor, ctx: torch.Tensor, idx: torch.Tensor,
-                  dist: torch.Tensor, penalty: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+    def _coverage(self, obs: Observation, believed: Believed, ctx: torch.Tensor, idx: torch.Tensor,
+                  dist: torch.Tensor, penalty: torch.Tensor | None,
+                  first: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """How well the library covers each agent's situation (:mod:`controllers.confidence`): the
-        ratios ``[B, 5]`` and the escalated search's budget ``[B]`` (rollouts, 0: covered) of the
-        context ``ctx [B, D]`` in the believed ``water [B, 3]``, the keys found ``idx, dist [B, k]``
-        and the verified ``penalty [B]`` (None: not verified)."""
+        ratios ``[B, 5]``, the escalated search's budget ``[B]`` (rollouts, 0: covered) and the
+        look-ahead's rollouts ``[B]`` of the context ``ctx [B, D]`` in the believed water, the keys
+        found ``idx, dist [B, k]``, the verified ``penalty [B]`` (None: not verified) of the
+        choice's first cycle ``first [B, K, 2]``. Where the current is past its threshold and the
+        choice was verified, ``confidence.lookahead`` cycles are predicted from the belief and the
+        ``current`` ratio is theirs (:func:`~controllers.confidence.lookahead_ratio`)."""
+        conf, water = self.cfg.confidence, believed.water
         spin = ctx[:, block_slices()["spin"]].norm(dim=-1)
         off = (obs.state.x - obs.problem.p0).norm(dim=-1) / self.model.body_length
-        r = ratios(self.cfg.confidence, self.reference, distance=dist[:, 0], penalty=penalty,
+        r = ratios(conf, self.reference, distance=dist[:, 0], penalty=penalty,
                    entry_penalty=self.entry_penalty[self.index.entry[idx[:, 0]]], path_distance=off, spin=spin,
                    current=water)
-        return r, budget(shortfall(r), self.cfg.fallback, self.cfg.confidence, POPULATION).cpu()
+        checked = torch.zeros(r.shape[0], dtype=torch.float64)
+        fast = torch.nonzero(r[:, SIGNALS.index("current")] > 1)[:, 0].cpu()
+        if conf.lookahead >= 2 and penalty is not None and len(fast):
+            r[fast.to(r.device), SIGNALS.index("current")] = self._lookahead(obs, believed, first, fast).to(r)
+            checked[fast] = float(conf.lookahead)
+        return r, budget(shortfall(r), self.cfg.fallback, conf, POPULATION).cpu(), checked
+
+    def _lookahead(self, obs: Observation, believed: Believed, first: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+        """The ``current`` ratio ``[n]`` of the agents ``rows`` from the ``confidence.lookahead``
+        cycles predicted after their choices' first cycles ``first [B, K, 2]``
+        (:func:`~controllers.sequences.chained_prediction`, from the believed mean)."""
+        sub, on = observation_rows(obs, rows.tolist()), rows.to(believed.water.device)
+        scale = believed.force_scale
+
+        def nearest(ctx):
+            key = self.index.query(ctx, 1)[0][:, 0]
+            return key, self.index.strokes[key]
+
+        settings = self._score_settings()
+        pred = chained_prediction(self.model, self.water, self.sim, first[on], self.cfg.confidence.lookahead,
+                                  problem=sub.problem, start=sub.state, current=believed.water[on],
+                                  force_scale=None if scale is None else scale[on], t0=obs.t0,
+                                  step_fn=self.verify_step, query=nearest, weights=settings["weights"],
+                                  band=settings["band"], end_cost=settings["end_cost"])
+        return lookahead_ratio(self.cfg.confidence, penalty=pred["penalty"],
+                               entry_penalty=self.entry_penalty[self.index.entry[pred["key"]]],
+                               path_distance=pred["distance"] / self.model.body_length)
 
     def _mean_evaluator(self, obs: Observation, water: torch.Tensor, force_scale: torch.Tensor | None):
         """The objective of escalation and refine from the believed mean: :meth:`_evaluator` at
@@ -461,7 +493,8 @@ class AdaptiveController:
         sequence ``[B, H, K, 2]``, searched whole, and ``first`` the verified first cycle's
         penalty ``[B]``, which the coverage ratios compare with the library's (one cycle's)."""
         water, scale = believed.water, believed.force_scale
-        r, need = self._coverage(obs, water, ctx, idx, dist, penalty if first is None else first)
+        r, need, checked = self._coverage(obs, believed, ctx, idx, dist, penalty if first is None else first,
+                                          strokes if first is None else strokes[:, 0])
         B = strokes.shape[0]
         spent = torch.zeros(B, dtype=torch.float64)
         strokes = strokes.clone()
@@ -476,7 +509,8 @@ class AdaptiveController:
                                                 POPULATION)
             spent[rows] = float(used + self.cfg.horizon)  # the start's score: H rollouts
             strokes[rows], found[rows], known[rows] = chosen, e.to(found.dtype), True
-        record = {"coverage_ratio": r, "escalated": (need > 0).to(torch.float64), "escalation_rollouts": spent}
+        record = {"coverage_ratio": r, "escalated": (need > 0).to(torch.float64), "escalation_rollouts": spent,
+                  "lookahead_rollouts": checked}
         return strokes, found if bool(known.all()) else None, record
 
     def _refine(self, obs: Observation, believed: Believed, strokes: torch.Tensor, penalty: torch.Tensor | None):

@@ -14,6 +14,11 @@ Five ratios per agent and cycle (``SIGNALS``), each 1 at its threshold and large
   entries' spins;
 - ``current``: the believed current's speed over the fastest the library was built for (its
   contexts see the water relative to the body, so a current beyond the sweep can look near).
+  With ``lookahead`` L >= 2 (the default 2), where that speed is past its threshold the signal
+  reads what the next L - 1 cycles are predicted to be instead (:func:`lookahead_ratio`): the
+  verified choice, then the cycles the controller's lookups would swim after it, each rolled out
+  from the belief; the worst of their ``penalty`` and ``path`` ratios. A strong current then
+  escalates where the choices are predicted to fall short, not at every cycle.
 
 The shortfall is the largest ratio less 1 (0 where all are within their thresholds). A cycle
 with a shortfall escalates: a warm-started search whose budget grows linearly with the
@@ -32,6 +37,7 @@ from .library import Library
 from .lookup import LibraryIndex
 
 SIGNALS = ("lookup", "penalty", "path", "spin", "current")
+MAX_LOOKAHEAD = 8  # cycles
 _SAMPLE = 2000  # entries whose leave-one-cell-out distance sets the lookup reference
 _CHUNK = 256
 
@@ -46,6 +52,7 @@ class ConfidenceConfig:
     current: float = 0.8  # factor on the fastest current of the library
     floor: float = 0.25  # share of the cap a shortfall just above 0 gets
     full: float = 1.0  # the shortfall that gets the whole cap
+    lookahead: int = 2  # cycles a current past its threshold is judged over (0 or 1: by its speed alone)
 
     def check(self) -> None:
         """Raise ConfigError naming the first setting out of range."""
@@ -58,6 +65,9 @@ class ConfidenceConfig:
                 raise ConfigError(f"confidence.{name}", "", f"must be > 0, got {getattr(self, name)}")
         if not 0.0 <= self.floor <= 1.0:
             raise ConfigError("confidence.floor", "", f"must be in [0, 1], got {self.floor}")
+        if not (isinstance(self.lookahead, int) and 0 <= self.lookahead <= MAX_LOOKAHEAD):
+            raise ConfigError("confidence.lookahead", "", f"must be a whole number of cycles in [0, {MAX_LOOKAHEAD}], "
+                              f"got {self.lookahead}")
 
 
 @dataclass(frozen=True)
@@ -125,6 +135,21 @@ def ratios(cfg: ConfidenceConfig, ref: Reference, *, distance: torch.Tensor, pen
     return torch.stack([_over(distance, cfg.lookup * ref.lookup), by_entry, _over(path_distance, cfg.path),
                         _over(spin, cfg.spin * ref.spin), _over(current.norm(dim=-1), cfg.current * ref.current)],
                        1).to(torch.float64)
+
+
+def lookahead_ratio(cfg: ConfidenceConfig, *, penalty: torch.Tensor, entry_penalty: torch.Tensor,
+                    path_distance: torch.Tensor) -> torch.Tensor:
+    """The ``current`` signal of agents in a current past its threshold, from the cycles predicted
+    after the verified choice (:func:`~controllers.sequences.chained_prediction`): the worst, over
+    those cycles ``[B, L - 1]``, of each one's ``penalty`` against ``cfg.penalty`` times its
+    looked-up entry's own ``entry_penalty``, and of its ``path_distance`` (body lengths, at its
+    start) against ``cfg.path``: the ``penalty`` and ``path`` signals as they would read then.
+    ``[B]``; infinite where a predicted cycle diverged."""
+    pen = penalty.to(torch.float64)
+    entry = entry_penalty.to(pen)
+    by_entry = torch.where(entry > 0, pen / (cfg.penalty * entry.clamp_min(1e-30)), torch.zeros_like(pen))
+    by_entry = torch.where(torch.isfinite(pen), by_entry, torch.full_like(pen, float("inf")))
+    return torch.maximum(by_entry, path_distance.to(pen) / cfg.path).max(1).values
 
 
 def _over(x: torch.Tensor, scale: float) -> torch.Tensor:

@@ -7,6 +7,8 @@ they are scored.
 - :func:`warm_start`: the sequence chosen a cycle before, shifted by one, its last cycle to find;
 - :func:`fill_by_lookup`: every cycle a candidate is missing, looked up again from the state the
   candidate's cycles before it are predicted to end in (chained lookups, batched);
+- :func:`chained_prediction`: a choice followed by the cycles its chained lookups would swim,
+  each predicted cycle's penalty and distance to the path (what the coverage's look-ahead reads);
 - :func:`sequence_scores`: every candidate rolled out over its H cycles as one batch and scored
   by :func:`~controllers.cycle.sequence_penalty` (each cycle's eq. (13) from where the cycle
   before ended, plus the terminal term) plus a cost of the state the *first* cycle ends in (the
@@ -25,7 +27,7 @@ from torchagent.path import CubicPath
 from torchagent.rollout import Current, State, rollout
 
 from .context import context
-from .cycle import CycleProblem, problem_rows, sequence_penalty
+from .cycle import CycleProblem, penalty_of, problem_rows, sequence_penalty
 from .lookup import LibraryIndex
 
 
@@ -113,6 +115,40 @@ def fill_by_lookup(model, water, sim, strokes: torch.Tensor, missing: torch.Tens
             seq[need, c] = lookup(ctx).to(seq)
     strokes[agent, cand] = seq
     return strokes, spent
+
+
+def chained_prediction(model, water, sim, first: torch.Tensor, cycles: int, *, problem: CycleProblem, start: State,
+                       current: torch.Tensor, force_scale: torch.Tensor | None, t0: float, step_fn,
+                       query: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]], weights, band: float,
+                       end_cost: Callable[[State], torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
+    """The ``cycles - 1`` cycles after ``first [B, K, 2]`` as the controller's lookups would swim
+    them, predicted from the belief (``start [B]``, ``current [B, 3]``, ``force_scale [B, 2]``):
+    the first cycle is rolled out, the context where it ends is looked up (``query(context [B, D])
+    -> (keys [B], strokes [B, K, 2])``, the nearest key), that key's strokes are rolled out from
+    there, and so on, all agents as one batch a cycle. For each predicted cycle ``c = 1 ..
+    cycles - 1``, ``[B, cycles - 1]``: ``distance`` (m) from the path at its start (as the
+    ``path`` signal reads it), ``penalty`` (eq. (13) from its start, plus ``end_cost`` of its end),
+    ``key`` (the key looked up for it). ``spent``: rollouts an agent ``[B]`` (``cycles``)."""
+    B = first.shape[0]
+    state, strokes, pr = start, first, problem
+    out = {"distance": [], "penalty": [], "key": []}
+    cycle_time = sim.dt * sim.steps_per_cycle
+    for c in range(cycles):
+        final = rollout(model, water, strokes[:, None], state, Current.constant(current), sim=sim,
+                        t0=t0 + c * cycle_time, step_fn=step_fn, record=False, force_scale=force_scale).final()
+        if c:  # a predicted cycle's score, from its own problem
+            e = penalty_of(pr, final, model.axis, weights, 1, band)
+            out["penalty"].append(e + end_cost(final) if end_cost is not None else e)
+        if c == cycles - 1:
+            break
+        pr, state = next_problem(pr, final), final
+        out["distance"].append((final.x - pr.p0).norm(dim=-1))
+        ctx = context(model, state, pr.path, pr.u0, current, cycle_time=cycle_time)
+        key, strokes = query(ctx)
+        out["key"].append(key)
+    got = {k: torch.stack(v, 1) for k, v in out.items()}
+    got["penalty"] = torch.where(torch.isfinite(got["penalty"]), got["penalty"], torch.full_like(got["penalty"], float("inf")))
+    return got | {"spent": torch.full((B,), float(cycles), dtype=torch.float64)}
 
 
 def sequence_scores(model, water, sim, problem: CycleProblem, start: State, current: torch.Tensor, genes: torch.Tensor,

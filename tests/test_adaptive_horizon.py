@@ -33,7 +33,11 @@ def _swim(lib, cycles, config, overrides=(SIDE,), tell=False):
 def test_one_cycle_is_the_controller_from_before_horizons_bit_for_bit(lib):
     want = dict(np.load(FIXTURE))
     got = flatten(reference_runs(lib, horizon=1))
-    assert sorted(got) == sorted(want)  # no field added at one cycle (no sequence, no horizon)
+    # no field added at one cycle (no sequence, no horizon) but the coverage's look-ahead rollouts,
+    # none here: these currents are within the library's, where nothing is predicted
+    ahead = {key: got.pop(key) for key in [k for k in got if k.endswith("/lookahead_rollouts")]}
+    assert sorted(ahead) == ["default/lookahead_rollouts"] and not ahead["default/lookahead_rollouts"].any()
+    assert sorted(got) == sorted(want)
     for key, value in want.items():
         assert np.array_equal(got[key], value), key
 

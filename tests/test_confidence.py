@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from controllers.adaptive import POPULATION, AdaptiveConfig, AdaptiveController
-from controllers.confidence import SIGNALS, ConfidenceConfig, Reference, budget, ratios, shortfall
+from controllers.confidence import SIGNALS, ConfidenceConfig, Reference, budget, lookahead_ratio, ratios, shortfall
 from controllers.lookup import LibraryIndex
 from controllers.swim import swim
 from torchagent.cli import main
@@ -22,6 +22,7 @@ from .adaptive_helpers import SHIPPED, adapt_run, lib  # noqa: F401 (lib: a fixt
 from .conftest import SCENES
 
 NEVER = ConfidenceConfig(lookup=math.inf, penalty=math.inf, path=math.inf, spin=math.inf, current=math.inf)
+SPEED = ConfidenceConfig(lookahead=0)  # the current signal by the believed current's speed alone
 
 
 def test_a_situation_the_library_holds_does_not_escalate(lib):
@@ -41,7 +42,7 @@ def test_a_situation_the_library_holds_does_not_escalate(lib):
 
 def test_a_current_twice_the_fastest_escalates_with_the_budget_the_rule_gives(lib):
     fastest = float(np.linalg.norm(lib["cell_current"], axis=1).max())
-    cfg = AdaptiveConfig(know_current=True, fallback=200)
+    cfg = AdaptiveConfig(know_current=True, fallback=200, confidence=SPEED)
     run = adapt_run(lib, [f"water.current=[0, {2 * fastest}, 0]"], 3, config=cfg, tell=True)
     ratio = torch.tensor(run["coverage_ratio"])
     assert torch.allclose(ratio[:, SIGNALS.index("current")], torch.full((3,), 2 / cfg.confidence.current,
@@ -114,7 +115,7 @@ def _swim_records(lib, overrides, config):
 
 
 def test_agents_batched_with_different_budgets_escalate_as_each_would_alone(lib):
-    cfg = AdaptiveConfig(know_current=True, fallback=200)
+    cfg = AdaptiveConfig(know_current=True, fallback=200, confidence=SPEED)
     currents = [0.0, 0.07, 0.11]
     scenes = [load_scene(SCENES / "straight.yaml", [f"water.current=[0, {c}, 0]", "planner.max_cycles=1"])
               for c in currents]
@@ -139,7 +140,9 @@ def test_a_signal_that_cannot_be_measured_reads_zero_and_never_hides_another():
 
 
 @pytest.mark.parametrize("change, key", [({"quantile": 1.5}, "confidence.quantile"), ({"path": 0.0}, "confidence.path"),
-                                         ({"floor": 2.0}, "confidence.floor"), ({"full": -1.0}, "confidence.full")])
+                                         ({"floor": 2.0}, "confidence.floor"), ({"full": -1.0}, "confidence.full"),
+                                         ({"lookahead": 9}, "confidence.lookahead"),
+                                         ({"lookahead": 2.5}, "confidence.lookahead")])
 def test_bad_confidence_settings_are_refused_naming_the_setting(lib, change, key):
     from torchagent.config import ConfigError
 
@@ -166,7 +169,9 @@ def test_report_and_the_overlay_say_why_a_cycle_escalated(lib, tmp_path, capsys)
     from torchagent.runfile import load_run
 
     run = load_run(out)
-    assert escalation_text(run, 1).startswith("escalated (") and "current 2.50" in escalation_text(run, 1)
+    ratio = run["coverage_ratio"][1, SIGNALS.index("current")]  # twice the fastest: the look-ahead's, far short
+    assert escalation_text(run, 1).startswith("escalated (") and f"current {ratio:.2f}" in escalation_text(run, 1)
+    assert ratio > 1 and np.all(run["lookahead_rollouts"] == ConfidenceConfig().lookahead)
     assert escalation_summary(run)["escalated_share"] == 1.0
 
 
@@ -174,3 +179,36 @@ def test_a_fallback_below_one_generation_is_refused_in_one_line(capsys):
     code = main(["adapt", str(SCENES / "straight.yaml"), "-o", "/tmp/never.npz", "--fallback", "5", "-q"])
     err = capsys.readouterr().err
     assert code != 0 and "--fallback" in err and "at least" in err and "Traceback" not in err
+
+
+def test_the_look_ahead_reads_the_predicted_cycles_penalty_and_path_signals():
+    cfg = ConfidenceConfig(penalty=1.2, path=0.1)
+    entry = torch.tensor([[0.3, 0.5], [0.3, 0.0], [0.3, 0.3]], dtype=torch.float64)
+    pen = torch.tensor([[0.36, 0.3], [0.18, 9.0], [0.1, math.inf]])
+    off = torch.tensor([[0.02, 0.05], [0.02, 0.25], [0.0, 0.0]])
+    got = lookahead_ratio(cfg, penalty=pen, entry_penalty=entry, path_distance=off)
+    # row 0: the first cycle's penalty at its threshold (0.36 = 1.2 x 0.3) is the worst; row 1:
+    # an entry without a penalty is not read, the second cycle's distance is 2.5 thresholds;
+    # row 2: a predicted cycle that diverged is infinitely short
+    assert got[:2].tolist() == pytest.approx([1.0, 2.5]) and math.isinf(float(got[2]))
+
+
+def test_a_strong_current_escalates_as_its_predicted_cycles_say(lib):
+    """Past the library's currents the current signal is the look-ahead's: ``lookahead`` cycles
+    predicted a cycle's rollouts each, their ratios recorded; at 0 it is the speed's, bit for bit."""
+    over = [f"water.current=[0, {1.2 * 0.055}, 0]"]
+    base = dict(know_current=True, fallback=100, robust=0)
+    ahead = adapt_run(lib, over, 2, config=AdaptiveConfig(**base), tell=True)
+    speed = adapt_run(lib, over, 2, config=AdaptiveConfig(**base, confidence=SPEED), tell=True)
+    L = ConfidenceConfig().lookahead
+    assert np.all(ahead["lookahead_rollouts"] == L) and np.all(speed["lookahead_rollouts"] == 0)
+    c = SIGNALS.index("current")
+    assert speed["coverage_ratio"][0, c] == pytest.approx(1.2 / 0.8, rel=1e-5)  # the speed over 0.8 x the fastest
+    assert ahead["coverage_ratio"][0, c] != pytest.approx(1.2 / 0.8, rel=1e-3)  # the predicted cycles' instead
+    # the first cycle is the same situation for both: the same verified choice, only the current's ratio differs
+    keep = [i for i in range(len(SIGNALS)) if i != c]
+    assert np.array_equal(ahead["coverage_ratio"][0, keep], speed["coverage_ratio"][0, keep])
+    escalated = ahead["escalated"][0] == 1
+    assert escalated == (shortfall(torch.tensor(ahead["coverage_ratio"][:1]))[0] > 0)
+    assert ahead["rollouts"][0] == speed["rollouts"][0] - speed["escalation_rollouts"][0] \
+        + ahead["escalation_rollouts"][0] + L

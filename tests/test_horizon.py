@@ -146,3 +146,38 @@ def test_evaluate_takes_the_horizon_of_re_optimisation(tmp_path, capsys):
     assert main(["evaluate", "adaptive", "-o", str(tmp_path / "ev"), "--horizon", "0"]) == 2
     err = capsys.readouterr().err
     assert "--horizon" in err and len(err.strip().splitlines()) == 1 and not (tmp_path / "ev").exists()
+
+
+def test_a_chained_prediction_swims_the_looked_up_cycles_from_where_each_ended():
+    """The cycles predicted after a choice (controllers/sequences.py ``chained_prediction``), each
+    rolled out a cycle at a time from where the one before ended, are the sequence of the choice
+    and the strokes looked up, rolled out in one go: the same states, and the first cycle's eq. (13)
+    plus the predicted ones' is the sequence's score; the lookups see the predicted ends' contexts."""
+    from controllers.sequences import chained_prediction
+
+    world = build_world(load_scene(SCENES / "straight.yaml", SHORT))
+    m, w, weights = world.model, world.water, world.scene.planner.weights
+    start = start_at_origin(m, 3)
+    g = torch.Generator().manual_seed(6)
+    first, later = random_strokes(g, 3, 1, m.n_groups)[:, 0], random_strokes(g, 3, 2, m.n_groups)
+    current = torch.tensor([[0.01, 0.02, 0.0]] * 3, dtype=F64)
+    seen = []
+
+    def query(ctx):  # the c-th lookup answers the c-th cycle of `later`, key c for every agent
+        seen.append(ctx)
+        c = len(seen) - 1
+        return torch.full((3,), c), later[:, c]
+
+    problem, _ = _problem(world, start)
+    pred = chained_prediction(m, w, world.sim, first, 3, problem=problem, start=start, current=current,
+                              force_scale=None, t0=0.0, step_fn=None, query=query, weights=weights, band=0.0)
+    assert pred["penalty"].shape == (3, 2) and pred["spent"].tolist() == [3.0] * 3
+    assert pred["key"].tolist() == [[0, 1]] * 3 and len(seen) == 2 and seen[0].shape == (3, 22)
+    genes = torch.cat([first[:, None], later], 1)  # [3, 3, K, 2]
+    traj = rollout(m, w, genes, start, Current.constant(current), sim=world.sim)
+    N = world.sim.steps_per_cycle
+    score = sequence_penalty(problem, traj.x[:, ::N], traj.q[:, ::N], m.axis, weights, (0.0, 0.0))
+    e1 = penalty_of(problem, _state(traj, N), m.axis, weights, 1)
+    torch.testing.assert_close(e1 + pred["penalty"].sum(1), score, rtol=1e-12, atol=1e-12)
+    on = problem.path.closest(traj.x[:, N], problem.u0 - problem.windows.back, problem.u0 + problem.windows.ahead)
+    torch.testing.assert_close(pred["distance"][:, 0], (traj.x[:, N] - on.point).norm(dim=-1), rtol=1e-12, atol=1e-12)
