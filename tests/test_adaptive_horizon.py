@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from controllers.adaptive import AdaptiveConfig, AdaptiveController
+from controllers.confidence import ConfidenceConfig
 from controllers.library import successors
 from controllers.lookup import LibraryIndex
 from controllers.swim import swim
@@ -133,7 +134,9 @@ def test_rollouts_count_a_cycle_of_every_candidate_sequence(lib):
 
 
 def test_an_escalated_sequence_search_counts_h_rollouts_a_candidate(lib):
-    cfg = AdaptiveConfig(horizon=2, fallback=40, robust=0, know_current=True)
+    # twice the library's fastest current, read by its speed: short by more than `full`, the whole cap
+    cfg = AdaptiveConfig(horizon=2, fallback=40, robust=0, know_current=True,
+                         confidence=ConfidenceConfig(lookahead=0))
     _, result = _swim(lib, 1, cfg, overrides=["water.current=[0, 0.11, 0]"], tell=True)
     run = result.runs[0]
     assert run["escalated"][0] == 1

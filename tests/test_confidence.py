@@ -101,7 +101,7 @@ def test_an_escalated_cycle_searches_from_the_verified_choice_and_keeps_a_better
     # state and water and verify the same candidates; the escalated one then searches
     over = [f"water.current=[0, {2 * 0.055}, 0]"]
     plain = _swim_records(lib, over, AdaptiveConfig(fallback=0, robust=0, know_current=True))
-    searched = _swim_records(lib, over, AdaptiveConfig(fallback=100, robust=0, know_current=True))
+    searched = _swim_records(lib, over, AdaptiveConfig(fallback=100, robust=0, know_current=True, confidence=SPEED))
     assert searched.choice.record["escalated"][0] == 1
     verified, found = float(plain.choice.info["penalty"][0]), float(searched.choice.info["penalty"][0])
     assert found < verified - 1e-3  # the search found a lower penalty at the believed mean ...

@@ -109,8 +109,10 @@ def test_the_live_overlay_and_the_players_frame_text_say_whether_the_cycle_escal
     from torchagent.viz.live import LivePlayer
 
     check_offscreen()
+    from controllers.confidence import ConfidenceConfig
+
     world = build_world(load_scene(SCENES / "straight.yaml"))
-    cfg = AdaptiveConfig(fallback=40)
+    cfg = AdaptiveConfig(fallback=40, confidence=ConfidenceConfig(lookahead=0))  # the current read by its speed
     p = LivePlayer(world, AdaptiveController(world, load_library(SHIPPED), config=cfg), off_screen=True,
                    size=(320, 240), resolution=3, worker=False)
     try:
