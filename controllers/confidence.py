@@ -144,7 +144,7 @@ def lookahead_ratio(cfg: ConfidenceConfig, *, penalty: torch.Tensor, entry_penal
     those cycles ``[B, L - 1]``, of each one's ``penalty`` against ``cfg.penalty`` times its
     looked-up entry's own ``entry_penalty``, and of its ``path_distance`` (body lengths, at its
     start) against ``cfg.path``: the ``penalty`` and ``path`` signals as they would read then.
-    ``[B]``; infinite where a predicted cycle diverged."""
+    ``[B]``; infinite where a predicted cycle diverged (its penalty not finite, NaN included)."""
     pen = penalty.to(torch.float64)
     entry = entry_penalty.to(pen)
     by_entry = torch.where(entry > 0, pen / (cfg.penalty * entry.clamp_min(1e-30)), torch.zeros_like(pen))

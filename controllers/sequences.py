@@ -127,9 +127,9 @@ def chained_prediction(model, water, sim, first: torch.Tensor, cycles: int, *, p
     -> (keys [B], strokes [B, K, 2])``, the nearest key), that key's strokes are rolled out from
     there, and so on, all agents as one batch a cycle. For each predicted cycle ``c = 1 ..
     cycles - 1``, ``[B, cycles - 1]``: ``distance`` (m) from the path at its start (as the
-    ``path`` signal reads it), ``penalty`` (eq. (13) from its start, plus ``end_cost`` of its end),
-    ``key`` (the key looked up for it). ``spent``: rollouts an agent ``[B]`` (``cycles``)."""
-    B = first.shape[0]
+    ``path`` signal reads it), ``penalty`` (eq. (13) from its start, plus ``end_cost`` of its end;
+    not finite where a cycle diverged), ``key`` (the key looked up for it). Each agent's prediction
+    costs ``cycles`` rollouts."""
     state, strokes, pr = start, first, problem
     out = {"distance": [], "penalty": [], "key": []}
     cycle_time = sim.dt * sim.steps_per_cycle
@@ -146,9 +146,7 @@ def chained_prediction(model, water, sim, first: torch.Tensor, cycles: int, *, p
         ctx = context(model, state, pr.path, pr.u0, current, cycle_time=cycle_time)
         key, strokes = query(ctx)
         out["key"].append(key)
-    got = {k: torch.stack(v, 1) for k, v in out.items()}
-    got["penalty"] = torch.where(torch.isfinite(got["penalty"]), got["penalty"], torch.full_like(got["penalty"], float("inf")))
-    return got | {"spent": torch.full((B,), float(cycles), dtype=torch.float64)}
+    return {k: torch.stack(v, 1) for k, v in out.items()}
 
 
 def sequence_scores(model, water, sim, problem: CycleProblem, start: State, current: torch.Tensor, genes: torch.Tensor,

@@ -184,7 +184,7 @@ def test_a_fallback_below_one_generation_is_refused_in_one_line(capsys):
 def test_the_look_ahead_reads_the_predicted_cycles_penalty_and_path_signals():
     cfg = ConfidenceConfig(penalty=1.2, path=0.1)
     entry = torch.tensor([[0.3, 0.5], [0.3, 0.0], [0.3, 0.3]], dtype=torch.float64)
-    pen = torch.tensor([[0.36, 0.3], [0.18, 9.0], [0.1, math.inf]])
+    pen = torch.tensor([[0.36, 0.3], [0.18, 9.0], [0.1, math.nan]])
     off = torch.tensor([[0.02, 0.05], [0.02, 0.25], [0.0, 0.0]])
     got = lookahead_ratio(cfg, penalty=pen, entry_penalty=entry, path_distance=off)
     # row 0: the first cycle's penalty at its threshold (0.36 = 1.2 x 0.3) is the worst; row 1:

@@ -171,7 +171,7 @@ def test_a_chained_prediction_swims_the_looked_up_cycles_from_where_each_ended()
     problem, _ = _problem(world, start)
     pred = chained_prediction(m, w, world.sim, first, 3, problem=problem, start=start, current=current,
                               force_scale=None, t0=0.0, step_fn=None, query=query, weights=weights, band=0.0)
-    assert pred["penalty"].shape == (3, 2) and pred["spent"].tolist() == [3.0] * 3
+    assert pred["penalty"].shape == (3, 2) and pred["distance"].shape == (3, 2)
     assert pred["key"].tolist() == [[0, 1]] * 3 and len(seen) == 2 and seen[0].shape == (3, 22)
     genes = torch.cat([first[:, None], later], 1)  # [3, 3, K, 2]
     traj = rollout(m, w, genes, start, Current.constant(current), sim=world.sim)

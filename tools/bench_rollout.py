@@ -26,9 +26,10 @@ with the same physics. Below the planner's small-search batch (512, ``SMALL_SEAR
 step is timed a second time as a search calls it (``native+search``: inside
 ``NativeStep.search``, torch on one thread and the C step over the threads torch had); its
 ``x base`` is against the baseline's row, which is how that revision's searches called its step.
-Up to batch 1,000 a figure is the median of the cycles that fill half a second. Peak memory is the process's peak resident set so far (CPU; it only
-grows, so read it down the column; the baseline's is its own process's) or torch's peak
-allocation during that run (CUDA). Batches above 1,024 run in chunks of 1,024 on the CPU.
+Up to batch 1,000 a figure is the median of the cycles that fill half a second. Peak memory is
+the process's peak resident set so far (CPU; it only grows, so read it down the column; the
+baseline's is its own process's) or torch's peak allocation during that run (CUDA). Batches
+above 1,024 run in chunks of 1,024 on the CPU.
 
 The roofline (CPU, float32, last): this machine's copy bandwidth (a STREAM-like copy of 256 MiB
 in torch, bytes read plus written) and arithmetic rate (a 1024^3 float32 matmul, whose inner
