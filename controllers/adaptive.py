@@ -34,8 +34,13 @@ Every cycle, per agent:
    believed mean (its mean at the verified choice, step ``fallback_sigma``, ``POPULATION``
    candidates a generation) of up to ``fallback`` rollouts, more the larger the shortfall, plus
    one that scores the verified choice at the believed mean; its best replaces the choice where
-   it is better (:meth:`AdaptiveController._escalate`). ``fallback: 0`` is the controller
-   without escalation, bit for bit;
+   it is better (:meth:`AdaptiveController._escalate`). With ``fallback_tail`` T >= 1 (the
+   default 1) a candidate is scored by its cycle and the T cycles the lookups would swim after
+   it (the nearest key of each predicted end): a choice that is good for its own cycle but
+   leaves the body where the library's strokes do badly loses to one that sets the next lookup
+   up (:meth:`AdaptiveController._tail_evaluator`); a candidate costs 1 + T rollouts, and the
+   choice's own cycle is scored once more. ``fallback: 0`` is the controller without
+   escalation, bit for bit;
 5. optionally **refine**: a short CMA-ES search with its mean at the choice and a small step,
    ``refine`` rollouts in all (from the believed mean).
 
@@ -74,7 +79,8 @@ from torchagent.rollout import Current, State, rollout, step_for
 from torchagent.scene import World
 
 from .belief import ESTIMATORS, Believed, new_swim
-from .confidence import SIGNALS, ConfidenceConfig, Reference, budget, lookahead_ratio, ratios, shortfall
+from .confidence import (MAX_LOOKAHEAD, SIGNALS, ConfidenceConfig, Reference, budget, lookahead_ratio, ratios,
+                         shortfall)
 from .context import block_slices, body_spin, context
 from .cycle import penalty_of, problem_rows, shifted_problem
 from .estimator import N as BELIEF_SIZE, BeliefConfig
@@ -110,6 +116,9 @@ class AdaptiveConfig:
     fallback_sigma: float = 0.3  # the escalated search's first step, in the unit box (re-optimisation's)
     confidence: ConfidenceConfig = ConfidenceConfig()
     horizon: int = 1  # cycles each choice looks ahead (1 .. MAX_HORIZON); the first is swum (1: one cycle alone)
+    # at one cycle, the cycles the lookups would swim after an escalated candidate's own, scored with it
+    # (0 .. MAX_LOOKAHEAD; 0: its own cycle alone)
+    fallback_tail: int = 1
 
     def check(self) -> None:
         """Raise ConfigError naming the first setting out of range, by its field's name (``blend``,
@@ -123,6 +132,9 @@ class AdaptiveConfig:
                 raise ConfigError(name, "", f"must be >= {lowest}, got {getattr(self, name)}")
         if not 1 <= self.horizon <= MAX_HORIZON:
             raise ConfigError("horizon", "", f"must be 1 to {MAX_HORIZON} cycles, got {self.horizon}")
+        if not (isinstance(self.fallback_tail, int) and 0 <= self.fallback_tail <= MAX_LOOKAHEAD):
+            raise ConfigError("fallback_tail", "", f"must be a whole number of cycles in [0, {MAX_LOOKAHEAD}], "
+                              f"got {self.fallback_tail}")
         if problem := fallback_problem(self.fallback):
             raise ConfigError("fallback", "", problem)
         for name in ("refine_sigma", "fallback_sigma"):
@@ -140,7 +152,8 @@ def fallback_problem(fallback: int) -> str:
             f"got {fallback}")
 
 
-VERIFY_OPTIONS = ("runners_up", "spin_weight", "estimator", "robust", "fallback")  # adapt's and evaluate's
+# adapt's and evaluate's options
+VERIFY_OPTIONS = ("runners_up", "spin_weight", "estimator", "robust", "fallback", "fallback_tail")
 
 
 def config_of(options, **kw) -> AdaptiveConfig:
@@ -298,8 +311,12 @@ class AdaptiveController:
 
     def _nearest(self, ctx: torch.Tensor) -> torch.Tensor:
         """The strokes ``[M, K, 2]`` of the nearest key (symmetric images included) of ``ctx [M, D]``."""
-        key, _ = self.index.query(ctx, 1)
-        return self.index.strokes[key[:, 0]]
+        return self._nearest_key(ctx)[1]
+
+    def _nearest_key(self, ctx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The nearest key ``[M]`` (symmetric images included) of ``ctx [M, D]`` and its strokes ``[M, K, 2]``."""
+        key = self.index.query(ctx, 1)[0][:, 0]
+        return key, self.index.strokes[key]
 
     def _verify_sequences(self, obs: Observation, believed: Believed, genes: torch.Tensor):
         """Roll every candidate sequence ``genes [B, n, H 2K]`` out over its H cycles from the
@@ -449,37 +466,80 @@ class AdaptiveController:
         checked = torch.zeros(r.shape[0], dtype=torch.float64)
         fast = torch.nonzero(r[:, SIGNALS.index("current")] > 1)[:, 0].cpu()
         if conf.lookahead >= 2 and penalty is not None and len(fast):
-            r[fast.to(r.device), SIGNALS.index("current")] = self._lookahead(obs, believed, first, fast).to(r)
-            checked[fast] = float(conf.lookahead)
+            ahead, spent = self._lookahead(obs, believed, first, fast)
+            r[fast.to(r.device), SIGNALS.index("current")] = ahead.to(r)
+            checked[fast] = float(spent)
         return r, budget(shortfall(r), self.cfg.fallback, conf, POPULATION).cpu(), checked
 
-    def _lookahead(self, obs: Observation, believed: Believed, first: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+    def _lookahead(self, obs: Observation, believed: Believed, first: torch.Tensor,
+                   rows: torch.Tensor) -> tuple[torch.Tensor, int]:
         """The ``current`` ratio ``[n]`` of the agents ``rows`` from the ``confidence.lookahead``
         cycles predicted after their choices' first cycles ``first [B, K, 2]``
-        (:func:`~controllers.sequences.chained_prediction`, from the believed mean)."""
+        (:func:`~controllers.sequences.chained_prediction`, from the believed mean), and the
+        rollouts it cost an agent. Each predicted cycle is chosen as the controller would choose
+        it there: the best of the blend, the k neighbours and the nearest entry's runners-up of
+        its start (:meth:`_verified_candidates`) and the strokes of the cycle before (a lookup's
+        strokes alone can be far worse than the verified choice, and the signal would read a
+        shortfall the controller does not have)."""
         sub, on = observation_rows(obs, rows.tolist()), rows.to(believed.water.device)
         scale = believed.force_scale
-
-        def nearest(ctx):
-            key = self.index.query(ctx, 1)[0][:, 0]
-            return key, self.index.strokes[key]
-
         settings = self._score_settings()
         pred = chained_prediction(self.model, self.water, self.sim, first[on], self.cfg.confidence.lookahead,
                                   problem=sub.problem, start=sub.state, current=believed.water[on],
                                   force_scale=None if scale is None else scale[on], t0=obs.t0,
-                                  step_fn=self.verify_step, query=nearest, weights=settings["weights"],
-                                  band=settings["band"], end_cost=settings["end_cost"])
+                                  step_fn=self.verify_step, query=self._verified_candidates,
+                                  weights=settings["weights"], band=settings["band"], end_cost=settings["end_cost"],
+                                  repeat=True)
         return lookahead_ratio(self.cfg.confidence, penalty=pred["penalty"],
                                entry_penalty=self.entry_penalty[self.index.entry[pred["key"]]],
-                               path_distance=pred["distance"] / self.model.body_length)
+                               path_distance=pred["distance"] / self.model.body_length), pred["rollouts"]
 
-    def _mean_evaluator(self, obs: Observation, water: torch.Tensor, force_scale: torch.Tensor | None):
+    def _verified_candidates(self, ctx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The nearest key ``[M]`` of ``ctx [M, D]`` and the candidates verification would weigh
+        there ``[M, k + 1 (+ R), K, 2]``: the k neighbours' strokes, their blend and (with
+        ``runners_up``) the nearest entry's runners-up."""
+        cfg = self.cfg
+        idx, dist = self.index.query(ctx, cfg.k)
+        neighbours = self.index.strokes[idx]
+        cands = [neighbours, BLENDS[cfg.blend](neighbours, dist)[:, None]]
+        if cfg.runners_up:
+            runners = self.index.runners_up[idx[:, 0]]
+            cands.append(torch.where(torch.isfinite(runners), runners, neighbours[:, :1]))
+        return idx[:, 0], torch.cat(cands, 1)
+
+    def _mean_evaluator(self, obs: Observation, water: torch.Tensor, force_scale: torch.Tensor | None,
+                        tail: int = 0):
         """The objective of escalation and refine from the believed mean: :meth:`_evaluator` at
-        one cycle; over a horizon the sequence score of ``genes [B, n, H 2K]`` (as verified)."""
+        one cycle (with a ``tail`` of cycles: :meth:`_tail_evaluator`); over a horizon the
+        sequence score of ``genes [B, n, H 2K]`` (as verified)."""
         if self.cfg.horizon == 1:
-            return self._evaluator(obs, water, force_scale)
+            return self._tail_evaluator(obs, water, force_scale, tail) if tail else self._evaluator(obs, water,
+                                                                                                   force_scale)
         return lambda genes: self._mean_sequence_scores(obs, water, force_scale, genes)[0]
+
+    def _tail_evaluator(self, obs: Observation, water: torch.Tensor, force_scale: torch.Tensor | None, tail: int):
+        """``evaluate(genes [B, n, 2K]) -> [B, n]``: each candidate's cycle and the ``tail`` cycles
+        the lookups would swim after it (:func:`~controllers.sequences.chained_prediction`: the
+        nearest key of each predicted end, from the believed mean), the sum of their eq. (13)
+        plus spin costs; inf where one diverged. A candidate costs ``1 + tail`` rollouts. A
+        choice that scores well for its own cycle but leaves the body where the library's strokes
+        do badly (across the path, in a strong current) scores badly here."""
+        B, K, settings = len(obs.rows), self.model.n_groups, self._score_settings()
+
+        def evaluate(genes: torch.Tensor) -> torch.Tensor:
+            n = genes.shape[1]
+            rows = torch.arange(B, device=genes.device).repeat_interleave(n)
+            rep = lambda t: t.repeat_interleave(n, 0)  # noqa: E731
+            pred = chained_prediction(self.model, self.water, self.sim, genes.reshape(B * n, K, 2), 1 + tail,
+                                      problem=problem_rows(obs.problem, rows),
+                                      start=State(*(rep(t) for t in obs.state.astuple())), current=rep(water),
+                                      force_scale=None if force_scale is None else rep(force_scale), t0=obs.t0,
+                                      step_fn=self.verify_step, query=self._nearest_key, weights=settings["weights"],
+                                      band=settings["band"], end_cost=settings["end_cost"])
+            e = pred["first"] + pred["penalty"].sum(1)
+            return torch.where(torch.isfinite(e), e, torch.full_like(e, float("inf"))).view(B, n)
+
+        return evaluate
 
     def _escalate(self, obs: Observation, believed: Believed, ctx: torch.Tensor, idx: torch.Tensor,
                   dist: torch.Tensor, strokes: torch.Tensor, penalty: torch.Tensor | None,
@@ -500,14 +560,19 @@ class AdaptiveController:
         strokes = strokes.clone()
         found = strokes.new_zeros(B) if penalty is None else penalty.clone()
         known = torch.full((B,), penalty is not None)
+        tail = self.cfg.fallback_tail if self.cfg.horizon == 1 else 0
+        per = self.cfg.horizon + tail  # rollouts a candidate costs
         for n in sorted(set(need.tolist()) - {0}):
             rows = torch.nonzero(need == n)[:, 0]
             sub, on = observation_rows(obs, rows.tolist()), rows.to(water.device)
-            evaluate = self._mean_evaluator(sub, water[on], None if scale is None else scale[on])
+            sub_scale = None if scale is None else scale[on]
+            evaluate = self._mean_evaluator(sub, water[on], sub_scale, tail)
             start = evaluate(strokes[rows].reshape(len(rows), 1, -1))[:, 0]
             chosen, e, used = self._warm_search(sub, strokes[rows], start, evaluate, n, self.cfg.fallback_sigma,
-                                                POPULATION)
-            spent[rows] = float(used + self.cfg.horizon)  # the start's score: H rollouts
+                                                POPULATION, per=per)
+            if tail:  # the choice's own cycle, as the verified penalty reads: one rollout more
+                e = self._evaluator(sub, water[on], sub_scale)(chosen.reshape(len(rows), 1, -1))[:, 0]
+            spent[rows] = float(used + per + (1 if tail else 0))  # the start's score: per rollouts
             strokes[rows], found[rows], known[rows] = chosen, e.to(found.dtype), True
         record = {"coverage_ratio": r, "escalated": (need > 0).to(torch.float64), "escalation_rollouts": spent,
                   "lookahead_rollouts": checked}
@@ -529,18 +594,20 @@ class AdaptiveController:
         return chosen, e, used + (0 if known else self.cfg.horizon)
 
     def _warm_search(self, obs: Observation, strokes: torch.Tensor, start: torch.Tensor, evaluate, rollouts: int,
-                     sigma: float, population: int) -> tuple[torch.Tensor, torch.Tensor, int]:
+                     sigma: float, population: int, per: int | None = None) -> tuple[torch.Tensor, torch.Tensor, int]:
         """A CMA-ES of about ``rollouts`` rollouts (generations of up to ``population``
         candidates), its mean at ``strokes [B, K, 2]`` whose penalty is ``start [B]``, first step
         ``sigma``, scored by ``evaluate``: the better of its best and the start (``strokes [B, K,
         2]``, ``penalty [B]``) and the rollouts it spent per agent. Over a horizon ``strokes`` is
         a sequence ``[B, H, K, 2]`` (16 H numbers searched); a candidate counts H rollouts, so
-        ``rollouts`` buys ``rollouts // H`` candidates."""
+        ``rollouts`` buys ``rollouts // H`` candidates (``rollouts // per`` where a candidate costs
+        ``per``: the escalation's tail)."""
         from .base import Streams, minimize
 
         B, H = strokes.shape[0], strokes[0].numel() // (2 * self.model.n_groups)
         K = H * self.model.n_groups  # the stroke pairs searched
-        candidates = rollouts // H
+        per = per or H
+        candidates = rollouts // per
         pop = max(4, min(population, candidates))
         gens = max(1, candidates // pop)
         ocfg = OptimizerConfig(method="cmaes", bounds_a=self.bounds.bounds_a, bounds_b=self.bounds.bounds_b,
@@ -550,4 +617,4 @@ class AdaptiveController:
         minimize(opt, evaluate)
         better = opt.best_penalty < start
         chosen = torch.where(better[:, None], opt.best_x, strokes.reshape(B, 2 * K)).view(strokes.shape)
-        return chosen, torch.minimum(opt.best_penalty, start), opt.evaluations // B * H
+        return chosen, torch.minimum(opt.best_penalty, start), opt.evaluations // B * per

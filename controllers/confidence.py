@@ -16,8 +16,9 @@ Five ratios per agent and cycle (``SIGNALS``), each 1 at its threshold and large
   contexts see the water relative to the body, so a current beyond the sweep can look near).
   With ``lookahead`` L >= 2 (the default 2), where that speed is past its threshold the signal
   reads what the next L - 1 cycles are predicted to be instead (:func:`lookahead_ratio`): the
-  verified choice, then the cycles the controller's lookups would swim after it, each rolled out
-  from the belief; the worst of their ``penalty`` and ``path`` ratios. A strong current then
+  verified choice, then at each predicted end the best of the candidates verification would
+  weigh there (and the strokes before), each rolled out from the belief; the worst of their
+  ``penalty`` and ``path`` ratios. A strong current then
   escalates where the choices are predicted to fall short, not at every cycle.
 
 The shortfall is the largest ratio less 1 (0 where all are within their thresholds). A cycle

@@ -120,33 +120,61 @@ def fill_by_lookup(model, water, sim, strokes: torch.Tensor, missing: torch.Tens
 def chained_prediction(model, water, sim, first: torch.Tensor, cycles: int, *, problem: CycleProblem, start: State,
                        current: torch.Tensor, force_scale: torch.Tensor | None, t0: float, step_fn,
                        query: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]], weights, band: float,
-                       end_cost: Callable[[State], torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
+                       end_cost: Callable[[State], torch.Tensor] | None = None,
+                       repeat: bool = False) -> dict[str, torch.Tensor]:
     """The ``cycles - 1`` cycles after ``first [B, K, 2]`` as the controller's lookups would swim
     them, predicted from the belief (``start [B]``, ``current [B, 3]``, ``force_scale [B, 2]``):
     the first cycle is rolled out, the context where it ends is looked up (``query(context [B, D])
-    -> (keys [B], strokes [B, K, 2])``, the nearest key), that key's strokes are rolled out from
-    there, and so on, all agents as one batch a cycle. For each predicted cycle ``c = 1 ..
-    cycles - 1``, ``[B, cycles - 1]``: ``distance`` (m) from the path at its start (as the
-    ``path`` signal reads it), ``penalty`` (eq. (13) from its start, plus ``end_cost`` of its end;
-    not finite where a cycle diverged), ``key`` (the key looked up for it). Each agent's prediction
-    costs ``cycles`` rollouts."""
+    -> (keys [B], strokes [B, K, 2])``: the nearest key; or ``[B, m, K, 2]``: m candidates, as
+    verification has them, the best of which is taken), the strokes are rolled out from there
+    (with ``repeat`` the strokes of the cycle before are a candidate too: what a warm start would
+    swim), and so on, all agents and candidates as one batch a cycle. For each predicted cycle
+    ``c = 1 .. cycles - 1``, ``[B, cycles - 1]``: ``distance`` (m) from the path at its start (as
+    the ``path`` signal reads it), ``penalty`` (eq. (13) from its start, plus ``end_cost`` of its
+    end; the lowest of its candidates'; not finite where every one diverged), ``key`` (the key
+    looked up for it, the first of ``keys``); ``first [B]``, the first cycle's own score (as
+    ``penalty``'s); and ``rollouts``, what each agent's prediction cost (``cycles`` with one
+    candidate a cycle)."""
     state, strokes, pr = start, first, problem
     out = {"distance": [], "penalty": [], "key": []}
     cycle_time = sim.dt * sim.steps_per_cycle
-    for c in range(cycles):
-        final = rollout(model, water, strokes[:, None], state, Current.constant(current), sim=sim,
-                        t0=t0 + c * cycle_time, step_fn=step_fn, record=False, force_scale=force_scale).final()
-        if c:  # a predicted cycle's score, from its own problem
-            e = penalty_of(pr, final, model.axis, weights, 1, band)
-            out["penalty"].append(e + end_cost(final) if end_cost is not None else e)
-        if c == cycles - 1:
-            break
+    B, inf = len(first), float("inf")
+    final = rollout(model, water, first[:, None], state, Current.constant(current), sim=sim, t0=t0, step_fn=step_fn,
+                    record=False, force_scale=force_scale).final()
+    own = _cycle_score(model, pr, final, weights, band, end_cost)  # eq. (13) of the cycle, from its own problem
+    spent = 1
+    for c in range(1, cycles):
         pr, state = next_problem(pr, final), final
         out["distance"].append((final.x - pr.p0).norm(dim=-1))
         ctx = context(model, state, pr.path, pr.u0, current, cycle_time=cycle_time)
-        key, strokes = query(ctx)
+        key, cands = query(ctx)
+        cands = cands[:, None] if cands.dim() == 3 else cands
+        if repeat:
+            cands = torch.cat([cands, strokes[:, None].to(cands)], 1)
+        m = cands.shape[1]
+        rep = lambda t: t.repeat_interleave(m, 0)  # noqa: E731
+        ends = rollout(model, water, cands.reshape(B * m, 1, *cands.shape[2:]),
+                       State(*(rep(t) for t in state.astuple())), Current.constant(rep(current)), sim=sim,
+                       t0=t0 + c * cycle_time, step_fn=step_fn, record=False,
+                       force_scale=None if force_scale is None else rep(force_scale)).final()
+        rows = torch.arange(B, device=cands.device).repeat_interleave(m)
+        e = _cycle_score(model, problem_rows(pr, rows), ends, weights, band, end_cost)
+        e = torch.where(torch.isfinite(e), e, torch.full_like(e, inf)).view(B, m)
+        best = e.argmin(1)
+        pick = torch.arange(B, device=cands.device) * m + best
+        final, strokes = State(*(t[pick] for t in ends.astuple())), cands[torch.arange(B), best]
+        out["penalty"].append(e[torch.arange(B), best])
         out["key"].append(key)
-    return {k: torch.stack(v, 1) for k, v in out.items()}
+        spent += m
+    empty = {"key": torch.zeros(B, 0, dtype=torch.long, device=first.device)}
+    return {"first": own, "rollouts": spent} | {k: torch.stack(v, 1) if v else empty.get(k, first.new_zeros(B, 0))
+                                               for k, v in out.items()}
+
+
+def _cycle_score(model, pr: CycleProblem, final: State, weights, band: float, end_cost) -> torch.Tensor:
+    """Eq. (13) of cycles of problems ``pr`` that ended in ``final``, plus ``end_cost`` of the end. ``[R]``."""
+    e = penalty_of(pr, final, model.axis, weights, 1, band)
+    return e + end_cost(final) if end_cost is not None else e
 
 
 def sequence_scores(model, water, sim, problem: CycleProblem, start: State, current: torch.Tensor, genes: torch.Tensor,

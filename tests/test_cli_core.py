@@ -220,8 +220,13 @@ def test_verification_options_make_the_adaptive_config():
         default = config_of(ap.parse_args(command))
         assert default == AdaptiveConfig()  # the options' defaults are the config's
         set_ = config_of(ap.parse_args(command + ["--no-runners-up", "--spin-weight", "2", "--estimator",
-                                                  "last-cycle", "--robust", "0", "--fallback", "0"]))
-        assert set_ == AdaptiveConfig(runners_up=False, spin_weight=2.0, estimator="last-cycle", robust=0, fallback=0)
+                                                  "last-cycle", "--robust", "0", "--fallback", "0",
+                                                  "--fallback-tail", "2"]))
+        assert set_ == AdaptiveConfig(runners_up=False, spin_weight=2.0, estimator="last-cycle", robust=0, fallback=0,
+                                      fallback_tail=2)
+    with pytest.raises(ConfigError, match="--fallback-tail"):  # out of range: the option named
+        from torchagent.cli.common import adaptive_config
+        adaptive_config(ap.parse_args(["evaluate", "adaptive", "-o", "out", "--fallback-tail", "9"]))
 
 
 def test_replayed_strokes_must_fit_the_agent_that_replays_them():

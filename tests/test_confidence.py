@@ -40,9 +40,10 @@ def test_a_situation_the_library_holds_does_not_escalate(lib):
     assert float(lib["penalty"][entry]) < np.median(lib["penalty"])
 
 
-def test_a_current_twice_the_fastest_escalates_with_the_budget_the_rule_gives(lib):
+@pytest.mark.parametrize("tail", [0, 1])
+def test_a_current_twice_the_fastest_escalates_with_the_budget_the_rule_gives(lib, tail):
     fastest = float(np.linalg.norm(lib["cell_current"], axis=1).max())
-    cfg = AdaptiveConfig(know_current=True, fallback=200, confidence=SPEED)
+    cfg = AdaptiveConfig(know_current=True, fallback=200, confidence=SPEED, fallback_tail=tail)
     run = adapt_run(lib, [f"water.current=[0, {2 * fastest}, 0]"], 3, config=cfg, tell=True)
     ratio = torch.tensor(run["coverage_ratio"])
     assert torch.allclose(ratio[:, SIGNALS.index("current")], torch.full((3,), 2 / cfg.confidence.current,
@@ -50,9 +51,12 @@ def test_a_current_twice_the_fastest_escalates_with_the_budget_the_rule_gives(li
     want = budget(shortfall(ratio), cfg.fallback, cfg.confidence, POPULATION)
     assert torch.all(want == cfg.fallback)  # short by more than `full`: the whole cap
     assert np.all(run["escalated"] == 1)
-    # the search's generations plus one rollout that scores the verified choice at the believed mean
-    assert np.array_equal(run["escalation_rollouts"], want.numpy() + 1)
-    assert np.array_equal(run["rollouts"], 12 * (np.arange(3) > 0) + 27 + want.numpy() + 1)
+    # the search's generations (a candidate and its tail cost 1 + tail rollouts, so the budget buys
+    # budget // (1 + tail) candidates), the verified choice scored so at the believed mean (1 + tail),
+    # and with a tail the choice's own cycle scored once more (1)
+    extra = 1 + tail + (1 if tail else 0)
+    assert np.array_equal(run["escalation_rollouts"], want.numpy() + extra)
+    assert np.array_equal(run["rollouts"], 12 * (np.arange(3) > 0) + 27 + want.numpy() + extra)
 
 
 def test_the_budget_rule_grows_with_the_shortfall_in_whole_generations_up_to_the_cap():
@@ -101,12 +105,52 @@ def test_an_escalated_cycle_searches_from_the_verified_choice_and_keeps_a_better
     # state and water and verify the same candidates; the escalated one then searches
     over = [f"water.current=[0, {2 * 0.055}, 0]"]
     plain = _swim_records(lib, over, AdaptiveConfig(fallback=0, robust=0, know_current=True))
-    searched = _swim_records(lib, over, AdaptiveConfig(fallback=100, robust=0, know_current=True, confidence=SPEED))
+    searched = _swim_records(lib, over, AdaptiveConfig(fallback=100, robust=0, know_current=True, confidence=SPEED,
+                                                       fallback_tail=0))
     assert searched.choice.record["escalated"][0] == 1
     verified, found = float(plain.choice.info["penalty"][0]), float(searched.choice.info["penalty"][0])
     assert found < verified - 1e-3  # the search found a lower penalty at the believed mean ...
     assert not torch.equal(plain.choice.strokes, searched.choice.strokes)  # ... and swims it
     assert float(searched.penalty[0]) < float(plain.penalty[0])  # the truth is the belief here: better swum too
+
+
+def test_an_escalated_search_with_a_tail_scores_each_candidate_with_the_lookups_next_cycle(lib):
+    """With ``fallback_tail`` 1 a candidate's score is its own cycle's and the one the nearest key
+    of its predicted end would swim after it; the search keeps the lowest such score, and the
+    choice's penalty is its own cycle's, as a verified one's."""
+    calls = []
+
+    class Recording(AdaptiveController):
+        def _tail_evaluator(self, obs, water, force_scale, tail):
+            evaluate, own = super()._tail_evaluator(obs, water, force_scale, tail), self._evaluator(obs, water,
+                                                                                                   force_scale)
+
+            def recorded(genes):
+                e = evaluate(genes)
+                calls.append((genes, e, own(genes)))
+                return e
+            return recorded
+
+    world = build_world(load_scene(SCENES / "straight.yaml", [f"water.current=[0, {2 * 0.055}, 0]",
+                                                              "planner.max_cycles=1"]))
+    cfg = AdaptiveConfig(fallback=100, robust=0, know_current=True, confidence=SPEED, fallback_tail=1)
+    rec = swim(world, Recording(world, lib, config=cfg), tell_current=True).records[0]
+    assert rec.choice.record["escalated"][0] == 1 and len(calls) > 2
+    genes = torch.cat([g.reshape(-1, g.shape[-1]) for g, _, _ in calls])
+    score, own = torch.cat([e.reshape(-1) for _, e, _ in calls]), torch.cat([o.reshape(-1) for _, _, o in calls])
+    assert torch.all(score > own)  # the next cycle's eq. (13) and spin cost come on top of the candidate's own
+    chosen = rec.choice.strokes.reshape(1, -1)
+    at = torch.nonzero((genes == chosen).all(1))[:, 0]
+    assert len(at) and float(score[at[0]]) == float(score.min())  # the lowest score found is swum
+    assert float(rec.choice.info["penalty"][0]) == float(own[at[0]])  # its own cycle's penalty, as verified
+
+
+def test_the_tail_is_a_whole_number_of_cycles_in_range():
+    from torchagent.config import ConfigError
+
+    for bad in (-1, 9, 1.5):
+        with pytest.raises(ConfigError, match="fallback_tail"):
+            AdaptiveConfig(fallback_tail=bad).check()
 
 
 def _swim_records(lib, overrides, config):
@@ -171,7 +215,7 @@ def test_report_and_the_overlay_say_why_a_cycle_escalated(lib, tmp_path, capsys)
     run = load_run(out)
     ratio = run["coverage_ratio"][1, SIGNALS.index("current")]  # twice the fastest: the look-ahead's, far short
     assert escalation_text(run, 1).startswith("escalated (") and f"current {ratio:.2f}" in escalation_text(run, 1)
-    assert ratio > 1 and np.all(run["lookahead_rollouts"] == ConfidenceConfig().lookahead)
+    assert ratio > 1 and np.all(run["lookahead_rollouts"] > ConfidenceConfig().lookahead)  # each cycle's candidates
     assert escalation_summary(run)["escalated_share"] == 1.0
 
 
@@ -200,8 +244,11 @@ def test_a_strong_current_escalates_as_its_predicted_cycles_say(lib):
     base = dict(know_current=True, fallback=100, robust=0)
     ahead = adapt_run(lib, over, 2, config=AdaptiveConfig(**base), tell=True)
     speed = adapt_run(lib, over, 2, config=AdaptiveConfig(**base, confidence=SPEED), tell=True)
-    L = ConfidenceConfig().lookahead
-    assert np.all(ahead["lookahead_rollouts"] == L) and np.all(speed["lookahead_rollouts"] == 0)
+    L, cfg = ConfidenceConfig().lookahead, AdaptiveConfig()
+    # the first cycle, then each predicted one's candidates: the k neighbours, their blend, the runners-up, the
+    # strokes before
+    per = 1 + (cfg.k + 1 + lib["runners_up"].shape[1] + 1) * (L - 1)
+    assert np.all(ahead["lookahead_rollouts"] == per) and np.all(speed["lookahead_rollouts"] == 0)
     c = SIGNALS.index("current")
     assert speed["coverage_ratio"][0, c] == pytest.approx(1.2 / 0.8, rel=1e-5)  # the speed over 0.8 x the fastest
     assert ahead["coverage_ratio"][0, c] != pytest.approx(1.2 / 0.8, rel=1e-3)  # the predicted cycles' instead
@@ -211,4 +258,4 @@ def test_a_strong_current_escalates_as_its_predicted_cycles_say(lib):
     escalated = ahead["escalated"][0] == 1
     assert escalated == (shortfall(torch.tensor(ahead["coverage_ratio"][:1]))[0] > 0)
     assert ahead["rollouts"][0] == speed["rollouts"][0] - speed["escalation_rollouts"][0] \
-        + ahead["escalation_rollouts"][0] + L
+        + ahead["escalation_rollouts"][0] + per

@@ -148,6 +148,34 @@ def test_evaluate_takes_the_horizon_of_re_optimisation(tmp_path, capsys):
     assert "--horizon" in err and len(err.strip().splitlines()) == 1 and not (tmp_path / "ev").exists()
 
 
+def test_a_chained_prediction_of_several_candidates_a_cycle_goes_on_from_the_best():
+    """Where a lookup answers m candidates (and ``repeat`` adds the strokes before), each predicted
+    cycle is the best of them: its penalty the lowest of the m one-candidate predictions', and
+    the prediction costs 1 + m rollouts a predicted cycle."""
+    from controllers.sequences import chained_prediction
+
+    world = build_world(load_scene(SCENES / "straight.yaml", SHORT))
+    m, w, weights = world.model, world.water, world.scene.planner.weights
+    start = start_at_origin(m, 3)
+    g = torch.Generator().manual_seed(7)
+    first, later = random_strokes(g, 3, 1, m.n_groups)[:, 0], random_strokes(g, 3, 2, m.n_groups)
+    current = torch.tensor([[0.0, 0.03, 0.0]] * 3, dtype=F64)
+    problem, _ = _problem(world, start)
+    kw = dict(problem=problem, start=start, current=current, force_scale=None, t0=0.0, step_fn=None,
+              weights=weights, band=0.0)
+    alone = [chained_prediction(m, w, world.sim, first, 2, query=lambda ctx, j=j: (torch.zeros(3, dtype=torch.long),
+                                                                                later[:, j]), **kw)
+             for j in range(2)]
+    again = chained_prediction(m, w, world.sim, first, 2, query=lambda ctx: (torch.zeros(3, dtype=torch.long),
+                                                                             first), **kw)
+    both = chained_prediction(m, w, world.sim, first, 2, repeat=True,
+                              query=lambda ctx: (torch.zeros(3, dtype=torch.long), later), **kw)
+    want = torch.minimum(torch.minimum(alone[0]["penalty"], alone[1]["penalty"]), again["penalty"])
+    torch.testing.assert_close(both["penalty"], want, rtol=1e-12, atol=1e-12)
+    assert both["rollouts"] == 1 + 3 and alone[0]["rollouts"] == 2
+    torch.testing.assert_close(both["first"], alone[0]["first"], rtol=0, atol=0)
+
+
 def test_a_chained_prediction_swims_the_looked_up_cycles_from_where_each_ended():
     """The cycles predicted after a choice (controllers/sequences.py ``chained_prediction``), each
     rolled out a cycle at a time from where the one before ended, are the sequence of the choice
@@ -178,6 +206,7 @@ def test_a_chained_prediction_swims_the_looked_up_cycles_from_where_each_ended()
     N = world.sim.steps_per_cycle
     score = sequence_penalty(problem, traj.x[:, ::N], traj.q[:, ::N], m.axis, weights, (0.0, 0.0))
     e1 = penalty_of(problem, _state(traj, N), m.axis, weights, 1)
-    torch.testing.assert_close(e1 + pred["penalty"].sum(1), score, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(pred["first"], e1, rtol=1e-12, atol=1e-12)  # the escalation's tail adds them up
+    torch.testing.assert_close(pred["first"] + pred["penalty"].sum(1), score, rtol=1e-12, atol=1e-12)
     on = problem.path.closest(traj.x[:, N], problem.u0 - problem.windows.back, problem.u0 + problem.windows.ahead)
     torch.testing.assert_close(pred["distance"][:, 0], (traj.x[:, N] - on.point).norm(dim=-1), rtol=1e-12, atol=1e-12)

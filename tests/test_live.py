@@ -112,7 +112,8 @@ def test_the_live_overlay_and_the_players_frame_text_say_whether_the_cycle_escal
     from controllers.confidence import ConfidenceConfig
 
     world = build_world(load_scene(SCENES / "straight.yaml"))
-    cfg = AdaptiveConfig(fallback=40, confidence=ConfidenceConfig(lookahead=0))  # the current read by its speed
+    # the current read by its speed, the escalation scoring its cycle alone: 40 + 1 rollouts
+    cfg = AdaptiveConfig(fallback=40, fallback_tail=0, confidence=ConfidenceConfig(lookahead=0))
     p = LivePlayer(world, AdaptiveController(world, load_library(SHIPPED), config=cfg), off_screen=True,
                    size=(320, 240), resolution=3, worker=False)
     try:

@@ -117,6 +117,10 @@ def verify_args(p) -> None:
                        "distance to the path, spin or current speed past the library's own spread), escalate to a "
                        f"warm-started search of up to N rollouts that cycle (default {d.fallback}; 0: never; "
                        f"else at least {POPULATION})")
+    p.add_argument("--fallback-tail", type=nonneg, default=d.fallback_tail, metavar="T",
+                   help="score each candidate of an escalated search by its cycle and the T cycles the library's "
+                        "lookups would swim after it, so that the choice sets the next lookup up "
+                        f"(default {d.fallback_tail}; 0: its own cycle alone; a candidate costs 1 + T rollouts)")
 
 
 def adaptive_config(args, **kw):
