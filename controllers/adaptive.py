@@ -94,6 +94,7 @@ from .swim import Choice, Observation, check_together, observation_rows
 FALLBACK = 1000  # the default cap on an escalated cycle's rollouts
 POPULATION = 20  # candidates per generation of the escalated search (as re-optimisation's CMA-ES, half)
 REFINE_POPULATION = 10  # and of the refine search, at most
+MIN_GENERATION = 4  # candidates a generation of a warm-started search, at least
 
 
 @dataclass(frozen=True)
@@ -137,6 +138,11 @@ class AdaptiveConfig:
                               f"got {self.fallback_tail}")
         if problem := fallback_problem(self.fallback):
             raise ConfigError("fallback", "", problem)
+        per = self.horizon + (self.fallback_tail if self.horizon == 1 else 0)  # rollouts an escalated candidate
+        if self.fallback and self.fallback < MIN_GENERATION * per:
+            raise ConfigError("fallback", "", f"must be 0 or at least {MIN_GENERATION * per} rollouts: a generation of "
+                              f"{MIN_GENERATION} candidates of {per} rollouts each (the horizon and the tail), "
+                              f"got {self.fallback}")
         for name in ("refine_sigma", "fallback_sigma"):
             if not getattr(self, name) > 0:
                 raise ConfigError(name, "", f"must be > 0, got {getattr(self, name)}")
@@ -476,11 +482,12 @@ class AdaptiveController:
         """The ``current`` ratio ``[n]`` of the agents ``rows`` from the ``confidence.lookahead``
         cycles predicted after their choices' first cycles ``first [B, K, 2]``
         (:func:`~controllers.sequences.chained_prediction`, from the believed mean), and the
-        rollouts it cost an agent. Each predicted cycle is chosen as the controller would choose
-        it there: the best of the blend, the k neighbours and the nearest entry's runners-up of
-        its start (:meth:`_verified_candidates`) and the strokes of the cycle before (a lookup's
-        strokes alone can be far worse than the verified choice, and the signal would read a
-        shortfall the controller does not have)."""
+        rollouts it cost an agent. Each predicted cycle is the best of the candidates verification
+        weighs at its start (:meth:`_verified_candidates`: the blend, the k neighbours, the
+        nearest entry's runners-up) and the strokes of the cycle before, which verification does
+        not weigh at one cycle: an optimistic extra (a lookup's strokes alone can be far worse
+        than the verified choice, and the signal would read a shortfall the controller does not
+        have; with the strokes before it escalated less and held coverage.yaml, measured)."""
         sub, on = observation_rows(obs, rows.tolist()), rows.to(believed.water.device)
         scale = believed.force_scale
         settings = self._score_settings()
@@ -505,7 +512,9 @@ class AdaptiveController:
         if cfg.runners_up:
             runners = self.index.runners_up[idx[:, 0]]
             cands.append(torch.where(torch.isfinite(runners), runners, neighbours[:, :1]))
-        return idx[:, 0], torch.cat(cands, 1)
+        cands, (low, high) = torch.cat(cands, 1), self._bounds()  # within the scene's bounds, as verified
+        M, m, K = cands.shape[:3]
+        return idx[:, 0], torch.minimum(torch.maximum(cands.reshape(M, m, 2 * K), low), high).view(cands.shape)
 
     def _mean_evaluator(self, obs: Observation, water: torch.Tensor, force_scale: torch.Tensor | None,
                         tail: int = 0):
@@ -608,7 +617,7 @@ class AdaptiveController:
         K = H * self.model.n_groups  # the stroke pairs searched
         per = per or H
         candidates = rollouts // per
-        pop = max(4, min(population, candidates))
+        pop = max(MIN_GENERATION, min(population, candidates))
         gens = max(1, candidates // pop)
         ocfg = OptimizerConfig(method="cmaes", bounds_a=self.bounds.bounds_a, bounds_b=self.bounds.bounds_b,
                                cmaes=CMAESConfig(population=pop, generations=gens, sigma0=sigma))

@@ -151,6 +151,11 @@ def test_the_tail_is_a_whole_number_of_cycles_in_range():
     for bad in (-1, 9, 1.5):
         with pytest.raises(ConfigError, match="fallback_tail"):
             AdaptiveConfig(fallback_tail=bad).check()
+    # a cap must hold one generation of 4 candidates, each of 1 + tail rollouts (never spent past the cap)
+    AdaptiveConfig(fallback=20, fallback_tail=4).check()
+    with pytest.raises(ConfigError, match=r"fallback.*at least 24 rollouts"):
+        AdaptiveConfig(fallback=20, fallback_tail=5).check()
+    AdaptiveConfig(fallback=0, fallback_tail=8).check()  # never escalating: any tail
 
 
 def _swim_records(lib, overrides, config):
@@ -215,7 +220,8 @@ def test_report_and_the_overlay_say_why_a_cycle_escalated(lib, tmp_path, capsys)
     run = load_run(out)
     ratio = run["coverage_ratio"][1, SIGNALS.index("current")]  # twice the fastest: the look-ahead's, far short
     assert escalation_text(run, 1).startswith("escalated (") and f"current {ratio:.2f}" in escalation_text(run, 1)
-    assert ratio > 1 and np.all(run["lookahead_rollouts"] > ConfidenceConfig().lookahead)  # each cycle's candidates
+    cfg, L = AdaptiveConfig(), ConfidenceConfig().lookahead  # the first cycle, then each predicted one's candidates
+    assert ratio > 1 and np.all(run["lookahead_rollouts"] == 1 + (cfg.k + 2 + lib["runners_up"].shape[1]) * (L - 1))
     assert escalation_summary(run)["escalated_share"] == 1.0
 
 

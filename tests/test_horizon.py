@@ -150,8 +150,9 @@ def test_evaluate_takes_the_horizon_of_re_optimisation(tmp_path, capsys):
 
 def test_a_chained_prediction_of_several_candidates_a_cycle_goes_on_from_the_best():
     """Where a lookup answers m candidates (and ``repeat`` adds the strokes before), each predicted
-    cycle is the best of them: its penalty the lowest of the m one-candidate predictions', and
-    the prediction costs 1 + m rollouts a predicted cycle."""
+    cycle is the best of them: its penalty the lowest of the m one-candidate predictions', the
+    next cycle goes on from the best one's end with its strokes as "the strokes before", and the
+    prediction costs 1 + m rollouts a predicted cycle."""
     from controllers.sequences import chained_prediction
 
     world = build_world(load_scene(SCENES / "straight.yaml", SHORT))
@@ -174,6 +175,22 @@ def test_a_chained_prediction_of_several_candidates_a_cycle_goes_on_from_the_bes
     torch.testing.assert_close(both["penalty"], want, rtol=1e-12, atol=1e-12)
     assert both["rollouts"] == 1 + 3 and alone[0]["rollouts"] == 2
     torch.testing.assert_close(both["first"], alone[0]["first"], rtol=0, atol=0)
+    # three cycles: the third starts where the second's best ended; with one candidate a cycle
+    # (the best strokes, given) the chain is the same, cycle by cycle
+    three = chained_prediction(m, w, world.sim, first, 3, repeat=True,
+                               query=lambda ctx: (torch.zeros(3, dtype=torch.long), later), **kw)
+    e = torch.stack([alone[0]["penalty"][:, 0], alone[1]["penalty"][:, 0], again["penalty"][:, 0]], 1)
+    chosen = torch.stack([later[:, 0], later[:, 1], first], 1)[torch.arange(3), e.argmin(1)]  # [3, K, 2]
+    answers = [chosen]
+
+    def given(ctx):  # cycle 1: the best strokes; cycle 2: the same candidates and the best as "before"
+        if answers:
+            return torch.zeros(3, dtype=torch.long), answers.pop()
+        return torch.zeros(3, dtype=torch.long), torch.cat([later, chosen[:, None]], 1)
+    ref = chained_prediction(m, w, world.sim, first, 3, query=given, **kw)
+    torch.testing.assert_close(three["penalty"], ref["penalty"], rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(three["distance"], ref["distance"], rtol=1e-12, atol=1e-12)
+    assert three["rollouts"] == 1 + 3 + 3
 
 
 def test_a_chained_prediction_swims_the_looked_up_cycles_from_where_each_ended():

@@ -120,7 +120,8 @@ def verify_args(p) -> None:
     p.add_argument("--fallback-tail", type=nonneg, default=d.fallback_tail, metavar="T",
                    help="score each candidate of an escalated search by its cycle and the T cycles the library's "
                         "lookups would swim after it, so that the choice sets the next lookup up "
-                        f"(default {d.fallback_tail}; 0: its own cycle alone; a candidate costs 1 + T rollouts)")
+                        f"(default {d.fallback_tail}; 0: its own cycle alone; a candidate costs 1 + T rollouts; "
+                        "at --horizon 1: over a horizon the sequence is searched whole)")
 
 
 def adaptive_config(args, **kw):
