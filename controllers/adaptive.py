@@ -259,8 +259,7 @@ class AdaptiveController:
         cands, predicted = fill_by_lookup(self.model, self.water, self.sim, cands, missing, problem=obs.problem,
                                           start=obs.state, current=water, force_scale=believed.force_scale,
                                           t0=obs.t0, step_fn=self.verify_step, lookup=self._nearest)
-        low, high = self._bounds()
-        genes = torch.minimum(torch.maximum(cands.reshape(B, -1, H, 2 * K), low), high).reshape(B, -1, H * 2 * K)
+        genes = self._within_bounds(cands.reshape(B, -1, H, 2 * K)).reshape(B, -1, H * 2 * K)
         spent, penalty, first = float(believed.spent), None, None
         if cfg.verify:
             genes, penalty, first, used = self._verify_sequences(obs, believed, genes)
@@ -302,11 +301,8 @@ class AdaptiveController:
         if new_swim(obs):  # as the belief starts again
             self.warm[rows] = False
         neighbours = self.index.strokes[idx]  # [B, k, K, 2]
-        firsts = [BLENDS[cfg.blend](neighbours, dist)[:, None], neighbours]
-        if cfg.runners_up:
-            runners = self.index.runners_up[idx[:, 0]]  # [B, R, K, 2]
-            firsts.append(torch.where(torch.isfinite(runners), runners, neighbours[:, :1]))
-        chained, chained_missing = with_tail_missing(torch.cat(firsts, 1), H)
+        firsts = self._with_runners_up([BLENDS[cfg.blend](neighbours, dist)[:, None], neighbours], neighbours, idx)
+        chained, chained_missing = with_tail_missing(firsts, H)
         stored, stored_missing = stored_sequences(self.index, idx, H)
         warm, warm_missing = warm_start(self.sequence[rows.to(self.sequence.device)].to(stored))
         fresh = ~self.warm[rows].to(stored.device)
@@ -400,13 +396,8 @@ class AdaptiveController:
             evaluate = self._robust_evaluator(obs)
         else:
             evaluate = self._evaluator(obs, believed.water, believed.force_scale)
-        parts = [proposal[:, None], neighbours]  # [B, 1 + k, K, 2]
-        if self.cfg.runners_up:
-            runners = self.index.runners_up[idx[:, 0]]  # [B, R, K, 2]
-            parts.append(torch.where(torch.isfinite(runners), runners, neighbours[:, :1]))
-        cands = torch.cat(parts, 1)
-        low, high = self._bounds()
-        cands = torch.minimum(torch.maximum(cands.reshape(B, -1, 2 * K), low), high)
+        cands = self._with_runners_up([proposal[:, None], neighbours], neighbours, idx)  # [B, 1 + k (+ R), K, 2]
+        cands = self._within_bounds(cands.reshape(B, -1, 2 * K))
         e = evaluate(cands)
         best = e.argmin(1)
         return cands[torch.arange(B), best].view(B, K, 2), e[torch.arange(B), best], cands.shape[1] * self.draws
@@ -452,6 +443,20 @@ class AdaptiveController:
         from .search import gene_bounds
 
         return gene_bounds(self.bounds, self.model.n_groups, dtype=self.model.dtype, device=self.model.device)
+
+    def _within_bounds(self, genes: torch.Tensor) -> torch.Tensor:
+        """``genes [..., 2K]`` clamped to the scene's stroke bounds."""
+        low, high = self._bounds()
+        return torch.minimum(torch.maximum(genes, low), high)
+
+    def _with_runners_up(self, parts: list[torch.Tensor], neighbours: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+        """The candidates ``parts`` (each ``[B, n_i, K, 2]``) and, with ``runners_up``, the nearest
+        entry's (key ``idx[:, 0]``) runners-up after them, a missing one replaced by the nearest
+        neighbour's strokes (``neighbours [B, k, K, 2]``): ``[B, n, K, 2]``."""
+        if self.cfg.runners_up:
+            runners = self.index.runners_up[idx[:, 0]]  # [B, R, K, 2]
+            parts = [*parts, torch.where(torch.isfinite(runners), runners, neighbours[:, :1])]
+        return torch.cat(parts, 1)
 
     def _coverage(self, obs: Observation, believed: Believed, ctx: torch.Tensor, idx: torch.Tensor,
                   dist: torch.Tensor, penalty: torch.Tensor | None,
@@ -508,13 +513,9 @@ class AdaptiveController:
         cfg = self.cfg
         idx, dist = self.index.query(ctx, cfg.k)
         neighbours = self.index.strokes[idx]
-        cands = [neighbours, BLENDS[cfg.blend](neighbours, dist)[:, None]]
-        if cfg.runners_up:
-            runners = self.index.runners_up[idx[:, 0]]
-            cands.append(torch.where(torch.isfinite(runners), runners, neighbours[:, :1]))
-        cands, (low, high) = torch.cat(cands, 1), self._bounds()  # within the scene's bounds, as verified
-        M, m, K = cands.shape[:3]
-        return idx[:, 0], torch.minimum(torch.maximum(cands.reshape(M, m, 2 * K), low), high).view(cands.shape)
+        cands = self._with_runners_up([neighbours, BLENDS[cfg.blend](neighbours, dist)[:, None]], neighbours, idx)
+        M, m, K = cands.shape[:3]  # within the scene's bounds, as verified
+        return idx[:, 0], self._within_bounds(cands.reshape(M, m, 2 * K)).view(cands.shape)
 
     def _mean_evaluator(self, obs: Observation, water: torch.Tensor, force_scale: torch.Tensor | None,
                         tail: int = 0):

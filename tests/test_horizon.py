@@ -148,6 +148,17 @@ def test_evaluate_takes_the_horizon_of_re_optimisation(tmp_path, capsys):
     assert "--horizon" in err and len(err.strip().splitlines()) == 1 and not (tmp_path / "ev").exists()
 
 
+def _chain(seed, current):
+    """Three agents at the origin of straight.yaml's short swim, a random first cycle ``[3, K, 2]``
+    and two later ones ``[3, 2, K, 2]`` (generator ``seed``), the ``current [3]`` for every agent
+    and the cycle problem: ``(world, start, first, later, current [3, 3], problem)``."""
+    world = build_world(load_scene(SCENES / "straight.yaml", SHORT))
+    start = start_at_origin(world.model, 3)
+    g = torch.Generator().manual_seed(seed)
+    first, later = random_strokes(g, 3, 1, world.model.n_groups)[:, 0], random_strokes(g, 3, 2, world.model.n_groups)
+    return world, start, first, later, torch.tensor([current] * 3, dtype=F64), _problem(world, start)[0]
+
+
 def test_a_chained_prediction_of_several_candidates_a_cycle_goes_on_from_the_best():
     """Where a lookup answers m candidates (and ``repeat`` adds the strokes before), each predicted
     cycle is the best of them: its penalty the lowest of the m one-candidate predictions', the
@@ -155,13 +166,8 @@ def test_a_chained_prediction_of_several_candidates_a_cycle_goes_on_from_the_bes
     prediction costs 1 + m rollouts a predicted cycle."""
     from controllers.sequences import chained_prediction
 
-    world = build_world(load_scene(SCENES / "straight.yaml", SHORT))
+    world, start, first, later, current, problem = _chain(7, [0.0, 0.03, 0.0])
     m, w, weights = world.model, world.water, world.scene.planner.weights
-    start = start_at_origin(m, 3)
-    g = torch.Generator().manual_seed(7)
-    first, later = random_strokes(g, 3, 1, m.n_groups)[:, 0], random_strokes(g, 3, 2, m.n_groups)
-    current = torch.tensor([[0.0, 0.03, 0.0]] * 3, dtype=F64)
-    problem, _ = _problem(world, start)
     kw = dict(problem=problem, start=start, current=current, force_scale=None, t0=0.0, step_fn=None,
               weights=weights, band=0.0)
     alone = [chained_prediction(m, w, world.sim, first, 2, query=lambda ctx, j=j: (torch.zeros(3, dtype=torch.long),
@@ -200,12 +206,8 @@ def test_a_chained_prediction_swims_the_looked_up_cycles_from_where_each_ended()
     plus the predicted ones' is the sequence's score; the lookups see the predicted ends' contexts."""
     from controllers.sequences import chained_prediction
 
-    world = build_world(load_scene(SCENES / "straight.yaml", SHORT))
+    world, start, first, later, current, problem = _chain(6, [0.01, 0.02, 0.0])
     m, w, weights = world.model, world.water, world.scene.planner.weights
-    start = start_at_origin(m, 3)
-    g = torch.Generator().manual_seed(6)
-    first, later = random_strokes(g, 3, 1, m.n_groups)[:, 0], random_strokes(g, 3, 2, m.n_groups)
-    current = torch.tensor([[0.01, 0.02, 0.0]] * 3, dtype=F64)
     seen = []
 
     def query(ctx):  # the c-th lookup answers the c-th cycle of `later`, key c for every agent
@@ -213,7 +215,6 @@ def test_a_chained_prediction_swims_the_looked_up_cycles_from_where_each_ended()
         c = len(seen) - 1
         return torch.full((3,), c), later[:, c]
 
-    problem, _ = _problem(world, start)
     pred = chained_prediction(m, w, world.sim, first, 3, problem=problem, start=start, current=current,
                               force_scale=None, t0=0.0, step_fn=None, query=query, weights=weights, band=0.0)
     assert pred["penalty"].shape == (3, 2) and pred["distance"].shape == (3, 2)
