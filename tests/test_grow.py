@@ -240,7 +240,8 @@ def test_the_shipped_growth_cases_fit_the_shipped_library_and_are_not_evaluation
     from controllers.library import SHIPPED
 
     job = load_job(SHIPPED, SCENES / "cases" / "grow.yaml")  # every case's scene fits the library
-    files = ("adaptive", "adaptive_validation", "robust", "coverage", "lookahead", "lookahead_blind", "strong_blind")
+    files = ("adaptive", "adaptive_validation", "robust", "coverage", "lookahead", "lookahead_blind", "strong_blind",
+             "noise_seeds")
     seen = {(case.scene.resolve(), str(case.current)) for name in files
             for case in load_cases(SCENES / "cases" / f"{name}.yaml").cases}
     for case in job.cases.cases:
