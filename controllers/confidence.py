@@ -12,8 +12,10 @@ Five ratios per agent and cycle (``SIGNALS``), each 1 at its threshold and large
 - ``path``: the distance to the path at the cycle's start over ``path`` body lengths;
 - ``spin``: the body's spin at the cycle's start (rad per cycle) over the ``quantile`` of the
   entries' spins;
-- ``current``: the believed current's speed over the fastest the library was built for (its
-  contexts see the water relative to the body, so a current beyond the sweep can look near).
+- ``current``: the believed current's speed over the fastest the library's sweep was built for
+  (its contexts see the water relative to the body, so a current beyond the sweep can look
+  near). Grown cells (``library grow``) do not move it: they extend the library along the
+  cases they were grown from, not over every path shape and direction the sweep crossed.
   With ``lookahead`` L >= 2 (the default 2), where that speed is past its threshold the signal
   reads what the next L - 1 cycles are predicted to be instead (:func:`lookahead_ratio`): the
   verified choice, then at each predicted end the best of the candidates verification would
@@ -50,7 +52,7 @@ class ConfidenceConfig:
     penalty: float = 1.15  # the verified penalty over the nearest entry's own, at most
     path: float = 0.1  # body lengths from the path at a cycle's start
     spin: float = 1.0  # factor on the spin threshold
-    current: float = 0.8  # factor on the fastest current of the library
+    current: float = 0.8  # factor on the fastest current of the library's sweep (its built cells)
     floor: float = 0.25  # share of the cap a shortfall just above 0 gets
     full: float = 1.0  # the shortfall that gets the whole cap
     lookahead: int = 2  # cycles a current past its threshold is judged over (0 or 1: by its speed alone)
@@ -93,7 +95,7 @@ class Reference:
         entry up to ``_SAMPLE``, else an even stride of them; the cells grown from one case's
         swims count as one, since they lie along one trajectory) and the entries' spins (the
         context's spin block): the lookup and spin thresholds before their factors; and the
-        fastest current of the library's cells."""
+        fastest current of the library's built cells (:func:`swept_fastest`)."""
         n = lib.n_entries
         cell = torch.as_tensor(_groups(lib)[lib["cell"]], device=index.keys.device)[index.entry]  # [N'] per key
         pick = torch.arange(0, n, max(1, -(-n // _SAMPLE)), device=index.keys.device)
@@ -106,8 +108,20 @@ class Reference:
         near = near[torch.isfinite(near)]
         lookup = float(torch.quantile(near.double(), quantile)) if len(near) else float("inf")
         spin = np.linalg.norm(lib["context"][:, block_slices()["spin"]], axis=1)
-        fastest = float(np.linalg.norm(lib["cell_current"], axis=1).max()) if lib.n_cells else 0.0
-        return Reference(lookup, float(np.quantile(spin, quantile)), fastest)
+        return Reference(lookup, float(np.quantile(spin, quantile)), swept_fastest(lib))
+
+
+def swept_fastest(lib: Library) -> float:
+    """The fastest current (m/s) of the cells a spec's sweep built (``cell_origin`` ""), or of
+    every cell where none was built so (a library of grown cells alone); 0 without cells. A
+    grown library's cells faster than its sweep lie along the few paths and directions of the
+    cases they were grown from, so the sweep's fastest stays the speed up to which every shape
+    and direction is covered."""
+    if not lib.n_cells:
+        return 0.0
+    speed = np.linalg.norm(lib["cell_current"], axis=1)
+    built = np.array([not str(o) for o in lib["cell_origin"]]) if "cell_origin" in lib else np.ones(len(speed), bool)
+    return float(speed[built].max() if built.any() else speed.max())
 
 
 def _groups(lib: Library) -> np.ndarray:

@@ -22,7 +22,9 @@ from torchagent.config import AgentConfig, ConfigError, parse_agent
 from torchagent.runfile import save_npz
 
 FORMAT = "torchagent-library"
-SHIPPED = Path(__file__).resolve().parent / "libraries" / "jellyfish.npz"  # the default library
+# the default library: the sweep of jellyfish.npz (also shipped) and the cells grown from grow.yaml's
+# swims (``library grow``), which reach currents of up to 0.069 m/s (docs/library.md, "The shipped libraries")
+SHIPPED = Path(__file__).resolve().parent / "libraries" / "jellyfish_grown.npz"
 VERSION = 1
 # field -> shape (None: any length; N entries, C cells, K groups, R runners-up, D context size)
 ENTRY_FIELDS = {

@@ -12,13 +12,15 @@ from torchagent.scene import build_world
 
 from .conftest import ROOT, SCENES
 
+# the shipped sweep library (the default, jellyfish_grown.npz, is it and grown cells): the tests'
+# figures and fixtures were taken on it, and its 6,496 entries index faster
 SHIPPED = ROOT / "controllers" / "libraries" / "jellyfish.npz"
 NOISE = "observation_noise={position: 0.01, velocity: 0.003, heading: 2, spin: 0.01, seed: 4}"
 
 
 @pytest.fixture(scope="session")
 def lib():
-    """The shipped library, loaded once a test run (its derived tables, built at first use, with it)."""
+    """The shipped sweep library, loaded once a test run (its derived tables, built at first use, with it)."""
     return load_library(SHIPPED)
 
 

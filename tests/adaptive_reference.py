@@ -57,9 +57,10 @@ def flatten(runs: dict[str, dict]) -> dict[str, np.ndarray]:
 
 
 def main() -> int:
-    from controllers.library import SHIPPED, load_library
+    from controllers.library import load_library
 
-    np.savez_compressed(FIXTURE, **flatten(reference_runs(load_library(SHIPPED))))
+    sweep = ROOT / "controllers" / "libraries" / "jellyfish.npz"  # the tests' library (adaptive_helpers.SHIPPED)
+    np.savez_compressed(FIXTURE, **flatten(reference_runs(load_library(sweep))))
     print(f"wrote {FIXTURE}")
     return 0
 

@@ -10,7 +10,9 @@ import pytest
 import torch
 
 from controllers.adaptive import POPULATION, AdaptiveConfig, AdaptiveController
-from controllers.confidence import SIGNALS, ConfidenceConfig, Reference, budget, lookahead_ratio, ratios, shortfall
+from controllers.confidence import (SIGNALS, ConfidenceConfig, Reference, budget, lookahead_ratio, ratios, shortfall,
+                                   swept_fastest)
+from controllers.library import Library, load_library
 from controllers.lookup import LibraryIndex
 from controllers.swim import swim
 from torchagent.cli import main
@@ -87,6 +89,22 @@ def test_the_lookup_reference_leaves_the_entrys_own_cell_out(lib):
     ref = Reference.of(lib, index, 0.95)
     assert ref.lookup > 0  # an entry's own cell (and its mirror images) would give 0
     assert ref.current == pytest.approx(0.055)
+
+
+def test_the_current_reference_is_the_sweeps_fastest_not_a_grown_cells():
+    # grown cells faster than the sweep lie along a few cases' paths: the current signal keeps
+    # the sweep's fastest, and a library of grown cells alone has its own fastest
+    def library(speeds, origins):
+        return Library({"cell_current": np.array([[0.0, s, 0.0] for s in speeds]), "cell_origin": np.array(origins),
+                        "cell_seed": np.arange(len(speeds))})
+
+    assert swept_fastest(library([0.0, 0.03, 0.05, 0.069], ["", "", "", "grow:grow.yaml:fast"])) == pytest.approx(0.05)
+    assert swept_fastest(library([0.02, 0.069], ["grow:a.yaml:x", "grow:a.yaml:y"])) == pytest.approx(0.069)
+    assert swept_fastest(library([], [])) == 0.0
+    shipped = load_library(SHIPPED.parent / "jellyfish_grown.npz")
+    grown = np.char.startswith(shipped["cell_origin"].astype(str), "grow:")
+    speed = np.linalg.norm(shipped["cell_current"], axis=1)
+    assert speed[grown].max() > 0.065 and swept_fastest(shipped) == pytest.approx(0.055)
 
 
 def test_fallback_0_is_the_controller_without_escalation_bit_for_bit(lib):

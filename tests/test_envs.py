@@ -129,8 +129,8 @@ def test_the_adaptive_controller_through_the_env_swims_as_torchagent_adapt_to_th
     from torchagent.runfile import load_run
 
     sets = sets + [f"planner.max_cycles={cycles}"]
-    assert main(["adapt", "straight", "-o", str(tmp_path / "a.npz"), "-q", "--estimator", estimator]
-                + [a for s in sets for a in ("--set", s)]) == 0
+    assert main(["adapt", "straight", "-o", str(tmp_path / "a.npz"), "-q", "--estimator", estimator,
+                 "--library", str(SHIPPED)] + [a for s in sets for a in ("--set", s)]) == 0
     run = load_run(tmp_path / "a.npz")
     env = envs.SwimVectorEnv("straight", 1, overrides=sets)
     noise = env.base.observation_noise

@@ -51,7 +51,8 @@ def installed(tmp_path_factory):
     with zipfile.ZipFile(wheel) as zf:
         held = set(zf.namelist())
     assert {f"torchagent/scenes_data/{rel}" for rel in shipped.files()} <= held
-    assert {"torchagent/native_step.c", "controllers/libraries/jellyfish.npz"} <= held
+    assert {"torchagent/native_step.c", "controllers/libraries/jellyfish.npz",
+            "controllers/libraries/jellyfish_grown.npz"} <= held
     venv = tmp / "venv"
     _run([sys.executable, "-m", "venv", "--without-pip", str(venv)])
     python = venv / "bin" / "python"
