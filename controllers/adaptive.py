@@ -79,8 +79,8 @@ from torchagent.rollout import Current, State, rollout, step_for
 from torchagent.scene import World
 
 from .belief import ESTIMATORS, Believed, new_swim
-from .confidence import (MAX_LOOKAHEAD, SIGNALS, ConfidenceConfig, Reference, budget, lookahead_ratio, ratios,
-                         shortfall)
+from .confidence import (MAX_LOOKAHEAD, SIGNALS, ConfidenceConfig, Reference, budget, entry_reference,
+                         lookahead_ratio, ratios, shortfall)
 from .context import block_slices, body_spin, context
 from .cycle import penalty_of, problem_rows, shifted_problem
 from .estimator import N as BELIEF_SIZE, BeliefConfig
@@ -471,9 +471,9 @@ class AdaptiveController:
         conf, water = self.cfg.confidence, believed.water
         spin = ctx[:, block_slices()["spin"]].norm(dim=-1)
         off = (obs.state.x - obs.problem.p0).norm(dim=-1) / self.model.body_length
-        r = ratios(conf, self.reference, distance=dist[:, 0], penalty=penalty,
-                   entry_penalty=self.entry_penalty[self.index.entry[idx[:, 0]]], path_distance=off, spin=spin,
-                   current=water)
+        entry = entry_reference(conf, self.entry_penalty[self.index.entry[idx]], dist)  # the k neighbours'
+        r = ratios(conf, self.reference, distance=dist[:, 0], penalty=penalty, entry_penalty=entry,
+                   path_distance=off, spin=spin, current=water)
         checked = torch.zeros(r.shape[0], dtype=torch.float64)
         fast = torch.nonzero(r[:, SIGNALS.index("current")] > 1)[:, 0].cpu()
         if conf.lookahead >= 2 and penalty is not None and len(fast):

@@ -7,8 +7,12 @@ Five ratios per agent and cycle (``SIGNALS``), each 1 at its threshold and large
   library's own spread: the ``quantile`` of the distances from its entries to the nearest key of
   *another cell* (a situation as new to the library as one of its own cells is to the rest);
 - ``penalty``: the score the verified choice is expected to get (eq. 13 plus the spin charge),
-  over ``penalty`` times the penalty the nearest entry achieved in its own search (where the
-  library knows the situation, its strokes do about as well here as they did there);
+  over ``penalty`` times what the library's entries achieved in their own searches (where the
+  library knows the situation, its strokes do about as well here as they did there): with
+  ``reference`` ``neighbours`` (the default) the k neighbours' own penalties weighted by the
+  inverse of their lookup distances (:func:`entry_reference`; one entry's penalty is one
+  search's outcome in one situation, and the nearest can be a lucky one), with ``nearest`` the
+  nearest entry's alone;
 - ``path``: the distance to the path at the cycle's start over ``path`` body lengths;
 - ``spin``: the body's spin at the cycle's start (rad per cycle) over the ``quantile`` of the
   entries' spins;
@@ -40,6 +44,7 @@ from .library import Library
 from .lookup import LibraryIndex
 
 SIGNALS = ("lookup", "penalty", "path", "spin", "current")
+REFERENCES = ("neighbours", "nearest")  # what the penalty signal's entry penalty is (entry_reference)
 MAX_LOOKAHEAD = 8  # cycles
 _SAMPLE = 2000  # entries whose leave-one-cell-out distance sets the lookup reference
 _CHUNK = 256
@@ -56,11 +61,15 @@ class ConfidenceConfig:
     floor: float = 0.25  # share of the cap a shortfall just above 0 gets
     full: float = 1.0  # the shortfall that gets the whole cap
     lookahead: int = 2  # cycles a current past its threshold is judged over (0 or 1: by its speed alone)
+    reference: str = "neighbours"  # REFERENCES: the penalty signal's entry penalty (entry_reference)
 
     def check(self) -> None:
         """Raise ConfigError naming the first setting out of range."""
         from torchagent.config import ConfigError
 
+        if self.reference not in REFERENCES:
+            raise ConfigError("confidence.reference", "", f"must be one of {', '.join(REFERENCES)}, "
+                              f"got {self.reference!r}")
         if not 0.0 < self.quantile <= 1.0:
             raise ConfigError("confidence.quantile", "", f"must be in (0, 1], got {self.quantile}")
         for name in ("lookup", "penalty", "path", "spin", "current", "full"):
@@ -150,6 +159,19 @@ def ratios(cfg: ConfidenceConfig, ref: Reference, *, distance: torch.Tensor, pen
     return torch.stack([_over(distance, cfg.lookup * ref.lookup), by_entry, _over(path_distance, cfg.path),
                         _over(spin, cfg.spin * ref.spin), _over(current.norm(dim=-1), cfg.current * ref.current)],
                        1).to(torch.float64)
+
+
+def entry_reference(cfg: ConfidenceConfig, penalty: torch.Tensor, distance: torch.Tensor) -> torch.Tensor:
+    """The penalty signal's reference ``[B]`` from the k neighbours' own search penalties
+    ``penalty [B, k]`` at lookup distances ``distance [B, k]`` (nearest first): with
+    ``cfg.reference`` ``nearest`` the first's; with ``neighbours`` their mean weighted by
+    ``1 / distance``, an exact match (distance <= 1e-9) its own penalty alone."""
+    if cfg.reference == "nearest":
+        return penalty[:, 0]
+    d = distance.to(penalty)
+    exact = d <= 1e-9
+    w = torch.where(exact.any(1, keepdim=True), exact.to(d), 1.0 / d.clamp_min(1e-9))
+    return (w * penalty).sum(1) / w.sum(1)
 
 
 def lookahead_ratio(cfg: ConfidenceConfig, *, penalty: torch.Tensor, entry_penalty: torch.Tensor,

@@ -33,7 +33,8 @@ def _swim(lib, cycles, config, overrides=(SIDE,), tell=False):
 
 def test_one_cycle_is_the_controller_from_before_horizons_bit_for_bit(lib):
     want = dict(np.load(FIXTURE))
-    got = flatten(reference_runs(lib, horizon=1, fallback_tail=0))  # an escalation scoring its cycle alone
+    # an escalation scoring its cycle alone, the penalty signal against the nearest entry alone
+    got = flatten(reference_runs(lib, horizon=1, fallback_tail=0, confidence=ConfidenceConfig(reference="nearest")))
     # no field added at one cycle (no sequence, no horizon) but the coverage's look-ahead rollouts,
     # none here: these currents are within the library's, where nothing is predicted
     ahead = {key: got.pop(key) for key in [k for k in got if k.endswith("/lookahead_rollouts")]}

@@ -10,13 +10,13 @@ import pytest
 import torch
 
 from controllers.adaptive import POPULATION, AdaptiveConfig, AdaptiveController
-from controllers.confidence import (SIGNALS, ConfidenceConfig, Reference, budget, lookahead_ratio, ratios, shortfall,
-                                   swept_fastest)
+from controllers.confidence import (SIGNALS, ConfidenceConfig, Reference, budget, entry_reference, lookahead_ratio,
+                                   ratios, shortfall, swept_fastest)
 from controllers.library import Library, load_library
 from controllers.lookup import LibraryIndex
 from controllers.swim import swim
 from torchagent.cli import main
-from torchagent.config import load_scene
+from torchagent.config import ConfigError, load_scene
 from torchagent.runfile import escalation_summary, escalation_text
 from torchagent.scene import build_world
 
@@ -105,6 +105,20 @@ def test_the_current_reference_is_the_sweeps_fastest_not_a_grown_cells():
     grown = np.char.startswith(shipped["cell_origin"].astype(str), "grow:")
     speed = np.linalg.norm(shipped["cell_current"], axis=1)
     assert speed[grown].max() > 0.065 and swept_fastest(shipped) == pytest.approx(0.055)
+
+
+def test_the_penalty_reference_weighs_the_neighbours_by_their_nearness():
+    penalty = torch.tensor([[1.0, 2.0, 4.0]], dtype=torch.float64)
+    near = torch.tensor([[1.0, 2.0, 4.0]], dtype=torch.float64)
+    weighed = float(entry_reference(ConfidenceConfig(), penalty, near)[0])
+    assert weighed == pytest.approx((1 / 1 + 2 / 2 + 4 / 4) / (1 + 1 / 2 + 1 / 4))  # 1 / distance weights
+    assert float(entry_reference(ConfidenceConfig(reference="nearest"), penalty, near)[0]) == 1.0
+    # the nearer neighbour weighs more: its penalty pulls the reference its way
+    assert float(entry_reference(ConfidenceConfig(), penalty.flip(1), near)[0]) > 2.0 > weighed
+    exact = torch.tensor([[0.0, 2.0, 4.0]], dtype=torch.float64)  # the situation is an entry's own
+    assert float(entry_reference(ConfidenceConfig(), penalty, exact)[0]) == 1.0
+    with pytest.raises(ConfigError, match="confidence.reference"):
+        ConfidenceConfig(reference="nearst").check()
 
 
 def test_fallback_0_is_the_controller_without_escalation_bit_for_bit(lib):
