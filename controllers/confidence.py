@@ -41,7 +41,7 @@ import torch
 
 from .context import block_slices
 from .library import Library
-from .lookup import LibraryIndex
+from .lookup import LibraryIndex, blend_idw
 
 SIGNALS = ("lookup", "penalty", "path", "spin", "current")
 REFERENCES = ("neighbours", "nearest")  # what the penalty signal's entry penalty is (entry_reference)
@@ -54,7 +54,7 @@ _CHUNK = 256
 class ConfidenceConfig:
     quantile: float = 0.95  # of the library's own lookup distances and spins: their thresholds
     lookup: float = 1.0  # factor on the lookup threshold
-    penalty: float = 1.15  # the verified penalty over the nearest entry's own, at most
+    penalty: float = 1.15  # the verified penalty over the entries' own (reference), at most
     path: float = 0.1  # body lengths from the path at a cycle's start
     spin: float = 1.0  # factor on the spin threshold
     current: float = 0.8  # factor on the fastest current of the library's sweep (its built cells)
@@ -165,13 +165,11 @@ def entry_reference(cfg: ConfidenceConfig, penalty: torch.Tensor, distance: torc
     """The penalty signal's reference ``[B]`` from the k neighbours' own search penalties
     ``penalty [B, k]`` at lookup distances ``distance [B, k]`` (nearest first): with
     ``cfg.reference`` ``nearest`` the first's; with ``neighbours`` their mean weighted by
-    ``1 / distance``, an exact match (distance <= 1e-9) its own penalty alone."""
+    ``1 / distance`` (:func:`~controllers.lookup.blend_idw` at power 1), an exact match its own
+    penalty alone."""
     if cfg.reference == "nearest":
         return penalty[:, 0]
-    d = distance.to(penalty)
-    exact = d <= 1e-9
-    w = torch.where(exact.any(1, keepdim=True), exact.to(d), 1.0 / d.clamp_min(1e-9))
-    return (w * penalty).sum(1) / w.sum(1)
+    return blend_idw(penalty[:, :, None, None], distance.to(penalty), power=1.0)[:, 0, 0]
 
 
 def lookahead_ratio(cfg: ConfidenceConfig, *, penalty: torch.Tensor, entry_penalty: torch.Tensor,

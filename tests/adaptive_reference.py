@@ -59,8 +59,9 @@ def flatten(runs: dict[str, dict]) -> dict[str, np.ndarray]:
 def main() -> int:
     from controllers.library import load_library
 
-    sweep = ROOT / "controllers" / "libraries" / "jellyfish.npz"  # the tests' library (adaptive_helpers.SHIPPED)
-    np.savez_compressed(FIXTURE, **flatten(reference_runs(load_library(sweep))))
+    from .adaptive_helpers import SHIPPED  # the tests' library, the sweep
+
+    np.savez_compressed(FIXTURE, **flatten(reference_runs(load_library(SHIPPED))))
     print(f"wrote {FIXTURE}")
     return 0
 
