@@ -29,6 +29,7 @@ import yaml
 import torchagent
 from torchagent.backends import build_of, check_backend, resolve_backend
 from torchagent.config import ConfigError
+from torchagent.reading import load_yaml
 from torchagent.rollout import State
 from torchagent.runfile import agent_to_yaml
 from torchagent.scene import build_world
@@ -191,4 +192,4 @@ def merge(spec: LibrarySpec, parts: Path, out: Path) -> Path:
 
 def _ray_shard(_shared, spec_text: str, source: str, index: int, backend: str | None) -> dict:
     """A Ray task: rebuild the spec from its text (the agent is inline) and build one shard."""
-    return build_shard(parse_spec(yaml.safe_load(spec_text), source), index, backend=backend)
+    return build_shard(parse_spec(load_yaml(spec_text), source), index, backend=backend)

@@ -37,10 +37,10 @@ from typing import Callable
 import numpy as np
 import yaml
 
-from torchagent.config import ConfigError, ObservationNoiseConfig, load_scene, true_scene
 from torchagent.agree import batch_key
+from torchagent.config import ConfigError, ObservationNoiseConfig, load_scene, true_scene
 from torchagent.flowconfig import with_absolute_files
-from torchagent.reading import Section, read_yaml
+from torchagent.reading import Section, load_yaml, read_yaml
 from torchagent.runfile import estimate_errors, save_run
 from torchagent.scene import build_world
 
@@ -147,7 +147,7 @@ def case_scene(cases: Cases, case: Case, *, still: bool = False, extra: tuple[st
 def told_truth(scene):
     """The scene of a controller told the truth: the true water and body, no noise. Its text
     (kept in run files) says so in a comment and holds neither ``truth`` nor ``observation_noise``."""
-    data = yaml.safe_load(scene.text) or {}
+    data = load_yaml(scene.text) or {}
     told = {k: data.pop(k) for k in ("truth", "observation_noise") if k in data}
     text = f"# told the truth: {json.dumps(told)}\n" + yaml.safe_dump(data, sort_keys=False)
     return replace(true_scene(scene), observation_noise=ObservationNoiseConfig(), text=text)

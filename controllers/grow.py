@@ -46,6 +46,7 @@ from torchagent.backends import build_difference, build_of, describe_build
 from torchagent.bezier import split3
 from torchagent.config import MAX_HORIZON, ConfigError, SceneConfig, parse_scene
 from torchagent.path import CubicPath
+from torchagent.reading import load_yaml
 from torchagent.scene import build_world
 
 from .adaptive import FALLBACK, AdaptiveConfig, AdaptiveController, fallback_problem
@@ -53,8 +54,7 @@ from .build import build_backend, search_cells
 from .cycle import Windows
 from .evaluate import BACK_ON_PATH, Cases, case_scene, load_cases
 from .library import ENTRY_FIELDS, Library, load_library, merge_libraries, save_library, specs
-from .shards import (check_version, digest, load_shard, plan_shards, prepare_parts, run_shards, save_shard,
-                     step_build)
+from .shards import check_version, digest, load_shard, plan_shards, prepare_parts, run_shards, save_shard, step_build
 from .sweep import LibrarySpec, _perpendicular, _tilted, parse_spec
 from .swim import swim
 
@@ -357,7 +357,7 @@ def grown_fields(job: GrowJob, collected: list[dict], searched: list[dict], situ
         "cell_origin": np.array(origins, dtype=str), "cell_origin_time": np.array([s["time"] for s in situations],
                                                                                 dtype=np.float64).reshape(n),
     })
-    record = yaml.safe_load(job.text)
+    record = load_yaml(job.text)
     record.pop("scenes")
     record |= {"optimizer": job.base.base.get("optimizer", {}), "collected": n}
     grown.update({k: lib[k] for k in ("format", "version", "agent", "agent_checksum", "settings", "context_names",

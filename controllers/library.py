@@ -19,6 +19,7 @@ import yaml
 from torchagent.agree import check_library, library_settings
 from torchagent.backends import build_difference, build_of, describe_build
 from torchagent.config import AgentConfig, ConfigError, parse_agent
+from torchagent.reading import load_yaml
 from torchagent.runfile import save_npz
 
 FORMAT = "torchagent-library"
@@ -98,10 +99,10 @@ class Library(dict):
         return self.tables.get("successor", (), lambda: successors(self["cell"], self["cycle"]))
 
     def agent_config(self) -> AgentConfig:
-        return parse_agent(yaml.safe_load(self["agent"]), f"{self.source} (agent)")
+        return parse_agent(load_yaml(self["agent"]), f"{self.source} (agent)")
 
     def settings(self) -> dict:
-        return yaml.safe_load(self["settings"])
+        return load_yaml(self["settings"])
 
     def check_world(self, world) -> None:
         """Raise ConfigError unless the library was built for this world's agent and settings
@@ -176,7 +177,7 @@ def load_library(path: str | Path) -> Library:
 
 def specs(lib: Library) -> list[dict]:
     """The build specs a library came from: one, or those of every library merged into it."""
-    spec = yaml.safe_load(lib["spec"]) or {}
+    spec = load_yaml(lib["spec"]) or {}
     return list(spec["merged"]) if isinstance(spec, dict) and "merged" in spec else [spec]
 
 
@@ -275,9 +276,9 @@ def summary(lib: Library) -> dict:
         "mean_penalty": float(lib["penalty"].mean()) if lib.n_entries else float("nan"),
         "context_size": int(lib["context"].shape[1]),
         "runners_up": int(lib["runners_up"].shape[1]),
-        "agent": yaml.safe_load(lib["agent"]).get("name", "agent"),
+        "agent": load_yaml(lib["agent"]).get("name", "agent"),
         "agent_checksum": lib["agent_checksum"],
-        "symmetries": len(yaml.safe_load(lib["agent"]).get("symmetries", []) or []),
+        "symmetries": len(load_yaml(lib["agent"]).get("symmetries", []) or []),
         "settings": lib.settings(),
         "optimizer": optimizers[0] if all(o == optimizers[0] for o in optimizers) else optimizers,
         "merged_from": len(optimizers),

@@ -24,7 +24,7 @@ import numpy as np
 import yaml
 
 from torchagent.config import ConfigError, SceneConfig, parse_scene
-from torchagent.reading import Section, parse_section, setting
+from torchagent.reading import Section, load_yaml, parse_section, setting
 from torchagent.runfile import agent_to_yaml
 from torchagent.shipped import DEFAULT_AGENT
 
@@ -130,7 +130,7 @@ class LibrarySpec:
         data = copy.deepcopy(self.base)
         ctrl = path_shape(cell.shape, cell.curvature, self.length, body_length)
         data.setdefault("water", {})["current"] = list(cell.current) if not cell.field else \
-            {"field": "sum", "parts": [yaml.safe_load(cell.field), {"field": "uniform", "velocity": list(cell.current)}]}
+            {"field": "sum", "parts": [load_yaml(cell.field), {"field": "uniform", "velocity": list(cell.current)}]}
         data["path"] = {"control_points": ctrl.tolist()}
         data["seed"] = int(cell.seed)
         if cell.start == "perturbed":
@@ -239,7 +239,7 @@ def parse_spec(data: dict, source: str, base_dir: str | Path = ".") -> LibrarySp
         agent_path = Path(agent_raw) if Path(agent_raw).is_absolute() else Path(base_dir) / agent_raw
         if not agent_path.is_file():
             raise ConfigError(source, "agent", f"agent file {agent_path} not found")
-        agent_raw = yaml.safe_load(agent_to_yaml(load_agent(agent_path)))
+        agent_raw = load_yaml(agent_to_yaml(load_agent(agent_path)))
     base = {"agent": agent_raw}
     for key in SCENE_KEYS[1:]:
         if top.has(key):

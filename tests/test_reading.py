@@ -106,3 +106,24 @@ def test_the_choices_are_the_registries():
     assert choices("evaluate", "methods") == list(METHODS)
     lib = next(a for a in sub["library"]._actions if a.dest == "library_command").choices
     assert next(a.choices for a in lib["build"]._actions if a.dest == "engine") == list(ENGINES)
+
+
+def test_every_shipped_yaml_file_reads_as_pyyamls_own_safe_loader_reads_it():
+    """``load_yaml`` parses with libyaml where PyYAML has it; the values must be the pure-Python
+    safe loader's, on every shipped scene, agent, case, spec and diagnosis file."""
+    import yaml
+
+    from torchagent.reading import load_yaml
+
+    files = sorted([*SCENES.rglob("*.yaml"), *(SCENES.parent / "tools").rglob("*.yaml")])
+    assert len(files) > 30
+    for path in files:
+        text = path.read_text()
+        assert load_yaml(text) == yaml.load(text, Loader=yaml.SafeLoader), path
+
+
+def test_bad_yaml_is_one_line_naming_the_file_and_its_line(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("water:\n  density: [1000,\n  current: 2\n")
+    with pytest.raises(ConfigError, match=r"bad\.yaml.*not valid YAML at line \d"):
+        load_scene(bad)

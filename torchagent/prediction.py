@@ -27,10 +27,10 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-import yaml
 
 from .config import parse_scene
 from .observation import world_inertia
+from .reading import load_yaml
 from .rollout import Current, State, make_step, rollout
 from .runfile import cycle_starts
 from .scene import World, build_world
@@ -79,7 +79,7 @@ def belief_world(run) -> World:
     swum in float32, the scene's default, is predicted to within float32's rounding)."""
     scene = run.scene_dict()
     scene = {k: v for k, v in (scene if isinstance(scene, dict) else {}).items() if k != "truth"}
-    scene["agent"] = yaml.safe_load(str(run["agent"]))
+    scene["agent"] = load_yaml(str(run["agent"]))
     return build_world(parse_scene(scene, f"{run.source} (scene)"), dtype="float64", device="cpu")
 
 

@@ -14,6 +14,7 @@ import yaml
 
 from .config import AgentConfig, ConfigError, SimConfig, parse_agent
 from .durable import write_file
+from .reading import load_yaml
 
 REQUIRED = {
     "time": (None,),
@@ -174,7 +175,7 @@ def belief_errors(run) -> dict:
         return out
     starts = np.asarray(run["cycle_start"])[:-1]
     true_x, true_q = np.asarray(run["position"])[starts], np.asarray(run["orientation"])[starts]
-    mass = float(yaml.safe_load(str(run["agent"])).get("mass", 1.0)) if "agent" in run else 1.0
+    mass = float(load_yaml(str(run["agent"])).get("mass", 1.0)) if "agent" in run else 1.0
     true_v = np.asarray(run["momentum"])[starts] / mass
     rms = lambda d: float(np.sqrt(np.mean(np.sum(np.asarray(d) ** 2, axis=-1))))  # noqa: E731
     for what in ("believed", "observed"):
@@ -227,10 +228,10 @@ class Run(dict):
         return str(self[key])
 
     def agent_config(self) -> AgentConfig:
-        return parse_agent(yaml.safe_load(self.text("agent")), f"{self.source} (agent)")
+        return parse_agent(load_yaml(self.text("agent")), f"{self.source} (agent)")
 
     def scene_dict(self) -> dict:
-        return yaml.safe_load(self.text("scene")) or {}
+        return load_yaml(self.text("scene")) or {}
 
     @property
     def n_frames(self) -> int:
@@ -281,7 +282,7 @@ def steps_per_cycle(run) -> int:
     if "steps_per_cycle" in run:
         return int(run["steps_per_cycle"])
     try:
-        scene = yaml.safe_load(str(run["scene"])) if "scene" in run else None
+        scene = load_yaml(str(run["scene"])) if "scene" in run else None
         return int(scene["sim"]["steps_per_cycle"])
     except (yaml.YAMLError, KeyError, TypeError, ValueError):
         return SimConfig.steps_per_cycle
