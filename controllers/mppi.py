@@ -49,10 +49,10 @@ SOURCE = "--mppi"  # where settings come from, as errors name it
 class MPPIConfig:
     """MPPI's settings (``--mppi KEY=VALUE``; docs/mppi.md, "Settings")."""
 
-    samples: int = setting(128, lo=1, hi=100_000)  # sequences sampled an iteration, each of `horizon` cycles
-    iterations: int = setting(1, lo=1, hi=100)  # sample-weight-update rounds a cycle
-    temperature: float = setting(0.03, lo=0.0, lo_open=True, hi=1e6)  # lambda: the weights' temperature
-    sigma: float = setting(0.2, lo=0.0, lo_open=True, hi=1.0)  # the noise's standard deviation, unit box
+    samples: int = setting(64, lo=1, hi=100_000)  # sequences sampled an iteration, each of `horizon` cycles
+    iterations: int = setting(2, lo=1, hi=100)  # sample-weight-update rounds a cycle
+    temperature: float = setting(0.01, lo=0.0, lo_open=True, hi=1e6)  # lambda: the weights' temperature
+    sigma: float = setting(0.3, lo=0.0, lo_open=True, hi=1.0)  # the noise's standard deviation, unit box
     horizon: int = setting(2, lo=1, hi=8)  # cycles a sequence looks ahead; the first is swum
 
     @property

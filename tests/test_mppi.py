@@ -67,7 +67,8 @@ def test_a_seed_repeats_a_swim_bit_for_bit(which):
     for key in ("strokes", "position", "sequence", "current_estimate"):
         assert (runs[0][key] == runs[1][key]).all(), key
     assert not (runs[0]["strokes"] == runs[2]["strokes"]).all()  # another seed, other draws
-    assert (runs[0]["rollouts"][1:] == 8 * 2 + 12).all()  # samples x horizon + the filter's prediction
+    # samples x horizon x iterations (two rounds by default) + the filter's prediction
+    assert (runs[0]["rollouts"][1:] == 8 * 2 * 2 + 12).all()
 
 
 def test_the_package_and_ours_agree_on_one_sample_of_one_cycle():
@@ -100,7 +101,8 @@ def test_evaluate_writes_the_mppi_columns(tmp_path, capsys):
     rows = json.loads((tmp_path / "ev" / "table.json").read_text())["rows"]
     assert [r["method"] for r in rows] == ["mppi", "pytorch-mppi"]
     for r in rows:
-        assert set(COLUMNS) <= set(r) and r["cycles"] == 2 and r["rollouts_per_cycle"] == (6 + 18) / 2
+        # two rounds of 6 samples a cycle, the second cycle's prediction 12 more
+        assert set(COLUMNS) <= set(r) and r["cycles"] == 2 and r["rollouts_per_cycle"] == (12 + 24) / 2
         assert r["estimate_error_m_s"] is not None and r["ms_per_cycle"] > 0
     assert {p.name for p in (tmp_path / "ev" / "runs").glob("*.npz")} == {"side_mppi.npz", "side_pytorch-mppi.npz"}
 
