@@ -13,7 +13,7 @@ import yaml
 
 from torchagent.cli import main
 
-from .conftest import SCENES
+from .conftest import ROOT, SCENES
 
 TINY = ["samples=8", "horizon=2"]
 
@@ -143,7 +143,7 @@ def test_a_missing_extra_is_one_line_naming_it(tmp_path, capsys, monkeypatch):
 def test_play_live_swims_mppi(tmp_path, monkeypatch):
     """``play --live --controller mppi`` hands the live player our MPPI, whose record the overlay reads."""
     pytest.importorskip("pyvista", reason="the viz extra is not installed")
-    from controllers.mppi import MPPIController, mppi_config
+    from controllers.mppi import MPPIController
     from torchagent.viz import live
 
     made = {}
@@ -168,3 +168,25 @@ def test_play_live_swims_mppi(tmp_path, monkeypatch):
     np.testing.assert_allclose(np.array(p.stage.prediction.points), p.pb.predicted(p.frame))
     np.testing.assert_allclose(p.pb.prediction.centres[:, 0], p.run["believed_position"], atol=1e-12)
     p.pl.close()
+
+
+def test_the_side_by_side_buys_the_budget_it_names_and_counts_the_band():
+    """tools/bench_mppi.py: a budget of B rollouts a cycle is MPPI's samples x horizon x iterations
+    plus the filter's 12, as the controller counts them; a case is in the band only when it
+    reached the end within both distances."""
+    from controllers.mppi import mppi_config
+
+    sys.path.insert(0, str(ROOT / "tools"))
+    import bench_mppi
+
+    for budget, horizon, iterations in [(268, 2, 2), (150, 2, 2), (1000, 3, 1), (57.4, 2, 2)]:
+        args = bench_mppi.mppi_args("adaptive", budget, horizon, iterations)
+        cfg = mppi_config([a for a in args if "=" in a])
+        assert (cfg.horizon, cfg.iterations) == (horizon, iterations)
+        assert abs(cfg.rollouts + bench_mppi.PREDICTION - budget) <= horizon * iterations / 2
+    row = {"reached": True, "mean_distance_bl": 0.02, "max_distance_bl": 0.2, "cycles": 10,
+           "rollouts_per_cycle": 50.0, "ms_per_cycle": 4.0}
+    rows = [row, dict(row, reached=False, cycles=30, rollouts_per_cycle=150.0)]
+    tight, loose = bench_mppi.summary(rows, tight=True), bench_mppi.summary(rows, tight=False)
+    assert (tight["held"], loose["held"], loose["reached"]) == (0, 1, 1)
+    assert bench_mppi.spend(rows) == (10 * 50 + 30 * 150) / 40  # over every cycle swum, not a case's mean
