@@ -41,21 +41,24 @@ def rows_of(folder: Path) -> list[dict]:
     return data["rows"] if isinstance(data, dict) else data
 
 
+def per_cycle(rows: list[dict], key: str) -> float:
+    """A per-cycle column (``rollouts_per_cycle``, ``ms_per_cycle``) over every cycle swum."""
+    return sum(r[key] * r["cycles"] for r in rows) / sum(r["cycles"] for r in rows)
+
+
 def spend(rows: list[dict]) -> float:
     """Rollouts a cycle over every cycle swum."""
-    cycles = sum(r["cycles"] for r in rows)
-    return sum(r["rollouts_per_cycle"] * r["cycles"] for r in rows) / cycles
+    return per_cycle(rows, "rollouts_per_cycle")
 
 
 def summary(rows: list[dict], tight: bool) -> dict:
     mean_band, max_band = (0.03, 0.15) if tight else (0.05, 0.25)
-    cycles = sum(r["cycles"] for r in rows)
     return {"held": sum(bool(r["reached"]) and r["mean_distance_bl"] <= mean_band and r["max_distance_bl"] <= max_band
                         for r in rows),
             "reached": sum(bool(r["reached"]) for r in rows), "cases": len(rows),
             "mean": sum(r["mean_distance_bl"] for r in rows) / len(rows),
             "max": max(r["max_distance_bl"] for r in rows), "rollouts": spend(rows),
-            "ms": sum(r["ms_per_cycle"] * r["cycles"] for r in rows) / cycles}
+            "ms": per_cycle(rows, "ms_per_cycle")}
 
 
 def evaluate(out: Path, name: str, args: list[str]) -> str:
@@ -80,14 +83,15 @@ def mppi_args(file: str, budget: float, horizon: int, iterations: int) -> list[s
 
 def run_all(out: Path, files: list[str], budgets: list[int], horizon: int, iterations: int, jobs: int) -> None:
     with ThreadPoolExecutor(jobs) as pool:
-        for line in pool.map(lambda f: evaluate(out, f"{f}/adaptive", [str(CASES / f"{f}.yaml"), "--methods",
-                                                                        "adaptive"]), files):
-            print(line, flush=True)
+        total = len(files) * (len(budgets) + 2)
+        for k, line in enumerate(pool.map(lambda f: evaluate(out, f"{f}/adaptive", [str(CASES / f"{f}.yaml"),
+                                                                                   "--methods", "adaptive"]), files)):
+            print(f"[{k + 1}/{total}] {line}", flush=True)
         todo = [(f"{f}/mppi_own", mppi_args(f, spend(rows_of(out / f / "adaptive")), horizon, iterations))
                 for f in files]  # the adaptive controller's own spend first: the comparison the tables are for
         todo += [(f"{f}/mppi_{b}", mppi_args(f, b, horizon, iterations)) for b in budgets for f in files]
-        for line in pool.map(lambda job: evaluate(out, *job), todo):
-            print(line, flush=True)
+        for k, line in enumerate(pool.map(lambda job: evaluate(out, *job), todo), start=len(files)):
+            print(f"[{k + 1}/{total}] {line}", flush=True)
 
 
 def tables(out: Path, files: list[str], budgets: list[int]) -> str:
